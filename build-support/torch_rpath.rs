@@ -1,0 +1,37 @@
+// Shared by the build scripts of every crate that links libtorch (included with `include!`).
+// rustc's default `--as-needed` and the absence of an rpath mean a binary linked against the
+// PyPI wheel's libtorch would not find it at run time; torch-sys exports the wheel's lib folder
+// as DEP_TCH_LIBTORCH_LIB to crates that depend on it directly, and we bake it in as an rpath.
+fn emit_torch_rpath() {
+    println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
+    if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB") {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
+        if std::env::var_os("CARGO_FEATURE_CUDA").is_some() {
+            println!("cargo:rustc-link-arg=-Wl,--no-as-needed");
+            println!("cargo:rustc-link-arg=-ltorch");
+            println!("cargo:rustc-link-arg=-ltorch_cuda");
+            println!("cargo:rustc-link-arg=-Wl,--as-needed");
+        }
+    }
+}
+
+// tch 0.26 is built for libtorch 2.13.0, and torch-sys skips its own version check when LIBTORCH
+// points at a Python wheel's folder: check it here so a wrong wheel fails the build, not a run.
+#[allow(dead_code)]
+fn check_torch_version() {
+    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    let Some(dir) = std::env::var_os("LIBTORCH") else { return };
+    let file = std::path::Path::new(&dir).join("version.py");
+    let Ok(text) = std::fs::read_to_string(&file) else { return };
+    let version = text
+        .lines()
+        .find_map(|l| l.strip_prefix("__version__ = '"))
+        .map(|v| v.trim_end_matches('\'').split('+').next().unwrap_or("").to_string())
+        .unwrap_or_default();
+    if version != "2.13.0" {
+        panic!(
+            "{} says torch {version:?}; tch 0.26 needs libtorch 2.13.0 (run scripts/setup.sh)",
+            file.display()
+        );
+    }
+}

@@ -1,0 +1,153 @@
+//! Vectorized multi-task environments (SPEC §1, §5, §10).
+//!
+//! A [`Suite`] names its tasks and builds a [`VecEnv`]: N slots, each bound to one task for the
+//! life of the object, as in the paper's LIBERO setup. The trainer and the scanner talk only to
+//! these two traits, so the built-in suite, MuJoCo tasks and Python gymnasium workers are
+//! interchangeable.
+//!
+//! Episode identity (SPEC §5): `reset(slot, EpisodeId { task, index, seed })` puts the slot in
+//! the initial state that is a pure function of (suite, task, index, seed) — never of the number
+//! of slots, the thread count or when other episodes ended. No libtorch here.
+
+use serde::{Deserialize, Serialize};
+
+/// One task of a suite, named by the instruction the policy is conditioned on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskSpec {
+    /// Short, stable name (used in scan records and tables).
+    pub name: String,
+    /// Natural-language instruction given to the policy.
+    pub instruction: String,
+}
+
+/// Shape and protocol facts shared by every task of a suite.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuiteSpec {
+    /// Suite name, e.g. `builtin`.
+    pub name: String,
+    /// Length of the observation vector (the same for every task).
+    pub obs_dim: usize,
+    /// Number of controlled action dimensions `d`; actions are in [-1, 1].
+    pub act_dim: usize,
+    /// Environment steps before a time-limit truncation.
+    pub horizon: usize,
+    /// Consecutive steps the success predicate must hold for the episode to count as a success.
+    pub success_hold: usize,
+    pub tasks: Vec<TaskSpec>,
+}
+
+/// Identity of an episode: its initial state is a pure function of (suite, task, index, seed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct EpisodeId {
+    pub task: usize,
+    pub index: u64,
+    pub seed: u64,
+}
+
+/// What one environment step returned for one slot.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepOut {
+    /// Sparse reward: 1 on the step the episode succeeds, else 0.
+    pub reward: f32,
+    /// The episode ended because it succeeded (the predicate held `success_hold` steps).
+    pub terminated: bool,
+    /// The episode ended at the time limit (never set together with `terminated`).
+    pub truncated: bool,
+    /// The episode could not go on (e.g. its simulator worker died); it ends and is never a
+    /// success. Set together with `truncated`.
+    pub failed: bool,
+}
+
+impl StepOut {
+    /// The episode ended on this step, for whatever reason.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// Errors of environments, naming the env, slot and value involved.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("{env}: slot {slot} out of range (the env has {slots} slots)")]
+    SlotOutOfRange { env: String, slot: usize, slots: usize },
+    #[error("{env}: slot {slot} is bound to task {bound}, cannot reset it to an episode of task {asked}")]
+    WrongTask { env: String, slot: usize, bound: usize, asked: usize },
+    #[error("{env}: task {task} does not exist (the suite has {tasks} tasks)")]
+    NoSuchTask { env: String, task: usize, tasks: usize },
+    #[error("{env}: slot {slot} was stepped before its first reset")]
+    NotReset { env: String, slot: usize },
+    #[error("{env}: slot {slot} was stepped after its episode ended; reset it first")]
+    EpisodeOver { env: String, slot: usize },
+    #[error("{env}: bad action for slot {slot}: {reason}")]
+    BadAction { env: String, slot: usize, reason: String },
+    #[error("{env}: bad observation from slot {slot}: {reason}")]
+    BadObservation { env: String, slot: usize, reason: String },
+    #[error("{env}: {what} has length {got}, expected {expected}")]
+    Shape { env: String, what: &'static str, got: usize, expected: usize },
+    #[error("{env}: this environment has no scripted expert")]
+    NoExpert { env: String },
+    #[error("{env}: {message}")]
+    Other { env: String, message: String },
+}
+
+/// A vectorized multi-task environment: `num_slots` slots, slot `i` bound to `slot_task(i)`.
+pub trait VecEnv: Send {
+    fn spec(&self) -> &SuiteSpec;
+    fn num_slots(&self) -> usize;
+    /// The task slot `slot` is bound to (fixed for the life of the env).
+    fn slot_task(&self, slot: usize) -> usize;
+    /// Put `slot` in the initial state of `episode` (`episode.task` must be the slot's task).
+    fn reset(&mut self, slot: usize, episode: EpisodeId) -> Result<(), EnvError>;
+    /// Writes the current observation of `slot` into `out` (length `obs_dim`).
+    fn observe(&self, slot: usize, out: &mut [f32]) -> Result<(), EnvError>;
+    /// Advances the listed slots by one env step. `actions` is row-major
+    /// `[slots.len(), act_dim]` in [-1, 1]; `out[j]` receives the result of `slots[j]`.
+    /// Stepping a slot whose episode ended is an error: reset it first.
+    fn step(&mut self, slots: &[usize], actions: &[f32], out: &mut [StepOut]) -> Result<(), EnvError>;
+    /// The scripted expert's (noise-free) action for each listed slot at its current state,
+    /// row-major `[slots.len(), act_dim]`. Envs without an expert return [`EnvError::NoExpert`].
+    fn expert(&mut self, slots: &[usize], out: &mut [f32]) -> Result<(), EnvError>;
+}
+
+/// A benchmark suite: its tasks and a way to build vectorized environments over them.
+pub trait Suite: Send + Sync {
+    fn spec(&self) -> &SuiteSpec;
+    /// Builds an env with one slot per entry of `slot_tasks`, slot `i` bound to `slot_tasks[i]`.
+    fn make(&self, slot_tasks: &[usize]) -> Result<Box<dyn VecEnv>, EnvError>;
+}
+
+/// Deterministic 64-bit mixing of an episode identity into a generator seed (SplitMix64
+/// finalizer over the fields), so that initial states depend on nothing else.
+pub fn episode_seed(suite: &str, episode: EpisodeId, stream: u64) -> u64 {
+    let mut h = 0x9E37_79B9_7F4A_7C15u64 ^ stream;
+    for b in suite.bytes() {
+        h = splitmix(h ^ b as u64);
+    }
+    h = splitmix(h ^ episode.task as u64);
+    h = splitmix(h ^ episode.index);
+    splitmix(h ^ episode.seed)
+}
+
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episode_seed_separates_every_field() {
+        let base = EpisodeId { task: 1, index: 2, seed: 3 };
+        let s = episode_seed("builtin", base, 0);
+        assert_eq!(s, episode_seed("builtin", base, 0));
+        assert_ne!(s, episode_seed("builtin", EpisodeId { task: 2, ..base }, 0));
+        assert_ne!(s, episode_seed("builtin", EpisodeId { index: 3, ..base }, 0));
+        assert_ne!(s, episode_seed("builtin", EpisodeId { seed: 4, ..base }, 0));
+        assert_ne!(s, episode_seed("other", base, 0));
+        assert_ne!(s, episode_seed("builtin", base, 1));
+    }
+}

@@ -1,0 +1,1 @@
+//! Behaviour cloning, rollout, PPO, scans, runs and campaigns.
