@@ -1,8 +1,22 @@
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn links() {
-        let t = tch::Tensor::from_slice(&[1.0f32, 2.0]);
-        assert_eq!(t.sum(tch::Kind::Float).double_value(&[]), 3.0);
-    }
-}
+//! The flow-matching policy of flowgate (paper §3.1, SPEC §2), over libtorch through `tch`.
+//!
+//! - [`sde`]: the grid, the ODE step and the Flow-SDE Gaussian transition with its log-density.
+//! - [`FlowPolicy`]: instruction-conditioned velocity field ([`net::VelocityNet`], an MLP to
+//!   start), value head on detached features, learned noise head, `sample`/`evaluate` over a fixed
+//!   row-block geometry, and the behaviour-cloning loss.
+//! - [`weights`]: safetensors I/O with stable tensor names.
+//! - [`optim`]: AdamW with saveable state, in the three precision regimes.
+//!
+//! All initial values and all sampling noise come from generators the caller passes in.
+pub mod config;
+pub mod error;
+pub mod heads;
+pub mod instr;
+pub mod layers;
+pub mod net;
+pub mod policy;
+pub mod sde;
+
+pub use config::{LogProbMode, NoiseHeadConfig, PolicyConfig};
+pub use error::{PolicyError, Result};
+pub use policy::{Evaluation, FlowPolicy, Sample, Sigma};

@@ -1,0 +1,109 @@
+//! Small building blocks over tch whose initial values come from an explicit generator, so a
+//! policy's initialisation is a pure function of its seed (libtorch's global RNG is never used).
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use tch::{nn, Tensor};
+
+/// Draws `n` values uniform in `[-bound, bound)` from `rng`.
+fn uniform(rng: &mut ChaCha8Rng, n: usize, bound: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(-bound..bound)).collect()
+}
+
+/// Creates a trainable variable at `path/name` holding `values` with shape `dims`.
+pub(crate) fn var_from(path: &nn::Path, name: &str, dims: &[i64], values: &[f32]) -> Tensor {
+    let init = Tensor::from_slice(values).view(dims).to_kind(path.kind());
+    path.var_copy(name, &init)
+}
+
+/// Creates a frozen (non-trainable) variable at `path/name` holding `values`.
+pub(crate) fn frozen_from(path: &nn::Path, name: &str, dims: &[i64], values: &[f32]) -> Tensor {
+    let mut t = path.zeros_no_train(name, dims);
+    let init = Tensor::from_slice(values).view(dims).to_kind(path.kind());
+    tch::no_grad(|| t.copy_(&init));
+    t
+}
+
+/// `y = x·Wᵀ + b`, initialised like PyTorch's `nn.Linear` (uniform in ±1/sqrt(fan_in)).
+#[derive(Debug)]
+pub struct Linear {
+    pub weight: Tensor,
+    pub bias: Tensor,
+}
+
+impl Linear {
+    pub fn new(path: nn::Path, inputs: i64, outputs: i64, rng: &mut ChaCha8Rng) -> Self {
+        let bound = 1.0 / (inputs as f32).sqrt();
+        let w = uniform(rng, (inputs * outputs) as usize, bound);
+        let b = uniform(rng, outputs as usize, bound);
+        Linear {
+            weight: var_from(&path, "weight", &[outputs, inputs], &w),
+            bias: var_from(&path, "bias", &[outputs], &b),
+        }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        x.linear(&self.weight, Some(&self.bias))
+    }
+}
+
+/// Hidden-layer activation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    Silu,
+    Tanh,
+    Relu,
+}
+
+impl Activation {
+    pub fn apply(self, x: &Tensor) -> Tensor {
+        match self {
+            Activation::Silu => x.silu(),
+            Activation::Tanh => x.tanh(),
+            Activation::Relu => x.relu(),
+        }
+    }
+}
+
+/// A multilayer perceptron `l0 … l{n-1}` with the activation between layers (none after the
+/// last unless `activate_last`).
+#[derive(Debug)]
+pub struct Mlp {
+    pub layers: Vec<Linear>,
+    pub act: Activation,
+    pub activate_last: bool,
+}
+
+impl Mlp {
+    /// `widths` = [input, hidden…, output].
+    pub fn new(
+        path: nn::Path,
+        widths: &[i64],
+        act: Activation,
+        activate_last: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Self {
+        let layers = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| Linear::new(&path / format!("l{i}"), w[0], w[1], rng))
+            .collect();
+        Mlp {
+            layers,
+            act,
+            activate_last,
+        }
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let n = self.layers.len();
+        let mut h = x.shallow_clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            h = l.forward(&h);
+            if i + 1 < n || self.activate_last {
+                h = self.act.apply(&h);
+            }
+        }
+        h
+    }
+}

@@ -1,0 +1,483 @@
+//! The flow-matching policy: instruction-conditioned velocity field, Flow-SDE sampling with
+//! exact log-densities, value head on detached features, and the learned noise head.
+//!
+//! One sample, end to end: `prefix` embeds the (normalised) observation with the frozen
+//! instruction embedding; `sample` integrates the chunk from noise (t = 1) to action (t = 0) in
+//! K Flow-SDE steps, keeping the whole chain; `evaluate` replays a stored chain through the same
+//! transitions to recompute its log-density with the current weights (the PPO ratio's numerator).
+
+use rand_chacha::ChaCha8Rng;
+use tch::{nn, Kind, Tensor};
+
+use crate::config::{LogProbMode, PolicyConfig};
+use crate::error::{expect_shape, PolicyError, Result};
+use crate::heads::{NoiseHead, ValueHead};
+use crate::instr::InstructionEncoder;
+use crate::layers::{frozen_from, Activation, Mlp};
+use crate::net::{MlpVelocity, VelocityNet};
+use crate::sde::{gaussian_logp, ode_step, sde_transition, Grid};
+
+/// Where the per-row, per-step noise level comes from.
+pub enum Sigma<'a> {
+    /// One σ per row (`[B]`), the same at every denoising step (arms F and K).
+    PerRow(&'a Tensor),
+    /// σ per row and step from the learned noise head (arm R), with gradient.
+    Learned,
+}
+
+/// A sampled action chunk with everything needed to recompute its log-density.
+#[derive(Debug)]
+pub struct Sample {
+    /// `[B, K+1, C, D]`: `chain[:, 0]` is the initial noise at t = 1, `chain[:, K]` the action.
+    pub chain: Tensor,
+    /// `[B]`: log-density of the chain over the executed slice.
+    pub logprob: Tensor,
+    /// `[B, K]`: per-step log-densities (zero at deterministic steps).
+    pub step_logprob: Tensor,
+    /// `[B, K]`: σ applied at each step (zero at deterministic steps).
+    pub sigma: Tensor,
+    /// `[B]`: PPO critic value.
+    pub value: Tensor,
+    /// `[B, F]`: controller features (last denoising step).
+    pub features: Tensor,
+}
+
+impl Sample {
+    /// The action chunk `[B, C, D]`.
+    pub fn action(&self) -> Tensor {
+        let k = self.chain.size()[1] - 1;
+        self.chain.select(1, k)
+    }
+}
+
+/// A stored chain replayed under the current weights.
+#[derive(Debug)]
+pub struct Evaluation {
+    pub logprob: Tensor,
+    pub step_logprob: Tensor,
+    pub sigma: Tensor,
+    pub value: Tensor,
+    pub features: Tensor,
+}
+
+/// The policy. Variables (stable names, see docs/checkpoints.md): `instr.embed` and
+/// `norm.obs_mean`/`norm.obs_std` (frozen), `obs.*` (prefix encoder), `trunk.*` and `head.*`
+/// (velocity field), `value.*` (PPO critic), `noise.*` (learned noise head).
+#[derive(Debug)]
+pub struct FlowPolicy {
+    pub cfg: PolicyConfig,
+    pub instr: InstructionEncoder,
+    pub obs_mean: Tensor,
+    pub obs_std: Tensor,
+    pub obs_enc: Mlp,
+    pub net: Box<dyn VelocityNet>,
+    pub value: ValueHead,
+    pub noise: NoiseHead,
+    grid: Grid,
+}
+
+enum ChainInput<'a> {
+    /// Draw a new chain from these standard normals `[b, K+1, C, D]`.
+    Draw(&'a Tensor),
+    /// Replay this stored chain `[b, K+1, C, D]`.
+    Replay(&'a Tensor),
+}
+
+struct BlockOut {
+    chain: Tensor,
+    step_logprob: Tensor,
+    sigma: Tensor,
+    value: Tensor,
+    features: Tensor,
+}
+
+/// Pads `t` along dim 0 to `rows` by repeating its last row.
+fn pad_rows(t: &Tensor, rows: i64) -> Tensor {
+    let n = t.size()[0];
+    if n == rows {
+        return t.shallow_clone();
+    }
+    let mut shape = t.size();
+    shape[0] = rows - n;
+    let last = t.narrow(0, n - 1, 1).expand(shape.as_slice(), false);
+    Tensor::cat(&[t.shallow_clone(), last], 0)
+}
+
+impl FlowPolicy {
+    /// Builds a freshly initialised policy under `root`; every initial value comes from `rng`.
+    pub fn new(root: &nn::Path, cfg: &PolicyConfig, rng: &mut ChaCha8Rng) -> Result<Self> {
+        cfg.validate()?;
+        let instr = InstructionEncoder::new(root / "instr", cfg.instr_vocab, cfg.instr_dim, rng);
+        let norm = root / "norm";
+        let obs_mean = frozen_from(
+            &norm,
+            "obs_mean",
+            &[cfg.obs_dim as i64],
+            &vec![0.0; cfg.obs_dim],
+        );
+        let obs_std = frozen_from(
+            &norm,
+            "obs_std",
+            &[cfg.obs_dim as i64],
+            &vec![1.0; cfg.obs_dim],
+        );
+        let obs_enc = Mlp::new(
+            root / "obs",
+            &[
+                (cfg.obs_dim + cfg.instr_dim) as i64,
+                cfg.prefix_dim as i64,
+                cfg.prefix_dim as i64,
+            ],
+            Activation::Silu,
+            true,
+            rng,
+        );
+        let net = MlpVelocity::new(
+            root,
+            cfg.chunk,
+            cfg.pad_dim,
+            cfg.prefix_dim,
+            cfg.hidden,
+            cfg.depth,
+            cfg.time_freqs,
+            rng,
+        );
+        let value = ValueHead::new(root / "value", net.feature_dim(), &cfg.value_hidden, rng);
+        let noise = NoiseHead::new(
+            root / "noise",
+            cfg.denoise_steps,
+            cfg.prefix_dim,
+            &cfg.noise,
+            rng,
+        );
+        Ok(FlowPolicy {
+            cfg: cfg.clone(),
+            instr,
+            obs_mean,
+            obs_std,
+            obs_enc,
+            net: Box::new(net),
+            value,
+            noise,
+            grid: Grid::new(cfg.denoise_steps),
+        })
+    }
+
+    pub fn grid(&self) -> Grid {
+        self.grid
+    }
+
+    /// Sets the frozen observation normaliser (from the demonstrations' statistics).
+    pub fn set_obs_normalizer(&mut self, mean: &[f32], std: &[f32]) -> Result<()> {
+        let n = self.cfg.obs_dim;
+        if mean.len() != n || std.len() != n {
+            return Err(PolicyError::Shape {
+                op: "set_obs_normalizer",
+                expected: vec![n as i64],
+                got: vec![mean.len() as i64, std.len() as i64],
+            });
+        }
+        if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || mean.iter().any(|m| !m.is_finite()) {
+            return Err(PolicyError::Invalid {
+                op: "set_obs_normalizer",
+                reason: "needs finite mean and std > 0".into(),
+            });
+        }
+        let kind = self.obs_mean.kind();
+        tch::no_grad(|| {
+            self.obs_mean.copy_(&Tensor::from_slice(mean).to_kind(kind));
+            self.obs_std.copy_(&Tensor::from_slice(std).to_kind(kind));
+        });
+        Ok(())
+    }
+
+    /// Instruction embeddings `[n, E]` (frozen encoder).
+    pub fn encode_instructions(&self, instructions: &[String]) -> Tensor {
+        self.instr.encode(instructions)
+    }
+
+    /// The pooled observation/instruction embedding `[B, P]` (f32) that conditions the velocity
+    /// field and feeds the noise head.
+    pub fn prefix(&self, obs: &Tensor, instr: &Tensor) -> Tensor {
+        let kind = self.obs_mean.kind();
+        let o = ((obs.to_kind(kind) - &self.obs_mean) / &self.obs_std).to_kind(Kind::Float);
+        let input = Tensor::cat(&[o, instr.to_kind(Kind::Float)], 1).to_kind(self.obs_enc_kind());
+        self.obs_enc.forward(&input).to_kind(Kind::Float)
+    }
+
+    fn obs_enc_kind(&self) -> Kind {
+        self.obs_enc.layers[0].weight.kind()
+    }
+
+    fn chunk_shape(&self, b: i64) -> [i64; 4] {
+        let c = &self.cfg;
+        [
+            b,
+            c.denoise_steps as i64 + 1,
+            c.chunk as i64,
+            c.pad_dim as i64,
+        ]
+    }
+
+    fn check_inputs(&self, op: &'static str, obs: &Tensor, instr: &Tensor) -> Result<i64> {
+        let b = obs.size().first().copied().unwrap_or(0);
+        if b == 0 {
+            return Err(PolicyError::Invalid {
+                op,
+                reason: "empty batch".into(),
+            });
+        }
+        expect_shape(op, obs, &[b, self.cfg.obs_dim as i64])?;
+        expect_shape(op, instr, &[b, self.cfg.instr_dim as i64])?;
+        Ok(b)
+    }
+
+    /// The `[B, K]` stochastic-step mask: all ones in `joint` mode, one-hot of `stoch_step` in
+    /// `single` mode.
+    fn step_mask(&self, op: &'static str, b: i64, stoch_step: Option<&Tensor>) -> Result<Tensor> {
+        let k = self.cfg.denoise_steps as i64;
+        match (self.cfg.logprob, stoch_step) {
+            (LogProbMode::Joint, _) => Ok(Tensor::ones([b, k], (Kind::Float, tch::Device::Cpu))),
+            (LogProbMode::Single, Some(idx)) => {
+                expect_shape(op, idx, &[b])?;
+                let idx = idx.to_kind(Kind::Int64);
+                let (lo, hi) = (idx.min().int64_value(&[]), idx.max().int64_value(&[]));
+                if lo < 0 || hi >= k {
+                    return Err(PolicyError::Invalid {
+                        op,
+                        reason: format!("stochastic step {lo}..{hi} outside 0..{k}"),
+                    });
+                }
+                Ok(idx.one_hot(k).to_kind(Kind::Float))
+            }
+            (LogProbMode::Single, None) => Err(PolicyError::Invalid {
+                op,
+                reason: "logprob=single needs a stochastic step per row".into(),
+            }),
+        }
+    }
+
+    /// One block of rows through the K transitions.
+    fn run_block(
+        &self,
+        obs: &Tensor,
+        instr: &Tensor,
+        sigma_rows: Option<&Tensor>,
+        mask: &Tensor,
+        input: ChainInput,
+    ) -> BlockOut {
+        let c = &self.cfg;
+        let b = obs.size()[0];
+        let (h, d) = (c.exec_steps as i64, c.act_dim as i64);
+        let k = c.denoise_steps;
+        let prefix = self.prefix(obs, instr);
+        let sigma = match sigma_rows {
+            Some(s) => {
+                s.to_kind(Kind::Float)
+                    .unsqueeze(1)
+                    .expand([b, k as i64], false)
+                    * mask
+            }
+            None => self.noise.forward(&prefix) * mask,
+        };
+        let delta = self.grid.delta();
+        let mut states = Vec::with_capacity(k + 1);
+        let mut logps = Vec::with_capacity(k);
+        let mut x = match &input {
+            ChainInput::Draw(noise) => noise.select(1, 0),
+            ChainInput::Replay(chain) => chain.select(1, 0),
+        };
+        let mut features = None;
+        for i in 0..k {
+            let t = self.grid.t(i);
+            let tt = Tensor::full([b], t, (Kind::Float, tch::Device::Cpu));
+            let (v, feats) = self.net.forward(&x, &tt, &prefix);
+            let s_i = sigma.select(1, i as i64);
+            let tr = sde_transition(&x, &v, t, delta, &s_i);
+            let m_i = mask.select(1, i as i64);
+            let x_next = match &input {
+                ChainInput::Draw(noise) => &tr.mean + &tr.std * noise.select(1, i as i64 + 1),
+                ChainInput::Replay(chain) => chain.select(1, i as i64 + 1),
+            };
+            // Deterministic steps (σ = 0) carry no density: evaluate them at std 1 and mask.
+            let on = m_i.view([-1, 1, 1]).gt(0.0);
+            let std = tr.std.where_self(&on, &tr.std.ones_like());
+            logps.push(gaussian_logp(&x_next, &tr.mean, &std, h, d) * &m_i);
+            states.push(x);
+            if i + 1 == k {
+                features = Some(feats);
+            }
+            x = x_next;
+        }
+        states.push(x);
+        let features = features.expect("K ≥ 2");
+        let value = self.value.forward(&features);
+        BlockOut {
+            chain: Tensor::stack(&states, 1),
+            step_logprob: Tensor::stack(&logps, 1),
+            sigma,
+            value,
+            features,
+        }
+    }
+
+    /// Splits rows into blocks of exactly `block_rows` (padding the last), runs each, joins.
+    fn blocked(
+        &self,
+        obs: &Tensor,
+        instr: &Tensor,
+        sigma: &Sigma,
+        mask: &Tensor,
+        input: ChainInput,
+    ) -> BlockOut {
+        let r = self.cfg.block_rows as i64;
+        let b = obs.size()[0];
+        let mut outs = Vec::new();
+        let mut start = 0;
+        while start < b {
+            let len = r.min(b - start);
+            let sl = |t: &Tensor| pad_rows(&t.narrow(0, start, len), r);
+            let s_rows = match sigma {
+                Sigma::PerRow(s) => Some(sl(s)),
+                Sigma::Learned => None,
+            };
+            let inp = match &input {
+                ChainInput::Draw(n) => sl(n),
+                ChainInput::Replay(c) => sl(c),
+            };
+            let ci = match &input {
+                ChainInput::Draw(_) => ChainInput::Draw(&inp),
+                ChainInput::Replay(_) => ChainInput::Replay(&inp),
+            };
+            let o = self.run_block(&sl(obs), &sl(instr), s_rows.as_ref(), &sl(mask), ci);
+            let cut = |t: Tensor| t.narrow(0, 0, len);
+            outs.push(BlockOut {
+                chain: cut(o.chain),
+                step_logprob: cut(o.step_logprob),
+                sigma: cut(o.sigma),
+                value: cut(o.value),
+                features: cut(o.features),
+            });
+            start += len;
+        }
+        let cat = |f: &dyn Fn(&BlockOut) -> &Tensor| {
+            Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0)
+        };
+        BlockOut {
+            chain: cat(&|o| &o.chain),
+            step_logprob: cat(&|o| &o.step_logprob),
+            sigma: cat(&|o| &o.sigma),
+            value: cat(&|o| &o.value),
+            features: cat(&|o| &o.features),
+        }
+    }
+
+    /// Samples action chunks by Flow-SDE integration. `noise` holds standard normals
+    /// `[B, K+1, C, D]` drawn by the caller's seeded generator (`noise[:, 0]` starts the chain);
+    /// `stoch_step` (`[B]`, `single` mode only) picks each row's stochastic step.
+    pub fn sample(
+        &self,
+        obs: &Tensor,
+        instr: &Tensor,
+        sigma: Sigma,
+        noise: &Tensor,
+        stoch_step: Option<&Tensor>,
+    ) -> Result<Sample> {
+        let b = self.check_inputs("sample", obs, instr)?;
+        expect_shape("sample noise", noise, &self.chunk_shape(b))?;
+        if let Sigma::PerRow(s) = &sigma {
+            expect_shape("sample sigma", s, &[b])?;
+        }
+        let mask = self.step_mask("sample", b, stoch_step)?;
+        let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Draw(noise));
+        Ok(Sample {
+            logprob: o
+                .step_logprob
+                .sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
+            chain: o.chain,
+            step_logprob: o.step_logprob,
+            sigma: o.sigma,
+            value: o.value,
+            features: o.features,
+        })
+    }
+
+    /// Replays stored chains under the current weights: log-density, σ, value and features.
+    pub fn evaluate(
+        &self,
+        obs: &Tensor,
+        instr: &Tensor,
+        chain: &Tensor,
+        sigma: Sigma,
+        stoch_step: Option<&Tensor>,
+    ) -> Result<Evaluation> {
+        let b = self.check_inputs("evaluate", obs, instr)?;
+        expect_shape("evaluate chain", chain, &self.chunk_shape(b))?;
+        if let Sigma::PerRow(s) = &sigma {
+            expect_shape("evaluate sigma", s, &[b])?;
+        }
+        let mask = self.step_mask("evaluate", b, stoch_step)?;
+        let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Replay(chain));
+        Ok(Evaluation {
+            logprob: o
+                .step_logprob
+                .sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
+            step_logprob: o.step_logprob,
+            sigma: o.sigma,
+            value: o.value,
+            features: o.features,
+        })
+    }
+
+    /// Deterministic (ODE) integration from `x1` (`[B, C, D]`) — offered for completeness; the
+    /// rulers of this project always use the SDE sampler.
+    pub fn sample_ode(&self, obs: &Tensor, instr: &Tensor, x1: &Tensor) -> Result<Tensor> {
+        let b = self.check_inputs("sample_ode", obs, instr)?;
+        expect_shape(
+            "sample_ode x1",
+            x1,
+            &[b, self.cfg.chunk as i64, self.cfg.pad_dim as i64],
+        )?;
+        let prefix = self.prefix(obs, instr);
+        let mut x = x1.shallow_clone();
+        for i in 0..self.cfg.denoise_steps {
+            let tt = Tensor::full([b], self.grid.t(i), (Kind::Float, tch::Device::Cpu));
+            let (v, _) = self.net.forward(&x, &tt, &prefix);
+            x = ode_step(&x, &v, self.grid.delta());
+        }
+        Ok(x)
+    }
+
+    /// Flow-matching loss for behaviour cloning: `x_t = t·ε + (1−t)·a`, target `u = ε − a`,
+    /// mean squared error over the unpadded chunk steps (`mask` `[B, C]`, 1 = real step).
+    pub fn bc_loss(
+        &self,
+        obs: &Tensor,
+        instr: &Tensor,
+        actions: &Tensor,
+        mask: &Tensor,
+        t: &Tensor,
+        eps: &Tensor,
+    ) -> Result<Tensor> {
+        let b = self.check_inputs("bc_loss", obs, instr)?;
+        let shape = [b, self.cfg.chunk as i64, self.cfg.pad_dim as i64];
+        expect_shape("bc_loss actions", actions, &shape)?;
+        expect_shape("bc_loss eps", eps, &shape)?;
+        expect_shape("bc_loss mask", mask, &[b, self.cfg.chunk as i64])?;
+        expect_shape("bc_loss t", t, &[b])?;
+        let tb = t.view([-1, 1, 1]);
+        let x_t = eps * &tb + actions * (1.0 - &tb);
+        let u = eps - actions;
+        let prefix = self.prefix(obs, instr);
+        let (v, _) = self.net.forward(&x_t, t, &prefix);
+        let per_step = (v - u)
+            .square()
+            .mean_dim([2i64].as_slice(), false, Kind::Float);
+        Ok((per_step * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0))
+    }
+
+    /// Trainable parameter count of the learned noise head (arm R).
+    pub fn noise_head_params(&self) -> i64 {
+        self.noise.num_params()
+    }
+}

@@ -1,0 +1,224 @@
+//! Log-density consistency of the Flow-SDE sampler: what the rollout records is what the update
+//! recomputes, bit for bit, whatever the batch composition.
+
+use policy::{FlowPolicy, LogProbMode, PolicyConfig, Sigma};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use tch::{nn, Device, Kind, Tensor};
+
+fn cfg(mode: LogProbMode) -> PolicyConfig {
+    PolicyConfig {
+        obs_dim: 6,
+        act_dim: 3,
+        hidden: 64,
+        depth: 2,
+        prefix_dim: 32,
+        value_hidden: vec![32, 16],
+        logprob: mode,
+        block_rows: 8,
+        ..PolicyConfig::default()
+    }
+}
+
+fn normals(rng: &mut ChaCha8Rng, shape: &[i64]) -> Tensor {
+    let n: i64 = shape.iter().product();
+    let v: Vec<f32> = (0..n).map(|_| StandardNormal.sample(rng)).collect();
+    Tensor::from_slice(&v).view(shape)
+}
+
+fn setup(mode: LogProbMode, b: i64) -> (nn::VarStore, FlowPolicy, Tensor, Tensor, Tensor) {
+    tch::set_num_threads(1);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let c = cfg(mode);
+    let p = FlowPolicy::new(&vs.root(), &c, &mut ChaCha8Rng::seed_from_u64(7)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let obs = normals(&mut rng, &[b, 6]);
+    let words: Vec<String> = (0..b)
+        .map(|i| format!("press button number {}", i % 3))
+        .collect();
+    let instr = p.encode_instructions(&words);
+    let noise = normals(&mut rng, &[b, 11, 8, 4]);
+    (vs, p, obs, instr, noise)
+}
+
+fn bits(t: &Tensor) -> Vec<u32> {
+    Vec::<f32>::try_from(t.flatten(0, -1))
+        .unwrap()
+        .iter()
+        .map(|x| x.to_bits())
+        .collect()
+}
+
+#[test]
+fn recomputed_logprob_equals_rollout_logprob_bit_for_bit() {
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
+    let sigma = Tensor::from_slice(&[0.25f32; 13]);
+    let s = tch::no_grad(|| {
+        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+            .unwrap()
+    });
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    assert_eq!(bits(&s.logprob), bits(&e.logprob));
+    assert_eq!(bits(&s.value), bits(&e.value));
+    assert_eq!(bits(&s.features), bits(&e.features));
+    // The PPO ratio on the first epoch is exactly one.
+    let ratio = (e.logprob - &s.logprob).exp();
+    assert!(ratio.eq(1.0).all().int64_value(&[]) == 1);
+}
+
+#[test]
+fn a_rows_sample_does_not_depend_on_the_other_rows() {
+    // Row 9 of a 13-row batch against the same row in a 20-row batch with other neighbours:
+    // blocks are fixed-size, so its numbers are identical.
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
+    let sigma = Tensor::from_slice(&[0.25f32; 13]);
+    let a = tch::no_grad(|| {
+        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+            .unwrap()
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let other_obs = normals(&mut rng, &[7, 6]);
+    let other_noise = normals(&mut rng, &[7, 11, 8, 4]);
+    // Put row 9 at position 1 of the new batch (block 0 of 8 rows).
+    let idx = |t: &Tensor| t.narrow(0, 9, 1);
+    let obs2 = Tensor::cat(
+        &[
+            other_obs.narrow(0, 0, 1),
+            idx(&obs),
+            other_obs.narrow(0, 1, 6),
+        ],
+        0,
+    );
+    let instr2 = Tensor::cat(
+        &[instr.narrow(0, 0, 1), idx(&instr), instr.narrow(0, 0, 6)],
+        0,
+    );
+    let noise2 = Tensor::cat(
+        &[
+            other_noise.narrow(0, 0, 1),
+            idx(&noise),
+            other_noise.narrow(0, 1, 6),
+        ],
+        0,
+    );
+    let sigma2 = Tensor::from_slice(&[0.25f32; 8]);
+    let b = tch::no_grad(|| {
+        p.sample(&obs2, &instr2, Sigma::PerRow(&sigma2), &noise2, None)
+            .unwrap()
+    });
+    assert_eq!(
+        bits(&a.chain.narrow(0, 9, 1)),
+        bits(&b.chain.narrow(0, 1, 1))
+    );
+    assert_eq!(
+        bits(&a.logprob.narrow(0, 9, 1)),
+        bits(&b.logprob.narrow(0, 1, 1))
+    );
+}
+
+#[test]
+fn single_mode_has_one_stochastic_step_per_row() {
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Single, 5);
+    let sigma = Tensor::from_slice(&[0.3f32; 5]);
+    let step = Tensor::from_slice(&[0i64, 3, 9, 5, 5]);
+    let s = tch::no_grad(|| {
+        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, Some(&step))
+            .unwrap()
+    });
+    let nonzero = s
+        .step_logprob
+        .ne(0.0)
+        .sum_dim_intlist([1i64].as_slice(), false, Kind::Int64);
+    assert_eq!(Vec::<i64>::try_from(nonzero).unwrap(), vec![1; 5]);
+    let applied = s.sigma.gt(0.0).to_kind(Kind::Int64).argmax(1, false);
+    assert_eq!(Vec::<i64>::try_from(applied).unwrap(), vec![0, 3, 9, 5, 5]);
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), Some(&step))
+        .unwrap();
+    assert_eq!(bits(&s.logprob), bits(&e.logprob));
+    // The missing stochastic step is an error, not a silent default.
+    assert!(p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .is_err());
+}
+
+#[test]
+fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 9);
+    let s = tch::no_grad(|| {
+        p.sample(&obs, &instr, Sigma::Learned, &noise, None)
+            .unwrap()
+    });
+    assert_eq!(s.sigma.size(), vec![9, 10]);
+    let (lo, hi) = (
+        s.sigma.min().double_value(&[]),
+        s.sigma.max().double_value(&[]),
+    );
+    assert!(lo >= 0.10 - 1e-6 && hi <= 0.24 + 1e-6, "{lo} {hi}");
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::Learned, None)
+        .unwrap();
+    assert_eq!(bits(&s.logprob), bits(&e.logprob));
+    // The log-density reaches the noise head (it is trained through it) …
+    e.logprob.sum(Kind::Float).backward();
+    let g = p.noise.mlp.layers[0].weight.grad();
+    assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+}
+
+#[test]
+fn the_value_loss_sends_no_gradient_into_the_policy() {
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 4);
+    let sigma = Tensor::from_slice(&[0.25f32; 4]);
+    let e = p
+        .evaluate(&obs, &instr, &noise, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    e.value.square().sum(Kind::Float).backward();
+    for l in p.obs_enc.layers.iter() {
+        assert!(
+            !l.weight.grad().defined()
+                || l.weight.grad().abs().sum(Kind::Float).double_value(&[]) == 0.0
+        );
+    }
+    let vg = p.value.mlp.layers[0].weight.grad();
+    assert!(vg.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+}
+
+#[test]
+fn initialisation_is_a_pure_function_of_the_seed() {
+    let make = |seed| {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _p = FlowPolicy::new(
+            &vs.root(),
+            &cfg(LogProbMode::Joint),
+            &mut ChaCha8Rng::seed_from_u64(seed),
+        )
+        .unwrap();
+        let mut v: Vec<(String, Vec<u32>)> = vs
+            .variables()
+            .into_iter()
+            .map(|(k, t)| (k, bits(&t)))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(make(3), make(3));
+    assert_ne!(make(3), make(4));
+}
+
+#[test]
+fn bad_shapes_are_errors_naming_the_op() {
+    let (_vs, p, obs, instr, _noise) = setup(LogProbMode::Joint, 4);
+    let sigma = Tensor::from_slice(&[0.25f32; 4]);
+    let wrong = Tensor::zeros([4, 11, 8, 3], (Kind::Float, Device::Cpu));
+    let err = p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &wrong, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("sample noise") && err.contains("[4, 11, 8, 3]"),
+        "{err}"
+    );
+}
