@@ -14,8 +14,10 @@ pub mod heads;
 pub mod instr;
 pub mod layers;
 pub mod net;
+pub mod optim;
 pub mod policy;
 pub mod sde;
+pub mod weights;
 
 pub use config::{LogProbMode, NoiseHeadConfig, PolicyConfig};
 pub use error::{PolicyError, Result};
