@@ -3,4 +3,18 @@
 //! Everything here works on scan records — flowgate's own `scans/*.json` or the interchange CSV
 //! that other trainers' logs convert to — and has no deep-learning dependency, so it builds in
 //! seconds and can audit any trainer.
+//!
+//! Inputs are loaded by [`input::load`] into one model (runs → scans → per-task counts) with
+//! incomplete scans marked; [`tare`] supplies thresholds; [`collapse`], [`survival`],
+//! [`rescoring`] and [`allocation`] read that model; [`screen`] reads return-valued results;
+//! [`stats`] holds the plain statistics and [`plot`] the figures.
+pub mod collapse;
+pub mod error;
+pub mod input;
+pub mod plot;
 pub mod scan;
+pub mod stats;
+pub mod table;
+pub mod tare;
+
+pub use error::{Error, Result};

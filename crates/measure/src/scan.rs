@@ -12,7 +12,7 @@ pub const SCAN_FORMAT: &str = "flowgate.scan/1";
 /// What a scan is for. A tare is the scan of the pretrained weights that thresholds are read
 /// against; a repeat rescores weights that already have a canonical scan, changing only the
 /// noise seed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ScanKind {
     Canonical,

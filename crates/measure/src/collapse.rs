@@ -1,0 +1,573 @@
+//! The four collapse definitions per run, and the seed-level test between arms (SPEC §6, paper
+//! appendix "Collapse definitions").
+//!
+//! A run's series is its complete canonical scans after iteration 0 (the iteration-0 scan is the
+//! pretrained weights, the tare, not an observation of fine-tuning), in iteration order; repeat
+//! scans never enter it. With threshold = tare/2 and below = rate < threshold, a task is
+//! collapsed
+//! - **pooled** (primary): its successes over the last `window` (5) scans of the series, divided
+//!   by its episodes over them, is below;
+//! - **last scan**: the last scan alone is below;
+//! - **sustained**: two consecutive scans of the series are below;
+//! - **ever**: any scan of the series is below.
+//!
+//! Because the pooled rate is an episode-weighted mean of the window's rates, pooled implies
+//! ever, as do last and sustained; pooled and sustained, and last and sustained, imply nothing
+//! about each other (the paper's two cases).
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::input::{Dataset, Excluded, Run, Scan};
+use crate::scan::ScanKind;
+use crate::stats::{fisher_min_attainable, fisher_two_sided, wilson, Wilson, Z95};
+use crate::table::{iter_or_none, num, Table};
+use crate::tare::{below_exact, Tares};
+
+/// Options of the collapse instruments.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CollapseOptions {
+    /// Scans in the pooled window (paper: 5).
+    pub window: usize,
+}
+
+impl Default for CollapseOptions {
+    fn default() -> Self {
+        CollapseOptions { window: 5 }
+    }
+}
+
+/// Successes over episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Rate {
+    pub successes: u64,
+    pub episodes: u64,
+    pub rate: f64,
+}
+
+impl Rate {
+    pub fn new(successes: u64, episodes: u64) -> Rate {
+        Rate {
+            successes,
+            episodes,
+            rate: successes as f64 / episodes as f64,
+        }
+    }
+}
+
+/// One task of one run under the four definitions.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TaskCollapse {
+    pub name: String,
+    pub index: Option<usize>,
+    pub tare: Rate,
+    pub threshold: f64,
+    pub pooled: Rate,
+    pub last: Rate,
+    pub below_pooled: bool,
+    pub below_last: bool,
+    pub sustained: bool,
+    pub ever: bool,
+    /// First iteration at which one scan was below (the survival event).
+    pub first_crossing: Option<u64>,
+    /// First iteration of the earliest run of two or more consecutive scans below.
+    pub first_sustained: Option<u64>,
+    /// Iterations of the scans that were below.
+    pub below_at: Vec<u64>,
+}
+
+/// How many tasks a definition counts, and which.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Definition {
+    pub count: usize,
+    pub tasks: Vec<String>,
+}
+
+impl Definition {
+    fn of(tasks: &[TaskCollapse], f: impl Fn(&TaskCollapse) -> bool) -> Definition {
+        let names: Vec<String> = tasks
+            .iter()
+            .filter(|t| f(t))
+            .map(|t| t.name.clone())
+            .collect();
+        Definition {
+            count: names.len(),
+            tasks: names,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Definitions {
+    pub pooled: Definition,
+    pub last: Definition,
+    pub sustained: Definition,
+    pub ever: Definition,
+}
+
+/// Which tare a run was read against.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TareInfo {
+    pub source: String,
+    /// True when the tare is the run's own scan, false when it came from another input.
+    pub own: bool,
+}
+
+/// Collapse readings of one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunCollapse {
+    pub run: String,
+    pub arm: String,
+    pub seed: u64,
+    pub instrument: String,
+    pub tare: TareInfo,
+    /// Iterations of the series (complete canonical scans after iteration 0).
+    pub iterations: Vec<u64>,
+    pub last_iteration: u64,
+    /// All tasks of the last scan together.
+    pub last: Rate,
+    /// Iterations of the pooled window.
+    pub window: Vec<u64>,
+    /// All tasks of the window together.
+    pub pooled: Rate,
+    pub pooled_wilson: Wilson,
+    pub tasks_total: usize,
+    pub definitions: Definitions,
+    pub first_crossing: Option<u64>,
+    pub first_sustained: Option<u64>,
+    pub tasks: Vec<TaskCollapse>,
+}
+
+/// A run that has no series to read, and why.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NotMeasured {
+    pub run: String,
+    pub reason: String,
+}
+
+/// The seeds of one arm at the seed level.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ArmSeeds {
+    pub arm: String,
+    pub runs: Vec<String>,
+    pub seeds: Vec<u64>,
+    /// Runs with at least one pooled-collapsed task.
+    pub collapsed: usize,
+    pub notes: Vec<String>,
+}
+
+/// Seed-level Fisher test of two arms on the pooled definition.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ArmPair {
+    pub a: String,
+    pub b: String,
+    pub a_collapsed: usize,
+    pub a_seeds: usize,
+    pub b_collapsed: usize,
+    pub b_seeds: usize,
+    pub p: f64,
+    /// Smallest p any outcome could give with these seed counts.
+    pub min_attainable: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CollapseReport {
+    pub window_size: usize,
+    pub runs: Vec<RunCollapse>,
+    pub not_measured: Vec<NotMeasured>,
+    pub arms: Vec<ArmSeeds>,
+    pub pairs: Vec<ArmPair>,
+    pub excluded: Vec<Excluded>,
+    pub skipped: Vec<String>,
+}
+
+/// The series of a run: complete canonical scans after iteration 0, or why there is none.
+pub(crate) fn series(run: &Run) -> std::result::Result<Vec<&Scan>, String> {
+    let canon: Vec<&Scan> = run
+        .scans
+        .iter()
+        .filter(|s| s.kind == ScanKind::Canonical && s.iteration > 0)
+        .collect();
+    if canon.is_empty() {
+        return Err("no canonical scan after iteration 0 (tare or repeats only)".into());
+    }
+    let complete: Vec<&Scan> = canon.into_iter().filter(|s| s.is_complete()).collect();
+    if complete.is_empty() {
+        return Err("every canonical scan after iteration 0 is incomplete".into());
+    }
+    Ok(complete)
+}
+
+/// The instrument of a series; one series is read on one instrument.
+pub(crate) fn series_instrument(run: &Run, s: &[&Scan]) -> Result<String> {
+    let mut ins: Vec<&str> = s.iter().map(|x| x.instrument.as_str()).collect();
+    ins.sort();
+    ins.dedup();
+    if ins.len() > 1 {
+        return Err(Error::Inconsistent {
+            run: run.name.clone(),
+            reason: format!(
+                "its canonical scans were scored on several instruments ({}); a series is read \
+                 on one instrument",
+                ins.join(", ")
+            ),
+        });
+    }
+    Ok(ins[0].to_string())
+}
+
+/// Task names of a series in suite order (index, then name).
+pub(crate) fn series_tasks(s: &[&Scan]) -> Vec<(Option<usize>, String)> {
+    let mut m: BTreeMap<String, Option<usize>> = BTreeMap::new();
+    for sc in s {
+        for t in &sc.tasks {
+            m.entry(t.name.clone()).or_insert(t.index);
+        }
+    }
+    let mut v: Vec<(Option<usize>, String)> = m.into_iter().map(|(n, i)| (i, n)).collect();
+    v.sort_by(|a, b| (a.0.unwrap_or(usize::MAX), &a.1).cmp(&(b.0.unwrap_or(usize::MAX), &b.1)));
+    v
+}
+
+/// Read one run under the four definitions.
+pub fn run_collapse(
+    run: &Run,
+    tares: &Tares,
+    opts: &CollapseOptions,
+) -> Result<std::result::Result<RunCollapse, NotMeasured>> {
+    let s = match series(run) {
+        Ok(s) => s,
+        Err(reason) => {
+            return Ok(Err(NotMeasured {
+                run: run.name.clone(),
+                reason,
+            }))
+        }
+    };
+    let instrument = series_instrument(run, &s)?;
+    let tu = tares.lookup(&run.name, &instrument)?;
+    let window = &s[s.len().saturating_sub(opts.window.max(1))..];
+    let last_scan = *s.last().expect("series is not empty");
+    let mut tasks = Vec::new();
+    for (index, name) in series_tasks(&s) {
+        let &(ts, te) = tu.tare.tasks.get(&name).ok_or_else(|| Error::TareMissingTask {
+            run: run.name.clone(),
+            instrument: instrument.clone(),
+            tare: tu.tare.describe(),
+            task: name.clone(),
+        })?;
+        let counts: Vec<(u64, u64, u64)> = s
+            .iter()
+            .map(|sc| {
+                let t = sc.task(&name).expect("complete scans hold every task of the run");
+                (sc.iteration, t.successes, t.episodes)
+            })
+            .collect();
+        let below: Vec<bool> = counts
+            .iter()
+            .map(|&(_, k, n)| below_exact(k, n, ts, te))
+            .collect();
+        let below_at: Vec<u64> = counts
+            .iter()
+            .zip(&below)
+            .filter(|(_, b)| **b)
+            .map(|(c, _)| c.0)
+            .collect();
+        let first_sustained = (1..below.len())
+            .find(|&i| below[i - 1] && below[i])
+            .map(|i| counts[i - 1].0);
+        let w = &counts[counts.len() - window.len()..];
+        let (pk, pn) = w.iter().fold((0, 0), |(a, b), c| (a + c.1, b + c.2));
+        let &(_, lk, ln) = counts.last().expect("series is not empty");
+        tasks.push(TaskCollapse {
+            name: name.clone(),
+            index,
+            tare: Rate::new(ts, te),
+            threshold: ts as f64 / te as f64 / 2.0,
+            pooled: Rate::new(pk, pn),
+            last: Rate::new(lk, ln),
+            below_pooled: below_exact(pk, pn, ts, te),
+            below_last: *below.last().expect("series is not empty"),
+            sustained: first_sustained.is_some(),
+            ever: !below_at.is_empty(),
+            first_crossing: below_at.first().copied(),
+            first_sustained,
+            below_at,
+        });
+    }
+    let (pk, pn) = window
+        .iter()
+        .fold((0, 0), |(a, b), sc| (a + sc.successes(), b + sc.episodes()));
+    let definitions = Definitions {
+        pooled: Definition::of(&tasks, |t| t.below_pooled),
+        last: Definition::of(&tasks, |t| t.below_last),
+        sustained: Definition::of(&tasks, |t| t.sustained),
+        ever: Definition::of(&tasks, |t| t.ever),
+    };
+    Ok(Ok(RunCollapse {
+        run: run.name.clone(),
+        arm: run.arm.clone(),
+        seed: run.seed,
+        instrument,
+        tare: TareInfo {
+            source: tu.tare.describe(),
+            own: tu.own,
+        },
+        iterations: s.iter().map(|x| x.iteration).collect(),
+        last_iteration: last_scan.iteration,
+        last: Rate::new(last_scan.successes(), last_scan.episodes()),
+        window: window.iter().map(|x| x.iteration).collect(),
+        pooled: Rate::new(pk, pn),
+        pooled_wilson: wilson(pk, pn, Z95)?,
+        tasks_total: tasks.len(),
+        first_crossing: tasks.iter().filter_map(|t| t.first_crossing).min(),
+        first_sustained: tasks.iter().filter_map(|t| t.first_sustained).min(),
+        definitions,
+        tasks,
+    }))
+}
+
+/// Collapse readings of every run, and the seed-level tests between arms.
+pub fn collapse(ds: &Dataset, opts: &CollapseOptions) -> Result<CollapseReport> {
+    let tares = Tares::collect(ds);
+    let mut runs = Vec::new();
+    let mut not_measured = Vec::new();
+    for run in &ds.runs {
+        match run_collapse(run, &tares, opts)? {
+            Ok(r) => runs.push(r),
+            Err(n) => not_measured.push(n),
+        }
+    }
+    let arms = arm_seeds(&runs);
+    let mut pairs = Vec::new();
+    for i in 0..arms.len() {
+        for j in i + 1..arms.len() {
+            let (a, b) = (&arms[i], &arms[j]);
+            let (na, nb) = (a.runs.len(), b.runs.len());
+            pairs.push(ArmPair {
+                a: a.arm.clone(),
+                b: b.arm.clone(),
+                a_collapsed: a.collapsed,
+                a_seeds: na,
+                b_collapsed: b.collapsed,
+                b_seeds: nb,
+                p: fisher_two_sided(
+                    a.collapsed as u64,
+                    (na - a.collapsed) as u64,
+                    b.collapsed as u64,
+                    (nb - b.collapsed) as u64,
+                ),
+                min_attainable: fisher_min_attainable(na as u64, nb as u64),
+            });
+        }
+    }
+    Ok(CollapseReport {
+        window_size: opts.window,
+        runs,
+        not_measured,
+        arms,
+        pairs,
+        excluded: ds.excluded(),
+        skipped: ds.skipped.clone(),
+    })
+}
+
+fn arm_seeds(runs: &[RunCollapse]) -> Vec<ArmSeeds> {
+    let mut by_arm: BTreeMap<&str, Vec<&RunCollapse>> = BTreeMap::new();
+    for r in runs {
+        by_arm.entry(&r.arm).or_default().push(r);
+    }
+    by_arm
+        .into_iter()
+        .map(|(arm, rs)| {
+            let mut notes = Vec::new();
+            let mut by_seed: BTreeMap<u64, Vec<&str>> = BTreeMap::new();
+            for r in &rs {
+                by_seed.entry(r.seed).or_default().push(&r.run);
+            }
+            for (seed, names) in by_seed.iter().filter(|(_, n)| n.len() > 1) {
+                notes.push(format!(
+                    "{} runs share seed {seed} ({}); each run is counted as one seed — give \
+                     ablations their own arm label if they are not replicates",
+                    names.len(),
+                    names.join(", ")
+                ));
+            }
+            ArmSeeds {
+                arm: arm.to_string(),
+                runs: rs.iter().map(|r| r.run.clone()).collect(),
+                seeds: rs.iter().map(|r| r.seed).collect(),
+                collapsed: rs.iter().filter(|r| r.definitions.pooled.count > 0).count(),
+                notes,
+            }
+        })
+        .collect()
+}
+
+fn frac(d: &Definition, total: usize) -> String {
+    format!("{}/{}", d.count, total)
+}
+
+fn iters(v: &[u64]) -> String {
+    v.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")
+}
+
+impl CollapseReport {
+    /// Aligned tables for people.
+    pub fn to_text(&self) -> String {
+        let mut out = format!(
+            "Collapse per run (threshold = tare/2, below = rate < threshold; pooled = last {} \
+             complete canonical scans)\n",
+            self.window_size
+        );
+        let mut t = Table::new(&[
+            "run", "arm", "seed", "instrument", "last", "window", "pooled", "rate", "wilson95",
+            "pooled", "last", "sust", "ever", "first", "first_sust", "tare",
+        ]);
+        for r in &self.runs {
+            let n = r.tasks_total;
+            t.row(vec![
+                r.run.clone(),
+                r.arm.clone(),
+                r.seed.to_string(),
+                r.instrument.clone(),
+                r.last_iteration.to_string(),
+                iters(&r.window),
+                format!("{}/{}", r.pooled.successes, r.pooled.episodes),
+                format!("{:.4}", r.pooled.rate),
+                format!("[{:.4}, {:.4}]", r.pooled_wilson.lo, r.pooled_wilson.hi),
+                frac(&r.definitions.pooled, n),
+                frac(&r.definitions.last, n),
+                frac(&r.definitions.sustained, n),
+                frac(&r.definitions.ever, n),
+                iter_or_none(r.first_crossing),
+                iter_or_none(r.first_sustained),
+                if r.tare.own { "own" } else { "shared" }.into(),
+            ]);
+        }
+        out.push_str(&t.render());
+        for r in &self.runs {
+            out.push_str(&format!(
+                "\n{} (arm {}, seed {}): tare {}\n",
+                r.run, r.arm, r.seed, r.tare.source
+            ));
+            let d = &r.definitions;
+            for (name, def) in [
+                ("pooled", &d.pooled),
+                ("last scan", &d.last),
+                ("sustained", &d.sustained),
+                ("ever", &d.ever),
+            ] {
+                let list = if def.tasks.is_empty() {
+                    "none".to_string()
+                } else {
+                    def.tasks.join(", ")
+                };
+                out.push_str(&format!("  {name:<10} {list}\n"));
+            }
+            let mut t = Table::new(&[
+                "  task", "tare", "threshold", "pooled", "last", "P", "L", "S", "E", "first",
+                "first_sust",
+            ]);
+            let flag = |b: bool| if b { "x" } else { "." }.to_string();
+            for k in &r.tasks {
+                t.row(vec![
+                    format!("  {}", k.name),
+                    format!("{}/{}", k.tare.successes, k.tare.episodes),
+                    format!("{:.4}", k.threshold),
+                    format!("{:.4}", k.pooled.rate),
+                    format!("{:.4}", k.last.rate),
+                    flag(k.below_pooled),
+                    flag(k.below_last),
+                    flag(k.sustained),
+                    flag(k.ever),
+                    iter_or_none(k.first_crossing),
+                    iter_or_none(k.first_sustained),
+                ]);
+            }
+            out.push_str(&t.render());
+        }
+        if !self.arms.is_empty() {
+            out.push_str("\nSeed level (seeds with ≥1 pooled-collapsed task)\n");
+            let mut t = Table::new(&["arm", "collapsed", "seeds", "runs"]);
+            for a in &self.arms {
+                t.row(vec![
+                    a.arm.clone(),
+                    format!("{}/{}", a.collapsed, a.runs.len()),
+                    a.seeds
+                        .iter()
+                        .map(|s| s.to_string())
+                        .collect::<Vec<_>>()
+                        .join(","),
+                    a.runs.join(","),
+                ]);
+            }
+            out.push_str(&t.render());
+            for a in &self.arms {
+                for n in &a.notes {
+                    out.push_str(&format!("note: arm {}: {n}\n", a.arm));
+                }
+            }
+        }
+        if !self.pairs.is_empty() {
+            out.push_str("\nFisher exact, two-sided, pooled definition\n");
+            let mut t = Table::new(&["arms", "a", "b", "p", "smallest attainable p"]);
+            for p in &self.pairs {
+                t.row(vec![
+                    format!("{} vs {}", p.a, p.b),
+                    format!("{}/{}", p.a_collapsed, p.a_seeds),
+                    format!("{}/{}", p.b_collapsed, p.b_seeds),
+                    num(Some(p.p), 3),
+                    num(Some(p.min_attainable), 3),
+                ]);
+            }
+            out.push_str(&t.render());
+        }
+        out.push_str(&notes_text(&self.not_measured, &self.excluded, &self.skipped));
+        out
+    }
+}
+
+/// The shared tail of every report: what was not measured, excluded or skipped.
+pub(crate) fn notes_text(
+    not_measured: &[NotMeasured],
+    excluded: &[Excluded],
+    skipped: &[String],
+) -> String {
+    let mut out = String::new();
+    if !not_measured.is_empty() {
+        out.push_str("\nRuns without a series\n");
+        for n in not_measured {
+            out.push_str(&format!("  {}: {}\n", n.run, n.reason));
+        }
+    }
+    out.push_str(&excluded_text(excluded));
+    if !skipped.is_empty() {
+        out.push_str("\nSkipped directories\n");
+        for s in skipped {
+            out.push_str(&format!("  {s}\n"));
+        }
+    }
+    out
+}
+
+pub(crate) fn excluded_text(excluded: &[Excluded]) -> String {
+    if excluded.is_empty() {
+        return "\nExcluded scans: none\n".into();
+    }
+    let mut out = format!("\nExcluded scans (incomplete): {}\n", excluded.len());
+    for e in excluded {
+        out.push_str(&format!(
+            "  {} iteration {} ({}, {}): {} — {}\n",
+            e.run,
+            e.iteration,
+            e.kind.as_str(),
+            e.instrument,
+            e.reasons.join("; "),
+            e.source
+        ));
+    }
+    out
+}

@@ -1,0 +1,334 @@
+//! The interchange CSV: one row per (run, scan, task).
+//!
+//! ```text
+//! run,arm,seed,iteration,task,successes,episodes,kind,instrument[,scan]
+//! ```
+//! `kind` is `canonical`, `repeat` or `tare`. The optional `scan` column labels scans that would
+//! otherwise share run, iteration, kind and instrument (several repeat scans of one checkpoint);
+//! without it, the k-th row of a task within such a group belongs to the k-th scan of the group.
+//! Other columns are ignored. Errors name the file, the data row (1 = first row under the
+//! header), the line and the column.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use super::{Loaded, Scan, TaskCount};
+use crate::error::{Error, Result};
+use crate::scan::ScanKind;
+
+/// The columns every interchange CSV must have.
+pub const COLUMNS: [&str; 9] = [
+    "run",
+    "arm",
+    "seed",
+    "iteration",
+    "task",
+    "successes",
+    "episodes",
+    "kind",
+    "instrument",
+];
+
+/// A located CSV reader shared with the RETURNS.csv reader of [`crate::screen`].
+pub(crate) struct CsvTable {
+    pub path: std::path::PathBuf,
+    pub columns: Vec<usize>,
+    pub optional: Vec<Option<usize>>,
+    pub rows: Vec<(usize, u64, ::csv::StringRecord)>,
+}
+
+impl CsvTable {
+    /// Read a CSV whose header must contain `required` (and may contain `optional`).
+    pub fn read(path: &Path, required: &[&str], optional: &[&str]) -> Result<CsvTable> {
+        let text = super::json::read_nonempty(path)?;
+        let mut rdr = ::csv::ReaderBuilder::new()
+            .trim(::csv::Trim::All)
+            .from_reader(text.as_bytes());
+        let err = |row: usize, line: u64, column: &str, reason: String| Error::Csv {
+            path: path.to_path_buf(),
+            row,
+            line,
+            column: column.to_string(),
+            reason,
+        };
+        let header = rdr
+            .headers()
+            .map_err(|e| err(0, 1, "(header)", e.to_string()))?
+            .clone();
+        let names: Vec<String> = header
+            .iter()
+            .map(|h| h.trim_start_matches('\u{feff}').to_string())
+            .collect();
+        let find = |c: &str| names.iter().position(|h| h == c);
+        let mut columns = Vec::new();
+        for c in required {
+            match find(c) {
+                Some(i) => columns.push(i),
+                None => {
+                    return Err(err(
+                        0,
+                        1,
+                        c,
+                        format!("missing column (the header has: {})", names.join(",")),
+                    ))
+                }
+            }
+        }
+        let optional = optional.iter().map(|c| find(c)).collect();
+        let mut rows = Vec::new();
+        for (i, rec) in rdr.records().enumerate() {
+            let row = i + 1;
+            let rec = rec.map_err(|e| {
+                let line = e.position().map_or(0, |p| p.line());
+                let reason = match e.kind() {
+                    ::csv::ErrorKind::UnequalLengths {
+                        expected_len, len, ..
+                    } => format!("row has {len} fields, the header has {expected_len}"),
+                    _ => e.to_string(),
+                };
+                err(row, line, "(row)", reason)
+            })?;
+            let line = rec.position().map_or(0, |p| p.line());
+            rows.push((row, line, rec));
+        }
+        if rows.is_empty() {
+            return Err(err(0, 1, "(header)", "no data rows under the header".into()));
+        }
+        Ok(CsvTable {
+            path: path.to_path_buf(),
+            columns,
+            optional,
+            rows,
+        })
+    }
+
+    pub fn error(&self, row: usize, line: u64, column: &str, reason: impl Into<String>) -> Error {
+        Error::Csv {
+            path: self.path.clone(),
+            row,
+            line,
+            column: column.to_string(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// A located cell.
+pub(crate) struct Cell<'a> {
+    pub table: &'a CsvTable,
+    pub row: usize,
+    pub line: u64,
+    pub column: &'a str,
+    pub text: &'a str,
+}
+
+impl Cell<'_> {
+    pub fn fail(&self, reason: impl Into<String>) -> Error {
+        self.table.error(self.row, self.line, self.column, reason)
+    }
+
+    pub fn nonempty(&self) -> Result<String> {
+        if self.text.is_empty() {
+            return Err(self.fail("empty"));
+        }
+        Ok(self.text.to_string())
+    }
+
+    /// A non-negative whole number, with a reason that says what is wrong when it is not.
+    pub fn count(&self) -> Result<u64> {
+        if let Ok(v) = self.text.parse::<u64>() {
+            return Ok(v);
+        }
+        if self.text.is_empty() {
+            return Err(self.fail("empty"));
+        }
+        Err(match self.text.parse::<f64>() {
+            Ok(v) if v.is_nan() => self.fail("NaN is not a count"),
+            Ok(v) if v < 0.0 => self.fail(format!("negative count {}", self.text)),
+            Ok(_) => self.fail(format!("{:?} is not a whole number", self.text)),
+            Err(_) => self.fail(format!("{:?} is not a number", self.text)),
+        })
+    }
+
+    /// A finite real number.
+    pub fn real(&self) -> Result<f64> {
+        if self.text.is_empty() {
+            return Err(self.fail("empty"));
+        }
+        match self.text.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            Ok(v) => Err(self.fail(format!("{v} is not a finite number"))),
+            Err(_) => Err(self.fail(format!("{:?} is not a number", self.text))),
+        }
+    }
+}
+
+pub(crate) fn cell<'a>(
+    t: &'a CsvTable,
+    row: usize,
+    line: u64,
+    rec: &'a ::csv::StringRecord,
+    col: usize,
+    name: &'a str,
+) -> Cell<'a> {
+    Cell {
+        table: t,
+        row,
+        line,
+        column: name,
+        text: rec.get(t.columns[col]).unwrap_or(""),
+    }
+}
+
+fn parse_kind(c: &Cell) -> Result<ScanKind> {
+    match c.text {
+        "canonical" => Ok(ScanKind::Canonical),
+        "repeat" => Ok(ScanKind::Repeat),
+        "tare" => Ok(ScanKind::Tare),
+        other => Err(c.fail(format!(
+            "{other:?} is not one of canonical, repeat, tare"
+        ))),
+    }
+}
+
+/// Load an interchange CSV into scans.
+pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
+    let t = CsvTable::read(path, &COLUMNS, &["scan"])?;
+    let scan_col = t.optional[0];
+    // (run, iteration, kind, instrument, scan label) → scan under construction.
+    type Key = (String, u64, ScanKind, String, String);
+    struct Building {
+        arm: String,
+        seed: u64,
+        rows: Vec<usize>,
+        tasks: Vec<TaskCount>,
+    }
+    let mut scans: BTreeMap<Key, Building> = BTreeMap::new();
+    let mut order: Vec<Key> = Vec::new();
+    let mut run_meta: BTreeMap<String, (String, u64, usize)> = BTreeMap::new();
+    let mut occurrences: BTreeMap<(String, u64, ScanKind, String, String), usize> =
+        BTreeMap::new();
+    for (row, line, rec) in &t.rows {
+        let (row, line) = (*row, *line);
+        let c = |i: usize| cell(&t, row, line, rec, i, COLUMNS[i]);
+        let run = c(0).nonempty()?;
+        let arm = c(1).nonempty()?;
+        let seed = c(2).count()?;
+        let iteration = c(3).count()?;
+        let task = c(4).nonempty()?;
+        let successes = c(5).count()?;
+        let episodes = c(6).count()?;
+        if successes > episodes {
+            return Err(c(5).fail(format!(
+                "{successes} successes exceed {episodes} episodes"
+            )));
+        }
+        let kind = parse_kind(&c(7))?;
+        let instrument = c(8).nonempty()?;
+        match run_meta.get(&run) {
+            None => {
+                run_meta.insert(run.clone(), (arm.clone(), seed, row));
+            }
+            Some((a, s, first)) => {
+                if *a != arm {
+                    return Err(c(1).fail(format!(
+                        "run {run:?} has arm {a:?} at row {first}, {arm:?} here"
+                    )));
+                }
+                if *s != seed {
+                    return Err(c(2).fail(format!(
+                        "run {run:?} has seed {s} at row {first}, {seed} here"
+                    )));
+                }
+            }
+        }
+        let label = match scan_col {
+            Some(i) => rec.get(i).unwrap_or("").to_string(),
+            None => {
+                let k = occurrences
+                    .entry((
+                        run.clone(),
+                        iteration,
+                        kind,
+                        instrument.clone(),
+                        task.clone(),
+                    ))
+                    .or_insert(0);
+                *k += 1;
+                format!("#{k}")
+            }
+        };
+        let key: Key = (run.clone(), iteration, kind, instrument.clone(), label);
+        let b = scans.entry(key.clone()).or_insert_with(|| {
+            order.push(key.clone());
+            Building {
+                arm: arm.clone(),
+                seed,
+                rows: Vec::new(),
+                tasks: Vec::new(),
+            }
+        });
+        if b.tasks.iter().any(|x| x.name == task) {
+            return Err(c(4).fail(format!(
+                "task {task:?} appears twice in the scan of run {run:?} at iteration {iteration} \
+                 (kind {}, scan label {:?}); label repeat scans with a `scan` column",
+                kind.as_str(),
+                key.4
+            )));
+        }
+        b.rows.push(row);
+        b.tasks.push(TaskCount {
+            index: None,
+            name: task,
+            successes,
+            episodes,
+            failed: 0,
+        });
+    }
+    let mut out = Vec::new();
+    for key in order {
+        let b = scans.remove(&key).expect("every key in order was inserted");
+        let (run, iteration, kind, instrument, label) = key;
+        let rows = describe_rows(&b.rows);
+        let source = if scan_col.is_some() && !label.is_empty() {
+            format!("{} {rows} (scan {label:?})", path.display())
+        } else {
+            format!("{} {rows}", path.display())
+        };
+        out.push(Loaded {
+            run,
+            arm: b.arm,
+            seed: b.seed,
+            dir: None,
+            scan: Scan {
+                iteration,
+                kind,
+                instrument,
+                source,
+                protocol_episodes: None,
+                noise_seed: None,
+                weights_sha256: None,
+                tasks: b.tasks,
+                incomplete: Vec::new(),
+            },
+        });
+    }
+    Ok(out)
+}
+
+/// "row 4" or "rows 4–10" (or a list when the rows are not contiguous).
+fn describe_rows(rows: &[usize]) -> String {
+    match rows {
+        [one] => format!("row {one}"),
+        _ if rows.windows(2).all(|w| w[1] == w[0] + 1) => {
+            format!("rows {}–{}", rows[0], rows[rows.len() - 1])
+        }
+        _ => format!(
+            "rows {}",
+            rows.iter()
+                .map(|r| r.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        ),
+    }
+}
