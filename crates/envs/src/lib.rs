@@ -11,6 +11,10 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod builtin;
+
+pub use builtin::{BuiltinConfig, BuiltinSuite};
+
 /// One task of a suite, named by the instruction the policy is conditioned on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TaskSpec {
@@ -69,21 +73,56 @@ impl StepOut {
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     #[error("{env}: slot {slot} out of range (the env has {slots} slots)")]
-    SlotOutOfRange { env: String, slot: usize, slots: usize },
+    SlotOutOfRange {
+        env: String,
+        slot: usize,
+        slots: usize,
+    },
     #[error("{env}: slot {slot} is bound to task {bound}, cannot reset it to an episode of task {asked}")]
-    WrongTask { env: String, slot: usize, bound: usize, asked: usize },
+    WrongTask {
+        env: String,
+        slot: usize,
+        bound: usize,
+        asked: usize,
+    },
     #[error("{env}: task {task} does not exist (the suite has {tasks} tasks)")]
-    NoSuchTask { env: String, task: usize, tasks: usize },
+    NoSuchTask {
+        env: String,
+        task: usize,
+        tasks: usize,
+    },
     #[error("{env}: slot {slot} was stepped before its first reset")]
     NotReset { env: String, slot: usize },
     #[error("{env}: slot {slot} was stepped after its episode ended; reset it first")]
     EpisodeOver { env: String, slot: usize },
+    #[error("{env}: slot {slot} is listed twice in one step call")]
+    DuplicateSlot { env: String, slot: usize },
+    #[error("{env}: config field `{field}` = {value}: {reason}")]
+    BadConfig {
+        env: String,
+        field: &'static str,
+        value: String,
+        reason: &'static str,
+    },
     #[error("{env}: bad action for slot {slot}: {reason}")]
-    BadAction { env: String, slot: usize, reason: String },
+    BadAction {
+        env: String,
+        slot: usize,
+        reason: String,
+    },
     #[error("{env}: bad observation from slot {slot}: {reason}")]
-    BadObservation { env: String, slot: usize, reason: String },
+    BadObservation {
+        env: String,
+        slot: usize,
+        reason: String,
+    },
     #[error("{env}: {what} has length {got}, expected {expected}")]
-    Shape { env: String, what: &'static str, got: usize, expected: usize },
+    Shape {
+        env: String,
+        what: &'static str,
+        got: usize,
+        expected: usize,
+    },
     #[error("{env}: this environment has no scripted expert")]
     NoExpert { env: String },
     #[error("{env}: {message}")]
@@ -103,7 +142,12 @@ pub trait VecEnv: Send {
     /// Advances the listed slots by one env step. `actions` is row-major
     /// `[slots.len(), act_dim]` in [-1, 1]; `out[j]` receives the result of `slots[j]`.
     /// Stepping a slot whose episode ended is an error: reset it first.
-    fn step(&mut self, slots: &[usize], actions: &[f32], out: &mut [StepOut]) -> Result<(), EnvError>;
+    fn step(
+        &mut self,
+        slots: &[usize],
+        actions: &[f32],
+        out: &mut [StepOut],
+    ) -> Result<(), EnvError>;
     /// The scripted expert's (noise-free) action for each listed slot at its current state,
     /// row-major `[slots.len(), act_dim]`. Envs without an expert return [`EnvError::NoExpert`].
     fn expert(&mut self, slots: &[usize], out: &mut [f32]) -> Result<(), EnvError>;
@@ -114,6 +158,12 @@ pub trait Suite: Send + Sync {
     fn spec(&self) -> &SuiteSpec;
     /// Builds an env with one slot per entry of `slot_tasks`, slot `i` bound to `slot_tasks[i]`.
     fn make(&self, slot_tasks: &[usize]) -> Result<Box<dyn VecEnv>, EnvError>;
+}
+
+/// The suites that need no external files or processes, with their default configs (what
+/// `flowgate suite list` shows).
+pub fn embedded_suites() -> Vec<Box<dyn Suite>> {
+    vec![Box::new(BuiltinSuite::default())]
 }
 
 /// Deterministic 64-bit mixing of an episode identity into a generator seed (SplitMix64
@@ -141,11 +191,18 @@ mod tests {
 
     #[test]
     fn episode_seed_separates_every_field() {
-        let base = EpisodeId { task: 1, index: 2, seed: 3 };
+        let base = EpisodeId {
+            task: 1,
+            index: 2,
+            seed: 3,
+        };
         let s = episode_seed("builtin", base, 0);
         assert_eq!(s, episode_seed("builtin", base, 0));
         assert_ne!(s, episode_seed("builtin", EpisodeId { task: 2, ..base }, 0));
-        assert_ne!(s, episode_seed("builtin", EpisodeId { index: 3, ..base }, 0));
+        assert_ne!(
+            s,
+            episode_seed("builtin", EpisodeId { index: 3, ..base }, 0)
+        );
         assert_ne!(s, episode_seed("builtin", EpisodeId { seed: 4, ..base }, 0));
         assert_ne!(s, episode_seed("other", base, 0));
         assert_ne!(s, episode_seed("builtin", base, 1));
