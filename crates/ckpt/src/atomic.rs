@@ -41,31 +41,6 @@ pub fn atomic_write_with(
     result
 }
 
-/// Like [`atomic_write`], for content that a library writes to a path itself (a PNG encoder):
-/// `render` gets a temporary path in the same directory with the target's extension kept.
-pub fn atomic_write_via(path: &Path, render: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let tmp = temp_name(path)?;
-    let tmp = match path.extension().and_then(|e| e.to_str()) {
-        Some(ext) => tmp.with_file_name(format!(
-            "{}.{ext}",
-            tmp.file_name().and_then(|n| n.to_str()).expect("UTF-8 temp name")
-        )),
-        None => tmp,
-    };
-    let result = (|| {
-        render(&tmp)?;
-        let file = File::open(&tmp).map_err(CkptError::io("open", &tmp))?;
-        file.sync_all().map_err(CkptError::io("fsync", &tmp))?;
-        drop(file);
-        fs::rename(&tmp, path).map_err(CkptError::io("rename into place", path))?;
-        sync_dir(parent_of(path))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
-}
-
 /// Fsyncs a directory so that a rename inside it survives a crash.
 pub fn sync_dir(dir: &Path) -> Result<()> {
     let d = File::open(dir).map_err(CkptError::io("open directory", dir))?;

@@ -83,6 +83,13 @@ pub enum CkptError {
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },
 
+    #[error("plot {path}")]
+    Figure {
+        path: PathBuf,
+        #[source]
+        source: measure::Error,
+    },
+
     #[error("exported model {path}: {reason}")]
     BadExport { path: PathBuf, reason: String },
 }
