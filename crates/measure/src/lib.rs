@@ -8,12 +8,16 @@
 //! incomplete scans marked; [`tare`] supplies thresholds; [`collapse`], [`survival`],
 //! [`rescoring`] and [`allocation`] read that model; [`screen`] reads return-valued results;
 //! [`stats`] holds the plain statistics and [`plot`] the figures.
+pub mod allocation;
 pub mod collapse;
 pub mod error;
 pub mod input;
 pub mod plot;
+pub mod rescoring;
 pub mod scan;
+pub mod screen;
 pub mod stats;
+pub mod survival;
 pub mod table;
 pub mod tare;
 

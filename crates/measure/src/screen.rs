@@ -1,0 +1,271 @@
+//! Seed-level screening for return-valued benchmarks (SPEC §6; paper appendix on the ReinFlow
+//! benchmarks). Both readings are computed and printed; neither is a hypothesis test.
+//!
+//! For a family, an arm A other than the fixed arm F, with the other arms' seeds as reference:
+//! - **owner rule**: mean(A) lies outside the range of the other arms' seeds, and
+//!   |mean(A) − mean(F)| > max(sample SD of F's seeds, largest within-evaluation SD);
+//! - **strict rule**: mean(A) clears the nearest individual seed of the other arms by more than
+//!   max(population SD of F's seeds, largest within-evaluation SD).
+//!
+//! The largest within-evaluation SD is taken over every row of the family.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::input::csv::{cell, CsvTable};
+use crate::stats::{population_sd, sample_sd};
+use crate::table::Table;
+
+/// The columns of RETURNS.csv.
+pub const COLUMNS: [&str; 5] = ["family", "arm", "seed", "final_return", "eval_sd"];
+
+/// One run's result.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReturnRow {
+    pub family: String,
+    pub arm: String,
+    pub seed: u64,
+    pub final_return: f64,
+    pub eval_sd: f64,
+}
+
+/// Read RETURNS.csv; errors name the row and column.
+pub fn read_returns(path: &Path) -> Result<Vec<ReturnRow>> {
+    let t = CsvTable::read(path, &COLUMNS, &[])?;
+    let mut out: Vec<ReturnRow> = Vec::new();
+    let mut seen: BTreeMap<(String, String, u64), usize> = BTreeMap::new();
+    for (row, line, rec) in &t.rows {
+        let c = |i: usize| cell(&t, *row, *line, rec, i, COLUMNS[i]);
+        let r = ReturnRow {
+            family: c(0).nonempty()?,
+            arm: c(1).nonempty()?,
+            seed: c(2).count()?,
+            final_return: c(3).real()?,
+            eval_sd: c(4).real()?,
+        };
+        if r.eval_sd < 0.0 {
+            return Err(c(4).fail(format!("negative standard deviation {}", r.eval_sd)));
+        }
+        if let Some(first) = seen.insert((r.family.clone(), r.arm.clone(), r.seed), *row) {
+            return Err(c(2).fail(format!(
+                "family {:?} arm {:?} seed {} already given at row {first}",
+                r.family, r.arm, r.seed
+            )));
+        }
+        out.push(r);
+    }
+    Ok(out)
+}
+
+/// The owner rule's reading.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OwnerReading {
+    /// mean(A) < min or > max of the other arms' seeds.
+    pub outside_range: bool,
+    /// Sample SD (n − 1) of the fixed arm's seeds.
+    pub seed_ruler: f64,
+    pub ruler: f64,
+    pub exceeds_ruler: bool,
+    pub separates: bool,
+}
+
+/// The strict rule's reading.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StrictReading {
+    /// The other arms' seed nearest to mean(A) on the side it lies (the range's edge).
+    pub nearest_seed: f64,
+    /// How far mean(A) lies beyond that seed; negative when inside the range.
+    pub margin: f64,
+    /// Population SD (n) of the fixed arm's seeds.
+    pub seed_ruler: f64,
+    pub ruler: f64,
+    /// margin − ruler.
+    pub excess: f64,
+    pub separates: bool,
+}
+
+/// One arm against the fixed arm within one family.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ArmScreen {
+    pub family: String,
+    pub arm: String,
+    pub seeds: Vec<u64>,
+    pub returns: Vec<f64>,
+    pub mean: f64,
+    pub fixed_mean: f64,
+    /// mean(A) − mean(F).
+    pub difference: f64,
+    /// The other arms' seeds span [others_min, others_max].
+    pub others_min: f64,
+    pub others_max: f64,
+    pub largest_eval_sd: f64,
+    pub owner: OwnerReading,
+    pub strict: StrictReading,
+    /// `up` or `down` (the sign of the difference).
+    pub direction: &'static str,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScreenReport {
+    pub fixed_arm: String,
+    pub arms: Vec<ArmScreen>,
+}
+
+/// Screen every non-fixed arm of every family.
+pub fn screen(rows: &[ReturnRow], fixed_arm: &str) -> Result<ScreenReport> {
+    let mut fams: BTreeMap<&str, BTreeMap<&str, Vec<&ReturnRow>>> = BTreeMap::new();
+    for r in rows {
+        fams.entry(&r.family)
+            .or_default()
+            .entry(&r.arm)
+            .or_default()
+            .push(r);
+    }
+    let mut arms = Vec::new();
+    for (family, by_arm) in &fams {
+        let fixed = by_arm.get(fixed_arm).ok_or_else(|| {
+            Error::domain(
+                "screen",
+                format!(
+                    "family {family:?} has no fixed arm {fixed_arm:?} (arms: {})",
+                    by_arm.keys().copied().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })?;
+        let fixed_ret: Vec<f64> = fixed.iter().map(|r| r.final_return).collect();
+        if fixed_ret.len() < 2 {
+            return Err(Error::domain(
+                "screen",
+                format!(
+                    "family {family:?}: the fixed arm {fixed_arm:?} has {} seed; its sample SD needs two",
+                    fixed_ret.len()
+                ),
+            ));
+        }
+        let fixed_mean = fixed_ret.iter().sum::<f64>() / fixed_ret.len() as f64;
+        let f_sample = sample_sd(&fixed_ret)?;
+        let f_pop = population_sd(&fixed_ret)?;
+        let largest_eval_sd = by_arm
+            .values()
+            .flatten()
+            .map(|r| r.eval_sd)
+            .fold(0.0, f64::max);
+        for (arm, rs) in by_arm.iter().filter(|(a, _)| **a != fixed_arm) {
+            let returns: Vec<f64> = rs.iter().map(|r| r.final_return).collect();
+            let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+            let others: Vec<f64> = by_arm
+                .iter()
+                .filter(|(a, _)| *a != arm)
+                .flat_map(|(_, v)| v.iter().map(|r| r.final_return))
+                .collect();
+            let lo = others.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = others.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let difference = mean - fixed_mean;
+            let owner_ruler = f_sample.max(largest_eval_sd);
+            let outside = mean > hi || mean < lo;
+            let exceeds = difference.abs() > owner_ruler;
+            // The edge on mean(A)'s side of the range's midpoint is the seed it must clear.
+            let (nearest, margin) = if mean - hi >= lo - mean {
+                (hi, mean - hi)
+            } else {
+                (lo, lo - mean)
+            };
+            let strict_ruler = f_pop.max(largest_eval_sd);
+            arms.push(ArmScreen {
+                family: family.to_string(),
+                arm: arm.to_string(),
+                seeds: rs.iter().map(|r| r.seed).collect(),
+                returns,
+                mean,
+                fixed_mean,
+                difference,
+                others_min: lo,
+                others_max: hi,
+                largest_eval_sd,
+                owner: OwnerReading {
+                    outside_range: outside,
+                    seed_ruler: f_sample,
+                    ruler: owner_ruler,
+                    exceeds_ruler: exceeds,
+                    separates: outside && exceeds,
+                },
+                strict: StrictReading {
+                    nearest_seed: nearest,
+                    margin,
+                    seed_ruler: f_pop,
+                    ruler: strict_ruler,
+                    excess: margin - strict_ruler,
+                    separates: margin > strict_ruler,
+                },
+                direction: if difference >= 0.0 { "up" } else { "down" },
+            });
+        }
+    }
+    Ok(ScreenReport {
+        fixed_arm: fixed_arm.to_string(),
+        arms,
+    })
+}
+
+impl ScreenReport {
+    pub fn to_text(&self) -> String {
+        let mut out = format!(
+            "Screening against fixed arm {:?}\n\nOwner rule: mean outside the other arms' seeds, and \
+             |mean − fixed mean| > max(sample SD of fixed seeds, largest eval SD)\n",
+            self.fixed_arm
+        );
+        let yn = |b: bool| if b { "yes" } else { "no" }.to_string();
+        let mut t = Table::new(&[
+            "family", "arm", "mean", "fixed_mean", "diff", "others", "outside", "sample_sd",
+            "eval_sd", "ruler", "exceeds", "separates",
+        ]);
+        for a in &self.arms {
+            t.row(vec![
+                a.family.clone(),
+                a.arm.clone(),
+                format!("{:.2}", a.mean),
+                format!("{:.2}", a.fixed_mean),
+                format!("{:+.2}", a.difference),
+                format!("[{:.2}, {:.2}]", a.others_min, a.others_max),
+                yn(a.owner.outside_range),
+                format!("{:.2}", a.owner.seed_ruler),
+                format!("{:.2}", a.largest_eval_sd),
+                format!("{:.2}", a.owner.ruler),
+                yn(a.owner.exceeds_ruler),
+                format!("{} {}", yn(a.owner.separates), if a.owner.separates { a.direction } else { "" })
+                    .trim_end()
+                    .to_string(),
+            ]);
+        }
+        out.push_str(&t.render());
+        out.push_str(
+            "\nStrict rule: mean clears the nearest seed of the other arms by more than \
+             max(population SD of fixed seeds, largest eval SD)\n",
+        );
+        let mut t = Table::new(&[
+            "family", "arm", "mean", "nearest_seed", "margin", "pop_sd", "eval_sd", "ruler",
+            "excess", "separates",
+        ]);
+        for a in &self.arms {
+            t.row(vec![
+                a.family.clone(),
+                a.arm.clone(),
+                format!("{:.2}", a.mean),
+                format!("{:.2}", a.strict.nearest_seed),
+                format!("{:.2}", a.strict.margin),
+                format!("{:.2}", a.strict.seed_ruler),
+                format!("{:.2}", a.largest_eval_sd),
+                format!("{:.2}", a.strict.ruler),
+                format!("{:+.2}", a.strict.excess),
+                format!("{} {}", yn(a.strict.separates), if a.strict.separates { a.direction } else { "" })
+                    .trim_end()
+                    .to_string(),
+            ]);
+        }
+        out.push_str(&t.render());
+        out
+    }
+}

@@ -1,0 +1,196 @@
+//! Time to first collapse (SPEC §6, paper Fig. "survival"): Kaplan–Meier curves of the fraction
+//! of tasks not yet collapsed under the single-scan definition.
+//!
+//! The unit is a task-seed pair. Its event is the first scan of the run's series below the
+//! threshold; a pair without one is right-censored at the run's last complete scan. A run's
+//! curve uses its own tasks; an arm's curve pools the pairs of all its runs (the pairs of one
+//! seed share one training trajectory, so they are not independent replicates; the curve
+//! describes them, it does not test them).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::collapse::{collapse, notes_text, CollapseOptions, NotMeasured, RunCollapse};
+use crate::error::Result;
+use crate::input::{Dataset, Excluded};
+use crate::plot::{Figure, Panel, Series, PALETTE};
+use crate::stats::{KaplanMeier, Observation};
+use crate::table::Table;
+
+/// One task-seed pair.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Pair {
+    pub run: String,
+    pub task: String,
+    /// Iteration of the event, or of censoring.
+    pub time: u64,
+    pub event: bool,
+}
+
+/// One Kaplan–Meier curve.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Curve {
+    /// Run name, or arm label for a pooled curve.
+    pub label: String,
+    pub arm: String,
+    pub runs: Vec<String>,
+    pub pairs: Vec<Pair>,
+    pub km: KaplanMeier,
+}
+
+impl Curve {
+    fn new(label: String, arm: String, runs: Vec<String>, pairs: Vec<Pair>) -> Result<Curve> {
+        let obs: Vec<Observation> = pairs
+            .iter()
+            .map(|p| Observation {
+                time: p.time as f64,
+                event: p.event,
+            })
+            .collect();
+        Ok(Curve {
+            label,
+            arm,
+            runs,
+            km: KaplanMeier::fit(&obs)?,
+            pairs,
+        })
+    }
+
+    /// Points of the step function from (0, 1).
+    pub fn points(&self) -> Vec<(f64, f64)> {
+        let mut v = vec![(0.0, 1.0)];
+        v.extend(self.km.steps.iter().map(|s| (s.time, s.survival)));
+        v
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SurvivalReport {
+    pub per_run: Vec<Curve>,
+    pub per_arm: Vec<Curve>,
+    pub not_measured: Vec<NotMeasured>,
+    pub excluded: Vec<Excluded>,
+    pub skipped: Vec<String>,
+}
+
+/// The task-seed pairs of one run.
+pub fn pairs_of(r: &RunCollapse) -> Vec<Pair> {
+    r.tasks
+        .iter()
+        .map(|t| Pair {
+            run: r.run.clone(),
+            task: t.name.clone(),
+            time: t.first_crossing.unwrap_or(r.last_iteration),
+            event: t.first_crossing.is_some(),
+        })
+        .collect()
+}
+
+/// Kaplan–Meier per run and per arm.
+pub fn survival(ds: &Dataset) -> Result<SurvivalReport> {
+    let c = collapse(ds, &CollapseOptions::default())?;
+    let mut per_run = Vec::new();
+    let mut by_arm: BTreeMap<String, (Vec<String>, Vec<Pair>)> = BTreeMap::new();
+    for r in &c.runs {
+        let pairs = pairs_of(r);
+        let e = by_arm.entry(r.arm.clone()).or_default();
+        e.0.push(r.run.clone());
+        e.1.extend(pairs.iter().cloned());
+        per_run.push(Curve::new(
+            r.run.clone(),
+            r.arm.clone(),
+            vec![r.run.clone()],
+            pairs,
+        )?);
+    }
+    let per_arm = by_arm
+        .into_iter()
+        .map(|(arm, (runs, pairs))| Curve::new(arm.clone(), arm, runs, pairs))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(SurvivalReport {
+        per_run,
+        per_arm,
+        not_measured: c.not_measured,
+        excluded: c.excluded,
+        skipped: c.skipped,
+    })
+}
+
+impl SurvivalReport {
+    pub fn to_text(&self) -> String {
+        let mut out = String::from(
+            "Kaplan–Meier: fraction of tasks not yet collapsed (single-scan definition), \
+             right-censored at each run's last complete scan\n",
+        );
+        for (title, curves) in [("Per run", &self.per_run), ("Per arm (pooled task-seed pairs)", &self.per_arm)] {
+            out.push_str(&format!("\n{title}\n"));
+            let mut t = Table::new(&["curve", "arm", "iteration", "at_risk", "events", "censored", "survival"]);
+            for c in curves.iter() {
+                for s in &c.km.steps {
+                    t.row(vec![
+                        c.label.clone(),
+                        c.arm.clone(),
+                        format!("{}", s.time),
+                        s.at_risk.to_string(),
+                        s.events.to_string(),
+                        s.censored.to_string(),
+                        format!("{:.4}", s.survival),
+                    ]);
+                }
+            }
+            out.push_str(&t.render());
+        }
+        out.push_str("\nEvents per curve\n");
+        let mut t = Table::new(&["curve", "pairs", "events", "censored", "final survival"]);
+        for c in self.per_run.iter().chain(&self.per_arm) {
+            let ev = c.km.events();
+            t.row(vec![
+                c.label.clone(),
+                c.km.units.to_string(),
+                ev.to_string(),
+                (c.km.units - ev).to_string(),
+                format!("{:.4}", c.km.steps.last().map_or(1.0, |s| s.survival)),
+            ]);
+        }
+        out.push_str(&t.render());
+        out.push_str(&notes_text(&self.not_measured, &self.excluded, &self.skipped));
+        out
+    }
+
+    /// Two panels: one curve per run (coloured by arm) and one per arm.
+    pub fn figure(&self) -> Figure {
+        let arms: Vec<&str> = self.per_arm.iter().map(|c| c.arm.as_str()).collect();
+        let color = |arm: &str| PALETTE[arms.iter().position(|a| *a == arm).unwrap_or(0) % PALETTE.len()];
+        let panel = |title: &str, curves: &[Curve], width: u32| Panel {
+            title: title.into(),
+            x_label: "outer iteration".into(),
+            y_label: "fraction of tasks not collapsed".into(),
+            y_range: Some((0.0, 1.05)),
+            series: curves
+                .iter()
+                .map(|c| Series {
+                    color: Some(color(&c.arm)),
+                    width,
+                    ..Series::step(c.label.clone(), c.points())
+                })
+                .collect(),
+            legend: true,
+            ..Panel::default()
+        };
+        Figure {
+            width: 1400,
+            height: 560,
+            cols: 2,
+            panels: vec![
+                panel("Per run", &self.per_run, 2),
+                panel("Per arm (pooled task-seed pairs)", &self.per_arm, 3),
+            ],
+        }
+    }
+
+    pub fn save_png(&self, path: &Path) -> Result<()> {
+        self.figure().save_png(path).map(|_| ())
+    }
+}
