@@ -22,16 +22,13 @@ fn main() {
     let mut env = suite.make(&tasks).expect("valid tasks");
     let slots: Vec<usize> = (0..SLOTS).collect();
     let mut next_index = vec![0u64; SLOTS];
-    for s in 0..SLOTS {
-        env.reset(
-            s,
-            EpisodeId {
-                task: tasks[s],
-                index: 0,
-                seed: 1,
-            },
-        )
-        .expect("reset");
+    for (s, &task) in tasks.iter().enumerate() {
+        let first = EpisodeId {
+            task,
+            index: 0,
+            seed: 1,
+        };
+        env.reset(s, first).expect("reset");
     }
     // 4096 action rows cycled: enough variety, and drawing them stays out of the timing.
     let mut rng = ChaCha8Rng::seed_from_u64(11);

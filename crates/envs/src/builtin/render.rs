@@ -46,8 +46,8 @@ pub fn render(s: &Scene) -> String {
         g[r][c] = ch;
     };
     put(s.handle(), 'H');
-    for b in 0..NUM_BUTTONS {
-        put(s.buttons[b], BUTTON_CHARS[b]);
+    for (&p, &ch) in s.buttons.iter().zip(BUTTON_CHARS.iter()) {
+        put(p, ch);
     }
     // Bottom blocks first, so a stacked block is drawn over its support.
     for i in (0..NUM_BLOCKS).filter(|&i| s.on[i].is_none()) {
@@ -108,12 +108,12 @@ pub fn render(s: &Scene) -> String {
         light(BLUE_BUTTON),
         first
     );
-    for i in 0..NUM_BLOCKS {
-        if let Some(j) = s.on[i] {
+    for (name, on) in BLOCK_NAMES.iter().zip(s.on.iter()) {
+        if let Some(j) = on {
             let _ = writeln!(
                 out,
-                "the {} block rests on the {} block",
-                BLOCK_NAMES[i], BLOCK_NAMES[j as usize]
+                "the {name} block rests on the {} block",
+                BLOCK_NAMES[*j as usize]
             );
         }
     }

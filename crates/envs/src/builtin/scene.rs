@@ -142,7 +142,7 @@ impl Scene {
     /// Some block rests on block `i`.
     #[inline]
     pub fn has_on_top(&self, i: usize) -> bool {
-        self.on.iter().any(|&o| o == Some(i as u8))
+        self.on.contains(&Some(i as u8))
     }
 
     /// `p` lies far enough inside the open part of the drawer for a released block to fall in.
