@@ -3,6 +3,8 @@
 
 use clap::{Parser, Subcommand};
 
+mod commands;
+
 #[derive(Parser)]
 #[command(name = "flowgate", version, about = "Online RL fine-tuning of flow-matching policies across many tasks, with per-task collapse instruments")]
 struct Cli {
@@ -13,10 +15,15 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     // Each group of commands lives in its own module; add new ones here and in `run` below.
+    /// Benchmark suites and their tasks
+    #[command(subcommand)]
+    Suite(commands::suite::SuiteCommand),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Suite(c) => commands::suite::run(c),
+    }
 }
 
 fn main() {
