@@ -253,9 +253,16 @@ fn run_allocation(
         Some(n) => n,
         None => s.last().expect("series is not empty").iteration,
     };
-    let missing: Vec<u64> = (0..expected).filter(|i| !log.lines.contains_key(i)).collect();
+    let missing: Vec<u64> = (0..expected)
+        .filter(|i| !log.lines.contains_key(i))
+        .collect();
     let present = expected - missing.len() as u64;
-    let beyond: Vec<u64> = log.lines.keys().copied().filter(|&i| i >= expected).collect();
+    let beyond: Vec<u64> = log
+        .lines
+        .keys()
+        .copied()
+        .filter(|&i| i >= expected)
+        .collect();
     let kept: Vec<&LogLine> = log.lines.values().collect();
     let nk = kept.len() as f64;
     let mean_sigma = kept.iter().map(|l| l.sigma_mean).sum::<f64>() / nk;
@@ -280,7 +287,11 @@ fn run_allocation(
         .fold(0.0, f64::max);
     let task_mean = per_task.iter().map(|t| t.mean_sigma).sum::<f64>() / ntask as f64;
     let mut order: Vec<&TaskAllocation> = per_task.iter().collect();
-    order.sort_by(|a, b| a.tare_rate.total_cmp(&b.tare_rate).then(a.index.cmp(&b.index)));
+    order.sort_by(|a, b| {
+        a.tare_rate
+            .total_cmp(&b.tare_rate)
+            .then(a.index.cmp(&b.index))
+    });
     let k = 3.min(ntask / 2);
     let group = |ts: &[&TaskAllocation]| Group {
         tasks: ts.iter().map(|t| t.name.clone()).collect(),
@@ -296,7 +307,11 @@ fn run_allocation(
         Ok(r) => (Some(r), None),
         Err(Error::Domain { reason, .. }) => (
             None,
-            Some(reason.replace("x is", "tare is").replace("y is", "mean σ is")),
+            Some(
+                reason
+                    .replace("x is", "tare is")
+                    .replace("y is", "mean σ is"),
+            ),
         ),
         Err(e) => return Err(e),
     };
@@ -361,8 +376,16 @@ impl AllocationReport {
     pub fn to_text(&self) -> String {
         let mut out = String::from("Noise allocation (unweighted means over logged iterations)\n");
         let mut t = Table::new(&[
-            "run", "arm", "seed", "coverage", "missing", "mean_sigma", "lower", "higher",
-            "spearman", "max_gap",
+            "run",
+            "arm",
+            "seed",
+            "coverage",
+            "missing",
+            "mean_sigma",
+            "lower",
+            "higher",
+            "spearman",
+            "max_gap",
         ]);
         for r in &self.runs {
             let missing = if r.missing.is_empty() {
@@ -370,7 +393,13 @@ impl AllocationReport {
             } else {
                 r.missing
                     .iter()
-                    .map(|(a, b)| if a == b { a.to_string() } else { format!("{a}-{b}") })
+                    .map(|(a, b)| {
+                        if a == b {
+                            a.to_string()
+                        } else {
+                            format!("{a}-{b}")
+                        }
+                    })
                     .collect::<Vec<_>>()
                     .join(",")
             };
@@ -395,7 +424,11 @@ impl AllocationReport {
                 r.log,
                 r.lower.tasks.join(","),
                 r.higher.tasks.join(","),
-                if r.middle.is_empty() { "none".into() } else { r.middle.join(",") }
+                if r.middle.is_empty() {
+                    "none".into()
+                } else {
+                    r.middle.join(",")
+                }
             ));
             if let Some(n) = &r.spearman_note {
                 out.push_str(&format!("  spearman undefined: {n}\n"));
@@ -425,7 +458,10 @@ impl AllocationReport {
             out.push_str(&t.render());
         }
         for n in &self.without_log {
-            out.push_str(&format!("\nnot read for allocation: {}: {}\n", n.run, n.reason));
+            out.push_str(&format!(
+                "\nnot read for allocation: {}: {}\n",
+                n.run, n.reason
+            ));
         }
         out
     }

@@ -252,16 +252,22 @@ pub fn run_collapse(
     let last_scan = *s.last().expect("series is not empty");
     let mut tasks = Vec::new();
     for (index, name) in series_tasks(&s) {
-        let &(ts, te) = tu.tare.tasks.get(&name).ok_or_else(|| Error::TareMissingTask {
-            run: run.name.clone(),
-            instrument: instrument.clone(),
-            tare: tu.tare.describe(),
-            task: name.clone(),
-        })?;
+        let &(ts, te) = tu
+            .tare
+            .tasks
+            .get(&name)
+            .ok_or_else(|| Error::TareMissingTask {
+                run: run.name.clone(),
+                instrument: instrument.clone(),
+                tare: tu.tare.describe(),
+                task: name.clone(),
+            })?;
         let counts: Vec<(u64, u64, u64)> = s
             .iter()
             .map(|sc| {
-                let t = sc.task(&name).expect("complete scans hold every task of the run");
+                let t = sc
+                    .task(&name)
+                    .expect("complete scans hold every task of the run");
                 (sc.iteration, t.successes, t.episodes)
             })
             .collect();
@@ -411,7 +417,10 @@ fn frac(d: &Definition, total: usize) -> String {
 }
 
 fn iters(v: &[u64]) -> String {
-    v.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(",")
+    v.iter()
+        .map(|i| i.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
 }
 
 impl CollapseReport {
@@ -423,8 +432,22 @@ impl CollapseReport {
             self.window_size
         );
         let mut t = Table::new(&[
-            "run", "arm", "seed", "instrument", "last", "window", "pooled", "rate", "wilson95",
-            "pooled", "last", "sust", "ever", "first", "first_sust", "tare",
+            "run",
+            "arm",
+            "seed",
+            "instrument",
+            "last",
+            "window",
+            "pooled",
+            "rate",
+            "wilson95",
+            "pooled",
+            "last",
+            "sust",
+            "ever",
+            "first",
+            "first_sust",
+            "tare",
         ]);
         for r in &self.runs {
             let n = r.tasks_total;
@@ -468,7 +491,16 @@ impl CollapseReport {
                 out.push_str(&format!("  {name:<10} {list}\n"));
             }
             let mut t = Table::new(&[
-                "  task", "tare", "threshold", "pooled", "last", "P", "L", "S", "E", "first",
+                "  task",
+                "tare",
+                "threshold",
+                "pooled",
+                "last",
+                "P",
+                "L",
+                "S",
+                "E",
+                "first",
                 "first_sust",
             ]);
             let flag = |b: bool| if b { "x" } else { "." }.to_string();
@@ -525,7 +557,11 @@ impl CollapseReport {
             }
             out.push_str(&t.render());
         }
-        out.push_str(&notes_text(&self.not_measured, &self.excluded, &self.skipped));
+        out.push_str(&notes_text(
+            &self.not_measured,
+            &self.excluded,
+            &self.skipped,
+        ));
         out
     }
 }

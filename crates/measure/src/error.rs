@@ -45,7 +45,9 @@ pub enum Error {
         column: String,
         reason: String,
     },
-    #[error("{path}: not a run directory (no scans/), a directory of runs, a .json scan or a .csv file")]
+    #[error(
+        "{path}: not a run directory (no scans/), a directory of runs, a .json scan or a .csv file"
+    )]
     UnknownInput { path: PathBuf },
     #[error("no scans found in {what}")]
     NoScans { what: String },

@@ -174,12 +174,18 @@ fn fit_range(vals: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
         .collect();
     let (lo, hi) = v
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
     if !lo.is_finite() {
         return if log { (0.1, 1.0) } else { (0.0, 1.0) };
     }
     if log {
-        let (lo, hi) = if lo == hi { (lo / 2.0, hi * 2.0) } else { (lo, hi) };
+        let (lo, hi) = if lo == hi {
+            (lo / 2.0, hi * 2.0)
+        } else {
+            (lo, hi)
+        };
         (lo / 1.2, hi * 1.2)
     } else {
         let pad = if hi > lo { (hi - lo) * 0.05 } else { 0.5 };
@@ -196,7 +202,9 @@ impl Figure {
             reason,
         };
         if self.panels.is_empty() || self.cols == 0 || self.width == 0 || self.height == 0 {
-            return Err(fail("a figure needs at least one panel, one column and a size".into()));
+            return Err(fail(
+                "a figure needs at least one panel, one column and a size".into(),
+            ));
         }
         let dir = match path.parent() {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -245,10 +253,12 @@ fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     p: &Panel,
 ) -> std::result::Result<usize, String> {
-    let xs = p
-        .series
-        .iter()
-        .flat_map(|s| s.points.iter().map(|q| q.0).chain(s.band.iter().map(|b| b.0)));
+    let xs = p.series.iter().flat_map(|s| {
+        s.points
+            .iter()
+            .map(|q| q.0)
+            .chain(s.band.iter().map(|b| b.0))
+    });
     let (x0, x1) = p.x_range.unwrap_or_else(|| fit_range(xs, false));
     let ys = p
         .series
@@ -406,14 +416,24 @@ mod tests {
         let s = step_points(&[(0.0, 1.0), (20.0, 0.5), (40.0, 0.25)]);
         assert_eq!(
             s,
-            vec![(0.0, 1.0), (20.0, 1.0), (20.0, 0.5), (40.0, 0.5), (40.0, 0.25)]
+            vec![
+                (0.0, 1.0),
+                (20.0, 1.0),
+                (20.0, 0.5),
+                (40.0, 0.5),
+                (40.0, 0.25)
+            ]
         );
     }
 
     #[test]
     fn log_axis_splits_at_non_positive_points() {
         let mut d = 0;
-        let r = drawable_runs(&[(0.0, 1.0), (1.0, 0.0), (2.0, 2.0), (3.0, 3.0)], true, &mut d);
+        let r = drawable_runs(
+            &[(0.0, 1.0), (1.0, 0.0), (2.0, 2.0), (3.0, 3.0)],
+            true,
+            &mut d,
+        );
         assert_eq!(d, 1);
         assert_eq!(r, vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
     }

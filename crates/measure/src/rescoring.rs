@@ -87,7 +87,10 @@ pub fn rescoring(ds: &Dataset) -> Result<RescoringReport> {
             .iter()
             .filter(|s| s.kind == ScanKind::Repeat && s.is_complete())
         {
-            groups.entry((s.iteration, &s.instrument)).or_default().push(s);
+            groups
+                .entry((s.iteration, &s.instrument))
+                .or_default()
+                .push(s);
         }
         for ((iteration, instrument), repeats) in groups {
             let mut digests: Vec<&str> = repeats
@@ -107,9 +110,7 @@ pub fn rescoring(ds: &Dataset) -> Result<RescoringReport> {
                 });
             }
             let canon = run.scans.iter().find(|s| {
-                s.kind != ScanKind::Repeat
-                    && s.iteration == iteration
-                    && s.instrument == instrument
+                s.kind != ScanKind::Repeat && s.iteration == iteration && s.instrument == instrument
             });
             let mut note = None;
             let canon = match canon {
@@ -183,8 +184,16 @@ impl RescoringReport {
             "Rescoring: scans of the same weights (canonical scan included where present)\n",
         );
         let mut t = Table::new(&[
-            "run", "iteration", "instrument", "scans", "rates", "sd", "sd_repeats", "pooled",
-            "half_width", "sd/half_width",
+            "run",
+            "iteration",
+            "instrument",
+            "scans",
+            "rates",
+            "sd",
+            "sd_repeats",
+            "pooled",
+            "half_width",
+            "sd/half_width",
         ]);
         for s in &self.sets {
             let rates: Vec<String> = s

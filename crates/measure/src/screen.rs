@@ -219,8 +219,18 @@ impl ScreenReport {
         );
         let yn = |b: bool| if b { "yes" } else { "no" }.to_string();
         let mut t = Table::new(&[
-            "family", "arm", "mean", "fixed_mean", "diff", "others", "outside", "sample_sd",
-            "eval_sd", "ruler", "exceeds", "separates",
+            "family",
+            "arm",
+            "mean",
+            "fixed_mean",
+            "diff",
+            "others",
+            "outside",
+            "sample_sd",
+            "eval_sd",
+            "ruler",
+            "exceeds",
+            "separates",
         ]);
         for a in &self.arms {
             t.row(vec![
@@ -235,9 +245,13 @@ impl ScreenReport {
                 format!("{:.2}", a.largest_eval_sd),
                 format!("{:.2}", a.owner.ruler),
                 yn(a.owner.exceeds_ruler),
-                format!("{} {}", yn(a.owner.separates), if a.owner.separates { a.direction } else { "" })
-                    .trim_end()
-                    .to_string(),
+                format!(
+                    "{} {}",
+                    yn(a.owner.separates),
+                    if a.owner.separates { a.direction } else { "" }
+                )
+                .trim_end()
+                .to_string(),
             ]);
         }
         out.push_str(&t.render());
@@ -246,8 +260,16 @@ impl ScreenReport {
              max(population SD of fixed seeds, largest eval SD)\n",
         );
         let mut t = Table::new(&[
-            "family", "arm", "mean", "nearest_seed", "margin", "pop_sd", "eval_sd", "ruler",
-            "excess", "separates",
+            "family",
+            "arm",
+            "mean",
+            "nearest_seed",
+            "margin",
+            "pop_sd",
+            "eval_sd",
+            "ruler",
+            "excess",
+            "separates",
         ]);
         for a in &self.arms {
             t.row(vec![
@@ -260,9 +282,13 @@ impl ScreenReport {
                 format!("{:.2}", a.largest_eval_sd),
                 format!("{:.2}", a.strict.ruler),
                 format!("{:+.2}", a.strict.excess),
-                format!("{} {}", yn(a.strict.separates), if a.strict.separates { a.direction } else { "" })
-                    .trim_end()
-                    .to_string(),
+                format!(
+                    "{} {}",
+                    yn(a.strict.separates),
+                    if a.strict.separates { a.direction } else { "" }
+                )
+                .trim_end()
+                .to_string(),
             ]);
         }
         out.push_str(&t.render());

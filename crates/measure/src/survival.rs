@@ -124,9 +124,20 @@ impl SurvivalReport {
             "Kaplan–Meier: fraction of tasks not yet collapsed (single-scan definition), \
              right-censored at each run's last complete scan\n",
         );
-        for (title, curves) in [("Per run", &self.per_run), ("Per arm (pooled task-seed pairs)", &self.per_arm)] {
+        for (title, curves) in [
+            ("Per run", &self.per_run),
+            ("Per arm (pooled task-seed pairs)", &self.per_arm),
+        ] {
             out.push_str(&format!("\n{title}\n"));
-            let mut t = Table::new(&["curve", "arm", "iteration", "at_risk", "events", "censored", "survival"]);
+            let mut t = Table::new(&[
+                "curve",
+                "arm",
+                "iteration",
+                "at_risk",
+                "events",
+                "censored",
+                "survival",
+            ]);
             for c in curves.iter() {
                 for s in &c.km.steps {
                     t.row(vec![
@@ -155,14 +166,19 @@ impl SurvivalReport {
             ]);
         }
         out.push_str(&t.render());
-        out.push_str(&notes_text(&self.not_measured, &self.excluded, &self.skipped));
+        out.push_str(&notes_text(
+            &self.not_measured,
+            &self.excluded,
+            &self.skipped,
+        ));
         out
     }
 
     /// Two panels: one curve per run (coloured by arm) and one per arm.
     pub fn figure(&self) -> Figure {
         let arms: Vec<&str> = self.per_arm.iter().map(|c| c.arm.as_str()).collect();
-        let color = |arm: &str| PALETTE[arms.iter().position(|a| *a == arm).unwrap_or(0) % PALETTE.len()];
+        let color =
+            |arm: &str| PALETTE[arms.iter().position(|a| *a == arm).unwrap_or(0) % PALETTE.len()];
         let panel = |title: &str, curves: &[Curve], width: u32| Panel {
             title: title.into(),
             x_label: "outer iteration".into(),

@@ -59,7 +59,10 @@ impl Tare {
     }
 
     pub fn describe(&self) -> String {
-        format!("run {} iteration {}, {}", self.run, self.iteration, self.source)
+        format!(
+            "run {} iteration {}, {}",
+            self.run, self.iteration, self.source
+        )
     }
 }
 

@@ -27,7 +27,13 @@ fn csv_err(body: &str) -> (Error, String) {
 
 fn assert_cell(e: &Error, want_row: usize, want_col: &str, want: &str) {
     match e {
-        Error::Csv { row, column, reason, line, .. } => {
+        Error::Csv {
+            row,
+            column,
+            reason,
+            line,
+            ..
+        } => {
             assert_eq!(*row, want_row, "{e}");
             assert_eq!(column, want_col, "{e}");
             assert_eq!(*line, want_row as u64 + 1, "{e}");
@@ -39,14 +45,18 @@ fn assert_cell(e: &Error, want_row: usize, want_col: &str, want: &str) {
 
 #[test]
 fn missing_column_names_it() {
-    let (e, s) = csv_err("run,arm,seed,iteration,task,successes,kind,instrument\nr,F,1,0,t0,3,canonical,a\n");
+    let (e, s) = csv_err(
+        "run,arm,seed,iteration,task,successes,kind,instrument\nr,F,1,0,t0,3,canonical,a\n",
+    );
     assert_cell(&e, 0, "episodes", "missing column");
     assert!(s.contains("row 0 (line 1), column `episodes`"), "{s}");
 }
 
 #[test]
 fn negative_count_names_row_and_column() {
-    let (e, _) = csv_err(&format!("{HEADER}r,F,1,0,t0,3,30,canonical,a\nr,F,1,20,t0,-2,30,canonical,a\n"));
+    let (e, _) = csv_err(&format!(
+        "{HEADER}r,F,1,0,t0,3,30,canonical,a\nr,F,1,20,t0,-2,30,canonical,a\n"
+    ));
     assert_cell(&e, 2, "successes", "negative count -2");
 }
 
@@ -58,7 +68,9 @@ fn successes_above_episodes_names_row_and_column() {
 
 #[test]
 fn nan_names_row_and_column() {
-    let (e, _) = csv_err(&format!("{HEADER}r,F,1,0,t0,3,30,canonical,a\nr,F,1,20,t0,3,NaN,canonical,a\n"));
+    let (e, _) = csv_err(&format!(
+        "{HEADER}r,F,1,0,t0,3,30,canonical,a\nr,F,1,20,t0,3,NaN,canonical,a\n"
+    ));
     assert_cell(&e, 2, "episodes", "NaN");
 }
 
@@ -83,13 +95,17 @@ fn empty_file_and_header_only() {
 fn bad_kind_and_short_row() {
     let (e, _) = csv_err(&format!("{HEADER}r,F,1,0,t0,2,30,final,a\n"));
     assert_cell(&e, 1, "kind", "not one of canonical, repeat, tare");
-    let (e, _) = csv_err(&format!("{HEADER}r,F,1,0,t0,2,30,canonical,a\nr,F,1,0,t1,2\n"));
+    let (e, _) = csv_err(&format!(
+        "{HEADER}r,F,1,0,t0,2,30,canonical,a\nr,F,1,0,t1,2\n"
+    ));
     assert_cell(&e, 2, "(row)", "row has 6 fields, the header has 9");
 }
 
 #[test]
 fn inconsistent_arm_names_both_rows() {
-    let (e, _) = csv_err(&format!("{HEADER}r,F,1,0,t0,2,30,canonical,a\nr,K,1,20,t0,2,30,canonical,a\n"));
+    let (e, _) = csv_err(&format!(
+        "{HEADER}r,F,1,0,t0,2,30,canonical,a\nr,K,1,20,t0,2,30,canonical,a\n"
+    ));
     assert_cell(&e, 2, "arm", "has arm \"F\" at row 1");
 }
 
@@ -104,7 +120,9 @@ fn duplicate_task_with_scan_column_is_an_error() {
 
 #[test]
 fn duplicated_canonical_rows_are_an_error() {
-    let (_, s) = csv_err(&format!("{HEADER}r,F,1,20,t0,2,30,canonical,a\nr,F,1,20,t0,2,30,canonical,a\n"));
+    let (_, s) = csv_err(&format!(
+        "{HEADER}r,F,1,20,t0,2,30,canonical,a\nr,F,1,20,t0,2,30,canonical,a\n"
+    ));
     assert!(s.contains("two canonical scans at iteration 20"), "{s}");
 }
 
@@ -121,42 +139,99 @@ fn json_errors_name_the_file_and_field() {
     assert!(json_err("").contains("file is empty"));
     assert!(json_err("{\"format\": ").contains("not a valid scan record"));
     let s = json_err("{\"format\": \"other/1\", \"x\": 1}");
-    assert!(s.contains("field `format` is \"other/1\", expected \"flowgate.scan/1\""), "{s}");
+    assert!(
+        s.contains("field `format` is \"other/1\", expected \"flowgate.scan/1\""),
+        "{s}"
+    );
     assert!(json_err("{\"kind\": \"tare\"}").contains("field `format`: missing"));
     let s = json_err("{\"format\": \"flowgate.scan/1\", \"kind\": \"tare\"}");
     assert!(s.contains("missing field"), "{s}");
 
-    let mut rec = common::record("r", "F", 1, 0, ScanKind::Tare, "a", 30, &[("t0", 3, 30), ("t1", 4, 30)]);
+    let mut rec = common::record(
+        "r",
+        "F",
+        1,
+        0,
+        ScanKind::Tare,
+        "a",
+        30,
+        &[("t0", 3, 30), ("t1", 4, 30)],
+    );
     rec.tasks[1].successes = 31;
     rec.tasks[1].outcomes.clear();
     let s = json_err(&serde_json::to_string(&rec).unwrap());
-    assert!(s.contains("field `tasks[1].successes`: 31 successes exceed 30 episodes"), "{s}");
+    assert!(
+        s.contains("field `tasks[1].successes`: 31 successes exceed 30 episodes"),
+        "{s}"
+    );
 
     let mut rec = common::record("r", "F", 1, 0, ScanKind::Tare, "a", 30, &[("t0", 3, 30)]);
     rec.tasks[0].successes = 4;
     let s = json_err(&serde_json::to_string(&rec).unwrap());
-    assert!(s.contains("tasks[0].successes") && s.contains("3 outcomes are successes"), "{s}");
+    assert!(
+        s.contains("tasks[0].successes") && s.contains("3 outcomes are successes"),
+        "{s}"
+    );
 }
 
 #[test]
 fn failed_episodes_make_a_scan_incomplete() {
     let dir = tempfile::tempdir().unwrap();
-    let mut rec = common::record("r", "F", 1, 20, ScanKind::Canonical, "a", 30, &[("t0", 3, 30)]);
+    let mut rec = common::record(
+        "r",
+        "F",
+        1,
+        20,
+        ScanKind::Canonical,
+        "a",
+        30,
+        &[("t0", 3, 30)],
+    );
     rec.tasks[0].outcomes[29].failed = true;
     let p = common::write_record(dir.path(), &rec);
     let ds = load(&[p], &LoadOptions::default()).unwrap();
     let ex = ds.excluded();
     assert_eq!(ex.len(), 1);
-    assert!(ex[0].reasons[0].contains("1 of 30 episodes failed"), "{:?}", ex[0].reasons);
+    assert!(
+        ex[0].reasons[0].contains("1 of 30 episodes failed"),
+        "{:?}",
+        ex[0].reasons
+    );
 }
 
 #[test]
 fn run_directory_records_must_agree() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("r");
-    common::write_record(&run, &common::record("r", "F", 1, 0, ScanKind::Canonical, "a", 30, &[("t0", 3, 30)]));
-    common::write_record(&run, &common::record("r", "F", 2, 20, ScanKind::Canonical, "a", 30, &[("t0", 3, 30)]));
-    let s = load(&[run], &LoadOptions::default()).unwrap_err().to_string();
+    common::write_record(
+        &run,
+        &common::record(
+            "r",
+            "F",
+            1,
+            0,
+            ScanKind::Canonical,
+            "a",
+            30,
+            &[("t0", 3, 30)],
+        ),
+    );
+    common::write_record(
+        &run,
+        &common::record(
+            "r",
+            "F",
+            2,
+            20,
+            ScanKind::Canonical,
+            "a",
+            30,
+            &[("t0", 3, 30)],
+        ),
+    );
+    let s = load(&[run], &LoadOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(s.contains("iter_000020.json: field `seed`: is 2"), "{s}");
 }
 
@@ -164,12 +239,19 @@ fn run_directory_records_must_agree() {
 fn unknown_inputs_and_empty_run_directories() {
     let dir = tempfile::tempdir().unwrap();
     let p = write(dir.path(), "notes.txt", "hello");
-    assert!(matches!(load(&[p], &LoadOptions::default()), Err(Error::UnknownInput { .. })));
+    assert!(matches!(
+        load(&[p], &LoadOptions::default()),
+        Err(Error::UnknownInput { .. })
+    ));
     let empty = dir.path().join("run");
     std::fs::create_dir_all(empty.join("scans")).unwrap();
-    let s = load(&[empty], &LoadOptions::default()).unwrap_err().to_string();
+    let s = load(&[empty], &LoadOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(s.contains("no scans found"), "{s}");
-    let e = load(&[dir.path().join("absent")], &LoadOptions::default()).unwrap_err().to_string();
+    let e = load(&[dir.path().join("absent")], &LoadOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("absent"), "{e}");
 }
 
@@ -181,7 +263,11 @@ fn campaign_directory_lists_runs_without_scans() {
     std::fs::create_dir_all(runs.join("b").join("scans")).unwrap();
     std::fs::create_dir_all(runs.join("c")).unwrap();
     // Temporary files of an atomic writer are not scans.
-    std::fs::write(runs.join("a").join("scans").join(".iter_000040.json.tmp"), "").unwrap();
+    std::fs::write(
+        runs.join("a").join("scans").join(".iter_000040.json.tmp"),
+        "",
+    )
+    .unwrap();
     let ds = load(&[dir.path().join("campaign")], &LoadOptions::default()).unwrap();
     assert_eq!(ds.runs.len(), 1);
     assert_eq!(ds.skipped.len(), 2, "{:?}", ds.skipped);

@@ -23,8 +23,11 @@ fn split(total: usize) -> Vec<(String, usize, usize)> {
 
 fn write_scan(dir: &Path, iteration: u64, kind: ScanKind, noise: u64, total: usize) {
     let tasks = split(total);
-    let tasks: Vec<(&str, usize, usize)> = tasks.iter().map(|(n, k, e)| (n.as_str(), *k, *e)).collect();
-    let mut rec = common::record("k_s3337", "K", 3337, iteration, kind, "campaign", 30, &tasks);
+    let tasks: Vec<(&str, usize, usize)> =
+        tasks.iter().map(|(n, k, e)| (n.as_str(), *k, *e)).collect();
+    let mut rec = common::record(
+        "k_s3337", "K", 3337, iteration, kind, "campaign", 30, &tasks,
+    );
     rec.protocol.noise_seed = noise;
     common::write_record(dir, &rec);
 }
@@ -57,10 +60,17 @@ fn rescoring_published_sets() {
     assert!((s200.sd_repeats_only.unwrap() - 0.0432).abs() < 5e-5);
     // Pooled 492/840 = 0.5857; one 210-episode scan there has Wilson half-width 0.0660.
     assert!((s200.pooled_rate - 492.0 / 840.0).abs() < 1e-12);
-    assert!((s200.half_width - 0.06604).abs() < 5e-5, "{}", s200.half_width);
+    assert!(
+        (s200.half_width - 0.06604).abs() < 5e-5,
+        "{}",
+        s200.half_width
+    );
     assert!((s200.sd_over_half_width.unwrap() - s200.sd.unwrap() / s200.half_width).abs() < 1e-12);
     let text = r.to_text();
-    assert!(text.contains("127/210*") && text.contains("0.0375") && text.contains("0.0432"), "{text}");
+    assert!(
+        text.contains("127/210*") && text.contains("0.0375") && text.contains("0.0432"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -95,7 +105,10 @@ fn kitchen_complete_screening() {
     let learned = r.arms.iter().find(|a| a.arm == "R").unwrap();
     assert!(!learned.owner.outside_range && !learned.owner.separates && !learned.strict.separates);
     let text = r.to_text();
-    assert!(text.contains("+1.44") && text.contains("0.18") && text.contains("0.98"), "{text}");
+    assert!(
+        text.contains("+1.44") && text.contains("0.18") && text.contains("0.98"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -108,14 +121,21 @@ fn screening_needs_the_fixed_arm() {
         eval_sd: 0.1,
     }];
     let e = screen(&rows, "F").unwrap_err().to_string();
-    assert!(e.contains("hopper") && e.contains("no fixed arm \"F\""), "{e}");
+    assert!(
+        e.contains("hopper") && e.contains("no fixed arm \"F\""),
+        "{e}"
+    );
 }
 
 #[test]
 fn returns_csv_errors_name_row_and_column() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("RETURNS.csv");
-    std::fs::write(&p, "family,arm,seed,final_return,eval_sd\nh,F,1,12.5,1\nh,F,2,nan,1\n").unwrap();
+    std::fs::write(
+        &p,
+        "family,arm,seed,final_return,eval_sd\nh,F,1,12.5,1\nh,F,2,nan,1\n",
+    )
+    .unwrap();
     let e = read_returns(&p).unwrap_err().to_string();
     assert!(e.contains("row 2 (line 3), column `final_return`"), "{e}");
     std::fs::write(&p, "family,arm,seed,final_return\nh,F,1,12.5\n").unwrap();
@@ -132,11 +152,30 @@ fn survival_hand_derived() {
     let dir = tempfile::tempdir().unwrap();
     let names = ["a", "b", "c"];
     // Run 1: a crosses at 20, b at 60, c never (censored at 80).
-    let r1 = common::run_dir(dir.path(), "f1", "F", 1, &names, Some(&[20, 20, 20]),
-        &[vec![5, 20, 20], vec![20, 20, 20], vec![20, 5, 20], vec![20, 20, 20]]);
+    let r1 = common::run_dir(
+        dir.path(),
+        "f1",
+        "F",
+        1,
+        &names,
+        Some(&[20, 20, 20]),
+        &[
+            vec![5, 20, 20],
+            vec![20, 20, 20],
+            vec![20, 5, 20],
+            vec![20, 20, 20],
+        ],
+    );
     // Run 2: a crosses at 40; scans end at 40 (b and c censored at 40).
-    let r2 = common::run_dir(dir.path(), "f2", "F", 2, &names, Some(&[20, 20, 20]),
-        &[vec![20, 20, 20], vec![5, 20, 20]]);
+    let r2 = common::run_dir(
+        dir.path(),
+        "f2",
+        "F",
+        2,
+        &names,
+        Some(&[20, 20, 20]),
+        &[vec![20, 20, 20], vec![5, 20, 20]],
+    );
     let ds = load(&[r1, r2], &LoadOptions::default()).unwrap();
     let s = survival(&ds).unwrap();
     let f1 = &s.per_run[0];
@@ -169,7 +208,15 @@ fn allocation_keeps_last_line_and_reports_coverage() {
     let names = ["t0", "t1", "t2", "t3", "t4", "t5", "t6"];
     // Tares (of 30): t5 11, t4 12, t0 18, t6 19, t3 24, t2 25, t1 27 — the paper's order.
     let tare = [18, 27, 25, 24, 12, 11, 19];
-    let run = common::run_dir(dir.path(), "k_s1337", "K", 1337, &names, Some(&tare), &vec![tare.to_vec(); 3]);
+    let run = common::run_dir(
+        dir.path(),
+        "k_s1337",
+        "K",
+        1337,
+        &names,
+        Some(&tare),
+        &vec![tare.to_vec(); 3],
+    );
     // Scans end at 60, so iterations 0..59 are expected; 0..39 are logged, 5 twice (resumed).
     let per = |i: u64| -> Vec<f64> {
         // Lower-tare tasks get more noise.
@@ -188,7 +235,7 @@ fn allocation_keeps_last_line_and_reports_coverage() {
         text.push('\n');
     }
     std::fs::write(run.join("log.jsonl"), &text).unwrap();
-    let ds = load(&[run.clone()], &LoadOptions::default()).unwrap();
+    let ds = load(std::slice::from_ref(&run), &LoadOptions::default()).unwrap();
     let r = allocation(&ds, &AllocationOptions::default()).unwrap();
     let a = &r.runs[0];
     assert_eq!((a.present, a.expected), (40, 60));
@@ -206,7 +253,13 @@ fn allocation_keeps_last_line_and_reports_coverage() {
     assert!((rho + (1.0 - 12.0 / 336.0)).abs() < 1e-12, "{rho}");
     assert!((a.lower.mean_sigma - (0.3605 + 0.3405 + 0.3005) / 3.0).abs() < 1e-12);
     // --iterations 40: full coverage.
-    let r = allocation(&ds, &AllocationOptions { iterations: Some(40) }).unwrap();
+    let r = allocation(
+        &ds,
+        &AllocationOptions {
+            iterations: Some(40),
+        },
+    )
+    .unwrap();
     assert_eq!(r.runs[0].coverage, 1.0);
 }
 
@@ -214,13 +267,27 @@ fn allocation_keeps_last_line_and_reports_coverage() {
 fn allocation_of_a_fixed_arm_has_no_spearman_and_says_why() {
     let dir = tempfile::tempdir().unwrap();
     let names = ["t0", "t1"];
-    let run = common::run_dir(dir.path(), "f", "F", 1, &names, Some(&[10, 20]), &[vec![10, 20]]);
-    let text = (0..20).map(|i| log_line(i, 0.25, &[0.25, 0.25]) + "\n").collect::<String>();
+    let run = common::run_dir(
+        dir.path(),
+        "f",
+        "F",
+        1,
+        &names,
+        Some(&[10, 20]),
+        &[vec![10, 20]],
+    );
+    let text = (0..20)
+        .map(|i| log_line(i, 0.25, &[0.25, 0.25]) + "\n")
+        .collect::<String>();
     std::fs::write(run.join("log.jsonl"), text).unwrap();
     let ds = load(&[run], &LoadOptions::default()).unwrap();
     let r = allocation(&ds, &AllocationOptions::default()).unwrap();
     assert_eq!(r.runs[0].spearman, None);
-    assert!(r.runs[0].spearman_note.as_deref().unwrap().contains("mean σ is constant"));
+    assert!(r.runs[0]
+        .spearman_note
+        .as_deref()
+        .unwrap()
+        .contains("mean σ is constant"));
     assert!((r.runs[0].mean_sigma - 0.25).abs() < 1e-15);
 }
 
@@ -228,23 +295,60 @@ fn allocation_of_a_fixed_arm_has_no_spearman_and_says_why() {
 fn log_errors_name_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("log.jsonl");
-    std::fs::write(&p, format!("{}\n{{\"iteration\": 1, \"sigma_mean\": null, \"sigma_per_task\": [0.2]}}\n", log_line(0, 0.2, &[0.2]))).unwrap();
+    std::fs::write(
+        &p,
+        format!(
+            "{}\n{{\"iteration\": 1, \"sigma_mean\": null, \"sigma_per_task\": [0.2]}}\n",
+            log_line(0, 0.2, &[0.2])
+        ),
+    )
+    .unwrap();
     let e = read_log(&p).unwrap_err().to_string();
     assert!(e.contains("log.jsonl: field `line 2: sigma_mean`"), "{e}");
     std::fs::write(&p, "{\"iteration\": 1, \"sigma_mean\": 0.2}\n").unwrap();
-    assert!(read_log(&p).unwrap_err().to_string().contains("line 1: sigma_per_task`: missing"));
-    std::fs::write(&p, "{\"iteration\": 1, \"sigma_mean\": 0.2, \"sigma_per_task\": [0.2]}\n{\"iter").unwrap();
-    assert!(read_log(&p).unwrap_err().to_string().contains("line 2: (line)`: not JSON"));
+    assert!(read_log(&p)
+        .unwrap_err()
+        .to_string()
+        .contains("line 1: sigma_per_task`: missing"));
+    std::fs::write(
+        &p,
+        "{\"iteration\": 1, \"sigma_mean\": 0.2, \"sigma_per_task\": [0.2]}\n{\"iter",
+    )
+    .unwrap();
+    assert!(read_log(&p)
+        .unwrap_err()
+        .to_string()
+        .contains("line 2: (line)`: not JSON"));
     std::fs::write(&p, "").unwrap();
-    assert!(read_log(&p).unwrap_err().to_string().contains("file is empty"));
+    assert!(read_log(&p)
+        .unwrap_err()
+        .to_string()
+        .contains("file is empty"));
 }
 
 #[test]
 fn log_with_wrong_task_count_names_the_line() {
     let dir = tempfile::tempdir().unwrap();
-    let run = common::run_dir(dir.path(), "f", "F", 1, &["t0", "t1"], Some(&[10, 20]), &[vec![10, 20]]);
-    std::fs::write(run.join("log.jsonl"), log_line(0, 0.25, &[0.25, 0.25]) + "\n" + &log_line(1, 0.25, &[0.25]) + "\n").unwrap();
+    let run = common::run_dir(
+        dir.path(),
+        "f",
+        "F",
+        1,
+        &["t0", "t1"],
+        Some(&[10, 20]),
+        &[vec![10, 20]],
+    );
+    std::fs::write(
+        run.join("log.jsonl"),
+        log_line(0, 0.25, &[0.25, 0.25]) + "\n" + &log_line(1, 0.25, &[0.25]) + "\n",
+    )
+    .unwrap();
     let ds = load(&[run], &LoadOptions::default()).unwrap();
-    let e = allocation(&ds, &AllocationOptions::default()).unwrap_err().to_string();
-    assert!(e.contains("line 2: sigma_per_task") && e.contains("has 1 values, the run has 2 tasks"), "{e}");
+    let e = allocation(&ds, &AllocationOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("line 2: sigma_per_task") && e.contains("has 1 values, the run has 2 tasks"),
+        "{e}"
+    );
 }

@@ -92,7 +92,12 @@ impl CsvTable {
             rows.push((row, line, rec));
         }
         if rows.is_empty() {
-            return Err(err(0, 1, "(header)", "no data rows under the header".into()));
+            return Err(err(
+                0,
+                1,
+                "(header)",
+                "no data rows under the header".into(),
+            ));
         }
         Ok(CsvTable {
             path: path.to_path_buf(),
@@ -185,9 +190,7 @@ fn parse_kind(c: &Cell) -> Result<ScanKind> {
         "canonical" => Ok(ScanKind::Canonical),
         "repeat" => Ok(ScanKind::Repeat),
         "tare" => Ok(ScanKind::Tare),
-        other => Err(c.fail(format!(
-            "{other:?} is not one of canonical, repeat, tare"
-        ))),
+        other => Err(c.fail(format!("{other:?} is not one of canonical, repeat, tare"))),
     }
 }
 
@@ -206,8 +209,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
     let mut scans: BTreeMap<Key, Building> = BTreeMap::new();
     let mut order: Vec<Key> = Vec::new();
     let mut run_meta: BTreeMap<String, (String, u64, usize)> = BTreeMap::new();
-    let mut occurrences: BTreeMap<(String, u64, ScanKind, String, String), usize> =
-        BTreeMap::new();
+    let mut occurrences: BTreeMap<(String, u64, ScanKind, String, String), usize> = BTreeMap::new();
     for (row, line, rec) in &t.rows {
         let (row, line) = (*row, *line);
         let c = |i: usize| cell(&t, row, line, rec, i, COLUMNS[i]);
@@ -219,9 +221,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
         let successes = c(5).count()?;
         let episodes = c(6).count()?;
         if successes > episodes {
-            return Err(c(5).fail(format!(
-                "{successes} successes exceed {episodes} episodes"
-            )));
+            return Err(c(5).fail(format!("{successes} successes exceed {episodes} episodes")));
         }
         let kind = parse_kind(&c(7))?;
         let instrument = c(8).nonempty()?;

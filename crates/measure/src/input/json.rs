@@ -78,10 +78,18 @@ fn validate(path: &Path, rec: &ScanRecord) -> Result<()> {
             return Err(field(path, at("name"), "empty"));
         }
         if !names.insert(t.name.as_str()) {
-            return Err(field(path, at("name"), format!("task {:?} appears twice", t.name)));
+            return Err(field(
+                path,
+                at("name"),
+                format!("task {:?} appears twice", t.name),
+            ));
         }
         if !indices.insert(t.task) {
-            return Err(field(path, at("task"), format!("task index {} appears twice", t.task)));
+            return Err(field(
+                path,
+                at("task"),
+                format!("task index {} appears twice", t.task),
+            ));
         }
         if t.successes > t.episodes {
             return Err(field(
@@ -195,10 +203,7 @@ pub(crate) fn load_run_dir(
         let l = load_scan_file(&f, Some(dir.to_path_buf()))?;
         // One directory is one run: its records must agree on who they belong to.
         if let Some(first) = out.first() {
-            for (name, a, b) in [
-                ("run", &first.run, &l.run),
-                ("arm", &first.arm, &l.arm),
-            ] {
+            for (name, a, b) in [("run", &first.run, &l.run), ("arm", &first.arm, &l.arm)] {
                 if a != b {
                     return Err(field(
                         &f,
@@ -211,7 +216,10 @@ pub(crate) fn load_run_dir(
                 return Err(field(
                     &f,
                     "seed",
-                    format!("is {} but {} says {}", l.seed, first.scan.source, first.seed),
+                    format!(
+                        "is {} but {} says {}",
+                        l.seed, first.scan.source, first.seed
+                    ),
                 ));
             }
         }

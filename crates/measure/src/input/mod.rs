@@ -314,10 +314,7 @@ fn assemble(loaded: Vec<Loaded>, skipped: Vec<String>) -> Result<Dataset> {
             what: "the inputs".into(),
         });
     }
-    Ok(Dataset {
-        runs: out,
-        skipped,
-    })
+    Ok(Dataset { runs: out, skipped })
 }
 
 fn kind_order(k: ScanKind) -> u8 {

@@ -129,9 +129,8 @@ mod tests {
     fn censored_at_event_time_stays_at_risk() {
         // After the event at t=1, three remain; at t=2 one event among those three (the unit
         // censored at 2 still counts): S(2) = 3/4 · 2/3.
-        let km =
-            KaplanMeier::fit(&[ob(1.0, true), ob(2.0, true), ob(2.0, false), ob(9.0, false)])
-                .unwrap();
+        let km = KaplanMeier::fit(&[ob(1.0, true), ob(2.0, true), ob(2.0, false), ob(9.0, false)])
+            .unwrap();
         assert!((km.survival_at(2.0) - 0.75 * (2.0 / 3.0)).abs() < 1e-15);
     }
 

@@ -35,7 +35,10 @@ fn check_pair(op: &'static str, x: &[f64], y: &[f64]) -> Result<()> {
     }
     for (name, v) in [("x", x), ("y", y)] {
         if let Some((i, val)) = v.iter().enumerate().find(|(_, a)| !a.is_finite()) {
-            return Err(Error::domain(op, format!("{name} value {} is {val}", i + 1)));
+            return Err(Error::domain(
+                op,
+                format!("{name} value {} is {val}", i + 1),
+            ));
         }
     }
     Ok(())
@@ -108,7 +111,9 @@ mod tests {
 
     #[test]
     fn constant_and_mismatched_inputs_are_errors() {
-        let e = spearman(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0]).unwrap_err().to_string();
+        let e = spearman(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("spearman") && e.contains("x is constant"), "{e}");
         assert!(spearman(&[1.0, 2.0], &[1.0]).is_err());
         assert!(spearman(&[1.0, f64::NAN], &[1.0, 2.0]).is_err());

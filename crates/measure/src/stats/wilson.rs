@@ -92,7 +92,11 @@ mod tests {
             assert!(close(w.hi, hi, 5e-5), "{k}/{n}: hi {} vs {hi}", w.hi);
         }
         // The published half-width of 71/100 is 0.0876.
-        assert!(close(wilson(71, 100, Z95).unwrap().half_width, 0.0876, 5e-5));
+        assert!(close(
+            wilson(71, 100, Z95).unwrap().half_width,
+            0.0876,
+            5e-5
+        ));
     }
 
     #[test]

@@ -22,6 +22,7 @@ pub fn instrument(id: &str) -> Instrument {
 }
 
 /// A scan record with per-task (name, successes, episodes), per-episode outcomes filled in.
+#[allow(clippy::too_many_arguments)]
 pub fn record(
     run: &str,
     arm: &str,
@@ -76,7 +77,10 @@ pub fn write_record(dir: &Path, rec: &ScanRecord) -> PathBuf {
     let scans = dir.join("scans");
     std::fs::create_dir_all(&scans).unwrap();
     let name = match rec.kind {
-        ScanKind::Repeat => format!("iter_{:06}_repeat_{}.json", rec.iteration, rec.protocol.noise_seed),
+        ScanKind::Repeat => format!(
+            "iter_{:06}_repeat_{}.json",
+            rec.iteration, rec.protocol.noise_seed
+        ),
         _ => format!("iter_{:06}.json", rec.iteration),
     };
     let p = scans.join(name);
@@ -99,13 +103,37 @@ pub fn run_dir(
     if let Some(t) = tare {
         let tasks: Vec<(&str, usize, usize)> =
             names.iter().zip(t).map(|(n, &k)| (*n, k, 30)).collect();
-        write_record(&dir, &record(run, arm, seed, 0, ScanKind::Canonical, "campaign", 30, &tasks));
+        write_record(
+            &dir,
+            &record(
+                run,
+                arm,
+                seed,
+                0,
+                ScanKind::Canonical,
+                "campaign",
+                30,
+                &tasks,
+            ),
+        );
     }
     for (i, ks) in scans.iter().enumerate() {
         let tasks: Vec<(&str, usize, usize)> =
             names.iter().zip(ks).map(|(n, &k)| (*n, k, 30)).collect();
         let it = 20 * (i as u64 + 1);
-        write_record(&dir, &record(run, arm, seed, it, ScanKind::Canonical, "campaign", 30, &tasks));
+        write_record(
+            &dir,
+            &record(
+                run,
+                arm,
+                seed,
+                it,
+                ScanKind::Canonical,
+                "campaign",
+                30,
+                &tasks,
+            ),
+        );
     }
     dir
 }
@@ -115,6 +143,9 @@ pub fn pretrained_dir(root: &Path, names: &[&str], tare: &[usize], inst: &str) -
     let dir = root.join("pretrained");
     let tasks: Vec<(&str, usize, usize)> =
         names.iter().zip(tare).map(|(n, &k)| (*n, k, 30)).collect();
-    write_record(&dir, &record("pretrained", "bc", 0, 0, ScanKind::Tare, inst, 30, &tasks));
+    write_record(
+        &dir,
+        &record("pretrained", "bc", 0, 0, ScanKind::Tare, inst, 30, &tasks),
+    );
     dir
 }
