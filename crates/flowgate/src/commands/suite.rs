@@ -27,7 +27,8 @@ pub fn run(cmd: SuiteCommand) -> anyhow::Result<()> {
                 .map(|s| s.spec().clone())
                 .collect();
             let text = if args.json {
-                serde_json::to_string_pretty(&specs).context("encoding the suite list as JSON")? + "\n"
+                serde_json::to_string_pretty(&specs).context("encoding the suite list as JSON")?
+                    + "\n"
             } else {
                 list_text(&specs)
             };
@@ -70,7 +71,10 @@ mod tests {
         let spec = envs::BuiltinSuite::default().spec().clone();
         let text = list_text(std::slice::from_ref(&spec));
         let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines[0], "builtin: 8 tasks, obs 32, act 3, horizon 480, success hold 10");
+        assert_eq!(
+            lines[0],
+            "builtin: 8 tasks, obs 32, act 3, horizon 480, success hold 10"
+        );
         assert_eq!(lines.len(), 1 + spec.tasks.len());
         assert_eq!(lines[1], "   0  press-red        press the red button");
         assert!(lines[8].starts_with("   7  drawer-blue  "));
@@ -79,7 +83,10 @@ mod tests {
 
     #[test]
     fn json_round_trips_to_the_same_specs() {
-        let specs: Vec<SuiteSpec> = envs::embedded_suites().iter().map(|s| s.spec().clone()).collect();
+        let specs: Vec<SuiteSpec> = envs::embedded_suites()
+            .iter()
+            .map(|s| s.spec().clone())
+            .collect();
         let json = serde_json::to_string_pretty(&specs).unwrap();
         let back: Vec<SuiteSpec> = serde_json::from_str(&json).unwrap();
         assert_eq!(back, specs);
