@@ -18,11 +18,20 @@ enum Command {
     /// Benchmark suites and their tasks
     #[command(subcommand)]
     Suite(commands::suite::SuiteCommand),
+    #[command(flatten)]
+    Measure(commands::measure::MeasureCommand),
+    /// Demonstrations → behaviour cloning → checkpoint → tare scan
+    Pretrain(commands::run::PretrainArgs),
+    /// Score a checkpoint with a canonical or repeat scan
+    Eval(commands::run::EvalArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Suite(c) => commands::suite::run(c),
+        Command::Measure(c) => commands::measure::run(c),
+        Command::Pretrain(a) => commands::run::pretrain(a),
+        Command::Eval(a) => commands::run::eval(a),
     }
 }
 

@@ -1,3 +1,5 @@
 //! One module per group of subcommands.
 
+pub mod measure;
+pub mod run;
 pub mod suite;
