@@ -13,10 +13,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::collapse::{series, series_instrument, series_tasks};
+use crate::collapse::{notes_text, series, series_instrument, series_tasks};
 use crate::error::{Error, Result};
 use crate::input::json::read_nonempty;
-use crate::input::{Dataset, Run};
+use crate::input::{Dataset, Excluded, Run};
 use crate::stats::spearman;
 use crate::table::{num, Table};
 use crate::tare::Tares;
@@ -181,6 +181,8 @@ pub struct AllocationReport {
     pub runs: Vec<RunAllocation>,
     /// Runs read only as tare sources (no log.jsonl).
     pub without_log: Vec<NoLog>,
+    pub excluded: Vec<Excluded>,
+    pub skipped: Vec<String>,
 }
 
 /// Allocation options.
@@ -369,7 +371,12 @@ pub fn allocation(ds: &Dataset, opts: &AllocationOptions) -> Result<AllocationRe
             what: "a run directory with a log.jsonl among the inputs".into(),
         });
     }
-    Ok(AllocationReport { runs, without_log })
+    Ok(AllocationReport {
+        runs,
+        without_log,
+        excluded: ds.excluded(),
+        skipped: ds.skipped.clone(),
+    })
 }
 
 impl AllocationReport {
@@ -463,6 +470,7 @@ impl AllocationReport {
                 n.run, n.reason
             ));
         }
+        out.push_str(&notes_text(&[], &self.excluded, &self.skipped));
         out
     }
 }

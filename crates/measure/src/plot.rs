@@ -168,6 +168,24 @@ fn drawable_runs(p: &[(f64, f64)], log_y: bool, dropped: &mut usize) -> Vec<Vec<
     runs
 }
 
+/// An axis label without float noise: "20" rather than "20.0", "0.3" rather than
+/// "0.30000000000000004", and exponent form for very small or large magnitudes (log axes).
+fn tick(v: f64) -> String {
+    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e6) {
+        let s = format!("{v:.2e}");
+        let (m, e) = s.split_once('e').unwrap_or((&s, "0"));
+        let m = m.trim_end_matches('0').trim_end_matches('.');
+        return format!("{m}e{e}");
+    }
+    let s = format!("{v:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".into()
+    } else {
+        s.to_string()
+    }
+}
+
 fn fit_range(vals: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     let v: Vec<f64> = vals
         .filter(|x| x.is_finite() && (!log || *x > 0.0))
@@ -309,6 +327,8 @@ where
         .configure_mesh()
         .x_desc(p.x_label.as_str())
         .y_desc(p.y_label.as_str())
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
         .label_style(("sans-serif", 14))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
@@ -352,7 +372,12 @@ where
                     .map_err(|e| e.to_string())?;
                 if labelled {
                     anno.label(s.label.clone().unwrap_or_default())
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+                        .legend(move |(x, y)| {
+                            // Two short segments, so the key reads as dashed.
+                            EmptyElement::at((x, y))
+                                + PathElement::new(vec![(0, 0), (7, 0)], style)
+                                + PathElement::new(vec![(12, 0), (19, 0)], style)
+                        });
                 }
             } else {
                 let anno = chart
@@ -379,19 +404,28 @@ where
         let c = h.color.unwrap_or(Rgb(90, 90, 90)).color();
         let style = c.stroke_width(1);
         let line = vec![(x0, h.y), (x1, h.y)];
-        let anno = if h.dashed {
-            chart
+        if h.dashed {
+            let anno = chart
                 .draw_series(DashedLineSeries::new(line, 6, 4, style))
-                .map_err(|e| e.to_string())?
+                .map_err(|e| e.to_string())?;
+            if let Some(l) = &h.label {
+                anno.label(l.clone()).legend(move |(x, y)| {
+                    // Two short segments, so the key reads as dashed.
+                    EmptyElement::at((x, y))
+                        + PathElement::new(vec![(0, 0), (7, 0)], style)
+                        + PathElement::new(vec![(12, 0), (19, 0)], style)
+                });
+                has_legend = true;
+            }
         } else {
-            chart
+            let anno = chart
                 .draw_series(LineSeries::new(line, style))
-                .map_err(|e| e.to_string())?
-        };
-        if let Some(l) = &h.label {
-            anno.label(l.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-            has_legend = true;
+                .map_err(|e| e.to_string())?;
+            if let Some(l) = &h.label {
+                anno.label(l.clone())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+                has_legend = true;
+            }
         }
     }
     if p.legend && has_legend {
@@ -424,6 +458,17 @@ mod tests {
                 (40.0, 0.25)
             ]
         );
+    }
+
+    #[test]
+    fn ticks_have_no_float_noise() {
+        assert_eq!(tick(20.0), "20");
+        assert_eq!(tick(0.30000000000000004), "0.3");
+        assert_eq!(tick(0.0), "0");
+        assert_eq!(tick(-0.0), "0");
+        assert_eq!(tick(1e-4), "1e-4");
+        assert_eq!(tick(2.5e-5), "2.5e-5");
+        assert_eq!(tick(0.0025), "0.0025");
     }
 
     #[test]

@@ -179,21 +179,31 @@ impl SurvivalReport {
         let arms: Vec<&str> = self.per_arm.iter().map(|c| c.arm.as_str()).collect();
         let color =
             |arm: &str| PALETTE[arms.iter().position(|a| *a == arm).unwrap_or(0) % PALETTE.len()];
-        let panel = |title: &str, curves: &[Curve], width: u32| Panel {
-            title: title.into(),
-            x_label: "outer iteration".into(),
-            y_label: "fraction of tasks not collapsed".into(),
-            y_range: Some((0.0, 1.05)),
-            series: curves
-                .iter()
-                .map(|c| Series {
-                    color: Some(color(&c.arm)),
-                    width,
-                    ..Series::step(c.label.clone(), c.points())
-                })
-                .collect(),
-            legend: true,
-            ..Panel::default()
+        // Runs of one arm share its colour and differ in dash and markers.
+        let panel = |title: &str, curves: &[Curve], width: u32| {
+            let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
+            Panel {
+                title: title.into(),
+                x_label: "outer iteration".into(),
+                y_label: "fraction of tasks not collapsed".into(),
+                y_range: Some((0.0, 1.05)),
+                series: curves
+                    .iter()
+                    .map(|c| {
+                        let k = seen.entry(&c.arm).or_insert(0);
+                        *k += 1;
+                        Series {
+                            color: Some(color(&c.arm)),
+                            width,
+                            dashed: (*k).is_multiple_of(2),
+                            markers: *k > 2,
+                            ..Series::step(c.label.clone(), c.points())
+                        }
+                    })
+                    .collect(),
+                legend: true,
+                ..Panel::default()
+            }
         };
         Figure {
             width: 1400,
