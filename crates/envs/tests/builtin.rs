@@ -203,12 +203,14 @@ fn hold_of_one_succeeds_on_the_first_step_the_predicate_holds() {
         let a = expert1(&mut env, 0);
         let o = step1(&mut env, 0, a);
         let scene = *env.scene(0).unwrap();
-        let pressing = scene.closed && {
+        let cfg = BuiltinConfig::default();
+        let steady = scene.moved <= cfg.steady_hand * cfg.max_step;
+        let pressing = steady && scene.closed && {
             let d = [
                 scene.ee[0] - scene.buttons[0][0],
                 scene.ee[1] - scene.buttons[0][1],
             ];
-            (d[0] * d[0] + d[1] * d[1]).sqrt() < 0.02
+            (d[0] * d[0] + d[1] * d[1]).sqrt() < cfg.button_radius
         };
         assert_eq!(o.terminated, pressing);
         if o.done() {
@@ -561,6 +563,18 @@ fn expert_mostly_succeeds_under_action_noise_0_3() {
         let r = success_rate(task, 50, Some(0.3));
         assert!(r >= 0.9, "{}: noisy expert success {r}", t.name());
     }
+}
+
+#[test]
+fn tasks_differ_in_how_forgiving_they_are_to_action_noise() {
+    // Holding a button needs a steady hand, so the press tasks lose episodes at σ = 0.5 while
+    // the drawer tasks do not; at σ = 0.7 presses all but fail and stacking still mostly works.
+    let at = |task: usize, std: f32| success_rate(task, 50, Some(std));
+    let press = at(0, 0.5);
+    assert!((0.4..0.9).contains(&press), "press-red at σ=0.5: {press}");
+    assert!(at(1, 0.5) >= 0.95, "open-drawer at σ=0.5");
+    assert!(at(0, 0.7) <= 0.1, "press-red at σ=0.7");
+    assert!(at(6, 0.7) >= 0.9, "stack-green-red at σ=0.7");
 }
 
 #[test]

@@ -38,6 +38,9 @@ pub struct Physics {
     /// A block released with its centre this close to a free block's centre stacks on it;
     /// farther (but still overlapping) it slides off to the side.
     pub stack_tolerance: f32,
+    /// A hand that moved at most this far in a step is steady: only a steady hand presses a
+    /// button or sets a block down on another.
+    pub steady: f32,
 }
 
 pub type V2 = [f32; 2];

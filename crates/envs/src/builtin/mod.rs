@@ -24,6 +24,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+pub use geom::Physics;
 pub use obs::{OBS_DIM, OBS_FIELDS};
 pub use scene::{Held, Scene};
 pub use task::{Task, TASKS};
@@ -52,6 +53,10 @@ pub struct BuiltinConfig {
     /// A block released within this distance of a free block's centre stacks on it (the
     /// stacking task's tolerance), in table widths.
     pub stack_tolerance: f32,
+    /// A hand that moved at most this fraction of `max_step` in a step is steady; only a
+    /// steady hand presses a button or stacks a block (what makes the press and stack tasks
+    /// sensitive to action noise).
+    pub steady_hand: f32,
 }
 
 impl Default for BuiltinConfig {
@@ -62,16 +67,19 @@ impl Default for BuiltinConfig {
             max_step: 0.008,
             button_radius: 0.02,
             stack_tolerance: 0.008,
+            steady_hand: 0.9,
         }
     }
 }
 
 impl BuiltinConfig {
-    fn physics(&self) -> geom::Physics {
+    /// The physics parameters these settings give (what `Task::success` and the experts read).
+    pub fn physics(&self) -> geom::Physics {
         geom::Physics {
             max_step: self.max_step,
             button_radius: self.button_radius,
             stack_tolerance: self.stack_tolerance,
+            steady: self.steady_hand * self.max_step,
         }
     }
 
@@ -119,6 +127,14 @@ impl BuiltinConfig {
                 "stack_tolerance",
                 self.stack_tolerance.to_string(),
                 "must be in (0, 0.04] table widths",
+            );
+        }
+        // Above 1.5 a full-speed diagonal step (travel sqrt(2)) still counts as steady.
+        if !(self.steady_hand >= 0.0 && self.steady_hand <= 1.5) {
+            return bad(
+                "steady_hand",
+                self.steady_hand.to_string(),
+                "must be in [0, 1.5] (a fraction of max_step)",
             );
         }
         Ok(())

@@ -53,6 +53,9 @@ pub struct Scene {
     pub first_lit: Option<u8>,
     /// Centre of the goal zone.
     pub zone: V2,
+    /// How far the effector travelled in the last step (0 after a reset). Presses and stacking
+    /// need a steady hand; the policy controls this through its action, so it is not observed.
+    pub moved: f32,
 }
 
 /// Per-task choices about the initial state (everything else is common to all tasks).
@@ -117,6 +120,7 @@ impl Scene {
                 lit: [false; NUM_BUTTONS],
                 first_lit: None,
                 zone,
+                moved: 0.0,
             };
         }
     }
@@ -166,6 +170,7 @@ impl Scene {
             a[0].clamp(-1.0, 1.0) * ph.max_step,
             a[1].clamp(-1.0, 1.0) * ph.max_step,
         ];
+        let before = self.ee;
         match self.held {
             Held::Handle => {
                 // The hand can only slide the drawer along its rail: x snaps to the handle.
@@ -192,16 +197,18 @@ impl Scene {
                 }
             }
         }
+        self.moved = dist(self.ee, before);
+        let steady = self.moved <= ph.steady;
         let want_closed = a[2] > 0.0;
         if want_closed && !self.closed {
             self.closed = true;
             self.grasp();
         } else if !want_closed && self.closed {
             self.closed = false;
-            self.release(ph.stack_tolerance);
+            self.release(if steady { ph.stack_tolerance } else { 0.0 });
         }
         self.settle();
-        if self.closed && self.held == Held::Nothing {
+        if steady && self.closed && self.held == Held::Nothing {
             for b in 0..NUM_BUTTONS {
                 if !self.lit[b] && dist(self.ee, self.buttons[b]) < ph.button_radius {
                     self.lit[b] = true;
@@ -265,8 +272,9 @@ impl Scene {
     }
 
     /// The gripper has just opened: let go of the handle, or put the held block down — into
-    /// the open drawer, onto a free block when centred within tolerance, or onto the table,
-    /// sliding off any block it overlaps.
+    /// the open drawer, onto a free block when centred within `stack_tolerance` (0 when the
+    /// hand was moving: the block then slides off), or onto the table, sliding off any block
+    /// it overlaps.
     fn release(&mut self, stack_tolerance: f32) {
         let Held::Block(i) = self.held else {
             self.held = Held::Nothing;

@@ -103,7 +103,10 @@ impl Task {
     /// The success predicate; the episode succeeds once it held `success_hold` steps in a row.
     pub fn success(self, s: &Scene, ph: &Physics) -> bool {
         let pressing = |b: usize| {
-            s.closed && s.held == Held::Nothing && dist(s.ee, s.buttons[b]) < ph.button_radius
+            s.closed
+                && s.held == Held::Nothing
+                && s.moved <= ph.steady
+                && dist(s.ee, s.buttons[b]) < ph.button_radius
         };
         match self {
             Task::PressRed => pressing(RED_BUTTON),
@@ -126,7 +129,7 @@ impl Task {
     /// The success predicate in words (documentation and the CLI).
     pub fn success_text(self) -> &'static str {
         match self {
-            Task::PressRed => "closed empty gripper within 0.03 of the red button",
+            Task::PressRed => "steady, closed, empty gripper within button_radius of the red button",
             Task::OpenDrawer => "drawer opening >= 0.85",
             Task::CloseDrawer => "drawer opening <= 0.05",
             Task::PushGreen => "green block on the table, centre within 0.07 of the zone centre",
@@ -134,10 +137,10 @@ impl Task {
                 "red block not held, not in the drawer, centre within 0.07 of the zone centre"
             }
             Task::PressRedThenBlue => {
-                "red button lit first, and closed empty gripper within 0.03 of the blue button"
+                "red button lit first, and a steady, closed, empty gripper within button_radius of the blue button"
             }
             Task::StackGreenOnRed => {
-                "green block resting on the red block (released within 0.01 of its centre)"
+                "green block resting on the red block (released by a steady hand within stack_tolerance of its centre)"
             }
             Task::BlueInDrawer => "blue block in the drawer and not held",
         }

@@ -11,6 +11,7 @@ const PH: Physics = Physics {
     max_step: 0.01,
     button_radius: 0.02,
     stack_tolerance: 0.008,
+    steady: 0.005,
 };
 const EPS: f32 = 1e-5;
 
@@ -29,6 +30,7 @@ fn base() -> Scene {
         lit: [false; NUM_BUTTONS],
         first_lit: None,
         zone: [0.5, 0.45],
+        moved: 0.0,
     }
 }
 
@@ -123,6 +125,36 @@ fn release_within_tolerance_stacks() {
     assert_eq!(s.held, Held::Nothing);
     assert_eq!(s.on[GREEN], Some(RED as u8));
     assert!(Task::StackGreenOnRed.success(&s, &PH));
+}
+
+#[test]
+fn release_by_a_moving_hand_slides_off_even_when_centred() {
+    // 0.006 of travel > steady 0.005; the block ends centred but the hand was not still.
+    let mut s = holding(GREEN, [0.2 - 0.006, 0.2]);
+    s.step([0.6, 0.0, -1.0], &PH);
+    assert!(close(s.moved, 0.006));
+    assert_eq!(s.on[GREEN], None);
+    assert!(close(
+        dist(s.blocks[GREEN], s.blocks[RED]),
+        2.0 * BLOCK_RADIUS
+    ));
+    // At exactly the steady limit it stacks.
+    let mut s = holding(GREEN, [0.2 - 0.005, 0.2]);
+    s.step([0.5, 0.0, -1.0], &PH);
+    assert_eq!(s.on[GREEN], Some(RED as u8));
+}
+
+#[test]
+fn a_moving_hand_does_not_press() {
+    let mut s = base();
+    s.ee = add(s.buttons[RED_BUTTON], [-0.008, 0.0]);
+    s.closed = true;
+    s.step([0.8, 0.0, 1.0], &PH);
+    assert_eq!(s.lit, [false, false], "moved 0.008 > steady 0.005");
+    assert!(!Task::PressRed.success(&s, &PH));
+    s.step([0.0, 0.0, 1.0], &PH);
+    assert_eq!(s.lit, [true, false]);
+    assert!(Task::PressRed.success(&s, &PH));
 }
 
 #[test]
