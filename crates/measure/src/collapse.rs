@@ -476,6 +476,13 @@ impl CollapseReport {
                 "\n{} (arm {}, seed {}): tare {}\n",
                 r.run, r.arm, r.seed, r.tare.source
             ));
+            if r.window.len() < self.window_size {
+                out.push_str(&format!(
+                    "  window holds {} of {} scans: the series is shorter\n",
+                    r.window.len(),
+                    self.window_size
+                ));
+            }
             let d = &r.definitions;
             for (name, def) in [
                 ("pooled", &d.pooled),
