@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 mod commands;
 
 #[derive(Parser)]
-#[command(name = "flowgate", version, about = "Online RL fine-tuning of flow-matching policies across many tasks, with per-task collapse instruments")]
+#[command(
+    name = "flowgate",
+    version,
+    about = "Online RL fine-tuning of flow-matching policies across many tasks, with per-task collapse instruments"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -1,1 +1,14 @@
-//! Behaviour cloning, rollout, PPO, scans, runs and campaigns.
+//! Behaviour cloning, rollout, PPO, canonical scans, run directories and campaigns.
+pub mod bc;
+pub mod config;
+pub mod demos;
+pub mod error;
+pub mod model;
+pub mod pretrain;
+pub mod rng;
+pub mod rundir;
+pub mod scan;
+pub mod suites;
+
+pub use config::Config;
+pub use error::{Result, TrainError};

@@ -1,0 +1,135 @@
+//! The interface every exploration-noise arm implements, and the two simple arms.
+//!
+//! The rollout calls an arm at three points: [`Arm::begin_buffer`] before the first step of each
+//! rollout buffer, [`Arm::observe`] after every environment step with that step's controller
+//! features and critic values (returning σ for the *next* step), and [`Arm::update`] once per
+//! outer iteration after GAE and before the PPO update. An arm sees features and values only —
+//! never a task label, an episode boundary or a time limit.
+
+use std::collections::HashMap;
+
+use tch::Tensor;
+
+/// Where the SDE noise level of a step comes from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SigmaPlan {
+    /// One σ per env slot, the same at every denoising step.
+    PerSlot(Vec<f32>),
+    /// σ per row and denoising step from the policy's learned noise head (arm R).
+    Learned,
+}
+
+/// One environment step as the arm sees it.
+pub struct StepView<'a> {
+    /// `[N, F]` controller features of the step's samples (detached, f32).
+    pub features: &'a Tensor,
+    /// `[N]` PPO critic values of the same samples.
+    pub values: &'a Tensor,
+}
+
+/// One outer iteration's data, after GAE.
+pub struct UpdateView<'a> {
+    /// Outer iteration being trained (0-based).
+    pub iteration: u64,
+    /// `[S, F]` features of every sample of the iteration.
+    pub features: &'a Tensor,
+    /// `[S]` GAE returns (regression targets).
+    pub returns: &'a Tensor,
+}
+
+/// Errors of the arms.
+#[derive(Debug, thiserror::Error)]
+pub enum ArmError {
+    #[error("{arm}: {op}: expected shape {expected:?}, got {got:?}")]
+    Shape {
+        arm: &'static str,
+        op: &'static str,
+        expected: Vec<i64>,
+        got: Vec<i64>,
+    },
+    #[error("{arm}: state tensor {name} is missing or has the wrong shape")]
+    State { arm: &'static str, name: String },
+    #[error("{arm}: {reason}")]
+    Other { arm: &'static str, reason: String },
+}
+
+pub trait Arm: Send {
+    /// `F`, `R` or `K`.
+    fn kind(&self) -> &'static str;
+    /// σ for the first step of a rollout buffer of outer iteration `iteration`.
+    fn begin_buffer(&mut self, iteration: u64, slots: usize) -> SigmaPlan;
+    /// Takes step t's features and values; returns σ for step t+1.
+    fn observe(&mut self, step: StepView) -> Result<SigmaPlan, ArmError>;
+    /// Once per outer iteration, after GAE and before the PPO update.
+    fn update(&mut self, batch: UpdateView) -> Result<(), ArmError>;
+    /// Diagnostics accumulated since the last call (logged once per iteration), then reset.
+    fn take_log(&mut self) -> serde_json::Map<String, serde_json::Value> {
+        serde_json::Map::new()
+    }
+    /// Network tensors to store in the model file (names start with `controller.`).
+    fn model_tensors(&self) -> Vec<(String, Tensor)> {
+        Vec::new()
+    }
+    /// Statistics, optimizer and generator state to store in the training state file.
+    fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        Vec::new()
+    }
+    /// Restores what `model_tensors` and `state_tensors` saved.
+    fn load(
+        &mut self,
+        _model: &HashMap<String, Tensor>,
+        _state: &HashMap<String, Tensor>,
+    ) -> Result<(), ArmError> {
+        Ok(())
+    }
+}
+
+/// Arm F: one fixed σ everywhere (paper: 0.25; ablations 0.18 and 0.15).
+pub struct Fixed {
+    pub sigma: f32,
+    slots: usize,
+}
+
+impl Fixed {
+    pub fn new(sigma: f64) -> Self {
+        Fixed {
+            sigma: sigma as f32,
+            slots: 0,
+        }
+    }
+}
+
+impl Arm for Fixed {
+    fn kind(&self) -> &'static str {
+        "F"
+    }
+    fn begin_buffer(&mut self, _iteration: u64, slots: usize) -> SigmaPlan {
+        self.slots = slots;
+        SigmaPlan::PerSlot(vec![self.sigma; slots])
+    }
+    fn observe(&mut self, _step: StepView) -> Result<SigmaPlan, ArmError> {
+        Ok(SigmaPlan::PerSlot(vec![self.sigma; self.slots]))
+    }
+    fn update(&mut self, _batch: UpdateView) -> Result<(), ArmError> {
+        Ok(())
+    }
+}
+
+/// Arm R: σ from the policy's learned noise head, trained jointly through the log-density. The
+/// head lives in the policy (it exists from iteration 0); this arm only routes to it.
+pub struct Learned;
+
+impl Arm for Learned {
+    fn kind(&self) -> &'static str {
+        "R"
+    }
+    fn begin_buffer(&mut self, _iteration: u64, _slots: usize) -> SigmaPlan {
+        SigmaPlan::Learned
+    }
+    fn observe(&mut self, _step: StepView) -> Result<SigmaPlan, ArmError> {
+        Ok(SigmaPlan::Learned)
+    }
+    fn update(&mut self, _batch: UpdateView) -> Result<(), ArmError> {
+        Ok(())
+    }
+}

@@ -1,0 +1,228 @@
+//! `pretrain` and `eval`: making the pretrained policy and scoring weights.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use measure::scan::ScanKind;
+use train::config::Precision;
+use train::pretrain::{protocol, resolved_policy};
+use train::scan::{scan, ScanRequest};
+use train::{rundir, Config};
+
+/// Configuration flags shared by the commands that build a run configuration.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ConfigArgs {
+    /// TOML configuration file (defaults apply to everything it leaves out).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one key, e.g. `--set ppo.actor_lr=1e-4` (repeatable; applied after --config).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ConfigArgs {
+    pub fn resolve(&self) -> Result<Config> {
+        self.resolve_over(None)
+    }
+
+    /// Resolves over a base TOML text (e.g. a run's stored configuration) when given.
+    pub fn resolve_over(&self, base: Option<(String, String)>) -> Result<Config> {
+        let text = match &self.config {
+            Some(p) => Some((
+                p.display().to_string(),
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+            )),
+            None => base,
+        };
+        Ok(Config::resolve(
+            text.as_ref().map(|(n, t)| (n.as_str(), t.as_str())),
+            &self.set,
+        )?)
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct PretrainArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Output directory (a run directory holding iteration 0).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// No progress bars.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn pretrain(a: PretrainArgs) -> Result<()> {
+    let cfg = a.config.resolve()?;
+    let out = train::pretrain::pretrain(&cfg, &a.out, !a.quiet)?;
+    println!(
+        "pretrained {} in {:.1} s (bc {:.1} s, {} samples, final loss {:.4})",
+        a.out.display(),
+        out.seconds,
+        out.bc.seconds,
+        out.bc.samples,
+        out.bc.loss.last().copied().unwrap_or(f64::NAN)
+    );
+    println!(
+        "{:<6} {:<60} {:>7} {:>6}",
+        "task", "instruction", "demos", "tare"
+    );
+    let mut total = 0.0;
+    for t in &out.tare.tasks {
+        let rate = t.successes as f64 / t.episodes as f64;
+        total += rate;
+        println!(
+            "{:<6} {:<60} {:>3}/{:<3} {:>6.3}",
+            t.name, t.instruction, out.demos_kept[t.task], out.demos_attempted[t.task], rate
+        );
+    }
+    println!(
+        "mean tare {:.3} over {} tasks; scan written to {}",
+        total / out.tare.tasks.len() as f64,
+        out.tare.tasks.len(),
+        rundir::scan_path(&a.out, 0).display()
+    );
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// A checkpoint directory (`RUN/ckpt/iter_NNNNNN`) or an exported model file.
+    #[arg(long, value_name = "DIR|FILE")]
+    pub ckpt: PathBuf,
+    /// Where to write the scan record.
+    #[arg(long, value_name = "SCAN.json")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub episodes_per_task: Option<usize>,
+    /// Noise seed (a repeat scan changes only this).
+    #[arg(long)]
+    pub noise_seed: Option<u64>,
+    /// Environment lanes in flight (does not change outcomes).
+    #[arg(long)]
+    pub envs: Option<usize>,
+    /// Worker threads (does not change outcomes).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Forward precision of the instrument (default: the run's).
+    #[arg(long)]
+    pub precision: Option<String>,
+    /// Record kind: canonical, repeat or tare.
+    #[arg(long, default_value = "repeat")]
+    pub kind: String,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The run directory a checkpoint directory belongs to (`RUN/ckpt/iter_N` → `RUN`).
+fn run_of(ckpt_dir: &Path) -> Option<PathBuf> {
+    let parent = ckpt_dir.parent()?;
+    (parent.file_name()? == "ckpt")
+        .then(|| parent.parent().map(Path::to_path_buf))
+        .flatten()
+}
+
+/// The stored configuration of a run, as TOML text, if the run has one.
+pub fn stored_config(run: &Path) -> Result<Option<(String, String)>> {
+    let path = run.join("config.json");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let v: serde_json::Value = rundir::read_json(&path)?;
+    let cfg = v
+        .get("config")
+        .with_context(|| format!("{}: no \"config\" field", path.display()))?;
+    let c: Config = serde_json::from_value(cfg.clone())
+        .with_context(|| format!("{}: config field", path.display()))?;
+    Ok(Some((
+        path.display().to_string(),
+        toml::to_string(&c).context("re-encoding stored config")?,
+    )))
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let kind = match a.kind.as_str() {
+        "canonical" => ScanKind::Canonical,
+        "repeat" => ScanKind::Repeat,
+        "tare" => ScanKind::Tare,
+        other => bail!("--kind {other:?}: must be canonical, repeat or tare"),
+    };
+    // A checkpoint directory or an exported file, verified against its digests first.
+    let model = ckpt::open_model(&a.ckpt)?;
+    let bytes = std::fs::read(&model.model_file)
+        .with_context(|| format!("reading {}", model.model_file.display()))?;
+    let label = model.model_file.display().to_string();
+    let run_name = run_of(&a.ckpt)
+        .and_then(|r| r.file_name().map(|n| n.to_string_lossy().into_owned()))
+        .unwrap_or_default();
+    let (sha, iteration) = (model.source_sha256.clone(), model.iteration);
+    let base = match (
+        &a.config.config,
+        a.ckpt.is_dir().then(|| run_of(&a.ckpt)).flatten(),
+    ) {
+        (None, Some(run)) => stored_config(&run)?,
+        _ => None,
+    };
+    let cfg = a.config.resolve_over(base)?;
+    let suite = train::suites::build_suite(&cfg.suite)?;
+    let spec = suite.spec().clone();
+    resolved_policy(&cfg, &spec)?;
+    let precision = match &a.precision {
+        Some(p) => Precision::parse(p).with_context(|| {
+            format!("--precision {p:?}: must be fp32, bf16-inplace or fp32-master")
+        })?,
+        None => cfg.precision,
+    };
+    let mut proto = protocol(&cfg, &spec, a.noise_seed.unwrap_or(cfg.scan.noise_seed));
+    if let Some(e) = a.episodes_per_task {
+        if e == 0 {
+            bail!("--episodes-per-task must be at least 1");
+        }
+        proto.episodes_per_task = e;
+    }
+    let record = scan(
+        suite.as_ref(),
+        &ScanRequest {
+            model_bytes: &bytes,
+            model_label: &label,
+            precision,
+            protocol: proto,
+            envs: a.envs.unwrap_or(cfg.scan.envs).max(1),
+            threads: a.threads.unwrap_or(cfg.scan.threads).max(1),
+            instrument: cfg.scan.instrument.clone(),
+            kind,
+            run: run_name,
+            arm: cfg.arm.kind.clone(),
+            seed: cfg.seed,
+            iteration,
+            weights_sha256: sha,
+            progress: !a.quiet,
+        },
+    )?;
+    rundir::write_scan(&a.out, &record)?;
+    let (s, n): (usize, usize) = record
+        .tasks
+        .iter()
+        .fold((0, 0), |(s, n), t| (s + t.successes, n + t.episodes));
+    for t in &record.tasks {
+        println!(
+            "{:<6} {:>3}/{:<3} {:.3}  {}",
+            t.name,
+            t.successes,
+            t.episodes,
+            t.successes as f64 / t.episodes as f64,
+            t.instruction
+        );
+    }
+    println!(
+        "total {s}/{n} = {:.4} in {:.1} s; written to {}",
+        s as f64 / n as f64,
+        record.seconds,
+        a.out.display()
+    );
+    Ok(())
+}

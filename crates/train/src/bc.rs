@@ -1,0 +1,203 @@
+//! Behaviour cloning of the flow policy on demonstrations (the pretrained starting point).
+//!
+//! Loss: flow matching with `t ~ Beta(α, β)` scaled into [0.001, 1] (SmolVLA), `x_t = t·ε +
+//! (1−t)·a`, target `u = ε − a`, over chunks of the expert's next C actions (padded steps masked).
+
+use indicatif::{ProgressBar, ProgressStyle};
+use policy::optim::{AdamW, AdamWConfig, Precision};
+use rand::seq::SliceRandom;
+use rand_distr::{Beta, Distribution};
+use serde::Serialize;
+use tch::Tensor;
+
+use crate::config::BcConfig;
+use crate::demos::DemoSet;
+use crate::error::{Result, TrainError};
+use crate::model::{PolicyModel, ACTOR_PREFIXES};
+use crate::rng;
+
+/// What behaviour cloning did, for config.json and the closing table.
+#[derive(Debug, Clone, Serialize)]
+pub struct BcReport {
+    pub demos: usize,
+    pub samples: usize,
+    pub epochs: usize,
+    pub optimizer_steps: i64,
+    /// Mean loss of each epoch.
+    pub loss: Vec<f64>,
+    pub seconds: f64,
+}
+
+/// Flattened training set: one row per (demo, step).
+struct Dataset {
+    obs: Tensor,
+    actions: Tensor,
+    mask: Tensor,
+    task: Tensor,
+    rows: usize,
+}
+
+fn build_dataset(demos: &DemoSet, chunk: usize, pad: usize) -> Dataset {
+    let (od, ad) = (demos.obs_dim, demos.act_dim);
+    let rows = demos.samples();
+    let mut obs = Vec::with_capacity(rows * od);
+    let mut act = vec![0f32; rows * chunk * pad];
+    let mut mask = vec![0f32; rows * chunk];
+    let mut task = Vec::with_capacity(rows);
+    let mut r = 0;
+    for d in &demos.demos {
+        for t in 0..d.steps {
+            obs.extend_from_slice(&d.obs[t * od..(t + 1) * od]);
+            for c in 0..chunk {
+                if t + c < d.steps {
+                    let src = &d.actions[(t + c) * ad..(t + c + 1) * ad];
+                    let dst = (r * chunk + c) * pad;
+                    act[dst..dst + ad].copy_from_slice(src);
+                    mask[r * chunk + c] = 1.0;
+                }
+            }
+            task.push(d.task as i64);
+            r += 1;
+        }
+    }
+    Dataset {
+        obs: Tensor::from_slice(&obs).view([rows as i64, od as i64]),
+        actions: Tensor::from_slice(&act).view([rows as i64, chunk as i64, pad as i64]),
+        mask: Tensor::from_slice(&mask).view([rows as i64, chunk as i64]),
+        task: Tensor::from_slice(&task),
+        rows,
+    }
+}
+
+/// Per-dimension mean and std of the demonstrations' observations (std floored at 1e-3).
+pub fn obs_statistics(demos: &DemoSet) -> (Vec<f32>, Vec<f32>) {
+    let od = demos.obs_dim;
+    let mut sum = vec![0f64; od];
+    let mut sq = vec![0f64; od];
+    let mut n = 0f64;
+    for d in &demos.demos {
+        for row in d.obs.chunks(od) {
+            for (i, &x) in row.iter().enumerate() {
+                sum[i] += x as f64;
+                sq[i] += (x as f64) * (x as f64);
+            }
+            n += 1.0;
+        }
+    }
+    let mean: Vec<f32> = sum.iter().map(|s| (s / n.max(1.0)) as f32).collect();
+    let std: Vec<f32> = sq
+        .iter()
+        .zip(&mean)
+        .map(|(q, &m)| {
+            ((q / n.max(1.0) - (m as f64).powi(2))
+                .max(0.0)
+                .sqrt()
+                .max(1e-3)) as f32
+        })
+        .collect();
+    (mean, std)
+}
+
+/// Trains `model` (fp32) by behaviour cloning on `demos`; `instructions` are the suite's task
+/// instructions in task order.
+pub fn train(
+    model: &mut PolicyModel,
+    demos: &DemoSet,
+    instructions: &[String],
+    cfg: &BcConfig,
+    seed: u64,
+    progress: bool,
+) -> Result<BcReport> {
+    if model.precision != Precision::Fp32 {
+        return Err(TrainError::Run {
+            op: "bc",
+            reason: "behaviour cloning runs in fp32".into(),
+        });
+    }
+    if demos.demos.is_empty() {
+        return Err(TrainError::Run {
+            op: "bc",
+            reason: "no successful demonstrations to learn from".into(),
+        });
+    }
+    let start = std::time::Instant::now();
+    let (mean, std) = obs_statistics(demos);
+    model.policy.set_obs_normalizer(&mean, &std)?;
+    let pc = model.policy.cfg.clone();
+    let data = build_dataset(demos, pc.chunk, pc.pad_dim);
+    let instr_table = model.policy.encode_instructions(instructions);
+    let mut opt = AdamW::new(
+        model.params(ACTOR_PREFIXES),
+        AdamWConfig {
+            lr: cfg.lr,
+            beta1: 0.9,
+            beta2: 0.95,
+            eps: 1e-8,
+            weight_decay: cfg.weight_decay,
+        },
+        Precision::Fp32,
+    )?;
+    let beta = Beta::new(cfg.time_beta_alpha, cfg.time_beta_beta)
+        .map_err(|e| TrainError::config("bc.time_beta_alpha", e.to_string()))?;
+    let mut order: Vec<i64> = (0..data.rows as i64).collect();
+    let mut shuffle = rng::stream(seed, "bc-shuffle", 0);
+    let mut draws = rng::stream(seed, "bc-noise", 0);
+    let bar = if progress {
+        ProgressBar::new(cfg.epochs as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "bc  {bar:30} {pos}/{len} epochs  loss {msg}  [{elapsed}<{eta}]",
+        )
+        .expect("template"),
+    );
+    let mut losses = Vec::with_capacity(cfg.epochs);
+    let bs = cfg.batch_size;
+    let shape = [pc.chunk as i64, pc.pad_dim as i64];
+    for _epoch in 0..cfg.epochs {
+        order.shuffle(&mut shuffle);
+        let mut total = 0.0;
+        let mut batches = 0usize;
+        for idx in order.chunks(bs) {
+            let b = idx.len() as i64;
+            let idx = Tensor::from_slice(idx);
+            let obs = data.obs.index_select(0, &idx);
+            let act = data.actions.index_select(0, &idx);
+            let mask = data.mask.index_select(0, &idx);
+            let instr = instr_table.index_select(0, &data.task.index_select(0, &idx));
+            let t: Vec<f32> = (0..b)
+                .map(|_| (0.999 * beta.sample(&mut draws) + 0.001) as f32)
+                .collect();
+            let t = Tensor::from_slice(&t);
+            let eps = rng::normal_tensor(&mut draws, &[b, shape[0], shape[1]]);
+            opt.zero_grad();
+            let loss = model.policy.bc_loss(&obs, &instr, &act, &mask, &t, &eps)?;
+            let l = loss.double_value(&[]);
+            if !l.is_finite() {
+                return Err(TrainError::Run {
+                    op: "bc",
+                    reason: format!("non-finite loss {l} at epoch {_epoch}"),
+                });
+            }
+            loss.backward();
+            opt.step();
+            total += l;
+            batches += 1;
+        }
+        let mean_loss = total / batches.max(1) as f64;
+        losses.push(mean_loss);
+        bar.set_message(format!("{mean_loss:.4}"));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(BcReport {
+        demos: demos.demos.len(),
+        samples: data.rows,
+        epochs: cfg.epochs,
+        optimizer_steps: opt.steps(),
+        loss: losses,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}

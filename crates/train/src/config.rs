@@ -1,0 +1,565 @@
+//! The run configuration: one TOML document, every default spelled out.
+//!
+//! A configuration is resolved in three layers — the defaults, a TOML file, then `--set
+//! key=value` overrides — as TOML trees, and only then deserialized, so an unknown key or a wrong
+//! type is an error naming the dotted key before any work starts. [`Config::validate`] then
+//! checks ranges, again naming the key. `config.json` of a run is the resolved configuration.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, TrainError};
+pub use policy::optim::Precision;
+use policy::PolicyConfig;
+
+/// Which benchmark suite, and its options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SuiteConfig {
+    /// `builtin` (the embedded default), `metaworld-mt10`, or `gym:<EnvId>`.
+    pub name: String,
+    /// Options of the built-in suite.
+    pub builtin: envs::builtin::BuiltinConfig,
+}
+
+impl Default for SuiteConfig {
+    fn default() -> Self {
+        SuiteConfig {
+            name: "builtin".into(),
+            builtin: envs::builtin::BuiltinConfig::default(),
+        }
+    }
+}
+
+/// Behaviour cloning from the suite's scripted experts (paper: the pretrained starting point).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    /// Demonstrations collected per task (only successful ones are kept).
+    pub demos_per_task: usize,
+    /// Std of the Gaussian noise added to the expert's executed action (labels stay clean).
+    pub expert_noise: f64,
+    /// Seed of the demonstrations' episode identities (separate from scan seeds).
+    pub demo_seed: u64,
+    /// Passes over the demonstration set.
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub weight_decay: f64,
+    /// Beta(α, β) of the flow-matching time, scaled into [0.001, 1] as in SmolVLA.
+    pub time_beta_alpha: f64,
+    pub time_beta_beta: f64,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        BcConfig {
+            demos_per_task: 40,
+            expert_noise: 0.3,
+            demo_seed: 7_000_001,
+            epochs: 30,
+            batch_size: 256,
+            lr: 1e-3,
+            weight_decay: 1e-4,
+            time_beta_alpha: 1.5,
+            time_beta_beta: 1.0,
+        }
+    }
+}
+
+/// The canonical scan protocol (SPEC §5) and its numeric geometry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScanConfig {
+    /// Episodes per task (paper: 30).
+    pub episodes_per_task: usize,
+    /// SDE noise of the evaluation sampler (paper: 0.25).
+    pub sigma_eval: f64,
+    /// Seed of the episode identities; fixed across the scans of a campaign.
+    pub scan_seed: u64,
+    /// Seed of the sampling noise; a repeat scan changes only this.
+    pub noise_seed: u64,
+    /// Environment slots in flight (does not change outcomes).
+    pub envs: usize,
+    /// Worker threads, each running blocks at one intra-op thread (does not change outcomes).
+    pub threads: usize,
+    /// Name of the instrument; empty = derived from device, precision and row block.
+    pub instrument: String,
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        ScanConfig {
+            episodes_per_task: 30,
+            sigma_eval: 0.25,
+            scan_seed: 20_260_001,
+            noise_seed: 1,
+            envs: 32,
+            threads: 2,
+            instrument: String::new(),
+        }
+    }
+}
+
+/// Geometry of one outer iteration's data collection (paper: 14 × 73 × 2 = 2044 samples).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RolloutConfig {
+    /// Env slots per task (paper: 2 per task, 14 slots).
+    pub slots_per_task: usize,
+    /// Chunk steps per rollout buffer (paper: 73).
+    pub steps: usize,
+    /// Rollout buffers per outer iteration, accumulated into one update (paper: 2).
+    pub accumulation: usize,
+}
+
+impl Default for RolloutConfig {
+    fn default() -> Self {
+        RolloutConfig {
+            slots_per_task: 2,
+            steps: 73,
+            accumulation: 2,
+        }
+    }
+}
+
+/// PPO with the reference operators (paper §3.2, SPEC §3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Epochs per outer iteration, each exactly one optimizer step over the whole buffer.
+    pub epochs: usize,
+    /// Rows per micro-batch (gradients accumulate over micro-batches).
+    pub micro_batch: usize,
+    pub gamma: f64,
+    pub gae_lambda: f64,
+    /// Normalise advantages over the buffer.
+    pub normalize_advantages: bool,
+    /// Clipped surrogate ε.
+    pub clip: f64,
+    /// Dual-clip constant c (> 1) for negative advantages; 0 disables it.
+    pub dual_clip: f64,
+    /// Value clipping around the old value; 0 disables it.
+    pub value_clip: f64,
+    /// Huber δ of the value loss.
+    pub huber_delta: f64,
+    /// Add γ·V(final observation) to the last reward at a time-limit truncation.
+    pub truncation_compensation: bool,
+    /// Global gradient-norm clip of the actor (policy and noise head).
+    pub actor_max_grad_norm: f64,
+    /// Global gradient-norm clip of the critic.
+    pub critic_max_grad_norm: f64,
+    /// Actor learning rate (paper: 5e-6 for a 450M policy; small policies need more).
+    pub actor_lr: f64,
+    /// Critic learning rate (paper: 1e-4).
+    pub critic_lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub adam_eps: f64,
+    pub weight_decay: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            epochs: 4,
+            micro_batch: 512,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            normalize_advantages: true,
+            clip: 0.2,
+            dual_clip: 3.0,
+            value_clip: 0.2,
+            huber_delta: 10.0,
+            truncation_compensation: true,
+            actor_max_grad_norm: 2.0,
+            critic_max_grad_norm: 2.0,
+            actor_lr: 3e-5,
+            critic_lr: 1e-4,
+            beta1: 0.9,
+            beta2: 0.95,
+            adam_eps: 1e-8,
+            weight_decay: 0.01,
+        }
+    }
+}
+
+/// The exploration-noise arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmConfig {
+    /// `F` (fixed), `R` (learned noise head) or `K` (uncertainty-gated controller).
+    pub kind: String,
+    /// σ of arm F (paper: 0.25; ablations 0.18, 0.15).
+    pub fixed_sigma: f64,
+    /// Settings of arm K.
+    pub controller: explore::ControllerConfig,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        ArmConfig {
+            kind: "F".into(),
+            fixed_sigma: 0.25,
+            controller: explore::ControllerConfig::default(),
+        }
+    }
+}
+
+/// Length and cadence of a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Outer iterations (paper: 200).
+    pub iterations: u64,
+    /// A canonical scan and a checkpoint every N iterations and at the end (paper: 20).
+    pub scan_every: u64,
+    /// Extra checkpoints (no scan) every N iterations; 0 = only at scans. Kept checkpoints are
+    /// never pruned.
+    pub checkpoint_every: u64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            iterations: 200,
+            scan_every: 20,
+            checkpoint_every: 0,
+        }
+    }
+}
+
+/// The whole configuration of a pretraining or training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Seed of the run: initialisation, rollout noise, training episodes, masks.
+    pub seed: u64,
+    /// Intra-op threads of training forwards and backwards (fixed, so a run is reproducible).
+    pub threads: usize,
+    /// `fp32`, `bf16-inplace` or `fp32-master` (SPEC §7).
+    pub precision: Precision,
+    pub suite: SuiteConfig,
+    pub policy: PolicyConfig,
+    pub bc: BcConfig,
+    pub scan: ScanConfig,
+    pub rollout: RolloutConfig,
+    pub ppo: PpoConfig,
+    pub arm: ArmConfig,
+    pub run: RunConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            seed: 1337,
+            threads: 1,
+            precision: Precision::Fp32,
+            suite: SuiteConfig::default(),
+            policy: PolicyConfig::default(),
+            bc: BcConfig::default(),
+            scan: ScanConfig::default(),
+            rollout: RolloutConfig::default(),
+            ppo: PpoConfig::default(),
+            arm: ArmConfig::default(),
+            run: RunConfig::default(),
+        }
+    }
+}
+
+/// Sets `dotted.key = value` in a TOML tree. `value` is read as a TOML literal (number, bool,
+/// array, quoted string) and otherwise taken as a bare string. Unknown keys are caught later by
+/// deserialization, which names them.
+pub fn set_override(tree: &mut toml::Table, assignment: &str) -> Result<()> {
+    let (key, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| TrainError::config(assignment, "an override must look like key=value"))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(TrainError::config(key, "empty key segment"));
+    }
+    let raw = raw.trim();
+    let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").expect("parsed"),
+        Err(_) => toml::Value::String(raw.to_string()),
+    };
+    let mut node = tree;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        if i + 1 == parts.len() {
+            node.insert(part.to_string(), value);
+            break;
+        }
+        let entry = node
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = match entry {
+            toml::Value::Table(t) => t,
+            _ => {
+                return Err(TrainError::config(
+                    parts[..=i].join("."),
+                    "is a value, not a table",
+                ))
+            }
+        };
+    }
+    Ok(())
+}
+
+/// Merges `over` into `base`, table by table.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Turns a toml deserialization error into one that names the key path.
+fn toml_error(source: &str, e: toml::de::Error) -> TrainError {
+    let msg = e.message().to_string();
+    TrainError::config(source, msg.trim().to_string())
+}
+
+impl Config {
+    /// Resolves defaults ← `file_text` ← `overrides`, then validates.
+    pub fn resolve(file_text: Option<(&str, &str)>, overrides: &[String]) -> Result<Config> {
+        let mut tree = toml::Table::try_from(Config::default()).expect("defaults serialize");
+        if let Some((name, text)) = file_text {
+            let file: toml::Table = toml::from_str(text).map_err(|e| toml_error(name, e))?;
+            // Deserialize the file alone first so that its own unknown keys are reported
+            // against the file, with its key path.
+            Config::deserialize(toml::Value::Table(file.clone()))
+                .map_err(|e| TrainError::config(name, e.message().trim().to_string()))?;
+            merge(&mut tree, file);
+        }
+        for o in overrides {
+            set_override(&mut tree, o)?;
+            Config::deserialize(toml::Value::Table(tree.clone())).map_err(|e| {
+                TrainError::config(format!("--set {o}"), e.message().trim().to_string())
+            })?;
+        }
+        let cfg =
+            Config::deserialize(toml::Value::Table(tree)).map_err(|e| toml_error("config", e))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Range checks; every error names the dotted key.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |key: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(TrainError::config(
+                    key,
+                    format!("must be a positive finite number, got {v}"),
+                ))
+            }
+        };
+        let nonzero = |key: &str, v: u64| -> Result<()> {
+            if v > 0 {
+                Ok(())
+            } else {
+                Err(TrainError::config(key, "must be at least 1"))
+            }
+        };
+        let unit = |key: &str, v: f64| -> Result<()> {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(TrainError::config(
+                    key,
+                    format!("must be in [0, 1], got {v}"),
+                ))
+            }
+        };
+        nonzero("threads", self.threads as u64)?;
+        let b = &self.bc;
+        nonzero("bc.demos_per_task", b.demos_per_task as u64)?;
+        nonzero("bc.batch_size", b.batch_size as u64)?;
+        pos("bc.lr", b.lr)?;
+        pos("bc.time_beta_alpha", b.time_beta_alpha)?;
+        pos("bc.time_beta_beta", b.time_beta_beta)?;
+        if !(b.expert_noise.is_finite() && b.expert_noise >= 0.0) {
+            return Err(TrainError::config("bc.expert_noise", "must be ≥ 0"));
+        }
+        if !(b.weight_decay.is_finite() && b.weight_decay >= 0.0) {
+            return Err(TrainError::config("bc.weight_decay", "must be ≥ 0"));
+        }
+        let s = &self.scan;
+        nonzero("scan.episodes_per_task", s.episodes_per_task as u64)?;
+        nonzero("scan.envs", s.envs as u64)?;
+        nonzero("scan.threads", s.threads as u64)?;
+        pos("scan.sigma_eval", s.sigma_eval)?;
+        let r = &self.rollout;
+        nonzero("rollout.slots_per_task", r.slots_per_task as u64)?;
+        nonzero("rollout.steps", r.steps as u64)?;
+        nonzero("rollout.accumulation", r.accumulation as u64)?;
+        let p = &self.ppo;
+        nonzero("ppo.epochs", p.epochs as u64)?;
+        nonzero("ppo.micro_batch", p.micro_batch as u64)?;
+        unit("ppo.gamma", p.gamma)?;
+        unit("ppo.gae_lambda", p.gae_lambda)?;
+        pos("ppo.clip", p.clip)?;
+        if !(p.dual_clip == 0.0 || p.dual_clip > 1.0) {
+            return Err(TrainError::config(
+                "ppo.dual_clip",
+                format!("must be 0 (off) or > 1, got {}", p.dual_clip),
+            ));
+        }
+        if !(p.value_clip.is_finite() && p.value_clip >= 0.0) {
+            return Err(TrainError::config(
+                "ppo.value_clip",
+                "must be ≥ 0 (0 = off)",
+            ));
+        }
+        pos("ppo.huber_delta", p.huber_delta)?;
+        pos("ppo.actor_max_grad_norm", p.actor_max_grad_norm)?;
+        pos("ppo.critic_max_grad_norm", p.critic_max_grad_norm)?;
+        pos("ppo.actor_lr", p.actor_lr)?;
+        pos("ppo.critic_lr", p.critic_lr)?;
+        pos("ppo.adam_eps", p.adam_eps)?;
+        for (k, v) in [("ppo.beta1", p.beta1), ("ppo.beta2", p.beta2)] {
+            if !(0.0..1.0).contains(&v) {
+                return Err(TrainError::config(k, format!("must be in [0, 1), got {v}")));
+            }
+        }
+        if !(p.weight_decay.is_finite() && p.weight_decay >= 0.0) {
+            return Err(TrainError::config("ppo.weight_decay", "must be ≥ 0"));
+        }
+        match self.arm.kind.as_str() {
+            "F" | "R" | "K" => {}
+            other => {
+                return Err(TrainError::config(
+                    "arm.kind",
+                    format!("must be F, R or K, got {other:?}"),
+                ))
+            }
+        }
+        if !(self.arm.fixed_sigma.is_finite()
+            && self.arm.fixed_sigma > 0.0
+            && self.arm.fixed_sigma <= 2.0)
+        {
+            return Err(TrainError::config(
+                "arm.fixed_sigma",
+                format!("must be in (0, 2], got {}", self.arm.fixed_sigma),
+            ));
+        }
+        self.arm
+            .controller
+            .validate()
+            .map_err(|(k, reason)| TrainError::config(format!("arm.controller.{k}"), reason))?;
+        nonzero("run.scan_every", self.run.scan_every)?;
+        let mut pc = self.policy.clone();
+        // The suite fills these in; validate the rest with placeholders.
+        if pc.obs_dim == 0 {
+            pc.obs_dim = 1;
+        }
+        if pc.act_dim == 0 {
+            pc.act_dim = 1;
+        }
+        pc.validate().map_err(|e| match e {
+            policy::PolicyError::Config {
+                field,
+                value,
+                reason,
+            } => TrainError::config(format!("policy.{field}"), format!("{value}: {reason}")),
+            other => TrainError::config("policy", other.to_string()),
+        })?;
+        Ok(())
+    }
+
+    /// Samples per outer iteration: slots × steps × accumulation rounds.
+    pub fn samples_per_iteration(&self, tasks: usize) -> usize {
+        tasks * self.rollout.slots_per_task * self.rollout.steps * self.rollout.accumulation
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).expect("config serializes")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_follow_the_paper_geometry() {
+        let c = Config::resolve(None, &[]).unwrap();
+        assert_eq!(c.samples_per_iteration(7), 2044);
+        assert_eq!(c.ppo.epochs, 4);
+        assert_eq!(
+            (c.ppo.gamma, c.ppo.gae_lambda, c.ppo.clip, c.ppo.dual_clip),
+            (0.99, 0.95, 0.2, 3.0)
+        );
+        assert_eq!(
+            (
+                c.ppo.value_clip,
+                c.ppo.huber_delta,
+                c.ppo.actor_max_grad_norm
+            ),
+            (0.2, 10.0, 2.0)
+        );
+        assert_eq!(
+            (c.ppo.beta1, c.ppo.beta2, c.ppo.adam_eps, c.ppo.weight_decay),
+            (0.9, 0.95, 1e-8, 0.01)
+        );
+        assert_eq!((c.scan.episodes_per_task, c.scan.sigma_eval), (30, 0.25));
+        assert_eq!((c.policy.exec_steps, c.policy.denoise_steps), (5, 10));
+    }
+
+    #[test]
+    fn overrides_apply_with_types() {
+        let c = Config::resolve(
+            None,
+            &[
+                "ppo.actor_lr=1e-4".into(),
+                "arm.kind=K".into(),
+                "run.iterations=3".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(c.ppo.actor_lr, 1e-4);
+        assert_eq!(c.arm.kind, "K");
+        assert_eq!(c.run.iterations, 3);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = Config::resolve(None, &["ppo.actr_lr=1e-4".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("actr_lr"), "{e}");
+        let e = Config::resolve(Some(("x.toml", "[ppo]\nfoo = 1\n")), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("x.toml") && e.contains("foo"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = Config::resolve(None, &["ppo.epochs=four".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ppo.epochs=four"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_named() {
+        for (set, key) in [
+            ("ppo.actor_lr=-1e-5", "ppo.actor_lr"),
+            ("rollout.slots_per_task=0", "rollout.slots_per_task"),
+            ("arm.fixed_sigma=-0.1", "arm.fixed_sigma"),
+            ("ppo.gamma=1.5", "ppo.gamma"),
+            ("policy.exec_steps=99", "policy.exec_steps"),
+        ] {
+            let e = Config::resolve(None, &[set.into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{set}: {e}");
+        }
+    }
+}

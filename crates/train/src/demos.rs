@@ -1,0 +1,134 @@
+//! Demonstrations from the suite's scripted experts.
+//!
+//! The expert acts on the slot's privileged state; Gaussian noise of std `expert_noise` is added
+//! to the *executed* action so the demonstrations visit perturbed states, while the recorded label
+//! stays the expert's clean action there (DART-style). Only successful episodes are kept.
+
+use envs::{EpisodeId, StepOut, Suite};
+use rand_chacha::ChaCha8Rng;
+
+use crate::error::Result;
+use crate::rng;
+
+/// One demonstration: `steps` observations and the expert's clean actions at them.
+#[derive(Debug, Clone)]
+pub struct Demo {
+    pub task: usize,
+    pub episode: u64,
+    pub steps: usize,
+    /// `[steps, obs_dim]` row-major.
+    pub obs: Vec<f32>,
+    /// `[steps, act_dim]` row-major, in [-1, 1].
+    pub actions: Vec<f32>,
+}
+
+#[derive(Debug, Clone)]
+pub struct DemoSet {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub demos: Vec<Demo>,
+    /// Episodes attempted and kept (successful) per task.
+    pub attempted: Vec<usize>,
+    pub kept: Vec<usize>,
+}
+
+impl DemoSet {
+    pub fn samples(&self) -> usize {
+        self.demos.iter().map(|d| d.steps).sum()
+    }
+}
+
+/// Collects up to `per_task` successful demonstrations per task, trying at most `3·per_task`
+/// episodes per task. Episode `e` of task `k` has identity (k, e, `seed`); the action noise of
+/// that episode is its own stream, so the set does not depend on how slots are batched.
+pub fn collect(suite: &dyn Suite, per_task: usize, noise: f64, seed: u64) -> Result<DemoSet> {
+    let spec = suite.spec().clone();
+    let (od, ad) = (spec.obs_dim, spec.act_dim);
+    let mut demos = Vec::new();
+    let mut attempted = vec![0; spec.tasks.len()];
+    let mut kept = vec![0; spec.tasks.len()];
+    let max_attempts = 3 * per_task;
+    for task in 0..spec.tasks.len() {
+        // Waves of `per_task` episodes until enough succeeded.
+        let mut next_index = 0u64;
+        while kept[task] < per_task && (next_index as usize) < max_attempts {
+            let wave = (per_task - kept[task]).min(max_attempts - next_index as usize);
+            let slots: Vec<usize> = (0..wave).collect();
+            let mut env = suite.make(&vec![task; wave])?;
+            let mut rngs: Vec<ChaCha8Rng> = Vec::with_capacity(wave);
+            let mut traces: Vec<Demo> = Vec::with_capacity(wave);
+            for (s, _) in slots.iter().enumerate() {
+                let episode = next_index + s as u64;
+                env.reset(
+                    s,
+                    EpisodeId {
+                        task,
+                        index: episode,
+                        seed,
+                    },
+                )?;
+                rngs.push(rng::stream(
+                    seed,
+                    "demo-noise",
+                    (task as u64) << 32 | episode,
+                ));
+                traces.push(Demo {
+                    task,
+                    episode,
+                    steps: 0,
+                    obs: Vec::new(),
+                    actions: Vec::new(),
+                });
+            }
+            next_index += wave as u64;
+            attempted[task] += wave;
+            let mut active: Vec<usize> = slots.clone();
+            let mut success = vec![false; wave];
+            let mut obs = vec![0f32; od];
+            let mut clean = vec![0f32; wave * ad];
+            let mut outs = vec![StepOut::default(); wave];
+            while !active.is_empty() {
+                let n = active.len();
+                env.expert(&active, &mut clean[..n * ad])?;
+                let mut exec = clean[..n * ad].to_vec();
+                for (j, &s) in active.iter().enumerate() {
+                    env.observe(s, &mut obs)?;
+                    let tr = &mut traces[s];
+                    tr.obs.extend_from_slice(&obs);
+                    tr.actions.extend_from_slice(&clean[j * ad..(j + 1) * ad]);
+                    tr.steps += 1;
+                    if noise > 0.0 {
+                        let z = rng::normals(&mut rngs[s], ad);
+                        for (a, z) in exec[j * ad..(j + 1) * ad].iter_mut().zip(z) {
+                            *a = (*a + noise as f32 * z).clamp(-1.0, 1.0);
+                        }
+                    }
+                }
+                env.step(&active, &exec, &mut outs[..n])?;
+                let mut still = Vec::with_capacity(n);
+                for (j, &s) in active.iter().enumerate() {
+                    if outs[j].terminated {
+                        success[s] = true;
+                    }
+                    if !outs[j].done() {
+                        still.push(s);
+                    }
+                }
+                active = still;
+            }
+            for (s, tr) in traces.into_iter().enumerate() {
+                if success[s] && kept[task] < per_task {
+                    kept[task] += 1;
+                    demos.push(tr);
+                }
+            }
+        }
+    }
+    Ok(DemoSet {
+        obs_dim: od,
+        act_dim: ad,
+        demos,
+        attempted,
+        kept,
+    })
+}

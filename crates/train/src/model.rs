@@ -1,0 +1,110 @@
+//! A policy with its variable store and precision regime, and its model file.
+
+use std::collections::BTreeMap;
+
+use policy::optim::Precision;
+use policy::weights;
+use policy::{FlowPolicy, PolicyConfig};
+use tch::{nn, Device, Tensor};
+
+use crate::error::{Result, TrainError};
+use crate::rng;
+
+/// Format tag of our model files (safetensors metadata `flowgate.format`).
+pub const MODEL_FORMAT: &str = "flowgate.model/1";
+
+/// Tensor-name prefixes of the actor (trained by the policy loss) and of the PPO critic.
+pub const ACTOR_PREFIXES: &[&str] = &["obs.", "trunk.", "head.", "noise."];
+pub const CRITIC_PREFIXES: &[&str] = &["value."];
+/// Everything the policy owns in a model file (the controller's tensors live beside it).
+pub const POLICY_PREFIXES: &[&str] = &[
+    "instr.", "norm.", "obs.", "trunk.", "head.", "value.", "noise.",
+];
+
+pub struct PolicyModel {
+    pub vs: nn::VarStore,
+    pub policy: FlowPolicy,
+    pub precision: Precision,
+}
+
+impl PolicyModel {
+    /// A freshly initialised policy; initial values come from the `init` stream of `seed`.
+    pub fn new(cfg: &PolicyConfig, precision: Precision, seed: u64) -> Result<Self> {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        vs.set_kind(precision.param_kind());
+        let policy = FlowPolicy::new(&vs.root(), cfg, &mut rng::stream(seed, "init", 0))?;
+        Ok(PolicyModel {
+            vs,
+            policy,
+            precision,
+        })
+    }
+
+    /// Trainable variables whose names start with one of `prefixes`, sorted by name.
+    pub fn params(&self, prefixes: &[&str]) -> Vec<(String, Tensor)> {
+        weights::named_variables(&self.vs)
+            .into_iter()
+            .filter(|(n, t)| t.requires_grad() && prefixes.iter().any(|p| n.starts_with(p)))
+            .collect()
+    }
+
+    /// All policy variables, sorted by name.
+    pub fn named(&self) -> Vec<(String, Tensor)> {
+        weights::named_variables(&self.vs)
+    }
+
+    /// The model file: every policy tensor plus `extra` (e.g. the controller's networks), with
+    /// the policy configuration and precision in the metadata.
+    pub fn to_bytes(&self, extra: &[(String, Tensor)]) -> Result<Vec<u8>> {
+        let mut named = self.named();
+        named.extend(extra.iter().map(|(n, t)| (n.clone(), t.shallow_clone())));
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut meta = BTreeMap::new();
+        meta.insert("flowgate.format".to_string(), MODEL_FORMAT.to_string());
+        meta.insert(
+            "flowgate.policy".to_string(),
+            serde_json::to_string(&self.policy.cfg).expect("config serializes"),
+        );
+        meta.insert(
+            "flowgate.precision".to_string(),
+            self.precision.as_str().to_string(),
+        );
+        Ok(weights::serialize(&named, &meta)?)
+    }
+
+    /// Rebuilds a policy from a model file, in `precision` (the file's own when `None`).
+    /// Returns the model and the file's tensors the policy did not own (the controller's).
+    pub fn from_bytes(
+        bytes: &[u8],
+        file: &str,
+        precision: Option<Precision>,
+    ) -> Result<(Self, Vec<(String, Tensor)>)> {
+        let (named, meta) = weights::deserialize(bytes, file)?;
+        let bad = |reason: String| TrainError::File {
+            path: file.into(),
+            reason,
+        };
+        if meta.get("flowgate.format").map(String::as_str) != Some(MODEL_FORMAT) {
+            return Err(bad(format!(
+                "not a flowgate model file (metadata flowgate.format is {:?})",
+                meta.get("flowgate.format")
+            )));
+        }
+        let cfg: PolicyConfig = serde_json::from_str(
+            meta.get("flowgate.policy")
+                .ok_or_else(|| bad("metadata flowgate.policy is missing".into()))?,
+        )
+        .map_err(|e| bad(format!("metadata flowgate.policy: {e}")))?;
+        let file_precision = meta
+            .get("flowgate.precision")
+            .and_then(|p| Precision::parse(p))
+            .ok_or_else(|| bad("metadata flowgate.precision is missing or unknown".into()))?;
+        let model = PolicyModel::new(&cfg, precision.unwrap_or(file_precision), 0)?;
+        let unused = weights::load_into(&model.vs, &named, file, POLICY_PREFIXES)?;
+        let extra = named
+            .into_iter()
+            .filter(|(n, _)| unused.contains(n))
+            .collect();
+        Ok((model, extra))
+    }
+}

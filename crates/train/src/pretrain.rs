@@ -1,0 +1,174 @@
+//! `flowgate pretrain`: demonstrations → behaviour cloning → checkpoint → tare scan.
+//!
+//! The output directory is itself a run directory (iteration 0 only): `config.json`,
+//! `ckpt/iter_000000/`, and `scans/iter_000000.json`, the tare every fine-tuning run from these
+//! weights is thresholded against.
+
+use std::path::Path;
+
+use measure::scan::{Protocol, ScanKind, ScanRecord};
+use policy::optim::Precision;
+use serde_json::json;
+
+use crate::bc::{self, BcReport};
+use crate::config::Config;
+use crate::demos;
+use crate::error::{Result, TrainError};
+use crate::model::PolicyModel;
+use crate::rundir;
+use crate::scan::{self, code_version, ScanRequest};
+use crate::suites::build_suite;
+
+pub struct PretrainOutcome {
+    pub bc: BcReport,
+    pub tare: ScanRecord,
+    pub demos_kept: Vec<usize>,
+    pub demos_attempted: Vec<usize>,
+    pub seconds: f64,
+}
+
+/// The policy configuration with the suite's dimensions filled in.
+pub fn resolved_policy(cfg: &Config, spec: &envs::SuiteSpec) -> Result<policy::PolicyConfig> {
+    let mut pc = cfg.policy.clone();
+    for (key, set, want) in [
+        ("policy.obs_dim", &mut pc.obs_dim, spec.obs_dim),
+        ("policy.act_dim", &mut pc.act_dim, spec.act_dim),
+    ] {
+        if *set != 0 && *set != want {
+            return Err(TrainError::config(
+                key,
+                format!("{} does not match suite {} ({want})", *set, spec.name),
+            ));
+        }
+        *set = want;
+    }
+    if pc.pad_dim < pc.act_dim {
+        pc.pad_dim = pc.act_dim;
+    }
+    pc.validate()
+        .map_err(|e| TrainError::config("policy", e.to_string()))?;
+    Ok(pc)
+}
+
+/// The scan protocol of a configuration on a suite.
+pub fn protocol(cfg: &Config, spec: &envs::SuiteSpec, noise_seed: u64) -> Protocol {
+    Protocol {
+        episodes_per_task: cfg.scan.episodes_per_task,
+        horizon: spec.horizon,
+        sigma_eval: cfg.scan.sigma_eval,
+        scan_seed: cfg.scan.scan_seed,
+        noise_seed,
+    }
+}
+
+pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutcome> {
+    let start = std::time::Instant::now();
+    let ck = ckpt::checkpoint_dir(out, 0);
+    if ck.join(ckpt::MANIFEST_FILE).exists() {
+        return Err(TrainError::File {
+            path: out.into(),
+            reason: "already holds a pretrained checkpoint; choose another --out".into(),
+        });
+    }
+    tch::set_num_threads(cfg.threads as i32);
+    let suite = build_suite(&cfg.suite)?;
+    let spec = suite.spec().clone();
+    let pc = resolved_policy(cfg, &spec)?;
+    if progress {
+        eprintln!(
+            "pretrain: collecting {} demonstrations per task on {} ({} tasks)",
+            cfg.bc.demos_per_task,
+            spec.name,
+            spec.tasks.len()
+        );
+    }
+    let demos = demos::collect(
+        suite.as_ref(),
+        cfg.bc.demos_per_task,
+        cfg.bc.expert_noise,
+        cfg.bc.demo_seed,
+    )?;
+    let mut model = PolicyModel::new(&pc, Precision::Fp32, cfg.seed)?;
+    let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
+    if progress {
+        eprintln!(
+            "pretrain: behaviour cloning on {} samples from {} demonstrations",
+            demos.samples(),
+            demos.demos.len()
+        );
+    }
+    let report = bc::train(
+        &mut model,
+        &demos,
+        &instructions,
+        &cfg.bc,
+        cfg.seed,
+        progress,
+    )?;
+    let model_bytes = model.to_bytes(&[])?;
+    let mut resolved = cfg.clone();
+    resolved.policy = pc.clone();
+    rundir::write_json(
+        &out.join("config.json"),
+        &json!({
+            "kind": "pretrain",
+            "code_version": code_version(),
+            "config": resolved.to_json(),
+            "demos": { "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
+            "bc": report,
+        }),
+    )?;
+    let manifest = ckpt::write_checkpoint(
+        &ck,
+        &[(ckpt::MODEL_FILE, &model_bytes)],
+        &ckpt::CheckpointMeta {
+            iteration: 0,
+            precision: Precision::Fp32.as_str().into(),
+            code_version: code_version(),
+            extra: json!({ "kind": "pretrained", "seed": cfg.seed }),
+        },
+    )?;
+    let sha = manifest
+        .files
+        .get(ckpt::MODEL_FILE)
+        .map(|d| d.sha256.clone())
+        .unwrap_or_default();
+    if progress {
+        eprintln!(
+            "pretrain: tare scan ({} episodes per task)",
+            cfg.scan.episodes_per_task
+        );
+    }
+    let run_name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let label = ck.join(ckpt::MODEL_FILE).display().to_string();
+    let tare = scan::scan(
+        suite.as_ref(),
+        &ScanRequest {
+            model_bytes: &model_bytes,
+            model_label: &label,
+            precision: cfg.precision,
+            protocol: protocol(cfg, &spec, cfg.scan.noise_seed),
+            envs: cfg.scan.envs,
+            threads: cfg.scan.threads,
+            instrument: cfg.scan.instrument.clone(),
+            kind: ScanKind::Tare,
+            run: run_name,
+            arm: "bc".into(),
+            seed: cfg.seed,
+            iteration: 0,
+            weights_sha256: sha,
+            progress,
+        },
+    )?;
+    rundir::write_scan(&rundir::scan_path(out, 0), &tare)?;
+    Ok(PretrainOutcome {
+        bc: report,
+        tare,
+        demos_kept: demos.kept,
+        demos_attempted: demos.attempted,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,368 @@
+//! Canonical scans (paper §4, SPEC §5): E episodes per task with fixed identities, SDE sampling
+//! at σ_eval, per-episode outcomes.
+//!
+//! What makes a scan repeatable:
+//! - episode `e` of task `k` starts from the state of `EpisodeId { task: k, index: e, seed:
+//!   scan_seed }`, and draws its SDE noise from its own stream of (`noise_seed`, k, e);
+//! - every policy forward runs in row blocks of `policy.block_rows` at one intra-op thread, and a
+//!   row's numbers inside a block do not depend on the other rows;
+//! so which lane, worker or batch an episode runs in changes nothing: `--envs` and `--threads`
+//! only change the speed. A repeat scan changes only the noise seed.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use envs::{EpisodeId, StepOut, Suite};
+use indicatif::{ProgressBar, ProgressStyle};
+use measure::scan::{
+    EpisodeOutcome, Instrument, Protocol, ScanKind, ScanRecord, TaskOutcome, SCAN_FORMAT,
+};
+use policy::optim::Precision;
+use policy::{LogProbMode, Sigma};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use crate::error::{Result, TrainError};
+use crate::model::PolicyModel;
+use crate::rng;
+
+/// Everything a scan needs besides the suite.
+pub struct ScanRequest<'a> {
+    /// The model file to score.
+    pub model_bytes: &'a [u8],
+    /// Where the model file came from (for errors).
+    pub model_label: &'a str,
+    /// Precision of the forward pass (the instrument's).
+    pub precision: Precision,
+    pub protocol: Protocol,
+    /// Environment lanes in flight (rounded up to a multiple of the task count).
+    pub envs: usize,
+    /// Worker threads.
+    pub threads: usize,
+    /// Instrument name; empty = `cpu-<precision>-b<block_rows>`.
+    pub instrument: String,
+    pub kind: ScanKind,
+    pub run: String,
+    pub arm: String,
+    pub seed: u64,
+    pub iteration: u64,
+    pub weights_sha256: String,
+    pub progress: bool,
+}
+
+/// The code version baked in at build time.
+pub fn code_version() -> String {
+    format!(
+        "{}+{}",
+        env!("CARGO_PKG_VERSION"),
+        option_env!("FLOWGATE_GIT").unwrap_or("unknown")
+    )
+}
+
+fn host_name() -> String {
+    std::fs::read_to_string("/etc/hostname")
+        .map(|s| s.trim().to_string())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn cpu_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+/// The instrument record of this process for a given geometry.
+pub fn instrument(
+    name: &str,
+    precision: Precision,
+    block_rows: usize,
+    threads: usize,
+) -> Instrument {
+    let id = if name.is_empty() {
+        format!("cpu-{}-b{block_rows}", precision.as_str())
+    } else {
+        name.to_string()
+    };
+    Instrument {
+        id,
+        host: host_name(),
+        device: "cpu".into(),
+        cpu: cpu_name(),
+        threads,
+        block_rows,
+        intra_op_threads: 1,
+        build: code_version(),
+        precision: precision.as_str().into(),
+    }
+}
+
+/// The stream of one episode's sampling noise.
+fn episode_noise(noise_seed: u64, task: usize, episode: u64) -> ChaCha8Rng {
+    rng::stream(noise_seed, "scan-noise", (task as u64) << 32 | episode)
+}
+
+/// One lane: a slot of a worker's env, bound to a task, running one episode at a time.
+struct Lane {
+    task: usize,
+    episode: Option<(u64, ChaCha8Rng, usize)>,
+}
+
+/// Restores the intra-op thread count when dropped.
+struct ThreadGuard(i32);
+impl Drop for ThreadGuard {
+    fn drop(&mut self) {
+        tch::set_num_threads(self.0);
+    }
+}
+
+/// Runs a scan and returns its record.
+pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
+    let start = Instant::now();
+    let spec = suite.spec().clone();
+    let tasks = spec.tasks.len();
+    let e_per = req.protocol.episodes_per_task as u64;
+    if req.protocol.horizon != spec.horizon {
+        return Err(TrainError::config(
+            "scan.horizon",
+            format!(
+                "protocol horizon {} but the suite's is {}",
+                req.protocol.horizon, spec.horizon
+            ),
+        ));
+    }
+    // Check the model file once before starting workers.
+    let (probe, _) =
+        PolicyModel::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
+    let pcfg = probe.policy.cfg.clone();
+    drop(probe);
+    if pcfg.obs_dim != spec.obs_dim || pcfg.act_dim != spec.act_dim {
+        return Err(TrainError::File {
+            path: req.model_label.into(),
+            reason: format!(
+                "policy is for obs {} / act {}, suite {} has {} / {}",
+                pcfg.obs_dim, pcfg.act_dim, spec.name, spec.obs_dim, spec.act_dim
+            ),
+        });
+    }
+    let per_task_lanes = req.envs.div_ceil(tasks).max(1);
+    let lanes_total = per_task_lanes * tasks;
+    let workers = req.threads.clamp(1, lanes_total);
+    let _guard = ThreadGuard(tch::get_num_threads());
+    tch::set_num_threads(1);
+
+    let next: Vec<AtomicU64> = (0..tasks).map(|_| AtomicU64::new(0)).collect();
+    let results: Mutex<Vec<Vec<Option<EpisodeOutcome>>>> =
+        Mutex::new(vec![vec![None; e_per as usize]; tasks]);
+    let total = e_per * tasks as u64;
+    let bar = if req.progress {
+        ProgressBar::new(total)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("scan {bar:30} {pos}/{len} episodes  [{elapsed}<{eta}]")
+            .expect("template"),
+    );
+    let first_error: Mutex<Option<TrainError>> = Mutex::new(None);
+
+    std::thread::scope(|s| {
+        for w in 0..workers {
+            let lanes: Vec<usize> = (0..lanes_total)
+                .filter(|l| l % workers == w)
+                .map(|l| l % tasks)
+                .collect();
+            let (next, results, bar, first_error, spec) =
+                (&next, &results, &bar, &first_error, &spec);
+            s.spawn(move || {
+                let r = run_worker(suite, req, spec, &lanes, next, results, bar);
+                if let Err(e) = r {
+                    first_error.lock().expect("lock").get_or_insert(e);
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    if let Some(e) = first_error.into_inner().expect("lock") {
+        return Err(e);
+    }
+    let results = results.into_inner().expect("lock");
+    let mut out_tasks = Vec::with_capacity(tasks);
+    for (k, eps) in results.into_iter().enumerate() {
+        let outcomes: Vec<EpisodeOutcome> = eps
+            .into_iter()
+            .enumerate()
+            .map(|(e, o)| {
+                o.ok_or_else(|| TrainError::Run {
+                    op: "scan",
+                    reason: format!("episode {e} of task {k} was never run"),
+                })
+            })
+            .collect::<Result<_>>()?;
+        out_tasks.push(TaskOutcome {
+            task: k,
+            name: spec.tasks[k].name.clone(),
+            instruction: spec.tasks[k].instruction.clone(),
+            successes: outcomes.iter().filter(|o| o.success).count(),
+            episodes: outcomes.len(),
+            outcomes,
+        });
+    }
+    Ok(ScanRecord {
+        format: SCAN_FORMAT.into(),
+        kind: req.kind,
+        run: req.run.clone(),
+        arm: req.arm.clone(),
+        seed: req.seed,
+        iteration: req.iteration,
+        suite: spec.name.clone(),
+        protocol: req.protocol.clone(),
+        instrument: instrument(&req.instrument, req.precision, pcfg.block_rows, req.threads),
+        weights_sha256: req.weights_sha256.clone(),
+        seconds: start.elapsed().as_secs_f64(),
+        tasks: out_tasks,
+    })
+}
+
+fn run_worker(
+    suite: &dyn Suite,
+    req: &ScanRequest,
+    spec: &envs::SuiteSpec,
+    lane_tasks: &[usize],
+    next: &[AtomicU64],
+    results: &Mutex<Vec<Vec<Option<EpisodeOutcome>>>>,
+    bar: &ProgressBar,
+) -> Result<()> {
+    let (model, _) =
+        PolicyModel::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
+    let p = &model.policy;
+    let c = p.cfg.clone();
+    let (od, ad) = (spec.obs_dim, spec.act_dim);
+    let (k, ch, pd, h) = (c.denoise_steps, c.chunk, c.pad_dim, c.exec_steps);
+    let e_per = req.protocol.episodes_per_task as u64;
+    let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
+    let instr_table = p.encode_instructions(&instructions);
+    let mut env = suite.make(lane_tasks)?;
+    let mut lanes: Vec<Lane> = lane_tasks
+        .iter()
+        .map(|&t| Lane {
+            task: t,
+            episode: None,
+        })
+        .collect();
+    let claim = |lane: &mut Lane, env: &mut Box<dyn envs::VecEnv>, slot: usize| -> Result<()> {
+        let e = next[lane.task].fetch_add(1, Ordering::SeqCst);
+        if e < e_per {
+            env.reset(
+                slot,
+                EpisodeId {
+                    task: lane.task,
+                    index: e,
+                    seed: req.protocol.scan_seed,
+                },
+            )?;
+            lane.episode = Some((e, episode_noise(req.protocol.noise_seed, lane.task, e), 0));
+        } else {
+            lane.episode = None;
+        }
+        Ok(())
+    };
+    for (slot, lane) in lanes.iter_mut().enumerate() {
+        claim(lane, &mut env, slot)?;
+    }
+    let mut obs = vec![0f32; od];
+    let mut outs = vec![StepOut::default(); lanes.len()];
+    let per_noise = (k + 1) * ch * pd;
+    loop {
+        let active: Vec<usize> = (0..lanes.len())
+            .filter(|&l| lanes[l].episode.is_some())
+            .collect();
+        if active.is_empty() {
+            break;
+        }
+        let n = active.len();
+        let mut obs_rows = Vec::with_capacity(n * od);
+        let mut noise = Vec::with_capacity(n * per_noise);
+        let mut steps = Vec::with_capacity(n);
+        let mut tasks_idx = Vec::with_capacity(n);
+        for &l in &active {
+            env.observe(l, &mut obs)?;
+            obs_rows.extend_from_slice(&obs);
+            let (_, rng, _) = lanes[l].episode.as_mut().expect("active");
+            noise.extend(rng::normals(rng, per_noise));
+            if c.logprob == LogProbMode::Single {
+                steps.push(rng.random_range(0..k as i64));
+            }
+            tasks_idx.push(lanes[l].task as i64);
+        }
+        let obs_t = Tensor::from_slice(&obs_rows).view([n as i64, od as i64]);
+        let noise_t =
+            Tensor::from_slice(&noise).view([n as i64, (k + 1) as i64, ch as i64, pd as i64]);
+        let instr = instr_table.index_select(0, &Tensor::from_slice(&tasks_idx));
+        let sigma = Tensor::full(
+            [n as i64],
+            req.protocol.sigma_eval,
+            (Kind::Float, tch::Device::Cpu),
+        );
+        let step_t = (!steps.is_empty()).then(|| Tensor::from_slice(&steps));
+        let sample = tch::no_grad(|| {
+            p.sample(
+                &obs_t,
+                &instr,
+                Sigma::PerRow(&sigma),
+                &noise_t,
+                step_t.as_ref(),
+            )
+        })?;
+        let action: Vec<f32> =
+            Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action");
+        // Execute the first H steps open loop; lanes whose episode ends stop early.
+        let mut running: Vec<(usize, usize)> =
+            active.iter().enumerate().map(|(j, &l)| (j, l)).collect();
+        for hh in 0..h {
+            if running.is_empty() {
+                break;
+            }
+            let slots: Vec<usize> = running.iter().map(|&(_, l)| l).collect();
+            let mut acts = Vec::with_capacity(slots.len() * ad);
+            for &(j, _) in &running {
+                let base = (j * ch + hh) * pd;
+                acts.extend(action[base..base + ad].iter().map(|a| a.clamp(-1.0, 1.0)));
+            }
+            let m = slots.len();
+            env.step(&slots, &acts, &mut outs[..m])?;
+            let mut still = Vec::with_capacity(m);
+            for (i, &(j, l)) in running.iter().enumerate() {
+                let o = outs[i];
+                let lane = &mut lanes[l];
+                let (e, _, n_steps) = lane.episode.as_mut().expect("running");
+                *n_steps += 1;
+                if o.done() {
+                    let outcome = EpisodeOutcome {
+                        episode: *e,
+                        success: o.terminated && !o.failed,
+                        steps: *n_steps,
+                        failed: o.failed,
+                    };
+                    results.lock().expect("lock")[lane.task][*e as usize] = Some(outcome);
+                    bar.inc(1);
+                    claim(lane, &mut env, l)?;
+                } else {
+                    still.push((j, l));
+                }
+            }
+            running = still;
+        }
+    }
+    Ok(())
+}
