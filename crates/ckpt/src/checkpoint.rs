@@ -282,10 +282,7 @@ fn open_listed(path: &Path) -> Result<File> {
 pub(crate) fn verify_file(dir: &Path, name: &str, d: &FileDigest) -> Result<()> {
     let path = dir.join(name);
     let mut f = open_listed(&path)?;
-    let len = f
-        .metadata()
-        .map_err(CkptError::io("stat", &path))?
-        .len();
+    let len = f.metadata().map_err(CkptError::io("stat", &path))?.len();
     check_len(&path, d.bytes, len)?;
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 4 << 20];

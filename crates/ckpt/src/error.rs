@@ -25,7 +25,9 @@ pub enum CkptError {
     #[error("checkpoint file {path} is empty (0 bytes); the manifest records {expected} bytes")]
     ZeroLength { path: PathBuf, expected: u64 },
 
-    #[error("checkpoint file {path} is truncated: {actual} bytes, the manifest records {expected}")]
+    #[error(
+        "checkpoint file {path} is truncated: {actual} bytes, the manifest records {expected}"
+    )]
     Truncated {
         path: PathBuf,
         expected: u64,
@@ -52,7 +54,9 @@ pub enum CkptError {
     #[error("checkpoint file name {name:?}: {reason}")]
     BadFileName { name: String, reason: &'static str },
 
-    #[error("checkpoint {dir}: file {name:?} has no bytes; a checkpoint never holds an empty file")]
+    #[error(
+        "checkpoint {dir}: file {name:?} has no bytes; a checkpoint never holds an empty file"
+    )]
     EmptyInput { dir: PathBuf, name: String },
 
     #[error("checkpoint {dir}: file {name:?} is not in the manifest")]
@@ -97,7 +101,10 @@ pub enum CkptError {
 pub type Result<T, E = CkptError> = std::result::Result<T, E>;
 
 impl CkptError {
-    pub(crate) fn io(op: &'static str, path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
+    pub(crate) fn io(
+        op: &'static str,
+        path: impl Into<PathBuf>,
+    ) -> impl FnOnce(std::io::Error) -> Self {
         let path = path.into();
         move |source| CkptError::Io { op, path, source }
     }

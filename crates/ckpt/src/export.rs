@@ -125,7 +125,9 @@ pub fn read_export(file: &Path) -> Result<VerifiedModel> {
     };
     let format = get(K_FORMAT)?;
     if format != EXPORT_FORMAT {
-        return Err(bad(format!("{K_FORMAT} is {format:?}, expected {EXPORT_FORMAT:?}")));
+        return Err(bad(format!(
+            "{K_FORMAT} is {format:?}, expected {EXPORT_FORMAT:?}"
+        )));
     }
     let version = get(K_VERSION)?;
     if version != EXPORT_VERSION {

@@ -175,7 +175,11 @@ mod tests {
 
     #[test]
     fn bad_specs_are_refused_with_the_spec() {
-        for (spec, want) in [("trunk", "no '='"), ("=x.", "empty"), ("other=x.", "reserved")] {
+        for (spec, want) in [
+            ("trunk", "no '='"),
+            ("=x.", "empty"),
+            ("other=x.", "reserved"),
+        ] {
             let err = Groups::parse(&[spec.into()]).unwrap_err().to_string();
             assert!(err.contains(spec) && err.contains(want), "{err}");
         }

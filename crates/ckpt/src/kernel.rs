@@ -28,8 +28,10 @@ impl Acc {
 
 trait Elem {
     const SIZE: usize;
-    fn bits(b: &[u8]) -> u64;
-    fn value(bits: u64) -> f64;
+    /// The stored bits, in the narrowest integer (keeps the loop vectorizable).
+    type Bits: Copy + PartialEq;
+    fn bits(b: &[u8]) -> Self::Bits;
+    fn value(bits: Self::Bits) -> f64;
 }
 
 macro_rules! int_elem {
@@ -37,15 +39,14 @@ macro_rules! int_elem {
         struct $name;
         impl Elem for $name {
             const SIZE: usize = $size;
+            type Bits = $t;
             #[inline(always)]
-            fn bits(b: &[u8]) -> u64 {
-                let mut a = [0u8; 8];
-                a[..$size].copy_from_slice(&b[..$size]);
-                u64::from_le_bytes(a)
+            fn bits(b: &[u8]) -> $t {
+                <$t>::from_le_bytes(b[..$size].try_into().unwrap())
             }
             #[inline(always)]
-            fn value(bits: u64) -> f64 {
-                <$t>::from_le_bytes(bits.to_le_bytes()[..$size].try_into().unwrap()) as f64
+            fn value(bits: $t) -> f64 {
+                bits as f64
             }
         }
     };
@@ -62,12 +63,13 @@ int_elem!(I64e, i64, 8);
 struct Bf16e;
 impl Elem for Bf16e {
     const SIZE: usize = 2;
+    type Bits = u16;
     #[inline(always)]
-    fn bits(b: &[u8]) -> u64 {
-        u16::from_le_bytes([b[0], b[1]]) as u64
+    fn bits(b: &[u8]) -> u16 {
+        u16::from_le_bytes([b[0], b[1]])
     }
     #[inline(always)]
-    fn value(bits: u64) -> f64 {
+    fn value(bits: u16) -> f64 {
         f32::from_bits((bits as u32) << 16) as f64
     }
 }
@@ -75,32 +77,35 @@ impl Elem for Bf16e {
 struct F16e;
 impl Elem for F16e {
     const SIZE: usize = 2;
+    type Bits = u16;
     #[inline(always)]
-    fn bits(b: &[u8]) -> u64 {
-        u16::from_le_bytes([b[0], b[1]]) as u64
+    fn bits(b: &[u8]) -> u16 {
+        u16::from_le_bytes([b[0], b[1]])
     }
     #[inline(always)]
-    fn value(bits: u64) -> f64 {
-        f16_to_f32(bits as u16) as f64
+    fn value(bits: u16) -> f64 {
+        f16_to_f32(bits) as f64
     }
 }
 
 struct F32e;
 impl Elem for F32e {
     const SIZE: usize = 4;
+    type Bits = u32;
     #[inline(always)]
-    fn bits(b: &[u8]) -> u64 {
-        u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64
+    fn bits(b: &[u8]) -> u32 {
+        u32::from_le_bytes([b[0], b[1], b[2], b[3]])
     }
     #[inline(always)]
-    fn value(bits: u64) -> f64 {
-        f32::from_bits(bits as u32) as f64
+    fn value(bits: u32) -> f64 {
+        f32::from_bits(bits) as f64
     }
 }
 
 struct F64e;
 impl Elem for F64e {
     const SIZE: usize = 8;
+    type Bits = u64;
     #[inline(always)]
     fn bits(b: &[u8]) -> u64 {
         u64::from_le_bytes(b[..8].try_into().unwrap())
@@ -114,12 +119,13 @@ impl Elem for F64e {
 struct F8E5M2e;
 impl Elem for F8E5M2e {
     const SIZE: usize = 1;
+    type Bits = u8;
     #[inline(always)]
-    fn bits(b: &[u8]) -> u64 {
-        b[0] as u64
+    fn bits(b: &[u8]) -> u8 {
+        b[0]
     }
     #[inline(always)]
-    fn value(bits: u64) -> f64 {
+    fn value(bits: u8) -> f64 {
         // E5M2 is the top byte of an IEEE half.
         f16_to_f32((bits as u16) << 8) as f64
     }
@@ -128,25 +134,27 @@ impl Elem for F8E5M2e {
 struct F8E4M3e;
 impl Elem for F8E4M3e {
     const SIZE: usize = 1;
+    type Bits = u8;
     #[inline(always)]
-    fn bits(b: &[u8]) -> u64 {
-        b[0] as u64
+    fn bits(b: &[u8]) -> u8 {
+        b[0]
     }
     #[inline(always)]
-    fn value(bits: u64) -> f64 {
-        f8e4m3_to_f64(bits as u8)
+    fn value(bits: u8) -> f64 {
+        f8e4m3_to_f64(bits)
     }
 }
 
 struct Boole;
 impl Elem for Boole {
     const SIZE: usize = 1;
+    type Bits = u8;
     #[inline(always)]
-    fn bits(b: &[u8]) -> u64 {
-        b[0] as u64
+    fn bits(b: &[u8]) -> u8 {
+        b[0]
     }
     #[inline(always)]
-    fn value(bits: u64) -> f64 {
+    fn value(bits: u8) -> f64 {
         (bits != 0) as u8 as f64
     }
 }
@@ -189,17 +197,21 @@ pub fn f8e4m3_to_f64(b: u8) -> f64 {
 
 const LANES: usize = 8;
 
+/// Sums over the whole blocks of `LANES` elements, lane by lane.
+struct Lanes {
+    identical: u64,
+    msq: [f64; LANES],
+    bsq: [f64; LANES],
+}
+
+/// The portable block loop: lane j takes elements j, j + LANES, j + 2·LANES, …
 #[inline(always)]
-fn run<E: Elem>(a: &[u8], b: &[u8]) -> Acc {
-    debug_assert_eq!(a.len(), b.len());
-    debug_assert_eq!(a.len() % E::SIZE, 0);
+fn blocks<E: Elem>(a: &[u8], b: &[u8]) -> Lanes {
     let step = E::SIZE * LANES;
     let mut ident = [0u64; LANES];
     let mut msq = [0f64; LANES];
     let mut bsq = [0f64; LANES];
-    let mut ca = a.chunks_exact(step);
-    let mut cb = b.chunks_exact(step);
-    for (xa, xb) in (&mut ca).zip(&mut cb) {
+    for (xa, xb) in a.chunks_exact(step).zip(b.chunks_exact(step)) {
         for j in 0..LANES {
             let ua = E::bits(&xa[j * E::SIZE..]);
             let ub = E::bits(&xb[j * E::SIZE..]);
@@ -212,14 +224,24 @@ fn run<E: Elem>(a: &[u8], b: &[u8]) -> Acc {
             bsq[j] += va * va;
         }
     }
+    Lanes {
+        identical: ident.iter().sum(),
+        msq,
+        bsq,
+    }
+}
+
+/// Adds the tail (fewer than `LANES` elements) and reduces the lanes in a fixed order.
+#[inline(always)]
+fn finish<E: Elem>(lanes: Lanes, tail_a: &[u8], tail_b: &[u8], elements: u64) -> Acc {
     let mut acc = Acc {
-        elements: (a.len() / E::SIZE) as u64,
+        elements,
+        identical: lanes.identical,
         ..Acc::default()
     };
-    for (xa, xb) in ca
-        .remainder()
+    for (xa, xb) in tail_a
         .chunks_exact(E::SIZE)
-        .zip(cb.remainder().chunks_exact(E::SIZE))
+        .zip(tail_b.chunks_exact(E::SIZE))
     {
         let ua = E::bits(xa);
         let ub = E::bits(xb);
@@ -232,14 +254,201 @@ fn run<E: Elem>(a: &[u8], b: &[u8]) -> Acc {
         }
         acc.base_sq += va * va;
     }
-    acc.identical += ident.iter().sum::<u64>();
-    acc.moved_sq += pairwise(&msq);
-    acc.base_sq += pairwise(&bsq);
+    acc.moved_sq += pairwise(&lanes.msq);
+    acc.base_sq += pairwise(&lanes.bsq);
     acc
 }
 
 fn pairwise(x: &[f64; LANES]) -> f64 {
     ((x[0] + x[1]) + (x[2] + x[3])) + ((x[4] + x[5]) + (x[6] + x[7]))
+}
+
+/// `a` and `b` split at the last whole block, with `block_fn` over the blocks.
+#[inline(always)]
+fn run_with<E: Elem>(a: &[u8], b: &[u8], block_fn: impl FnOnce(&[u8], &[u8]) -> Lanes) -> Acc {
+    debug_assert_eq!(a.len(), b.len());
+    debug_assert_eq!(a.len() % E::SIZE, 0);
+    let whole = a.len() / (E::SIZE * LANES) * (E::SIZE * LANES);
+    let lanes = block_fn(&a[..whole], &b[..whole]);
+    finish::<E>(lanes, &a[whole..], &b[whole..], (a.len() / E::SIZE) as u64)
+}
+
+fn run<E: Elem>(a: &[u8], b: &[u8]) -> Acc {
+    run_with::<E>(a, b, blocks::<E>)
+}
+
+/// Hand-vectorized block loops for the two dtypes that checkpoints are made of (bf16, f32).
+/// Same lanes, same operations (no FMA), same reduction as [`blocks`], so the sums are
+/// bit-identical to the portable path; a test checks that on random bits.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{Lanes, LANES};
+    use std::arch::x86_64::*;
+
+    /// Bytes ahead of the current position to prefetch.
+    const PREFETCH: usize = 2048;
+
+    #[target_feature(enable = "avx2")]
+    unsafe fn accumulate(
+        ia: __m256i,
+        ib: __m256i,
+        eq: __m256i,
+        m: &mut [__m256d; 2],
+        q: &mut [__m256d; 2],
+    ) {
+        // Zero both sides where the bits are equal, so such an element adds exactly 0.
+        let fa = _mm256_castsi256_ps(ia);
+        let fam = _mm256_castsi256_ps(_mm256_andnot_si256(eq, ia));
+        let fbm = _mm256_castsi256_ps(_mm256_andnot_si256(eq, ib));
+        let a_lo = _mm256_cvtps_pd(_mm256_castps256_ps128(fa));
+        let a_hi = _mm256_cvtps_pd(_mm256_extractf128_ps(fa, 1));
+        let d_lo = _mm256_sub_pd(
+            _mm256_cvtps_pd(_mm256_castps256_ps128(fbm)),
+            _mm256_cvtps_pd(_mm256_castps256_ps128(fam)),
+        );
+        let d_hi = _mm256_sub_pd(
+            _mm256_cvtps_pd(_mm256_extractf128_ps(fbm, 1)),
+            _mm256_cvtps_pd(_mm256_extractf128_ps(fam, 1)),
+        );
+        m[0] = _mm256_add_pd(m[0], _mm256_mul_pd(d_lo, d_lo));
+        m[1] = _mm256_add_pd(m[1], _mm256_mul_pd(d_hi, d_hi));
+        q[0] = _mm256_add_pd(q[0], _mm256_mul_pd(a_lo, a_lo));
+        q[1] = _mm256_add_pd(q[1], _mm256_mul_pd(a_hi, a_hi));
+    }
+
+    #[target_feature(enable = "avx2")]
+    unsafe fn lanes(identical: u64, m: [__m256d; 2], q: [__m256d; 2]) -> Lanes {
+        let mut msq = [0f64; LANES];
+        let mut bsq = [0f64; LANES];
+        _mm256_storeu_pd(msq.as_mut_ptr(), m[0]);
+        _mm256_storeu_pd(msq.as_mut_ptr().add(4), m[1]);
+        _mm256_storeu_pd(bsq.as_mut_ptr(), q[0]);
+        _mm256_storeu_pd(bsq.as_mut_ptr().add(4), q[1]);
+        Lanes {
+            identical,
+            msq,
+            bsq,
+        }
+    }
+
+    /// Safety: AVX2 must be available; `a.len() == b.len()`, a multiple of 16.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn bf16_blocks(a: &[u8], b: &[u8]) -> Lanes {
+        let mut m = [_mm256_setzero_pd(); 2];
+        let mut q = [_mm256_setzero_pd(); 2];
+        let mut eq_bits = 0u64;
+        for (xa, xb) in a.chunks_exact(16).zip(b.chunks_exact(16)) {
+            _mm_prefetch::<_MM_HINT_T0>(xa.as_ptr().wrapping_add(PREFETCH) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(xb.as_ptr().wrapping_add(PREFETCH) as *const i8);
+            let va = _mm_loadu_si128(xa.as_ptr() as *const __m128i);
+            let vb = _mm_loadu_si128(xb.as_ptr() as *const __m128i);
+            let eq16 = _mm_cmpeq_epi16(va, vb);
+            eq_bits += (_mm_movemask_epi8(eq16) as u32).count_ones() as u64;
+            let ia = _mm256_slli_epi32(_mm256_cvtepu16_epi32(va), 16);
+            let ib = _mm256_slli_epi32(_mm256_cvtepu16_epi32(vb), 16);
+            accumulate(ia, ib, _mm256_cvtepi16_epi32(eq16), &mut m, &mut q);
+        }
+        // Two mask bits per 16-bit element.
+        lanes(eq_bits / 2, m, q)
+    }
+
+    /// 16 bf16 elements per step: elements 0–7 of a step and then 8–15 go into the same eight
+    /// f64 lanes one after the other, which is the portable loop's order exactly.
+    /// Safety: AVX-512 F+BW must be available; `a.len() == b.len()`, a multiple of 16.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub unsafe fn bf16_blocks_avx512(a: &[u8], b: &[u8]) -> Lanes {
+        let mut m = _mm512_setzero_pd();
+        let mut q = _mm512_setzero_pd();
+        let mut identical = 0u64;
+        let mut ca = a.chunks_exact(32);
+        let mut cb = b.chunks_exact(32);
+        for (xa, xb) in (&mut ca).zip(&mut cb) {
+            // Prefetch ahead so memory and arithmetic overlap (a hint: no access happens).
+            _mm_prefetch::<_MM_HINT_T0>(xa.as_ptr().wrapping_add(PREFETCH) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(xb.as_ptr().wrapping_add(PREFETCH) as *const i8);
+            let va = _mm256_loadu_si256(xa.as_ptr() as *const __m256i);
+            let vb = _mm256_loadu_si256(xb.as_ptr() as *const __m256i);
+            let ia = _mm512_slli_epi32(_mm512_cvtepu16_epi32(va), 16);
+            let ib = _mm512_slli_epi32(_mm512_cvtepu16_epi32(vb), 16);
+            let eq: __mmask16 = _mm512_cmpeq_epi32_mask(ia, ib);
+            identical += eq.count_ones() as u64;
+            let ne = !eq;
+            let iam = _mm512_maskz_mov_epi32(ne, ia);
+            let ibm = _mm512_maskz_mov_epi32(ne, ib);
+            let lo = |x: __m512i| _mm512_cvtps_pd(_mm256_castsi256_ps(_mm512_castsi512_si256(x)));
+            let hi = |x: __m512i| {
+                _mm512_cvtps_pd(_mm256_castsi256_ps(_mm512_extracti64x4_epi64::<1>(x)))
+            };
+            let (a_lo, a_hi) = (lo(ia), hi(ia));
+            let d_lo = _mm512_sub_pd(lo(ibm), lo(iam));
+            let d_hi = _mm512_sub_pd(hi(ibm), hi(iam));
+            m = _mm512_add_pd(m, _mm512_mul_pd(d_lo, d_lo));
+            m = _mm512_add_pd(m, _mm512_mul_pd(d_hi, d_hi));
+            q = _mm512_add_pd(q, _mm512_mul_pd(a_lo, a_lo));
+            q = _mm512_add_pd(q, _mm512_mul_pd(a_hi, a_hi));
+        }
+        let mut msq = [0f64; LANES];
+        let mut bsq = [0f64; LANES];
+        _mm512_storeu_pd(msq.as_mut_ptr(), m);
+        _mm512_storeu_pd(bsq.as_mut_ptr(), q);
+        let mut out = Lanes {
+            identical,
+            msq,
+            bsq,
+        };
+        // A last odd block of 8 elements, lane by lane as the portable loop does it.
+        let (ta, tb) = (ca.remainder(), cb.remainder());
+        if !ta.is_empty() {
+            let rest = super::blocks::<super::Bf16e>(ta, tb);
+            out.identical += rest.identical;
+            for j in 0..LANES {
+                out.msq[j] += rest.msq[j];
+                out.bsq[j] += rest.bsq[j];
+            }
+        }
+        out
+    }
+
+    /// Safety: AVX2 must be available; `a.len() == b.len()`, a multiple of 32.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn f32_blocks(a: &[u8], b: &[u8]) -> Lanes {
+        let mut m = [_mm256_setzero_pd(); 2];
+        let mut q = [_mm256_setzero_pd(); 2];
+        let mut identical = 0u64;
+        for (xa, xb) in a.chunks_exact(32).zip(b.chunks_exact(32)) {
+            _mm_prefetch::<_MM_HINT_T0>(xa.as_ptr().wrapping_add(PREFETCH) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(xb.as_ptr().wrapping_add(PREFETCH) as *const i8);
+            let ia = _mm256_loadu_si256(xa.as_ptr() as *const __m256i);
+            let ib = _mm256_loadu_si256(xb.as_ptr() as *const __m256i);
+            let eq = _mm256_cmpeq_epi32(ia, ib);
+            identical += (_mm256_movemask_ps(_mm256_castsi256_ps(eq)) as u32).count_ones() as u64;
+            accumulate(ia, ib, eq, &mut m, &mut q);
+        }
+        lanes(identical, m, q)
+    }
+}
+
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// Compares two equal-length runs of `dtype` elements (little-endian bytes).
@@ -254,9 +463,30 @@ pub fn compare(dtype: Dtype, a: &[u8], b: &[u8]) -> Acc {
         Dtype::U16 => run::<U16e>(a, b),
         Dtype::I16 => run::<I16e>(a, b),
         Dtype::F16 => run::<F16e>(a, b),
+        Dtype::BF16 if has_avx512() => {
+            // SAFETY: AVX-512 F+BW checked; run_with passes whole 16-byte blocks of equal length.
+            #[cfg(target_arch = "x86_64")]
+            return run_with::<Bf16e>(a, b, |x, y| unsafe { x86::bf16_blocks_avx512(x, y) });
+            #[cfg(not(target_arch = "x86_64"))]
+            unreachable!()
+        }
+        Dtype::BF16 if has_avx2() => {
+            // SAFETY: AVX2 checked; run_with passes whole 16-byte blocks of equal length.
+            #[cfg(target_arch = "x86_64")]
+            return run_with::<Bf16e>(a, b, |x, y| unsafe { x86::bf16_blocks(x, y) });
+            #[cfg(not(target_arch = "x86_64"))]
+            unreachable!()
+        }
         Dtype::BF16 => run::<Bf16e>(a, b),
         Dtype::U32 => run::<U32e>(a, b),
         Dtype::I32 => run::<I32e>(a, b),
+        Dtype::F32 if has_avx2() => {
+            // SAFETY: AVX2 checked; run_with passes whole 32-byte blocks of equal length.
+            #[cfg(target_arch = "x86_64")]
+            return run_with::<F32e>(a, b, |x, y| unsafe { x86::f32_blocks(x, y) });
+            #[cfg(not(target_arch = "x86_64"))]
+            unreachable!()
+        }
         Dtype::F32 => run::<F32e>(a, b),
         Dtype::U64 => run::<U64e>(a, b),
         Dtype::I64 => run::<I64e>(a, b),
@@ -273,17 +503,21 @@ mod tests {
         for (bits, want) in [
             (0x3c00u16, 1.0f32),
             (0xc000, -2.0),
-            (0x3555, 0.333_251_95),
+            (0x3555, 1365.0 / 4096.0),
             (0x7bff, 65504.0),
-            (0x0001, 5.960_464_5e-8),
-            (0x03ff, 6.097_555_2e-5),
-            (0x0400, 6.103_515_6e-5),
+            (0x0001, 1.0 / 16_777_216.0),
+            (0x03ff, 1023.0 / 16_777_216.0),
+            (0x0400, 1.0 / 16_384.0),
             (0x8000, -0.0),
             (0x7c00, f32::INFINITY),
             (0xfc00, f32::NEG_INFINITY),
         ] {
             let got = f16_to_f32(bits);
-            assert_eq!(got.to_bits(), want.to_bits(), "{bits:#06x}: {got} vs {want}");
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "{bits:#06x}: {got} vs {want}"
+            );
         }
         assert!(f16_to_f32(0x7e01).is_nan());
     }
@@ -296,6 +530,134 @@ mod tests {
         assert!(f8e4m3_to_f64(0x7f).is_nan());
         assert_eq!(F8E5M2e::value(0x3c), 1.0);
         assert_eq!(F8E5M2e::value(0x7b), 57344.0);
+    }
+
+    fn same(x: f64, y: f64) -> bool {
+        x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan())
+    }
+
+    fn splitmix(mut x: u64) -> u64 {
+        x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        x ^ (x >> 31)
+    }
+
+    /// The AVX2 loops must give the portable loop's sums bit for bit: random bits (NaN, ∞,
+    /// subnormals, signed zeros included), a quarter of the elements equal, odd lengths.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_kernels_match_the_portable_loop_bit_for_bit() {
+        assert!(
+            has_avx2(),
+            "this CPU has no AVX2, so the AVX2 kernels cannot be checked here"
+        );
+        for (case, len) in [0usize, 7, 8, 9, 1000, 4099].into_iter().enumerate() {
+            for (dtype, finite) in [
+                (Dtype::BF16, false),
+                (Dtype::BF16, true),
+                (Dtype::F32, false),
+                (Dtype::F32, true),
+            ] {
+                let size = dtype.size();
+                let mut a = vec![0u8; len * size];
+                let mut b = vec![0u8; len * size];
+                for i in 0..len * size {
+                    let h = splitmix((case as u64) << 32 | i as u64);
+                    a[i] = h as u8;
+                    b[i] = (h >> 8) as u8;
+                }
+                if finite {
+                    // Finite values over 2^-30..2^10, so that even bf16 squares do not sum
+                    // exactly in f64 and any change of summation order shows.
+                    for e in 0..len {
+                        let h = splitmix((case as u64) << 40 | e as u64);
+                        let scale = 2f32.powi((splitmix(h) % 41) as i32 - 30);
+                        for (buf, x) in [(&mut a, h as u32), (&mut b, (h >> 32) as u32)] {
+                            let v = ((x as f32 / u32::MAX as f32 - 0.5) * scale)
+                                .to_bits()
+                                .to_le_bytes();
+                            buf[e * size..(e + 1) * size].copy_from_slice(&v[4 - size..]);
+                        }
+                    }
+                }
+                for e in 0..len {
+                    if splitmix(e as u64 + 99) & 3 == 0 {
+                        let r = e * size..(e + 1) * size;
+                        let copy = a[r.clone()].to_vec();
+                        b[r].copy_from_slice(&copy);
+                    }
+                }
+                // SAFETY: AVX2 asserted above; AVX-512 only used where detected.
+                let (slow, fast) = match dtype {
+                    Dtype::BF16 => {
+                        let mut fast = vec![run_with::<Bf16e>(&a, &b, |x, y| unsafe {
+                            x86::bf16_blocks(x, y)
+                        })];
+                        if has_avx512() {
+                            fast.push(run_with::<Bf16e>(&a, &b, |x, y| unsafe {
+                                x86::bf16_blocks_avx512(x, y)
+                            }));
+                        }
+                        (run::<Bf16e>(&a, &b), fast)
+                    }
+                    _ => (
+                        run::<F32e>(&a, &b),
+                        vec![run_with::<F32e>(&a, &b, |x, y| unsafe {
+                            x86::f32_blocks(x, y)
+                        })],
+                    ),
+                };
+                fast.iter()
+                    .chain([compare(dtype, &a, &b)].iter())
+                    .for_each(|fast| {
+                        assert_eq!(
+                            (fast.elements, fast.identical),
+                            (slow.elements, slow.identical)
+                        );
+                        assert!(
+                            same(fast.moved_sq, slow.moved_sq),
+                            "{dtype} {len}: {fast:?} {slow:?}"
+                        );
+                        assert!(
+                            same(fast.base_sq, slow.base_sq),
+                            "{dtype} {len}: {fast:?} {slow:?}"
+                        );
+                        if finite {
+                            assert_eq!(fast, &slow, "{dtype} {len}");
+                            assert!(len < 8 || fast.base_sq.is_finite() && fast.base_sq > 0.0);
+                        }
+                    });
+            }
+        }
+        // Summation order, pinned: lane 0 sees 1, 1, 1, 2^54 in element order. In that order the
+        // sum is 3 + 2^54 = 2^54 + 4 (rounded up); adding the last two first would give 2^54.
+        let mut v = [0f32; 32];
+        (v[0], v[8], v[16], v[24]) = (1.0, 1.0, 1.0, 2f32.powi(27));
+        let zeros = vec![0u8; 64];
+        let vals: Vec<u8> = v
+            .iter()
+            .flat_map(|x| ((x.to_bits() >> 16) as u16).to_le_bytes())
+            .collect();
+        let want = 2f64.powi(54) + 4.0;
+        let base = compare(Dtype::BF16, &vals, &vals);
+        let moved = compare(Dtype::BF16, &zeros, &vals);
+        assert_eq!((base.base_sq, moved.moved_sq), (want, want));
+        let f32s: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+        assert_eq!(compare(Dtype::F32, &f32s, &f32s).base_sq, want);
+        assert_eq!(compare(Dtype::F32, &[0u8; 128], &f32s).moved_sq, want);
+
+        // Finite values, so the sums are numbers and must agree exactly.
+        let a: Vec<u8> = (0..4099u64)
+            .flat_map(|i| ((splitmix(i) as u16 & 0x3fff) | 0x3c00).to_le_bytes())
+            .collect();
+        let mut b = a.clone();
+        for i in (0..b.len()).step_by(14) {
+            b[i] ^= 3;
+        }
+        let (fast, slow) = (compare(Dtype::BF16, &a, &b), run::<Bf16e>(&a, &b));
+        assert!(fast.moved_sq > 0.0 && fast.moved_sq.is_finite());
+        assert_eq!(fast, slow);
     }
 
     #[test]

@@ -29,15 +29,20 @@ pub use diff::{diff, diff_files, DiffOptions, DiffReport, GroupStats, TensorDiff
 pub use error::{CkptError, Result};
 pub use export::{export, model_file_for_diff, open_model, read_export, VerifiedModel};
 pub use groups::{Alias, Group, Groups, DEFAULT_GROUPS};
-pub use movement::{movement, movement_from, parse_windows, FromBaseReport, MovementReport, Window};
+pub use movement::{
+    movement, movement_from, parse_windows, FromBaseReport, MovementReport, Window,
+};
 pub use st::{Dtype, SafeTensorsFile};
 
 /// Bit-identical element fraction of each group between two model files (the update-absorption
 /// measure; the paper's 96.02% is this for the action expert over three consecutive iterations).
-pub fn absorbed(a: &std::path::Path, b: &std::path::Path, opts: &DiffOptions) -> Result<Vec<(String, Option<f64>)>> {
+pub fn absorbed(
+    a: &std::path::Path,
+    b: &std::path::Path,
+    opts: &DiffOptions,
+) -> Result<Vec<(String, Option<f64>)>> {
     let r = diff_files(a, b, opts)?;
-    Ok(r
-        .groups
+    Ok(r.groups
         .iter()
         .chain(std::iter::once(&r.total))
         .map(|g| (g.name.clone(), g.absorbed()))

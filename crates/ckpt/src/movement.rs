@@ -111,9 +111,9 @@ impl Kept {
             )),
             Some(dir) => match verify(dir) {
                 Err(e) => Err(format!("iter_{it:06} fails verification: {e}")),
-                Ok(m) if !m.files.contains_key(MODEL_FILE) => Err(format!(
-                    "iter_{it:06} has no {MODEL_FILE} in its manifest"
-                )),
+                Ok(m) if !m.files.contains_key(MODEL_FILE) => {
+                    Err(format!("iter_{it:06} has no {MODEL_FILE} in its manifest"))
+                }
                 Ok(_) => Ok(dir.join(MODEL_FILE)),
             },
         };
@@ -126,7 +126,10 @@ fn list_iters(its: &[u64]) -> String {
     if its.is_empty() {
         return "none".into();
     }
-    its.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+    its.iter()
+        .map(u64::to_string)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Diff tables for each window of a run.

@@ -36,8 +36,11 @@ impl PlotNotes {
     }
 }
 
+/// One drawn line: a group and its (iteration, movement) points.
+pub type PlotSeries = (String, Vec<(u64, f64)>);
+
 /// Decides what to draw: every group except `total`, points with a positive movement.
-pub fn plan(r: &FromBaseReport) -> (Vec<(String, Vec<(u64, f64)>)>, PlotNotes) {
+pub fn plan(r: &FromBaseReport) -> (Vec<PlotSeries>, PlotNotes) {
     let mut notes = PlotNotes {
         drawn: Vec::new(),
         omitted: Vec::new(),
@@ -48,7 +51,11 @@ pub fn plan(r: &FromBaseReport) -> (Vec<(String, Vec<(u64, f64)>)>, PlotNotes) {
         if name == TOTAL {
             continue;
         }
-        let stats: Vec<_> = r.points.iter().map(|p| (p.iteration, &p.groups[gi])).collect();
+        let stats: Vec<_> = r
+            .points
+            .iter()
+            .map(|p| (p.iteration, &p.groups[gi]))
+            .collect();
         if stats.iter().all(|(_, s)| s.tensors == 0) {
             notes
                 .omitted
@@ -105,10 +112,7 @@ pub fn plot_from_base(r: &FromBaseReport, path: &Path) -> Result<PlotNotes> {
             .into_iter()
             .map(|(name, pts)| Series {
                 markers: true,
-                ..Series::line(
-                    name,
-                    pts.into_iter().map(|(x, y)| (x as f64, y)).collect(),
-                )
+                ..Series::line(name, pts.into_iter().map(|(x, y)| (x as f64, y)).collect())
             })
             .collect(),
         ..Panel::default()

@@ -45,7 +45,14 @@ pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
     let _ = writeln!(
         out,
         "{:<14} {:<14} {:>13} {:>13} {:>11} {:>13} {:>11} {:>12}",
-        "group", "prefix", "elements", "identical", "ident. %", "moved/tensors", "ident. t. %", "rel. Frob."
+        "group",
+        "prefix",
+        "elements",
+        "identical",
+        "ident. %",
+        "moved/tensors",
+        "ident. t. %",
+        "rel. Frob."
     );
     for g in &r.groups {
         row(&mut out, g);

@@ -307,7 +307,9 @@ fn parse_entry(
         .ok_or_else(|| bad("\"data_offsets\" is not a pair of non-negative integers".into()))?;
     let (begin, end) = offs;
     if end < begin {
-        return Err(bad(format!("data_offsets [{begin}, {end}] end before they begin")));
+        return Err(bad(format!(
+            "data_offsets [{begin}, {end}] end before they begin"
+        )));
     }
     if end > data_len as u64 {
         return Err(bad(format!(
@@ -397,9 +399,8 @@ pub fn encode_header(tensors: &[TensorInfo], metadata: &BTreeMap<String, String>
         );
     }
     let mut json = serde_json::to_vec(&obj).expect("JSON of strings and integers");
-    while json.len() % 8 != 0 {
-        json.push(b' ');
-    }
+    let pad = (8 - json.len() % 8) % 8;
+    json.resize(json.len() + pad, b' ');
     let mut out = Vec::with_capacity(8 + json.len());
     out.extend_from_slice(&(json.len() as u64).to_le_bytes());
     out.extend_from_slice(&json);
@@ -489,16 +490,31 @@ mod tests {
             .err()
             .unwrap();
         let msg = err.to_string();
-        assert!(msg.contains("f.st") && msg.contains("\"y\"") && msg.contains("\"x\""), "{msg}");
+        assert!(
+            msg.contains("f.st") && msg.contains("\"y\"") && msg.contains("\"x\""),
+            "{msg}"
+        );
     }
 
     #[test]
     fn malformed_headers_name_file_and_tensor() {
         let cases = [
-            (r#"{"w":{"dtype":"F32","shape":[3],"data_offsets":[0,8]}}"#, "needs 12"),
-            (r#"{"w":{"dtype":"F32","shape":[4],"data_offsets":[0,16]}}"#, "run past"),
-            (r#"{"w":{"dtype":"Q4","shape":[2],"data_offsets":[0,8]}}"#, "unsupported dtype"),
-            (r#"{"w":{"dtype":"F32","shape":[-2],"data_offsets":[0,8]}}"#, "shape"),
+            (
+                r#"{"w":{"dtype":"F32","shape":[3],"data_offsets":[0,8]}}"#,
+                "needs 12",
+            ),
+            (
+                r#"{"w":{"dtype":"F32","shape":[4],"data_offsets":[0,16]}}"#,
+                "run past",
+            ),
+            (
+                r#"{"w":{"dtype":"Q4","shape":[2],"data_offsets":[0,8]}}"#,
+                "unsupported dtype",
+            ),
+            (
+                r#"{"w":{"dtype":"F32","shape":[-2],"data_offsets":[0,8]}}"#,
+                "shape",
+            ),
             (r#"{"w":{"dtype":"F32","shape":[2]}}"#, "data_offsets"),
         ];
         for (h, want) in cases {
@@ -506,7 +522,10 @@ mod tests {
                 .err()
                 .unwrap();
             let msg = err.to_string();
-            assert!(msg.contains("bad.st") && msg.contains("\"w\"") && msg.contains(want), "{msg}");
+            assert!(
+                msg.contains("bad.st") && msg.contains("\"w\"") && msg.contains(want),
+                "{msg}"
+            );
         }
         let err = SafeTensorsFile::from_bytes(Path::new("short.st"), vec![1, 2, 3])
             .err()
@@ -514,7 +533,9 @@ mod tests {
         assert!(err.to_string().contains("short.st"));
         let mut huge = 1000u64.to_le_bytes().to_vec();
         huge.extend_from_slice(b"{}");
-        let err = SafeTensorsFile::from_bytes(Path::new("cut.st"), huge).err().unwrap();
+        let err = SafeTensorsFile::from_bytes(Path::new("cut.st"), huge)
+            .err()
+            .unwrap();
         assert!(err.to_string().contains("runs past the end"), "{err}");
     }
 }

@@ -72,7 +72,10 @@ fn refuses_missing_manifest() {
     let dir = d.path().join("iter_000040");
     write_abc(&dir);
     fs::remove_file(dir.join(MANIFEST_FILE)).unwrap();
-    assert!(matches!(verify(&dir), Err(CkptError::MissingManifest { .. })));
+    assert!(matches!(
+        verify(&dir),
+        Err(CkptError::MissingManifest { .. })
+    ));
     expect_refusal(&dir, "iter_000040", "no manifest.json");
 }
 
@@ -81,7 +84,10 @@ fn refuses_zero_length_file() {
     let d = tempfile::tempdir().unwrap();
     write_abc(d.path());
     fs::write(d.path().join(MODEL_FILE), b"").unwrap();
-    assert!(matches!(verify(d.path()), Err(CkptError::ZeroLength { .. })));
+    assert!(matches!(
+        verify(d.path()),
+        Err(CkptError::ZeroLength { .. })
+    ));
     expect_refusal(d.path(), MODEL_FILE, "empty (0 bytes)");
 }
 
@@ -90,7 +96,11 @@ fn refuses_truncated_file() {
     let d = tempfile::tempdir().unwrap();
     write_abc(d.path());
     fs::write(d.path().join(TRAIN_STATE_FILE), b"optimizer").unwrap();
-    expect_refusal(d.path(), TRAIN_STATE_FILE, "truncated: 9 bytes, the manifest records 15");
+    expect_refusal(
+        d.path(),
+        TRAIN_STATE_FILE,
+        "truncated: 9 bytes, the manifest records 15",
+    );
 }
 
 #[test]
@@ -106,7 +116,10 @@ fn refuses_wrong_digest() {
     let d = tempfile::tempdir().unwrap();
     write_abc(d.path());
     fs::write(d.path().join(MODEL_FILE), b"abd").unwrap();
-    assert!(matches!(verify(d.path()), Err(CkptError::DigestMismatch { .. })));
+    assert!(matches!(
+        verify(d.path()),
+        Err(CkptError::DigestMismatch { .. })
+    ));
     expect_refusal(d.path(), MODEL_FILE, ABC_SHA256);
 }
 
@@ -115,7 +128,11 @@ fn refuses_listed_but_missing_file() {
     let d = tempfile::tempdir().unwrap();
     write_abc(d.path());
     fs::remove_file(d.path().join(TRAIN_STATE_FILE)).unwrap();
-    expect_refusal(d.path(), TRAIN_STATE_FILE, "listed in the manifest but missing");
+    expect_refusal(
+        d.path(),
+        TRAIN_STATE_FILE,
+        "listed in the manifest but missing",
+    );
 }
 
 #[test]
@@ -124,7 +141,10 @@ fn refuses_bad_manifests_naming_the_field() {
     let dir = d.path().join("iter_000020");
     write_abc(&dir); // meta says iteration 40
     let err = verify(&dir).unwrap_err().to_string();
-    assert!(err.contains("\"iteration\" is 40") && err.contains("iteration 20"), "{err}");
+    assert!(
+        err.contains("\"iteration\" is 40") && err.contains("iteration 20"),
+        "{err}"
+    );
 
     let dir = d.path().join("x");
     write_abc(&dir);
@@ -132,10 +152,16 @@ fn refuses_bad_manifests_naming_the_field() {
     let good = fs::read_to_string(&mpath).unwrap();
     for (edit, want) in [
         (good.replace("flowgate-checkpoint", "other"), "\"format\""),
-        (good.replace("\"format_version\": 1", "\"format_version\": 9"), "format_version"),
+        (
+            good.replace("\"format_version\": 1", "\"format_version\": 9"),
+            "format_version",
+        ),
         (good.replace(ABC_SHA256, "xyz"), "not 64 hex digits"),
         (good.replace("\"bytes\": 3", "\"bytes\": 0"), "bytes is 0"),
-        (good.replace("\"model.safetensors\"", "\"../model.safetensors\""), "plain file name"),
+        (
+            good.replace("\"model.safetensors\"", "\"../model.safetensors\""),
+            "plain file name",
+        ),
         ("".to_string(), "empty file"),
         ("{".to_string(), "not a manifest"),
     ] {
@@ -153,7 +179,10 @@ fn write_refuses_empty_files_bad_names_and_overwriting_a_complete_checkpoint() {
     assert!(err.to_string().contains("model.safetensors"), "{err}");
     assert!(!dir.exists(), "a refused write creates nothing");
     for name in ["", MANIFEST_FILE, ".hidden", "a/b", ".."] {
-        assert!(write_checkpoint(&dir, &[(name, b"x")], &meta(40)).is_err(), "{name:?}");
+        assert!(
+            write_checkpoint(&dir, &[(name, b"x")], &meta(40)).is_err(),
+            "{name:?}"
+        );
     }
     assert!(write_checkpoint(&dir, &[("a", b"x"), ("a", b"y")], &meta(40)).is_err());
 
@@ -200,8 +229,14 @@ fn crash_between_data_and_manifest_is_skipped_by_latest_complete() {
     assert_eq!(dir, checkpoint_dir(run.path(), 20));
     let skipped: Vec<_> = latest.skipped.iter().map(|s| s.iteration).collect();
     assert_eq!(skipped, [60, 40]);
-    assert!(matches!(latest.skipped[0].error, CkptError::DigestMismatch { .. }));
-    assert!(matches!(latest.skipped[1].error, CkptError::MissingManifest { .. }));
+    assert!(matches!(
+        latest.skipped[0].error,
+        CkptError::DigestMismatch { .. }
+    ));
+    assert!(matches!(
+        latest.skipped[1].error,
+        CkptError::MissingManifest { .. }
+    ));
     assert!(read_manifest(&dir40).is_err());
 }
 

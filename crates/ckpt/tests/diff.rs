@@ -15,17 +15,32 @@ fn open(label: &str, tensors: &[T]) -> SafeTensorsFile {
 
 fn opts(groups: &[&str]) -> DiffOptions {
     DiffOptions {
-        groups: Groups::parse(&groups.iter().map(|s| s.to_string()).collect::<Vec<_>>())
-            .unwrap(),
+        groups: Groups::parse(&groups.iter().map(|s| s.to_string()).collect::<Vec<_>>()).unwrap(),
         aliases: vec![],
     }
 }
 
 #[test]
 fn bf16_one_ulp_counts_as_moved() {
-    let a = open("a", &[t("trunk.w", Dtype::BF16, &[4], bf16s(&[1.0, 2.0, 3.0, 0.5]))]);
+    let a = open(
+        "a",
+        &[t(
+            "trunk.w",
+            Dtype::BF16,
+            &[4],
+            bf16s(&[1.0, 2.0, 3.0, 0.5]),
+        )],
+    );
     // 0x3f81 is the next bf16 above 1.0 = 1 + 2^-7.
-    let b = open("b", &[t("trunk.w", Dtype::BF16, &[4], u16s(&[0x3f81, 0x4000, 0x4040, 0x3f00]))]);
+    let b = open(
+        "b",
+        &[t(
+            "trunk.w",
+            Dtype::BF16,
+            &[4],
+            u16s(&[0x3f81, 0x4000, 0x4040, 0x3f00]),
+        )],
+    );
     let r = diff(&a, &b, &DiffOptions::default());
     let g = r.group("trunk").unwrap();
     assert_eq!((g.elements, g.identical_elements), (4, 3));
@@ -43,26 +58,57 @@ fn bf16_one_ulp_counts_as_moved() {
 #[test]
 fn nan_payloads_and_signed_zeros_compare_by_bits() {
     // A: quiet NaN 0x7fc0, NaN 0x7fc1, +0, 1.0. B: same NaN bits, other payload, -0, 1.0.
-    let a = open("a", &[t("head.w", Dtype::BF16, &[4], u16s(&[0x7fc0, 0x7fc1, 0x0000, 0x3f80]))]);
-    let b = open("b", &[t("head.w", Dtype::BF16, &[4], u16s(&[0x7fc0, 0x7fc2, 0x8000, 0x3f80]))]);
+    let a = open(
+        "a",
+        &[t(
+            "head.w",
+            Dtype::BF16,
+            &[4],
+            u16s(&[0x7fc0, 0x7fc1, 0x0000, 0x3f80]),
+        )],
+    );
+    let b = open(
+        "b",
+        &[t(
+            "head.w",
+            Dtype::BF16,
+            &[4],
+            u16s(&[0x7fc0, 0x7fc2, 0x8000, 0x3f80]),
+        )],
+    );
     let r = diff(&a, &b, &DiffOptions::default());
     let g = r.group("head").unwrap();
-    assert_eq!(g.identical_elements, 2, "equal NaN bits are identical, other payloads are not");
+    assert_eq!(
+        g.identical_elements, 2,
+        "equal NaN bits are identical, other payloads are not"
+    );
     assert_eq!(g.tensors_moved, 1);
     assert!(g.moved_norm.is_nan());
-    assert_eq!(g.rel_frobenius, None, "undefined, never reported as a number");
+    assert_eq!(
+        g.rel_frobenius, None,
+        "undefined, never reported as a number"
+    );
 
     // Only the sign of a zero changed: the element moved in bits, by 0 in value.
     let a = open("a", &[t("head.w", Dtype::F32, &[2], f32s(&[0.0, 2.0]))]);
     let b = open("b", &[t("head.w", Dtype::F32, &[2], f32s(&[-0.0, 2.0]))]);
-    let g = diff(&a, &b, &DiffOptions::default()).group("head").unwrap().clone();
+    let g = diff(&a, &b, &DiffOptions::default())
+        .group("head")
+        .unwrap()
+        .clone();
     assert_eq!((g.identical_elements, g.tensors_moved), (1, 1));
     assert_eq!(g.rel_frobenius, Some(0.0));
 
     // Identical NaN bits contribute nothing to ||B - A||; ||A|| is NaN so the ratio is
     // undefined unless nothing moved, in which case movement is exactly 0.
-    let a = open("a", &[t("head.w", Dtype::F32, &[2], f32s(&[f32::NAN, 2.0]))]);
-    let g = diff(&a, &a, &DiffOptions::default()).group("head").unwrap().clone();
+    let a = open(
+        "a",
+        &[t("head.w", Dtype::F32, &[2], f32s(&[f32::NAN, 2.0]))],
+    );
+    let g = diff(&a, &a, &DiffOptions::default())
+        .group("head")
+        .unwrap()
+        .clone();
     assert_eq!(g.moved_norm, 0.0);
     assert_eq!(g.rel_frobenius, Some(0.0));
 }
@@ -96,7 +142,10 @@ fn relative_frobenius_is_exact_and_pooled_over_the_group() {
     let a = open("a", &[t("noise.w", Dtype::F16, &[1], u16s(&[0x3c00]))]);
     let b = open("b", &[t("noise.w", Dtype::F16, &[1], u16s(&[0x3c01]))]);
     let r = diff(&a, &b, &DiffOptions::default());
-    assert_eq!(r.group("noise").unwrap().rel_frobenius, Some(2f64.powi(-10)));
+    assert_eq!(
+        r.group("noise").unwrap().rel_frobenius,
+        Some(2f64.powi(-10))
+    );
 
     // A zero base with movement has no relative movement.
     let a = open("a", &[t("noise.w", Dtype::F32, &[1], f32s(&[0.0]))]);
@@ -116,11 +165,24 @@ fn groups_first_match_wins_rest_in_other_and_empty_groups_are_shown() {
             t("mystery.w", Dtype::F32, &[1], f32s(&[v])),
         ]
     };
-    let r = diff(&open("a", &ts(1.0)), &open("b", &ts(2.0)), &DiffOptions::default());
+    let r = diff(
+        &open("a", &ts(1.0)),
+        &open("b", &ts(2.0)),
+        &DiffOptions::default(),
+    );
     let names: Vec<_> = r.groups.iter().map(|g| g.name.as_str()).collect();
     assert_eq!(
         names,
-        ["frozen", "obs_encoder", "trunk", "head", "value", "noise", "controller", "other"]
+        [
+            "frozen",
+            "obs_encoder",
+            "trunk",
+            "head",
+            "value",
+            "noise",
+            "controller",
+            "other"
+        ]
     );
     let frozen = r.group("frozen").unwrap();
     assert_eq!((frozen.tensors, frozen.tensors_moved), (1, 0));
@@ -130,16 +192,40 @@ fn groups_first_match_wins_rest_in_other_and_empty_groups_are_shown() {
     assert_eq!((trunk.tensors, trunk.tensors_moved), (2, 1));
     assert_eq!(trunk.rel_frobenius, Some(0.5f64.sqrt()));
     let other = r.group("other").unwrap();
-    assert_eq!((other.tensors, other.tensors_moved, other.prefix.clone()), (1, 1, None));
+    assert_eq!(
+        (other.tensors, other.tensors_moved, other.prefix.clone()),
+        (1, 1, None)
+    );
     let head = r.group("head").unwrap();
-    assert_eq!((head.tensors, head.identical_element_pct, head.rel_frobenius), (0, None, None));
-    assert_eq!((r.total.tensors, r.total.tensors_moved, r.total.elements), (4, 2, 4));
+    assert_eq!(
+        (head.tensors, head.identical_element_pct, head.rel_frobenius),
+        (0, None, None)
+    );
+    assert_eq!(
+        (r.total.tensors, r.total.tensors_moved, r.total.elements),
+        (4, 2, 4)
+    );
     assert_eq!(r.total.rel_frobenius, Some(0.5f64.sqrt()));
-    assert_eq!(r.tensors.iter().find(|t| t.name == "mystery.w").unwrap().group, "other");
+    assert_eq!(
+        r.tensors
+            .iter()
+            .find(|t| t.name == "mystery.w")
+            .unwrap()
+            .group,
+        "other"
+    );
 
     // Custom groups replace the defaults.
-    let r = diff(&open("a", &ts(1.0)), &open("b", &ts(2.0)), &opts(&["l0=trunk.l0", "all="]));
-    let names: Vec<_> = r.groups.iter().map(|g| (g.name.as_str(), g.tensors)).collect();
+    let r = diff(
+        &open("a", &ts(1.0)),
+        &open("b", &ts(2.0)),
+        &opts(&["l0=trunk.l0", "all="]),
+    );
+    let names: Vec<_> = r
+        .groups
+        .iter()
+        .map(|g| (g.name.as_str(), g.tensors))
+        .collect();
     assert_eq!(names, [("l0", 1), ("all", 3), ("other", 0)]);
 }
 
@@ -165,16 +251,28 @@ fn one_sided_and_mismatched_tensors_are_listed_not_dropped() {
     );
     let r = diff(&a, &b, &DiffOptions::default());
     assert_eq!(r.only_in_a.len(), 1);
-    assert_eq!((r.only_in_a[0].name.as_str(), r.only_in_a[0].group.as_str()), ("trunk.gone", "trunk"));
+    assert_eq!(
+        (r.only_in_a[0].name.as_str(), r.only_in_a[0].group.as_str()),
+        ("trunk.gone", "trunk")
+    );
     assert_eq!(r.only_in_b.len(), 1);
-    assert_eq!((r.only_in_b[0].name.as_str(), r.only_in_b[0].dtype), ("noise.new", Dtype::BF16));
+    assert_eq!(
+        (r.only_in_b[0].name.as_str(), r.only_in_b[0].dtype),
+        ("noise.new", Dtype::BF16)
+    );
     let mm: Vec<_> = r.mismatched.iter().map(|m| m.name.as_str()).collect();
     assert_eq!(mm, ["head.w", "value.w"]);
     assert_eq!(r.mismatched[0].b_dtype, Dtype::BF16);
     assert_eq!(r.mismatched[1].b_shape, vec![1, 2]);
     assert_eq!(r.total.tensors, 1, "only trunk.w is compared");
     let text = ckpt::render::render_diff(&r, false);
-    for needle in ["only in A: 1", "trunk.gone", "only in B: 1", "noise.new", "mismatch (not compared): 2"] {
+    for needle in [
+        "only in A: 1",
+        "trunk.gone",
+        "only in B: 1",
+        "noise.new",
+        "mismatch (not compared): 2",
+    ] {
         assert!(text.contains(needle), "{needle} missing from\n{text}");
     }
 }
@@ -195,9 +293,22 @@ fn shared_storage_names_are_counted_once_and_reported() {
     let b = SafeTensorsFile::from_bytes(Path::new("b"), raw(h, &f32s(&[1.0, 3.0]))).unwrap();
     let r = diff(&a, &b, &opts(&["p=policy.", "f=flow."]));
     assert_eq!(r.duplicates.len(), 1);
-    assert_eq!((r.duplicates[0].name.as_str(), r.duplicates[0].same_as.as_str()), ("policy.w", "flow.w"));
+    assert_eq!(
+        (
+            r.duplicates[0].name.as_str(),
+            r.duplicates[0].same_as.as_str()
+        ),
+        ("policy.w", "flow.w")
+    );
     assert!(r.duplicates[0].evidence.contains("same storage"));
-    assert_eq!((r.total.tensors, r.total.elements, r.total.identical_elements), (1, 2, 1));
+    assert_eq!(
+        (
+            r.total.tensors,
+            r.total.elements,
+            r.total.identical_elements
+        ),
+        (1, 2, 1)
+    );
     // Counted under the first-named tensor's group.
     assert_eq!(r.group("f").unwrap().tensors, 1);
     assert_eq!(r.group("p").unwrap().tensors, 0);
@@ -205,7 +316,8 @@ fn shared_storage_names_are_counted_once_and_reported() {
     // Tied in A, untied and different in B: both names counted, reported as divergent.
     let hb = r#"{"policy.w":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},
                  "flow.w":{"dtype":"F32","shape":[2],"data_offsets":[8,16]}}"#;
-    let b = SafeTensorsFile::from_bytes(Path::new("b"), raw(hb, &f32s(&[1.0, 3.0, 1.0, 2.0]))).unwrap();
+    let b =
+        SafeTensorsFile::from_bytes(Path::new("b"), raw(hb, &f32s(&[1.0, 3.0, 1.0, 2.0]))).unwrap();
     let r = diff(&a, &b, &opts(&[]));
     assert!(r.duplicates.is_empty());
     assert_eq!(r.divergent_duplicates.len(), 1);
@@ -228,9 +340,20 @@ fn declared_aliases_holding_equal_data_are_counted_once() {
     let r = diff(&open("a", &ts(2.0)), &open("b", &ts(4.0)), &o);
     assert_eq!(r.duplicates.len(), 1);
     assert_eq!(r.duplicates[0].evidence, "A: equal data; B: equal data");
-    assert_eq!((r.total.tensors, r.total.elements, r.total.identical_elements), (2, 3, 1));
+    assert_eq!(
+        (
+            r.total.tensors,
+            r.total.elements,
+            r.total.identical_elements
+        ),
+        (2, 3, 1)
+    );
     // Without the declaration both names count.
-    let r = diff(&open("a", &ts(2.0)), &open("b", &ts(4.0)), &DiffOptions::default());
+    let r = diff(
+        &open("a", &ts(2.0)),
+        &open("b", &ts(4.0)),
+        &DiffOptions::default(),
+    );
     assert_eq!(r.total.tensors, 3);
 }
 
@@ -243,8 +366,14 @@ fn files_from_the_reference_safetensors_writer_diff_correctly() {
     let make = |w: &[u8]| {
         safetensors::serialize(
             [
-                ("trunk.w", TensorView::new(SDtype::BF16, vec![3], w).unwrap()),
-                ("instr.b", TensorView::new(SDtype::F32, vec![5], &bias).unwrap()),
+                (
+                    "trunk.w",
+                    TensorView::new(SDtype::BF16, vec![3], w).unwrap(),
+                ),
+                (
+                    "instr.b",
+                    TensorView::new(SDtype::F32, vec![5], &bias).unwrap(),
+                ),
             ],
             None,
         )
@@ -256,7 +385,10 @@ fn files_from_the_reference_safetensors_writer_diff_correctly() {
     let trunk = r.group("trunk").unwrap();
     assert_eq!((trunk.identical_elements, trunk.tensors_moved), (2, 1));
     assert_eq!(trunk.rel_frobenius, Some((16.0f64 / 21.0).sqrt()));
-    assert_eq!(r.group("frozen").unwrap().identical_element_pct, Some(100.0));
+    assert_eq!(
+        r.group("frozen").unwrap().identical_element_pct,
+        Some(100.0)
+    );
 }
 
 fn multi_chunk_pair() -> (Vec<T>, Vec<T>) {
@@ -320,9 +452,18 @@ fn dtype_strategy() -> impl Strategy<Value = Dtype> {
 }
 
 fn tensors_strategy() -> impl Strategy<Value = Vec<T>> {
-    let names = ["instr.a", "obs.b", "trunk.c", "head.d", "value.e", "noise.f", "controller.g", "zz.h"];
-    proptest::collection::vec((0usize..names.len(), dtype_strategy(), 0usize..300), 1..6).prop_flat_map(
-        move |specs| {
+    let names = [
+        "instr.a",
+        "obs.b",
+        "trunk.c",
+        "head.d",
+        "value.e",
+        "noise.f",
+        "controller.g",
+        "zz.h",
+    ];
+    proptest::collection::vec((0usize..names.len(), dtype_strategy(), 0usize..300), 1..6)
+        .prop_flat_map(move |specs| {
             let mut seen = std::collections::BTreeSet::new();
             let specs: Vec<_> = specs.into_iter().filter(|s| seen.insert(s.0)).collect();
             specs
@@ -332,8 +473,7 @@ fn tensors_strategy() -> impl Strategy<Value = Vec<T>> {
                         .prop_map(move |data| t(names[ni], dt, &[n as u64], data))
                 })
                 .collect::<Vec<_>>()
-        },
-    )
+        })
 }
 
 proptest! {

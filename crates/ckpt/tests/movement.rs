@@ -20,7 +20,12 @@ fn model(k: u64) -> Vec<T> {
     vec![
         t("instr.emb", Dtype::BF16, &[2], bf16s(&[1.0, 2.0])),
         t("trunk.w", Dtype::BF16, &[2], bf16s(&[4.0 + step, 3.0])),
-        t("head.w", Dtype::F32, &[1], f32s(&[if k >= 40 { 2.0 } else { 1.0 }])),
+        t(
+            "head.w",
+            Dtype::F32,
+            &[1],
+            f32s(&[if k >= 40 { 2.0 } else { 1.0 }]),
+        ),
     ]
 }
 
@@ -52,11 +57,16 @@ fn windows_are_measured_or_unmeasured_with_the_reason() {
     };
     // trunk: [4,3] -> [5,3]: ||dW|| = 1, ||W0|| = 5.
     assert_eq!(report.group("trunk").unwrap().rel_frobenius, Some(0.2));
-    assert_eq!(report.group("frozen").unwrap().identical_element_pct, Some(100.0));
+    assert_eq!(
+        report.group("frozen").unwrap().identical_element_pct,
+        Some(100.0)
+    );
     assert_eq!(report.group("frozen").unwrap().rel_frobenius, Some(0.0));
     assert_eq!(report.group("head").unwrap().tensors_moved, 0);
 
-    let WindowResult::Measured { report, .. } = &r.windows[4] else { panic!() };
+    let WindowResult::Measured { report, .. } = &r.windows[4] else {
+        panic!()
+    };
     // 0-40: trunk [4,3] -> [6,3]: 2/5; head 1 -> 2: 1.
     assert_eq!(report.group("trunk").unwrap().rel_frobenius, Some(0.4));
     assert_eq!(report.group("head").unwrap().rel_frobenius, Some(1.0));
@@ -64,22 +74,37 @@ fn windows_are_measured_or_unmeasured_with_the_reason() {
     match &r.windows[2] {
         WindowResult::Unmeasured { window, reason } => {
             assert_eq!(*window, Window { start: 40, end: 80 });
-            assert!(reason.starts_with("end: no checkpoint iter_000080"), "{reason}");
+            assert!(
+                reason.starts_with("end: no checkpoint iter_000080"),
+                "{reason}"
+            );
             assert!(reason.contains("kept: 0, 20, 40, 60"), "{reason}");
         }
         other => panic!("40-80 must be unmeasured: {other:?}"),
     }
     match &r.windows[3] {
         WindowResult::Unmeasured { reason, .. } => {
-            assert!(reason.contains("start: iter_000060 fails verification"), "{reason}");
+            assert!(
+                reason.contains("start: iter_000060 fails verification"),
+                "{reason}"
+            );
             assert!(reason.contains("sha256"), "{reason}");
-            assert!(reason.contains("end: no checkpoint iter_000100"), "{reason}");
+            assert!(
+                reason.contains("end: no checkpoint iter_000100"),
+                "{reason}"
+            );
         }
         other => panic!("60-100 must be unmeasured: {other:?}"),
     }
     let text = render_movement(&r);
-    assert!(text.contains("40-80        UNMEASURED: end: no checkpoint"), "{text}");
-    assert!(!text.contains("40-80            0"), "an unmeasured window never reads as 0");
+    assert!(
+        text.contains("40-80        UNMEASURED: end: no checkpoint"),
+        "{text}"
+    );
+    assert!(
+        !text.contains("40-80            0"),
+        "an unmeasured window never reads as 0"
+    );
     // The JSON form tags each window.
     let json = serde_json::to_value(&r).unwrap();
     assert_eq!(json["windows"][2]["status"], "unmeasured");
@@ -90,9 +115,20 @@ fn windows_are_measured_or_unmeasured_with_the_reason() {
 fn window_specs_are_checked() {
     assert_eq!(
         parse_windows("0-40, 100-140").unwrap(),
-        [Window { start: 0, end: 40 }, Window { start: 100, end: 140 }]
+        [
+            Window { start: 0, end: 40 },
+            Window {
+                start: 100,
+                end: 140
+            }
+        ]
     );
-    for (spec, want) in [("40", "no '-'"), ("40-0", "after start"), ("a-4", "start"), ("0-x", "end")] {
+    for (spec, want) in [
+        ("40", "no '-'"),
+        ("40-0", "after start"),
+        ("a-4", "start"),
+        ("0-x", "end"),
+    ] {
         let err = parse_windows(spec).unwrap_err().to_string();
         assert!(err.contains(want), "{spec}: {err}");
     }
@@ -105,7 +141,11 @@ fn movement_from_zero_table_and_log_plot() {
     let its: Vec<_> = r.points.iter().map(|p| p.iteration).collect();
     assert_eq!(its, [20, 40, 60]);
     let gi = |name: &str| r.groups.iter().position(|g| g == name).unwrap();
-    let trunk: Vec<_> = r.points.iter().map(|p| p.groups[gi("trunk")].rel_frobenius).collect();
+    let trunk: Vec<_> = r
+        .points
+        .iter()
+        .map(|p| p.groups[gi("trunk")].rel_frobenius)
+        .collect();
     assert_eq!(trunk, [Some(0.2), Some(0.4), Some(0.6)]);
     for p in &r.points {
         assert_eq!(p.groups[gi("frozen")].rel_frobenius, Some(0.0));
@@ -120,7 +160,14 @@ fn movement_from_zero_table_and_log_plot() {
     let omitted: Vec<_> = notes.omitted.iter().map(|(g, _)| g.as_str()).collect();
     assert_eq!(
         omitted,
-        ["frozen", "obs_encoder", "value", "noise", "controller", "other"]
+        [
+            "frozen",
+            "obs_encoder",
+            "value",
+            "noise",
+            "controller",
+            "other"
+        ]
     );
     assert!(notes.omitted[0].1.contains("no position on a log axis"));
     // head is 0 at iteration 20: left out of the log plot, not drawn as 0.
@@ -131,8 +178,13 @@ fn movement_from_zero_table_and_log_plot() {
 
     // No base checkpoint: an error, not an empty table.
     let run = run_with(&[20, 40]);
-    let err = movement_from(run.path(), 0, &DiffOptions::default()).unwrap_err().to_string();
-    assert!(err.contains("base of --from 0") && err.contains("no checkpoint iter_000000"), "{err}");
+    let err = movement_from(run.path(), 0, &DiffOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("base of --from 0") && err.contains("no checkpoint iter_000000"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -164,7 +216,10 @@ fn export_round_trip_and_refusals() {
     let bad = run.path().join("bad.safetensors");
     fs::write(&bad, &b).unwrap();
     let err = read_export(&bad).unwrap_err().to_string();
-    assert!(err.contains("bad.safetensors") && err.contains("does not match"), "{err}");
+    assert!(
+        err.contains("bad.safetensors") && err.contains("does not match"),
+        "{err}"
+    );
     fs::write(&bad, b"").unwrap();
     assert!(read_export(&bad).unwrap_err().to_string().contains("empty"));
     // A plain safetensors file is not an export.

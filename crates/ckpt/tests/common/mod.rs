@@ -51,7 +51,14 @@ pub fn bf16s(v: &[f32]) -> Vec<u8> {
 pub fn file(tensors: &[T]) -> Vec<u8> {
     let refs: Vec<(&str, Dtype, &[u64], &[u8])> = tensors
         .iter()
-        .map(|t| (t.name.as_str(), t.dtype, t.shape.as_slice(), t.data.as_slice()))
+        .map(|t| {
+            (
+                t.name.as_str(),
+                t.dtype,
+                t.shape.as_slice(),
+                t.data.as_slice(),
+            )
+        })
         .collect();
     serialize(&refs, &BTreeMap::new())
 }
@@ -68,7 +75,12 @@ pub fn meta(iteration: u64) -> CheckpointMeta {
 /// Writes `RUN/ckpt/iter_NNNNNN` with a model file and a small train state.
 pub fn write_iter(run: &Path, iteration: u64, model: &[T]) {
     let dir = ckpt::checkpoint_dir(run, iteration);
-    let state = file(&[t("adam.step", Dtype::I64, &[1], (iteration as i64).to_le_bytes().to_vec())]);
+    let state = file(&[t(
+        "adam.step",
+        Dtype::I64,
+        &[1],
+        (iteration as i64).to_le_bytes().to_vec(),
+    )]);
     write_checkpoint(
         &dir,
         &[(MODEL_FILE, &file(model)), (TRAIN_STATE_FILE, &state)],
