@@ -62,15 +62,20 @@ pub fn plan(r: &FromBaseReport) -> (Vec<PlotSeries>, PlotNotes) {
                 .push((name.clone(), "no tensors in this group".into()));
             continue;
         }
+        // Points that cannot be drawn stay in the series as NaN so the line breaks there
+        // instead of bridging the gap.
         let mut pts = Vec::new();
         let mut left_out = Vec::new();
         for (it, s) in &stats {
             match s.rel_frobenius {
                 Some(v) if v > 0.0 => pts.push((*it, v)),
-                _ => left_out.push((name.clone(), *it)),
+                _ => {
+                    left_out.push((name.clone(), *it));
+                    pts.push((*it, f64::NAN));
+                }
             }
         }
-        if pts.is_empty() {
+        if pts.iter().all(|(_, v)| v.is_nan()) {
             let why = if stats.iter().all(|(_, s)| s.rel_frobenius == Some(0.0)) {
                 "exactly 0 at every checkpoint: no position on a log axis"
             } else {
@@ -98,15 +103,37 @@ pub fn plot_from_base(r: &FromBaseReport, path: &Path) -> Result<PlotNotes> {
             ),
         });
     }
+    // Name the groups that are exactly 0 (the null control) on the figure itself; groups with no
+    // tensors at all are only in the notes.
+    let zero: Vec<&str> = notes
+        .omitted
+        .iter()
+        .filter(|(_, why)| why.starts_with("exactly 0"))
+        .map(|(g, _)| g.as_str())
+        .collect();
     let mut title = format!("Parameter movement from iteration {}", r.base);
-    if !notes.omitted.is_empty() {
-        title.push_str(&format!("  [{}]", notes.omitted_line()));
+    if !zero.is_empty() {
+        title.push_str(&format!(
+            " ({}: exactly 0, not drawn on a log axis)",
+            zero.join(", ")
+        ));
     }
+    // Whole decades, so the log axis always carries labelled ticks.
+    let (lo, hi) = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|&(_, v)| v))
+        .filter(|v| !v.is_nan())
+        .fold((f64::INFINITY, 0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let y_range = (
+        0.9 * 10f64.powf(lo.log10().floor()),
+        1.1 * 10f64.powf((hi.log10() + 1e-9).ceil()),
+    );
     let panel = Panel {
         title,
         x_label: "outer iteration".into(),
         y_label: format!("||W_t - W_{0}|| / ||W_{0}||", r.base),
         log_y: true,
+        y_range: Some(y_range),
         legend: true,
         series: series
             .into_iter()

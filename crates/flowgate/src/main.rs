@@ -28,6 +28,9 @@ enum Command {
     Pretrain(commands::run::PretrainArgs),
     /// Score a checkpoint with a canonical or repeat scan
     Eval(commands::run::EvalArgs),
+    /// Checkpoints: diff, parameter movement, verify, export
+    #[command(subcommand)]
+    Ckpt(commands::ckpt::CkptCommand),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -36,6 +39,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Measure(c) => commands::measure::run(c),
         Command::Pretrain(a) => commands::run::pretrain(a),
         Command::Eval(a) => commands::run::eval(a),
+        Command::Ckpt(c) => commands::ckpt::run(c),
     }
 }
 
