@@ -1,9 +1,10 @@
 //! A checkpoint's model state as one self-describing file, for `eval` and for sharing.
 //!
 //! The export is a plain safetensors file: the tensors and the data section of
-//! `model.safetensors`, byte for byte, with the checkpoint's manifest folded into the header's
-//! `__metadata__` under `flowgate.*` keys, including `flowgate.data_sha256`, the sha256 of the data
-//! section. Any safetensors reader loads it; [`read_export`] also checks that digest.
+//! `model.safetensors`, byte for byte, and its metadata, with the checkpoint's manifest added to
+//! the header's `__metadata__` under `flowgate.export.*` keys, including
+//! `flowgate.export.data_sha256`, the sha256 of the data section. Any safetensors reader (and the
+//! trainer's model loader) loads it; [`read_export`] also checks that digest.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -16,17 +17,19 @@ use crate::checkpoint::{check_len, hex, read_manifest, verify, verify_except, MO
 use crate::error::{CkptError, Result};
 use crate::st::{encode_header, SafeTensorsFile};
 
-pub const EXPORT_FORMAT: &str = "flowgate-model";
+pub const EXPORT_FORMAT: &str = "flowgate-export";
 pub const EXPORT_VERSION: &str = "1";
 
-const K_FORMAT: &str = "flowgate.format";
-const K_VERSION: &str = "flowgate.format_version";
-const K_ITER: &str = "flowgate.iteration";
-const K_PRECISION: &str = "flowgate.precision";
-const K_CODE: &str = "flowgate.code_version";
-const K_SOURCE: &str = "flowgate.source_sha256";
-const K_DATA: &str = "flowgate.data_sha256";
-const K_META: &str = "flowgate.meta";
+// Our keys live under `flowgate.export.` so that the trainer's own metadata (`flowgate.format`,
+// `flowgate.policy`, `flowgate.precision`, which its loader checks) passes through untouched.
+const K_FORMAT: &str = "flowgate.export.format";
+const K_VERSION: &str = "flowgate.export.format_version";
+const K_ITER: &str = "flowgate.export.iteration";
+const K_PRECISION: &str = "flowgate.export.precision";
+const K_CODE: &str = "flowgate.export.code_version";
+const K_SOURCE: &str = "flowgate.export.source_sha256";
+const K_DATA: &str = "flowgate.export.data_sha256";
+const K_META: &str = "flowgate.export.meta";
 
 /// A model file whose integrity has been checked, with where it came from.
 #[derive(Debug, Clone, PartialEq)]

@@ -6,9 +6,11 @@ use serde::{Deserialize, Serialize};
 use crate::error::{CkptError, Result};
 
 /// The tensor-name prefixes of flowgate's own policy checkpoints (docs/checkpoints.md).
-/// `frozen` is the instruction encoder, which never trains: the null control of every diff.
-pub const DEFAULT_GROUPS: [(&str, &str); 7] = [
+/// `frozen` is the instruction encoder, which never trains: the null control of every diff;
+/// `norm` (the observation normaliser fixed from the demonstrations) never trains either.
+pub const DEFAULT_GROUPS: [(&str, &str); 8] = [
     ("frozen", "instr."),
+    ("norm", "norm."),
     ("obs_encoder", "obs."),
     ("trunk", "trunk."),
     ("head", "head."),
@@ -161,6 +163,7 @@ mod tests {
         let g = Groups::flowgate_default();
         for (name, tensor) in [
             ("frozen", "instr.embed.weight"),
+            ("norm", "norm.obs_mean"),
             ("obs_encoder", "obs.l0.weight"),
             ("trunk", "trunk.l3.bias"),
             ("head", "head.out.weight"),

@@ -175,6 +175,7 @@ fn groups_first_match_wins_rest_in_other_and_empty_groups_are_shown() {
         names,
         [
             "frozen",
+            "norm",
             "obs_encoder",
             "trunk",
             "head",

@@ -162,6 +162,7 @@ fn movement_from_zero_table_and_log_plot() {
         omitted,
         [
             "frozen",
+            "norm",
             "obs_encoder",
             "value",
             "noise",
@@ -202,7 +203,7 @@ fn export_round_trip_and_refusals() {
     let exp = SafeTensorsFile::open(&out).unwrap();
     assert_eq!(src.tensors(), exp.tensors());
     assert_eq!(src.data_section(), exp.data_section());
-    assert_eq!(exp.metadata()["flowgate.format"], "flowgate-model");
+    assert_eq!(exp.metadata()["flowgate.export.format"], "flowgate-export");
     // open_model takes either form.
     assert_eq!(open_model(&out).unwrap().iteration, 40);
     let from_dir = open_model(&dir).unwrap();
@@ -237,4 +238,40 @@ fn export_round_trip_and_refusals() {
     assert!(matches!(err, CkptError::DigestMismatch { .. }), "{err}");
     assert!(err.to_string().contains(MODEL_FILE));
     assert!(!out2.exists());
+}
+
+#[test]
+fn export_keeps_the_trainers_model_metadata() {
+    // The trainer's model files carry flowgate.format / flowgate.policy / flowgate.precision,
+    // which its loader checks; an export must pass them through unchanged.
+    let run = tempfile::tempdir().unwrap();
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert(
+        "flowgate.format".to_string(),
+        "flowgate.model/1".to_string(),
+    );
+    meta.insert(
+        "flowgate.policy".to_string(),
+        r#"{"hidden":64}"#.to_string(),
+    );
+    let w = f32s(&[1.0, 2.0]);
+    let model = ckpt::st::serialize(&[("trunk.w", Dtype::F32, &[2], &w)], &meta);
+    let dir = checkpoint_dir(run.path(), 7);
+    ckpt::write_checkpoint(&dir, &[(MODEL_FILE, &model)], &common::meta(7)).unwrap();
+    let out = run.path().join("m.safetensors");
+    export(&dir, &out).unwrap();
+    let exp = SafeTensorsFile::open(&out).unwrap();
+    for (k, v) in &meta {
+        assert_eq!(&exp.metadata()[k], v, "{k}");
+    }
+    assert_eq!(exp.metadata()["flowgate.export.iteration"], "7");
+    assert_eq!(read_export(&out).unwrap().iteration, 7);
+    // The reference reader (what the trainer's loader uses) accepts the rewritten header.
+    let bytes = fs::read(&out).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(st.tensor("trunk.w").unwrap().data(), &w[..]);
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let md = header.metadata().as_ref().unwrap();
+    assert_eq!(md["flowgate.format"], "flowgate.model/1");
+    assert_eq!(md["flowgate.export.format"], "flowgate-export");
 }

@@ -108,8 +108,8 @@ fn python_written_files_diff_like_numpy_and_python_reads_our_export() {
 
     // 2. Our export, read by Python.
     let ex = &o["export"];
-    assert_eq!(ex["metadata"]["flowgate.format"], "flowgate-model");
-    assert_eq!(ex["metadata"]["flowgate.iteration"], "40");
+    assert_eq!(ex["metadata"]["flowgate.export.format"], "flowgate-export");
+    assert_eq!(ex["metadata"]["flowgate.export.iteration"], "40");
     let w = &ex["tensors"]["trunk.w"];
     assert_eq!(w["dtype"], "float32");
     assert_eq!(w["shape"], serde_json::json!([2, 3]));

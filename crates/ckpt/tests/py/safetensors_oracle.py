@@ -35,7 +35,7 @@ b["only_b.y"] = np.zeros((2,), dtype=np.float32)
 save_file(a, f"{out_dir}/a.safetensors")
 save_file(b, f"{out_dir}/b.safetensors")
 
-groups = [("frozen", "instr."), ("obs_encoder", "obs."), ("trunk", "trunk."), ("head", "head."),
+groups = [("frozen", "instr."), ("norm", "norm."), ("obs_encoder", "obs."), ("trunk", "trunk."), ("head", "head."),
           ("value", "value."), ("noise", "noise."), ("controller", "controller.")]
 
 

@@ -25,8 +25,8 @@ pub enum CkptCommand {
 #[derive(Debug, Args)]
 pub struct GroupArgs {
     /// A group of tensors as NAME=PREFIX (repeatable; first match wins, the rest is `other`).
-    /// Default: flowgate's groups frozen=instr. obs_encoder=obs. trunk=trunk. head=head.
-    /// value=value. noise=noise. controller=controller.
+    /// Default: flowgate's groups frozen=instr. norm=norm. obs_encoder=obs. trunk=trunk.
+    /// head=head. value=value. noise=noise. controller=controller.
     #[arg(long = "group", value_name = "NAME=PREFIX")]
     pub groups: Vec<String>,
     /// Names under DUP_PREFIX are second names for CANONICAL_PREFIX (repeatable); where both
