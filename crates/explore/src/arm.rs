@@ -4,7 +4,7 @@
 //! rollout buffer, [`Arm::observe`] after every environment step with that step's controller
 //! features and critic values (returning σ for the *next* step), and [`Arm::update`] once per
 //! outer iteration after GAE and before the PPO update. An arm sees features and values only —
-//! never a task label, an episode boundary or a time limit.
+//! never which benchmark problem a slot is bound to, an episode boundary or a time limit.
 
 use std::collections::HashMap;
 

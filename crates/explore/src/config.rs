@@ -68,6 +68,9 @@ pub struct ControllerConfig {
     pub ensemble_mask_p: f64,
     /// Rows per ensemble mini-batch within an epoch (0 = the full batch).
     pub ensemble_batch: usize,
+    /// Added to every variance before its square root when standardizing or whitening, so a
+    /// statistic that has seen one sample (variance 0) gives finite readings.
+    pub stat_eps: f64,
 }
 
 impl Default for ControllerConfig {
@@ -94,6 +97,7 @@ impl Default for ControllerConfig {
             ensemble_lr: 3e-4,
             ensemble_mask_p: 0.5,
             ensemble_batch: 0,
+            stat_eps: 1e-8,
         }
     }
 }
@@ -134,6 +138,7 @@ impl ControllerConfig {
             ("novelty_cap_sd", self.novelty_cap_sd),
             ("predictor_lr", self.predictor_lr),
             ("ensemble_lr", self.ensemble_lr),
+            ("stat_eps", self.stat_eps),
         ] {
             if !pos(v) {
                 return err(k, format!("must be positive, got {v}"));
