@@ -28,6 +28,8 @@ enum Command {
     Pretrain(commands::run::PretrainArgs),
     /// Score a checkpoint with a canonical or repeat scan
     Eval(commands::run::EvalArgs),
+    /// PPO fine-tuning from a pretrained checkpoint (or --resume a run)
+    Train(commands::run::TrainArgs),
     /// Checkpoints: diff, parameter movement, verify, export
     #[command(subcommand)]
     Ckpt(commands::ckpt::CkptCommand),
@@ -39,6 +41,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Measure(c) => commands::measure::run(c),
         Command::Pretrain(a) => commands::run::pretrain(a),
         Command::Eval(a) => commands::run::eval(a),
+        Command::Train(a) => commands::run::train(a),
         Command::Ckpt(c) => commands::ckpt::run(c),
     }
 }

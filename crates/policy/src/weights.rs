@@ -89,12 +89,51 @@ pub fn serialize(
         .iter()
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
-    safetensors::serialize(bytes.iter().map(|(n, b)| (n.as_str(), b)), Some(meta)).map_err(|e| {
-        PolicyError::Invalid {
+    let raw = safetensors::serialize(bytes.iter().map(|(n, b)| (n.as_str(), b)), Some(meta))
+        .map_err(|e| PolicyError::Invalid {
             op: "serialize",
             reason: e.to_string(),
+        })?;
+    Ok(canonical_header(raw))
+}
+
+/// Rewrites the header of a safetensors buffer with every object's keys sorted. The
+/// `safetensors` crate keeps metadata in a `HashMap`, whose order varies between processes;
+/// sorting makes the same tensors and metadata give the same bytes on disk.
+fn canonical_header(raw: Vec<u8>) -> Vec<u8> {
+    fn write(v: &serde_json::Value, out: &mut String) {
+        match v {
+            serde_json::Value::Object(m) => {
+                let mut keys: Vec<&String> = m.keys().collect();
+                keys.sort();
+                out.push('{');
+                for (i, k) in keys.iter().enumerate() {
+                    if i > 0 {
+                        out.push(',');
+                    }
+                    out.push_str(&serde_json::to_string(k).expect("string"));
+                    out.push(':');
+                    write(&m[*k], out);
+                }
+                out.push('}');
+            }
+            other => out.push_str(&serde_json::to_string(other).expect("value")),
         }
-    })
+    }
+    let n = u64::from_le_bytes(raw[..8].try_into().expect("8-byte length")) as usize;
+    let header: serde_json::Value =
+        serde_json::from_slice(&raw[8..8 + n]).expect("safetensors wrote valid JSON");
+    let mut text = String::new();
+    write(&header, &mut text);
+    // The data section starts on an 8-byte boundary; safetensors pads the header with spaces.
+    while (8 + text.len()) % 8 != 0 {
+        text.push(' ');
+    }
+    let mut out = Vec::with_capacity(raw.len());
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&raw[8 + n..]);
+    out
 }
 
 /// Reads every tensor of a safetensors buffer; `file` names the source in errors.
@@ -125,6 +164,31 @@ pub fn deserialize(
     }
     out.sort_by(|a, b| a.0.cmp(&b.0));
     Ok((out, meta))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn serialized_bytes_do_not_depend_on_hash_order() {
+        let named = vec![
+            ("b.w".to_string(), Tensor::from_slice(&[1.0f32, 2.0])),
+            ("a.w".to_string(), Tensor::from_slice(&[3i64])),
+        ];
+        let meta: BTreeMap<String, String> = (0..20)
+            .map(|i| (format!("key{i}"), format!("v{i}")))
+            .collect();
+        let first = serialize(&named, &meta).unwrap();
+        for _ in 0..10 {
+            assert_eq!(serialize(&named, &meta).unwrap(), first);
+        }
+        let (back, m) = deserialize(&first, "mem").unwrap();
+        assert_eq!(m, meta);
+        assert_eq!(back[0].0, "a.w");
+        assert_eq!(Vec::<f32>::try_from(&back[1].1).unwrap(), vec![1.0, 2.0]);
+        assert_eq!(u64::from_le_bytes(first[..8].try_into().unwrap()) % 8, 0);
+    }
 }
 
 /// All variables of a VarStore, sorted by name.

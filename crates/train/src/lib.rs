@@ -4,11 +4,14 @@ pub mod config;
 pub mod demos;
 pub mod error;
 pub mod model;
+pub mod ppo;
 pub mod pretrain;
 pub mod rng;
+pub mod rollout;
 pub mod rundir;
 pub mod scan;
 pub mod suites;
+pub mod trainer;
 
 pub use config::Config;
 pub use error::{Result, TrainError};

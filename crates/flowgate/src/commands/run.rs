@@ -226,3 +226,48 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// The pretrained policy: a `flowgate pretrain` output, a checkpoint directory or an exported file.
+    #[arg(long, value_name = "DIR|FILE", required_unless_present = "resume")]
+    pub pretrained: Option<PathBuf>,
+    /// Run directory to create.
+    #[arg(
+        long,
+        value_name = "DIR",
+        required_unless_present = "resume",
+        conflicts_with = "resume"
+    )]
+    pub out: Option<PathBuf>,
+    /// Continue the run in DIR from its latest complete checkpoint.
+    #[arg(long, value_name = "DIR")]
+    pub resume: Option<PathBuf>,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    let mut trainer = match (&a.resume, &a.out) {
+        (Some(run), _) => {
+            if a.config.config.is_some() || !a.config.set.is_empty() || a.pretrained.is_some() {
+                bail!("--resume continues the stored configuration of {}; it takes no --config, --set or --pretrained", run.display());
+            }
+            train::trainer::Trainer::resume(run, !a.quiet)?
+        }
+        (None, Some(out)) => {
+            let cfg = a.config.resolve()?;
+            let pre = a.pretrained.as_ref().expect("clap requires --pretrained");
+            train::trainer::Trainer::start(cfg, pre, out, !a.quiet)?
+        }
+        (None, None) => bail!("give --out DIR for a new run or --resume DIR"),
+    };
+    let out = trainer.run()?;
+    println!(
+        "trained to iteration {} in {:.1} s",
+        out.iterations, out.seconds
+    );
+    Ok(())
+}

@@ -1,0 +1,369 @@
+//! Data collection over N env slots (paper §3.2): one sample per slot and chunk step.
+//!
+//! One sample from the environment to the loss:
+//! 1. [`Collector::collect`] reads slot i's observation o_t and draws its chain's standard
+//!    normals from the run's rollout stream;
+//! 2. the arm's σ for this step (computed from step t−1, or σ0 at the buffer's first step)
+//!    drives `FlowPolicy::sample`, which returns the chain, its log-density, the critic value and
+//!    the controller features;
+//! 3. the arm observes the features and values and returns σ for step t+1;
+//! 4. the first H actions of the chunk run open loop; their rewards sum to r_t, and a time-limit
+//!    truncation adds γ·V(final observation) (truncation compensation);
+//! 5. the sample is stored as is (chain included) in [`BufferData`]; `ppo::gae` turns r and V
+//!    into advantages and returns; `ppo::update` replays the chain through `FlowPolicy::evaluate`
+//!    for the ratio (Eq. of the clipped surrogate) and the value loss.
+//!
+//! Episodes run across buffers and iterations: a slot is reset only when its episode ends. To
+//! resume a run exactly, each slot's current episode is kept as its identity plus the actions
+//! taken since its reset, and replayed on resume.
+
+use envs::{EpisodeId, StepOut, Suite, VecEnv};
+use explore::{Arm, SigmaPlan, StepView};
+use policy::{LogProbMode, Sample, Sigma};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use crate::error::{Result, TrainError};
+use crate::model::PolicyModel;
+use crate::rng;
+
+/// A slot's current episode: its identity and the actions executed since its reset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SlotTrack {
+    pub episode: EpisodeId,
+    pub actions: Vec<f32>,
+}
+
+/// One rollout buffer, `[T]` steps of `[N]` slots.
+pub struct BufferData {
+    pub obs: Vec<Tensor>,
+    pub slot_instr: Tensor,
+    pub chain: Vec<Tensor>,
+    /// σ per row as given to the sampler (arms F/K); the learned head's mean σ for arm R.
+    pub sigma_level: Vec<Tensor>,
+    pub stoch_step: Vec<Tensor>,
+    pub logprob: Vec<Tensor>,
+    pub value: Vec<Tensor>,
+    pub features: Vec<Tensor>,
+    pub rewards: Vec<Vec<f32>>,
+    pub dones: Vec<Vec<bool>>,
+    /// V at the observation after the buffer's last step, per slot.
+    pub last_values: Vec<f32>,
+}
+
+/// Counts of the episodes that ended during collection.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct EpisodeStats {
+    pub finished: usize,
+    pub successes: usize,
+    pub truncated: usize,
+    pub per_task_finished: Vec<usize>,
+    pub per_task_successes: Vec<usize>,
+}
+
+pub struct Collector {
+    pub env: Box<dyn VecEnv>,
+    pub slot_tasks: Vec<usize>,
+    pub tracks: Vec<SlotTrack>,
+    /// Next training-episode index per task.
+    pub next_episode: Vec<u64>,
+    /// Seed of the training episodes' identities.
+    pub episode_seed: u64,
+    /// The rollout noise stream.
+    pub rng: ChaCha8Rng,
+}
+
+/// Draws the noise of `n` chains (and stochastic steps in `single` mode) and samples them.
+pub fn sample_rows(
+    model: &PolicyModel,
+    obs: &Tensor,
+    instr: &Tensor,
+    plan: &SigmaPlan,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Sample, Tensor, Tensor)> {
+    let c = &model.policy.cfg;
+    let n = obs.size()[0];
+    let noise = rng::normal_tensor(
+        rng,
+        &[
+            n,
+            c.denoise_steps as i64 + 1,
+            c.chunk as i64,
+            c.pad_dim as i64,
+        ],
+    );
+    let steps: Vec<i64> = match c.logprob {
+        LogProbMode::Single => (0..n)
+            .map(|_| rng.random_range(0..c.denoise_steps as i64))
+            .collect(),
+        LogProbMode::Joint => vec![0; n as usize],
+    };
+    let steps = Tensor::from_slice(&steps);
+    let stoch = (c.logprob == LogProbMode::Single).then_some(&steps);
+    let (sample, rows) = match plan {
+        SigmaPlan::PerSlot(v) => {
+            if v.len() as i64 != n {
+                return Err(TrainError::Run {
+                    op: "rollout",
+                    reason: format!("arm gave {} σ values for {n} rows", v.len()),
+                });
+            }
+            let rows = Tensor::from_slice(v);
+            (
+                tch::no_grad(|| {
+                    model
+                        .policy
+                        .sample(obs, instr, Sigma::PerRow(&rows), &noise, stoch)
+                })?,
+                rows,
+            )
+        }
+        SigmaPlan::Learned => {
+            let s = tch::no_grad(|| {
+                model
+                    .policy
+                    .sample(obs, instr, Sigma::Learned, &noise, stoch)
+            })?;
+            // The level of a learned row: mean σ over its stochastic steps.
+            let on = s.sigma.gt(0.0).to_kind(Kind::Float);
+            let level = s
+                .sigma
+                .sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+                / on.sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
+                    .clamp_min(1.0);
+            (s, level)
+        }
+    };
+    Ok((sample, rows, steps))
+}
+
+impl Collector {
+    /// A fresh collector: every slot starts its first training episode.
+    pub fn new(
+        suite: &dyn Suite,
+        slot_tasks: Vec<usize>,
+        episode_seed: u64,
+        rng: ChaCha8Rng,
+    ) -> Result<Self> {
+        let tasks = suite.spec().tasks.len();
+        let mut env = suite.make(&slot_tasks)?;
+        let mut next_episode = vec![0u64; tasks];
+        let mut tracks = Vec::with_capacity(slot_tasks.len());
+        for (slot, &task) in slot_tasks.iter().enumerate() {
+            let episode = EpisodeId {
+                task,
+                index: next_episode[task],
+                seed: episode_seed,
+            };
+            next_episode[task] += 1;
+            env.reset(slot, episode)?;
+            tracks.push(SlotTrack {
+                episode,
+                actions: Vec::new(),
+            });
+        }
+        Ok(Collector {
+            env,
+            slot_tasks,
+            tracks,
+            next_episode,
+            episode_seed,
+            rng,
+        })
+    }
+
+    /// Rebuilds a collector from saved tracks by resetting each slot and replaying its actions.
+    pub fn restore(
+        suite: &dyn Suite,
+        slot_tasks: Vec<usize>,
+        tracks: Vec<SlotTrack>,
+        next_episode: Vec<u64>,
+        episode_seed: u64,
+        rng: ChaCha8Rng,
+    ) -> Result<Self> {
+        let ad = suite.spec().act_dim;
+        let mut env = suite.make(&slot_tasks)?;
+        let mut out = [StepOut::default()];
+        for (slot, tr) in tracks.iter().enumerate() {
+            env.reset(slot, tr.episode)?;
+            for a in tr.actions.chunks(ad) {
+                env.step(&[slot], a, &mut out)?;
+                if out[0].done() {
+                    return Err(TrainError::Run { op: "resume", reason: format!("replaying slot {slot}'s episode ended it early: the env is not deterministic") });
+                }
+            }
+        }
+        Ok(Collector {
+            env,
+            slot_tasks,
+            tracks,
+            next_episode,
+            episode_seed,
+            rng,
+        })
+    }
+
+    fn observe_all(&self, od: usize) -> Result<Tensor> {
+        let n = self.slot_tasks.len();
+        let mut buf = vec![0f32; n * od];
+        for s in 0..n {
+            self.env.observe(s, &mut buf[s * od..(s + 1) * od])?;
+        }
+        Ok(Tensor::from_slice(&buf).view([n as i64, od as i64]))
+    }
+
+    /// Collects one rollout buffer of `steps` chunk steps.
+    #[allow(clippy::too_many_arguments)]
+    pub fn collect(
+        &mut self,
+        model: &PolicyModel,
+        instr_table: &Tensor,
+        arm: &mut dyn Arm,
+        iteration: u64,
+        steps: usize,
+        gamma: f64,
+        truncation_compensation: bool,
+        stats: &mut EpisodeStats,
+    ) -> Result<BufferData> {
+        let spec = self.env.spec().clone();
+        let (od, ad) = (spec.obs_dim, spec.act_dim);
+        let c = model.policy.cfg.clone();
+        let (ch, pd, h) = (c.chunk, c.pad_dim, c.exec_steps);
+        let n = self.slot_tasks.len();
+        let idx: Vec<i64> = self.slot_tasks.iter().map(|&t| t as i64).collect();
+        let slot_instr = instr_table.index_select(0, &Tensor::from_slice(&idx));
+        if stats.per_task_finished.is_empty() {
+            stats.per_task_finished = vec![0; spec.tasks.len()];
+            stats.per_task_successes = vec![0; spec.tasks.len()];
+        }
+        let mut buf = BufferData {
+            obs: Vec::with_capacity(steps),
+            slot_instr: slot_instr.shallow_clone(),
+            chain: Vec::with_capacity(steps),
+            sigma_level: Vec::with_capacity(steps),
+            stoch_step: Vec::with_capacity(steps),
+            logprob: Vec::with_capacity(steps),
+            value: Vec::with_capacity(steps),
+            features: Vec::with_capacity(steps),
+            rewards: Vec::with_capacity(steps),
+            dones: Vec::with_capacity(steps),
+            last_values: Vec::new(),
+        };
+        let mut plan = arm.begin_buffer(iteration, n);
+        let mut outs = vec![StepOut::default(); n];
+        for _t in 0..steps {
+            let obs = self.observe_all(od)?;
+            let (sample, level, stoch) =
+                sample_rows(model, &obs, &slot_instr, &plan, &mut self.rng)?;
+            let next_plan = arm
+                .observe(StepView {
+                    features: &sample.features,
+                    values: &sample.value,
+                })
+                .map_err(|e| TrainError::Run {
+                    op: "arm",
+                    reason: e.to_string(),
+                })?;
+            let action =
+                Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action");
+            // Execute the first H steps of each chunk open loop.
+            let mut reward = vec![0f32; n];
+            let mut ended: Vec<Option<StepOut>> = vec![None; n];
+            let mut running: Vec<usize> = (0..n).collect();
+            for hh in 0..h {
+                if running.is_empty() {
+                    break;
+                }
+                let mut acts = Vec::with_capacity(running.len() * ad);
+                for &s in &running {
+                    let base = (s * ch + hh) * pd;
+                    acts.extend(action[base..base + ad].iter().map(|a| a.clamp(-1.0, 1.0)));
+                }
+                let m = running.len();
+                self.env.step(&running, &acts, &mut outs[..m])?;
+                let mut still = Vec::with_capacity(m);
+                for (j, &s) in running.iter().enumerate() {
+                    self.tracks[s]
+                        .actions
+                        .extend_from_slice(&acts[j * ad..(j + 1) * ad]);
+                    reward[s] += outs[j].reward;
+                    if outs[j].done() {
+                        ended[s] = Some(outs[j]);
+                    } else {
+                        still.push(s);
+                    }
+                }
+                running = still;
+            }
+            // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation.
+            let truncated: Vec<usize> = (0..n)
+                .filter(|&s| ended[s].is_some_and(|o| o.truncated && !o.failed))
+                .collect();
+            if truncation_compensation && !truncated.is_empty() {
+                let final_obs = self.observe_all(od)?.index_select(
+                    0,
+                    &Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>()),
+                );
+                let sub_instr = slot_instr.index_select(
+                    0,
+                    &Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>()),
+                );
+                let sub_plan = match &plan {
+                    SigmaPlan::PerSlot(v) => {
+                        SigmaPlan::PerSlot(truncated.iter().map(|&s| v[s]).collect())
+                    }
+                    SigmaPlan::Learned => SigmaPlan::Learned,
+                };
+                let (fs, _, _) =
+                    sample_rows(model, &final_obs, &sub_instr, &sub_plan, &mut self.rng)?;
+                let fv = Vec::<f32>::try_from(&fs.value).expect("f32 values");
+                for (j, &s) in truncated.iter().enumerate() {
+                    reward[s] += (gamma * fv[j] as f64) as f32;
+                }
+            }
+            let mut done = vec![false; n];
+            for s in 0..n {
+                if let Some(o) = ended[s] {
+                    done[s] = true;
+                    let task = self.slot_tasks[s];
+                    stats.finished += 1;
+                    stats.per_task_finished[task] += 1;
+                    if o.terminated && !o.failed {
+                        stats.successes += 1;
+                        stats.per_task_successes[task] += 1;
+                    }
+                    if o.truncated {
+                        stats.truncated += 1;
+                    }
+                    let episode = EpisodeId {
+                        task,
+                        index: self.next_episode[task],
+                        seed: self.episode_seed,
+                    };
+                    self.next_episode[task] += 1;
+                    self.env.reset(s, episode)?;
+                    self.tracks[s] = SlotTrack {
+                        episode,
+                        actions: Vec::new(),
+                    };
+                }
+            }
+            buf.obs.push(obs);
+            buf.chain.push(sample.chain);
+            buf.sigma_level.push(level);
+            buf.stoch_step.push(stoch);
+            buf.logprob.push(sample.logprob);
+            buf.value.push(sample.value);
+            buf.features.push(sample.features);
+            buf.rewards.push(reward);
+            buf.dones.push(done);
+            plan = next_plan;
+        }
+        // Bootstrap: V at the observation after the last step.
+        let obs = self.observe_all(od)?;
+        let (last, _, _) = sample_rows(model, &obs, &slot_instr, &plan, &mut self.rng)?;
+        buf.last_values = Vec::<f32>::try_from(&last.value).expect("f32 values");
+        Ok(buf)
+    }
+}

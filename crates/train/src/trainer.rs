@@ -1,0 +1,869 @@
+//! `flowgate train`: PPO fine-tuning from a pretrained checkpoint, with logs, scans,
+//! checkpoints and exact resume (SPEC §3, §8).
+//!
+//! Iteration numbering: the weights after outer iterations 0..i−1 are "iteration i"; iteration 0
+//! is the pretrained policy (the tare), and with `scan_every = 20` the canonical scans are at
+//! 20, 40, …, and at the last iteration. A checkpoint is written at every scan iteration (and
+//! every `checkpoint_every`), holding the model, both optimizers, the arm's state, the rollout
+//! stream and each slot's current episode, so that a resumed run continues bit for bit.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use explore::{Arm, UpdateView};
+use indicatif::{ProgressBar, ProgressStyle};
+use measure::scan::{ScanKind, ScanRecord};
+use policy::optim::{AdamW, AdamWConfig};
+use policy::weights;
+use serde_json::{json, Value};
+use tch::{Kind, Tensor};
+
+use crate::config::Config;
+use crate::error::{Result, TrainError};
+use crate::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
+use crate::ppo::{self, Batch};
+use crate::pretrain::{protocol, resolved_policy};
+use crate::rollout::{BufferData, Collector, EpisodeStats, SlotTrack};
+use crate::rundir;
+use crate::scan::{self, code_version, ScanRequest};
+use crate::suites::build_suite;
+use crate::{rng, TrainError as E};
+
+/// Builds the arm a configuration names.
+pub fn make_arm(cfg: &Config, feature_dim: usize) -> Result<Box<dyn Arm>> {
+    Ok(match cfg.arm.kind.as_str() {
+        "F" => Box::new(explore::Fixed::new(cfg.arm.fixed_sigma)),
+        "R" => Box::new(explore::Learned),
+        "K" => {
+            let _ = feature_dim;
+            return Err(TrainError::config(
+                "arm.kind",
+                "K: the controller is being wired in",
+            ));
+        }
+        other => {
+            return Err(TrainError::config(
+                "arm.kind",
+                format!("unknown arm {other:?}"),
+            ))
+        }
+    })
+}
+
+/// A model file and where it came from.
+pub struct Pretrained {
+    pub bytes: Vec<u8>,
+    pub label: String,
+    pub sha256: String,
+    /// The directory the tare scan can be copied from (a pretrain output), if any.
+    pub run_dir: Option<PathBuf>,
+}
+
+/// Opens a pretrained model: a pretrain output directory, a checkpoint directory, or an
+/// exported model file, verified against its digests.
+pub fn open_pretrained(path: &Path) -> Result<Pretrained> {
+    let (target, run_dir) = if path.join("ckpt").is_dir() {
+        (ckpt::checkpoint_dir(path, 0), Some(path.to_path_buf()))
+    } else {
+        (path.to_path_buf(), None)
+    };
+    let m = ckpt::open_model(&target)?;
+    let bytes = std::fs::read(&m.model_file).map_err(E::io(&m.model_file))?;
+    Ok(Pretrained {
+        bytes,
+        label: m.model_file.display().to_string(),
+        sha256: m.source_sha256,
+        run_dir,
+    })
+}
+
+/// Slot binding: `slots_per_task` consecutive slots per task, in task order.
+pub fn slot_tasks(tasks: usize, per_task: usize) -> Vec<usize> {
+    (0..tasks)
+        .flat_map(|t| std::iter::repeat_n(t, per_task))
+        .collect()
+}
+
+/// Seed of the training episodes' identities, kept apart from scan seeds.
+fn training_episode_seed(seed: u64) -> u64 {
+    use rand::RngCore;
+    rng::stream(seed, "train-episodes", 0).next_u64()
+}
+
+struct State {
+    model: PolicyModel,
+    actor: AdamW,
+    critic: AdamW,
+    arm: Box<dyn Arm>,
+    collector: Collector,
+    /// Iterations completed (= the iteration number of the current weights).
+    iteration: u64,
+}
+
+fn optimizers(model: &PolicyModel, cfg: &Config) -> Result<(AdamW, AdamW)> {
+    let p = &cfg.ppo;
+    let mk = |lr| AdamWConfig {
+        lr,
+        beta1: p.beta1,
+        beta2: p.beta2,
+        eps: p.adam_eps,
+        weight_decay: p.weight_decay,
+    };
+    Ok((
+        AdamW::new(model.params(ACTOR_PREFIXES), mk(p.actor_lr), cfg.precision)?,
+        AdamW::new(
+            model.params(CRITIC_PREFIXES),
+            mk(p.critic_lr),
+            cfg.precision,
+        )?,
+    ))
+}
+
+fn i64s(v: &[i64]) -> Tensor {
+    Tensor::from_slice(v)
+}
+
+fn rng_tensors(prefix: &str, r: &rand_chacha::ChaCha8Rng) -> Vec<(String, Tensor)> {
+    let (seed, stream, pos) = rng::state_of(r);
+    vec![
+        (format!("{prefix}.seed"), Tensor::from_slice(&seed)),
+        (
+            format!("{prefix}.pos"),
+            i64s(&[
+                stream as i64,
+                (pos as u64) as i64,
+                ((pos >> 64) as u64) as i64,
+            ]),
+        ),
+    ]
+}
+
+fn get<'a>(m: &'a HashMap<String, Tensor>, name: &str, file: &str) -> Result<&'a Tensor> {
+    m.get(name).ok_or_else(|| TrainError::File {
+        path: file.into(),
+        reason: format!("tensor {name} is missing"),
+    })
+}
+
+impl State {
+    fn train_state_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut v = self.actor.state_tensors("actor");
+        v.extend(self.critic.state_tensors("critic"));
+        v.extend(
+            self.arm
+                .state_tensors()
+                .into_iter()
+                .map(|(n, t)| (format!("arm.{n}"), t)),
+        );
+        v.extend(rng_tensors("rng.rollout", &self.collector.rng));
+        v.push(("run.iteration".into(), i64s(&[self.iteration as i64])));
+        v.push((
+            "env.next_episode".into(),
+            i64s(
+                &self
+                    .collector
+                    .next_episode
+                    .iter()
+                    .map(|&x| x as i64)
+                    .collect::<Vec<_>>(),
+            ),
+        ));
+        let ad = self.collector.env.spec().act_dim as i64;
+        for (i, tr) in self.collector.tracks.iter().enumerate() {
+            let e = tr.episode;
+            v.push((
+                format!("env.slot{i:03}.episode"),
+                i64s(&[e.task as i64, e.index as i64, e.seed as i64]),
+            ));
+            let n = tr.actions.len() as i64 / ad;
+            v.push((
+                format!("env.slot{i:03}.actions"),
+                Tensor::from_slice(&tr.actions).view([n, ad]),
+            ));
+        }
+        v
+    }
+
+    fn save(&self, run: &Path) -> Result<()> {
+        let dir = ckpt::checkpoint_dir(run, self.iteration);
+        if dir.join(ckpt::MANIFEST_FILE).exists() {
+            return Ok(()); // already saved (e.g. iteration 0 on resume)
+        }
+        let model = self.model.to_bytes(&self.arm.model_tensors())?;
+        let mut meta = BTreeMap::new();
+        meta.insert(
+            "flowgate.format".to_string(),
+            "flowgate.train_state/1".to_string(),
+        );
+        let state = weights::serialize(&self.train_state_tensors(), &meta)?;
+        ckpt::write_checkpoint(
+            &dir,
+            &[(ckpt::MODEL_FILE, &model), (ckpt::TRAIN_STATE_FILE, &state)],
+            &ckpt::CheckpointMeta {
+                iteration: self.iteration,
+                precision: self.model.precision.as_str().into(),
+                code_version: code_version(),
+                extra: json!({ "arm": self.arm.kind(), "slots": self.collector.slot_tasks.len() }),
+            },
+        )?;
+        Ok(())
+    }
+}
+
+/// Appends one line to `log.jsonl` (a single write, then fsync).
+fn append_log(run: &Path, line: &Value) -> Result<()> {
+    let path = run.join("log.jsonl");
+    let mut text = serde_json::to_string(line).expect("log line serializes");
+    text.push('\n');
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(E::io(&path))?;
+    f.write_all(text.as_bytes()).map_err(E::io(&path))?;
+    f.sync_data().map_err(E::io(&path))?;
+    Ok(())
+}
+
+/// Keeps the log lines of iterations before `iteration` (and drops a torn last line).
+fn truncate_log(run: &Path, iteration: u64) -> Result<()> {
+    let path = run.join("log.jsonl");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(());
+    };
+    let mut kept = String::new();
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<Value>(line) else {
+            continue;
+        };
+        if v.get("iteration")
+            .and_then(Value::as_u64)
+            .is_some_and(|i| i < iteration)
+        {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    ckpt::atomic_write(&path, kept.as_bytes())?;
+    Ok(())
+}
+
+/// Histogram of applied σ values, rounded to 0.01.
+fn sigma_histogram(levels: &[f32]) -> BTreeMap<String, usize> {
+    let mut h = BTreeMap::new();
+    for &l in levels {
+        *h.entry(format!("{:.2}", l)).or_insert(0) += 1;
+    }
+    h
+}
+
+pub struct Trainer {
+    cfg: Config,
+    run: PathBuf,
+    suite: Box<dyn envs::Suite>,
+    state: State,
+    instr_table: Tensor,
+    progress: bool,
+}
+
+/// What a finished (or stopped) run reports.
+pub struct TrainOutcome {
+    pub iterations: u64,
+    pub seconds: f64,
+    pub last_scan: Option<ScanRecord>,
+}
+
+impl Trainer {
+    /// Starts a new run in `run` (which must not hold one yet).
+    pub fn start(cfg: Config, pretrained: &Path, run: &Path, progress: bool) -> Result<Trainer> {
+        if run.join("config.json").exists() {
+            return Err(TrainError::File {
+                path: run.into(),
+                reason: "already holds a run; use --resume to continue it or choose another --out"
+                    .into(),
+            });
+        }
+        let pre = open_pretrained(pretrained)?;
+        let suite = build_suite(&cfg.suite)?;
+        let spec = suite.spec().clone();
+        let (mut model, _) = PolicyModel::from_bytes(&pre.bytes, &pre.label, Some(cfg.precision))?;
+        // The sampler's settings are the run's choice; the rest must match the checkpoint.
+        model.policy.cfg.logprob = cfg.policy.logprob;
+        model.policy.cfg.block_rows = cfg.policy.block_rows;
+        let mut cfg = cfg;
+        check_architecture(&cfg, &model.policy.cfg, &spec)?;
+        cfg.policy = model.policy.cfg.clone();
+        let trainer = Self::assemble(cfg.clone(), run, suite, model, None, progress)?;
+        std::fs::create_dir_all(run).map_err(E::io(run))?;
+        rundir::write_json(
+            &run.join("config.json"),
+            &json!({
+                "kind": "train",
+                "code_version": code_version(),
+                "config": cfg.to_json(),
+                "pretrained": { "path": pretrained.display().to_string(), "sha256": pre.sha256 },
+                "suite": { "name": spec.name, "tasks": spec.tasks },
+                "slot_tasks": trainer.state.collector.slot_tasks,
+                "samples_per_iteration": cfg.samples_per_iteration(spec.tasks.len()),
+                "noise_head_params": trainer.state.model.policy.noise_head_params(),
+                "logprob": cfg.policy.logprob,
+            }),
+        )?;
+        trainer.state.save(run)?;
+        trainer.write_tare(&pre)?;
+        Ok(trainer)
+    }
+
+    /// Continues the run in `run` from its latest complete checkpoint.
+    pub fn resume(run: &Path, progress: bool) -> Result<Trainer> {
+        let stored: Value = rundir::read_json(&run.join("config.json"))?;
+        let cfg: Config = serde_json::from_value(
+            stored.get("config").cloned().unwrap_or(Value::Null),
+        )
+        .map_err(|e| TrainError::File {
+            path: run.join("config.json"),
+            reason: format!("config: {e}"),
+        })?;
+        cfg.validate()?;
+        let latest = ckpt::latest_complete(run)?;
+        for s in &latest.skipped {
+            eprintln!(
+                "resume: skipping incomplete checkpoint {}: {}",
+                s.dir.display(),
+                s.error
+            );
+        }
+        let (_, dir, _) = latest.found.ok_or_else(|| TrainError::File {
+            path: run.into(),
+            reason: "has no complete checkpoint to resume from".into(),
+        })?;
+        let c = ckpt::read_checkpoint(&dir)?;
+        let label = dir.join(ckpt::MODEL_FILE).display().to_string();
+        let (model, extra) = PolicyModel::from_bytes(c.model()?, &label, Some(cfg.precision))?;
+        let state_label = dir.join(ckpt::TRAIN_STATE_FILE).display().to_string();
+        let (state, _) = weights::deserialize(c.file(ckpt::TRAIN_STATE_FILE)?, &state_label)?;
+        let suite = build_suite(&cfg.suite)?;
+        let extra: HashMap<String, Tensor> = extra.into_iter().collect();
+        let state: HashMap<String, Tensor> = state.into_iter().collect();
+        let t = Self::assemble(
+            cfg,
+            run,
+            suite,
+            model,
+            Some((extra, state, state_label)),
+            progress,
+        )?;
+        truncate_log(run, t.state.iteration)?;
+        Ok(t)
+    }
+
+    fn assemble(
+        cfg: Config,
+        run: &Path,
+        suite: Box<dyn envs::Suite>,
+        model: PolicyModel,
+        saved: Option<(HashMap<String, Tensor>, HashMap<String, Tensor>, String)>,
+        progress: bool,
+    ) -> Result<Trainer> {
+        tch::set_num_threads(cfg.threads as i32);
+        let spec = suite.spec().clone();
+        let (mut actor, mut critic) = optimizers(&model, &cfg)?;
+        let mut arm = make_arm(&cfg, model.policy.net.feature_dim())?;
+        let slots = slot_tasks(spec.tasks.len(), cfg.rollout.slots_per_task);
+        let ep_seed = training_episode_seed(cfg.seed);
+        let (collector, iteration) = match saved {
+            None => (
+                Collector::new(
+                    suite.as_ref(),
+                    slots,
+                    ep_seed,
+                    rng::stream(cfg.seed, "rollout", 0),
+                )?,
+                0,
+            ),
+            Some((model_extra, st, file)) => {
+                actor.load_state(&st, "actor", &file)?;
+                critic.load_state(&st, "critic", &file)?;
+                let arm_state: HashMap<String, Tensor> = st
+                    .iter()
+                    .filter_map(|(k, v)| {
+                        k.strip_prefix("arm.")
+                            .map(|n| (n.to_string(), v.shallow_clone()))
+                    })
+                    .collect();
+                arm.load(&model_extra, &arm_state)
+                    .map_err(|e| TrainError::File {
+                        path: file.clone().into(),
+                        reason: e.to_string(),
+                    })?;
+                let seed: Vec<u8> = Vec::<u8>::try_from(get(&st, "rng.rollout.seed", &file)?)
+                    .map_err(|e| TrainError::File {
+                        path: file.clone().into(),
+                        reason: e.to_string(),
+                    })?;
+                let pos =
+                    Vec::<i64>::try_from(get(&st, "rng.rollout.pos", &file)?).map_err(|e| {
+                        TrainError::File {
+                            path: file.clone().into(),
+                            reason: e.to_string(),
+                        }
+                    })?;
+                let seed: [u8; 32] = seed.try_into().map_err(|_| TrainError::File {
+                    path: file.clone().into(),
+                    reason: "rng.rollout.seed must hold 32 bytes".into(),
+                })?;
+                let word_pos = (pos[1] as u64 as u128) | ((pos[2] as u64 as u128) << 64);
+                let r = rng::restore(seed, pos[0] as u64, word_pos);
+                let next: Vec<u64> = Vec::<i64>::try_from(get(&st, "env.next_episode", &file)?)
+                    .map_err(|e| TrainError::File {
+                        path: file.clone().into(),
+                        reason: e.to_string(),
+                    })?
+                    .into_iter()
+                    .map(|x| x as u64)
+                    .collect();
+                let mut tracks = Vec::with_capacity(slots.len());
+                for i in 0..slots.len() {
+                    let e =
+                        Vec::<i64>::try_from(get(&st, &format!("env.slot{i:03}.episode"), &file)?)
+                            .map_err(|e| TrainError::File {
+                                path: file.clone().into(),
+                                reason: e.to_string(),
+                            })?;
+                    let acts = Vec::<f32>::try_from(
+                        get(&st, &format!("env.slot{i:03}.actions"), &file)?.flatten(0, -1),
+                    )
+                    .map_err(|e| TrainError::File {
+                        path: file.clone().into(),
+                        reason: e.to_string(),
+                    })?;
+                    tracks.push(SlotTrack {
+                        episode: envs::EpisodeId {
+                            task: e[0] as usize,
+                            index: e[1] as u64,
+                            seed: e[2] as u64,
+                        },
+                        actions: acts,
+                    });
+                }
+                let it = get(&st, "run.iteration", &file)?.int64_value(&[0]) as u64;
+                (
+                    Collector::restore(suite.as_ref(), slots, tracks, next, ep_seed, r)?,
+                    it,
+                )
+            }
+        };
+        let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
+        let instr_table = model.policy.encode_instructions(&instructions);
+        Ok(Trainer {
+            cfg,
+            run: run.to_path_buf(),
+            suite,
+            state: State {
+                model,
+                actor,
+                critic,
+                arm,
+                collector,
+                iteration,
+            },
+            instr_table,
+            progress,
+        })
+    }
+
+    /// Iteration 0's scan: the pretrained directory's tare if it was taken on this protocol and
+    /// instrument, else a fresh scan of the starting weights.
+    fn write_tare(&self, pre: &Pretrained) -> Result<()> {
+        let path = rundir::scan_path(&self.run, 0);
+        let spec = self.suite.spec().clone();
+        let want = protocol(&self.cfg, &spec, self.cfg.scan.noise_seed);
+        let inst = scan::instrument(
+            &self.cfg.scan.instrument,
+            self.cfg.precision,
+            self.cfg.policy.block_rows,
+            self.cfg.scan.threads,
+        );
+        if let Some(dir) = &pre.run_dir {
+            let p = rundir::scan_path(dir, 0);
+            if p.exists() {
+                let mut s = rundir::read_scan(&p)?;
+                if s.protocol == want
+                    && s.instrument.id == inst.id
+                    && s.weights_sha256 == pre.sha256
+                {
+                    s.run = self.run_name();
+                    s.arm = self.cfg.arm.kind.clone();
+                    s.seed = self.cfg.seed;
+                    s.kind = ScanKind::Tare;
+                    return rundir::write_scan(&path, &s);
+                }
+            }
+        }
+        let bytes = self.state.model.to_bytes(&[])?;
+        let rec = self.scan_weights(
+            &bytes,
+            0,
+            ScanKind::Tare,
+            self.cfg.scan.noise_seed,
+            &pre.sha256,
+        )?;
+        rundir::write_scan(&path, &rec)
+    }
+
+    fn run_name(&self) -> String {
+        self.run
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    }
+
+    fn scan_weights(
+        &self,
+        bytes: &[u8],
+        iteration: u64,
+        kind: ScanKind,
+        noise_seed: u64,
+        sha: &str,
+    ) -> Result<ScanRecord> {
+        let spec = self.suite.spec().clone();
+        let label = format!("{} (iteration {iteration})", self.run.display());
+        let r = scan::scan(
+            self.suite.as_ref(),
+            &ScanRequest {
+                model_bytes: bytes,
+                model_label: &label,
+                precision: self.cfg.precision,
+                protocol: protocol(&self.cfg, &spec, noise_seed),
+                envs: self.cfg.scan.envs,
+                threads: self.cfg.scan.threads,
+                instrument: self.cfg.scan.instrument.clone(),
+                kind,
+                run: self.run_name(),
+                arm: self.cfg.arm.kind.clone(),
+                seed: self.cfg.seed,
+                iteration,
+                weights_sha256: sha.to_string(),
+                progress: false,
+            },
+        );
+        tch::set_num_threads(self.cfg.threads as i32);
+        r
+    }
+
+    /// Runs outer iterations until `run.iterations`; returns what it did.
+    pub fn run(&mut self) -> Result<TrainOutcome> {
+        self.run_until(self.cfg.run.iterations)
+    }
+
+    /// Iterations completed so far.
+    pub fn iteration(&self) -> u64 {
+        self.state.iteration
+    }
+
+    /// Runs outer iterations until `stop` (at most `run.iterations`).
+    pub fn run_until(&mut self, stop: u64) -> Result<TrainOutcome> {
+        let start = Instant::now();
+        let total = stop.min(self.cfg.run.iterations);
+        let bar = if self.progress {
+            ProgressBar::new(self.cfg.run.iterations)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template(
+                "train {bar:30} {pos}/{len} iterations  {msg}  [{elapsed}<{eta}]",
+            )
+            .expect("template"),
+        );
+        bar.set_position(self.state.iteration);
+        let mut last_scan = None;
+        while self.state.iteration < total {
+            let (line, scan) = self.outer_iteration()?;
+            let msg = format!(
+                "optimizer_steps_this_outer={} (expected {}) samples_per_step={}",
+                line["optimizer_steps"], line["expected_optimizer_steps"], line["samples_per_step"]
+            );
+            if self.progress {
+                bar.println(&msg);
+            } else {
+                println!("{msg}");
+            }
+            bar.set_message(format!(
+                "σ̄ {:.3} train success {:.2}",
+                line["sigma_mean"].as_f64().unwrap_or(f64::NAN),
+                line["train_success_rate"].as_f64().unwrap_or(f64::NAN)
+            ));
+            bar.inc(1);
+            if let Some(s) = scan {
+                let (k, n) = s
+                    .tasks
+                    .iter()
+                    .fold((0, 0), |(k, n), t| (k + t.successes, n + t.episodes));
+                let m = format!(
+                    "scan at iteration {}: {k}/{n} = {:.3}",
+                    s.iteration,
+                    k as f64 / n.max(1) as f64
+                );
+                if self.progress {
+                    bar.println(&m);
+                } else {
+                    println!("{m}");
+                }
+                last_scan = Some(s);
+            }
+        }
+        bar.finish_and_clear();
+        Ok(TrainOutcome {
+            iterations: self.state.iteration,
+            seconds: start.elapsed().as_secs_f64(),
+            last_scan,
+        })
+    }
+
+    /// One outer iteration: collect, GAE, arm update, PPO, log, and a scan/checkpoint when due.
+    fn outer_iteration(&mut self) -> Result<(Value, Option<ScanRecord>)> {
+        let it = self.state.iteration;
+        let cfg = self.cfg.clone();
+        let t0 = Instant::now();
+        let mut stats = EpisodeStats::default();
+        let mut buffers: Vec<BufferData> = Vec::with_capacity(cfg.rollout.accumulation);
+        for _ in 0..cfg.rollout.accumulation {
+            let s = &mut self.state;
+            buffers.push(s.collector.collect(
+                &s.model,
+                &self.instr_table,
+                s.arm.as_mut(),
+                it,
+                cfg.rollout.steps,
+                cfg.ppo.gamma,
+                cfg.ppo.truncation_compensation,
+                &mut stats,
+            )?);
+        }
+        let rollout_s = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let batch = self.flatten(&buffers)?;
+        let features = Tensor::cat(
+            &buffers
+                .iter()
+                .map(|b| Tensor::cat(&b.features, 0))
+                .collect::<Vec<_>>(),
+            0,
+        );
+        self.state
+            .arm
+            .update(UpdateView {
+                iteration: it,
+                features: &features,
+                returns: &batch.returns,
+            })
+            .map_err(|e| TrainError::Run {
+                op: "arm update",
+                reason: e.to_string(),
+            })?;
+        let arm_s = t1.elapsed().as_secs_f64();
+        let t2 = Instant::now();
+        let s = &mut self.state;
+        let up = ppo::update(&s.model, &mut s.actor, &mut s.critic, &batch, &cfg.ppo)?;
+        let update_s = t2.elapsed().as_secs_f64();
+        let samples = batch.len() as usize;
+        if up.nonfinite.is_none()
+            && (up.optimizer_steps != up.expected_optimizer_steps
+                || up.samples_per_step.iter().any(|&n| n != samples))
+        {
+            return Err(TrainError::Run {
+                op: "ppo",
+                reason: format!("optimizer_steps_this_outer={} (expected {}) samples_per_step={:?} (expected {samples} each)", up.optimizer_steps, up.expected_optimizer_steps, up.samples_per_step),
+            });
+        }
+        // Logging: σ per slot, and per task only after the fact from the slot binding.
+        let levels: Vec<f32> = buffers
+            .iter()
+            .flat_map(|b| {
+                b.sigma_level
+                    .iter()
+                    .flat_map(|t| Vec::<f32>::try_from(t).expect("f32"))
+            })
+            .collect();
+        let n = self.state.collector.slot_tasks.len();
+        let tasks = self.suite.spec().tasks.len();
+        let mut per_slot = vec![0f64; n];
+        for (j, &l) in levels.iter().enumerate() {
+            per_slot[j % n] += l as f64;
+        }
+        let steps_total = (levels.len() / n) as f64;
+        per_slot.iter_mut().for_each(|x| *x /= steps_total);
+        let mut per_task = vec![0f64; tasks];
+        let mut per_task_n = vec![0f64; tasks];
+        for (slot, &t) in self.state.collector.slot_tasks.iter().enumerate() {
+            per_task[t] += per_slot[slot];
+            per_task_n[t] += 1.0;
+        }
+        per_task
+            .iter_mut()
+            .zip(&per_task_n)
+            .for_each(|(x, n)| *x /= n.max(1.0));
+        let sigma_mean = levels.iter().map(|&x| x as f64).sum::<f64>() / levels.len().max(1) as f64;
+        let (ret_var, resid_var) = tch::no_grad(|| {
+            let r = &batch.returns;
+            (
+                r.var(true).double_value(&[]),
+                (r - &batch.old_value).var(true).double_value(&[]),
+            )
+        });
+        self.state.iteration += 1;
+        let weights_iter = self.state.iteration;
+        let mut scan_s = 0.0;
+        let mut ckpt_s = 0.0;
+        let mut scan_rec = None;
+        let scan_due = weights_iter % cfg.run.scan_every == 0 || weights_iter == cfg.run.iterations;
+        let ckpt_due = scan_due
+            || (cfg.run.checkpoint_every > 0 && weights_iter % cfg.run.checkpoint_every == 0);
+        if ckpt_due {
+            let tc = Instant::now();
+            self.state.save(&self.run)?;
+            ckpt_s = tc.elapsed().as_secs_f64();
+        }
+        if scan_due {
+            let ts = Instant::now();
+            let c = ckpt::read_checkpoint(&ckpt::checkpoint_dir(&self.run, weights_iter))?;
+            let sha = c
+                .manifest
+                .files
+                .get(ckpt::MODEL_FILE)
+                .map(|d| d.sha256.clone())
+                .unwrap_or_default();
+            let rec = self.scan_weights(
+                c.model()?,
+                weights_iter,
+                ScanKind::Canonical,
+                cfg.scan.noise_seed,
+                &sha,
+            )?;
+            rundir::write_scan(&rundir::scan_path(&self.run, weights_iter), &rec)?;
+            scan_s = ts.elapsed().as_secs_f64();
+            scan_rec = Some(rec);
+        }
+        let mut line = json!({
+            "iteration": it,
+            "samples": samples,
+            "optimizer_steps": up.optimizer_steps,
+            "expected_optimizer_steps": up.expected_optimizer_steps,
+            "samples_per_step": up.samples_per_step.first().copied().unwrap_or(0),
+            "policy_loss": up.policy_loss,
+            "value_loss": up.value_loss,
+            "approx_kl": up.approx_kl_per_epoch.last().copied().unwrap_or(0.0),
+            "approx_kl_per_epoch": up.approx_kl_per_epoch,
+            "clip_frac": up.clip_frac_per_epoch.last().copied().unwrap_or(0.0),
+            "clip_frac_per_epoch": up.clip_frac_per_epoch,
+            "ratio_first": up.ratio_first_mean,
+            "ratio_first_max_dev": up.ratio_first_max_dev,
+            "explained_variance": if ret_var > 0.0 { 1.0 - resid_var / ret_var } else { f64::NAN },
+            "actor_grad_norm": up.actor_grad_norm,
+            "critic_grad_norm": up.critic_grad_norm,
+            "nonfinite": up.nonfinite,
+            "sigma_mean": sigma_mean,
+            "sigma_per_slot": per_slot,
+            "sigma_per_task": per_task,
+            "sigma_hist": sigma_histogram(&levels),
+            "episodes_finished": stats.finished,
+            "train_success_rate": if stats.finished > 0 { stats.successes as f64 / stats.finished as f64 } else { f64::NAN },
+            "episodes_per_task": stats.per_task_finished,
+            "successes_per_task": stats.per_task_successes,
+            "mean_reward": buffers.iter().flat_map(|b| b.rewards.iter().flatten()).map(|&r| r as f64).sum::<f64>() / samples as f64,
+            "arm": Value::Object(self.state.arm.take_log()),
+            "seconds": { "rollout": rollout_s, "arm_update": arm_s, "update": update_s, "checkpoint": ckpt_s, "scan": scan_s },
+        });
+        if let Some(o) = line.as_object_mut() {
+            if let Some(Value::Number(n)) = o.get("explained_variance") {
+                if n.as_f64().is_none() {
+                    o.insert("explained_variance".into(), Value::Null);
+                }
+            }
+        }
+        append_log(&self.run, &line)?;
+        Ok((line, scan_rec))
+    }
+
+    /// Flattens the buffers (buffer-major, then step, then slot) into the update batch, with
+    /// GAE advantages and returns.
+    fn flatten(&self, buffers: &[BufferData]) -> Result<Batch> {
+        let cfg = &self.cfg.ppo;
+        let mut adv_all = Vec::new();
+        let mut ret_all = Vec::new();
+        for b in buffers {
+            let values: Vec<Vec<f32>> = b
+                .value
+                .iter()
+                .map(|v| Vec::<f32>::try_from(v).expect("f32"))
+                .collect();
+            let (adv, ret) = ppo::gae(
+                &b.rewards,
+                &values,
+                &b.dones,
+                &b.last_values,
+                cfg.gamma,
+                cfg.gae_lambda,
+            );
+            adv_all.extend(adv.into_iter().flatten());
+            ret_all.extend(ret.into_iter().flatten());
+        }
+        let cat = |f: &dyn Fn(&BufferData) -> &Vec<Tensor>| {
+            Tensor::cat(
+                &buffers
+                    .iter()
+                    .map(|b| Tensor::cat(f(b), 0))
+                    .collect::<Vec<_>>(),
+                0,
+            )
+        };
+        let steps = buffers[0].obs.len() as i64;
+        let instr = Tensor::cat(
+            &buffers
+                .iter()
+                .map(|b| b.slot_instr.repeat([steps, 1]))
+                .collect::<Vec<_>>(),
+            0,
+        );
+        let single = self.state.model.policy.cfg.logprob == policy::LogProbMode::Single;
+        Ok(Batch {
+            obs: cat(&|b| &b.obs),
+            instr,
+            chain: cat(&|b| &b.chain),
+            sigma_rows: cat(&|b| &b.sigma_level).to_kind(Kind::Float),
+            learned_sigma: self.cfg.arm.kind == "R",
+            stoch_step: single.then(|| cat(&|b| &b.stoch_step)),
+            old_logprob: cat(&|b| &b.logprob),
+            old_value: cat(&|b| &b.value),
+            advantages: Tensor::from_slice(&adv_all),
+            returns: Tensor::from_slice(&ret_all),
+        })
+    }
+}
+
+/// The run's policy section must describe the checkpoint's architecture; only the sampler's
+/// `logprob` and `block_rows` may be chosen per run.
+fn check_architecture(
+    cfg: &Config,
+    model: &policy::PolicyConfig,
+    spec: &envs::SuiteSpec,
+) -> Result<()> {
+    let want = resolved_policy(cfg, spec)?;
+    let a = serde_json::to_value(&want).expect("serializes");
+    let b = serde_json::to_value(model).expect("serializes");
+    for (k, v) in a.as_object().expect("object") {
+        if b.get(k) != Some(v) {
+            return Err(TrainError::config(
+                format!("policy.{k}"),
+                format!(
+                    "the run says {v} but the pretrained checkpoint has {}",
+                    b.get(k).cloned().unwrap_or(Value::Null)
+                ),
+            ));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,119 @@
+//! A run resumed at iteration j ends bit-identical to the same run done in one go: weights,
+//! optimizer and arm state, logs from j on (timings aside) and scans.
+
+use std::path::Path;
+
+use train::trainer::Trainer;
+use train::Config;
+
+fn tiny(arm: &str) -> Config {
+    let sets: Vec<String> = [
+        "bc.demos_per_task=2",
+        "bc.epochs=2",
+        "bc.batch_size=128",
+        "scan.episodes_per_task=2",
+        "scan.envs=8",
+        "scan.threads=2",
+        "rollout.slots_per_task=1",
+        "rollout.steps=6",
+        "rollout.accumulation=2",
+        "ppo.micro_batch=20",
+        "run.iterations=4",
+        "run.scan_every=2",
+        "policy.hidden=64",
+        "policy.depth=2",
+        "policy.prefix_dim=32",
+        "policy.value_hidden=[64, 32]",
+        "arm.controller.ensemble_size=2",
+        "arm.controller.novelty_min_count=8",
+        "arm.controller.competence_warmup=1",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([format!("arm.kind={arm}")])
+    .collect();
+    Config::resolve(None, &sets).unwrap()
+}
+
+fn strip_timing(mut v: serde_json::Value) -> serde_json::Value {
+    if let Some(o) = v.as_object_mut() {
+        o.remove("seconds");
+    }
+    v
+}
+
+fn log_lines(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| strip_timing(serde_json::from_str(l).unwrap()))
+        .collect()
+}
+
+fn files_equal(a: &Path, b: &Path, rel: &str) {
+    let (x, y) = (
+        std::fs::read(a.join(rel)).unwrap(),
+        std::fs::read(b.join(rel)).unwrap(),
+    );
+    assert!(
+        x == y,
+        "{rel} differs between the uninterrupted and the resumed run"
+    );
+}
+
+fn scan_outcomes(run: &Path, it: u64) -> serde_json::Value {
+    let mut v: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join(format!("scans/iter_{it:06}.json"))).unwrap(),
+    )
+    .unwrap();
+    let o = v.as_object_mut().unwrap();
+    o.remove("seconds");
+    o.remove("run");
+    v
+}
+
+fn resume_equals_uninterrupted(arm: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny(arm);
+    let pre = dir.path().join("bc");
+    train::pretrain::pretrain(&cfg, &pre, false).unwrap();
+    let a = dir.path().join("a");
+    Trainer::start(cfg.clone(), &pre, &a, false)
+        .unwrap()
+        .run()
+        .unwrap();
+    let b = dir.path().join("b");
+    let mut t = Trainer::start(cfg.clone(), &pre, &b, false).unwrap();
+    t.run_until(2).unwrap();
+    drop(t);
+    // Simulate a crash inside iteration 3: a torn log line must not survive the resume.
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(b.join("log.jsonl"))
+        .map(|mut f| std::io::Write::write_all(&mut f, b"{\"iteration\": 2, \"torn"))
+        .unwrap();
+    let mut r = Trainer::resume(&b, false).unwrap();
+    assert_eq!(r.iteration(), 2);
+    r.run().unwrap();
+    for it in [2u64, 4] {
+        files_equal(&a, &b, &format!("ckpt/iter_{it:06}/model.safetensors"));
+        files_equal(
+            &a,
+            &b,
+            &format!("ckpt/iter_{it:06}/train_state.safetensors"),
+        );
+        assert_eq!(scan_outcomes(&a, it), scan_outcomes(&b, it), "scan at {it}");
+    }
+    assert_eq!(log_lines(&a), log_lines(&b));
+    assert_eq!(log_lines(&a).len(), 4);
+}
+
+#[test]
+fn resumed_fixed_arm_run_is_bit_identical() {
+    resume_equals_uninterrupted("F");
+}
+
+#[test]
+fn resumed_learned_arm_run_is_bit_identical() {
+    resume_equals_uninterrupted("R");
+}
