@@ -18,7 +18,6 @@ use std::collections::{BTreeMap, HashMap};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use serde_json::{json, Map, Value};
 use tch::{Device, Kind, Tensor};
 
@@ -60,9 +59,9 @@ pub struct StepRecord {
     pub sigma: Vec<f32>,
 }
 
-/// Sums behind one iteration's log line. Saved with the state (as JSON), so a resumed run logs
-/// exactly what the uninterrupted one does even if a checkpoint falls between two logs.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+/// Sums behind one iteration's log line. Saved with the state, so a resumed run logs exactly
+/// what the uninterrupted one does even if a checkpoint falls between two logs.
+#[derive(Debug, Clone, Default, PartialEq)]
 struct LogAcc {
     samples: u64,
     novelty_raw: f64,
@@ -78,6 +77,65 @@ struct LogAcc {
     applied_n: u64,
     predictor: Option<(f64, f64)>,
     ensemble: Option<(f64, f64)>,
+}
+
+impl LogAcc {
+    fn state_tensors(&self, out: &mut Vec<(String, Tensor)>) {
+        let nan = |p: Option<(f64, f64)>| p.unwrap_or((f64::NAN, f64::NAN));
+        let (pb, pa) = nan(self.predictor);
+        let (eb, ea) = nan(self.ensemble);
+        let sums = [
+            self.novelty_raw,
+            self.novelty_z,
+            self.value_raw,
+            self.value_z,
+            self.spread_raw,
+            self.spread_z,
+            self.applied_sum,
+            pb,
+            pa,
+            eb,
+            ea,
+        ];
+        let c = &self.cells;
+        let counts = [self.samples, c[0], c[1], c[2], c[3], self.applied_n].map(|x| x as i64);
+        let bits: Vec<i64> = self.applied.keys().map(|&b| b as i64).collect();
+        let hist: Vec<i64> = self.applied.values().map(|&n| n as i64).collect();
+        out.push(("controller.log.sums".into(), saved::f64s(&sums)));
+        out.push(("controller.log.counts".into(), saved::i64s(&counts)));
+        out.push(("controller.log.sigma_bits".into(), saved::i64s(&bits)));
+        out.push(("controller.log.sigma_counts".into(), saved::i64s(&hist)));
+    }
+
+    fn load(state: &HashMap<String, Tensor>) -> Result<LogAcc, ArmError> {
+        let s = saved::read_f64(state, "controller.log.sums")?;
+        let c = saved::read_i64(state, "controller.log.counts")?;
+        let bits = saved::read_i64(state, "controller.log.sigma_bits")?;
+        let hist = saved::read_i64(state, "controller.log.sigma_counts")?;
+        if bits.len() != hist.len() {
+            return Err(saved::missing("controller.log.sigma_counts"));
+        }
+        let pair = |a: f64, b: f64| (!a.is_nan()).then_some((a, b));
+        Ok(LogAcc {
+            samples: c[0] as u64,
+            novelty_raw: s[0],
+            novelty_z: s[1],
+            value_raw: s[2],
+            value_z: s[3],
+            spread_raw: s[4],
+            spread_z: s[5],
+            cells: [c[1] as u64, c[2] as u64, c[3] as u64, c[4] as u64],
+            applied: bits
+                .iter()
+                .zip(&hist)
+                .map(|(&b, &n)| (b as u32, n as u64))
+                .collect(),
+            applied_sum: s[6],
+            applied_n: c[5] as u64,
+            predictor: pair(s[7], s[8]),
+            ensemble: pair(s[9], s[10]),
+        })
+    }
 }
 
 pub struct Controller {
@@ -389,8 +447,8 @@ impl Arm for Controller {
     /// Statistics (`controller.whiten.*`, `controller.stats.{novelty,value,spread}*`), Adam
     /// state (`controller.adam.predictor.*`, `controller.adam.ensemble.h<k>.*`), the mask
     /// generator (`controller.mask_rng.*`), `controller.pending_sigma`, the counters
-    /// `controller.iteration` and `controller.updates`, and the unlogged sums
-    /// (`controller.log_pending`, JSON bytes).
+    /// `controller.iteration` and `controller.updates`, and the sums not yet logged
+    /// (`controller.log.*`).
     fn state_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::new();
         self.novelty.state_tensors(&mut out);
@@ -415,8 +473,7 @@ impl Arm for Controller {
             "controller.updates".into(),
             saved::i64s(&[self.updates as i64]),
         ));
-        let log = serde_json::to_vec(&self.log).expect("plain numbers serialize");
-        out.push(("controller.log_pending".into(), Tensor::from_slice(&log)));
+        self.log.state_tensors(&mut out);
         out
     }
 
@@ -430,12 +487,13 @@ impl Arm for Controller {
         saved::check_all(
             &self.state_tensors(),
             state,
-            &["controller.pending_sigma", "controller.log_pending"],
+            &[
+                "controller.pending_sigma",
+                "controller.log.sigma_bits",
+                "controller.log.sigma_counts",
+            ],
         )?;
-        let log_bytes = Vec::<u8>::try_from(saved::get(state, "controller.log_pending")?)
-            .map_err(|_| saved::missing("controller.log_pending"))?;
-        let log: LogAcc = serde_json::from_slice(&log_bytes)
-            .map_err(|e| other(format!("load: controller.log_pending: {e}")))?;
+        let log = LogAcc::load(state)?;
         let pending = to_f64(saved::get(state, "controller.pending_sigma")?)
             .into_iter()
             .map(|x| x as f32)

@@ -83,13 +83,28 @@ pub(crate) fn load_mlp(
 }
 
 /// Every tensor of `expected` must be in `got` with the same kind, and the same shape unless its
-/// name is in `any_len` (then rank 1 of any length). Checked before anything is loaded, so a
-/// failed load leaves the controller as it was.
+/// name is in `any_len` (then rank 1 of any length); and `got` may hold no other `controller.*`
+/// tensor (a checkpoint of another ensemble size or network shape). Checked before anything is
+/// loaded, so a failed load leaves the controller as it was.
 pub(crate) fn check_all(
     expected: &[(String, Tensor)],
     got: &HashMap<String, Tensor>,
     any_len: &[&str],
 ) -> Result<(), ArmError> {
+    let names: std::collections::HashSet<&str> = expected.iter().map(|(n, _)| n.as_str()).collect();
+    let mut extra: Vec<&String> = got
+        .keys()
+        .filter(|n| n.starts_with("controller.") && !names.contains(n.as_str()))
+        .collect();
+    extra.sort();
+    if let Some(n) = extra.first() {
+        return Err(ArmError::Other {
+            arm: ARM,
+            reason: format!(
+                "load: {n} is not a tensor of this controller (its configuration differs from the checkpoint's)"
+            ),
+        });
+    }
     for (name, t) in expected {
         let g = get(got, name)?;
         let shape_ok = if any_len.contains(&name.as_str()) {
