@@ -36,6 +36,8 @@ impl Default for SuiteConfig {
 pub struct BcConfig {
     /// Demonstrations collected per task (only successful ones are kept).
     pub demos_per_task: usize,
+    /// Per-task demonstration budgets that replace `demos_per_task`, by task name.
+    pub demos_override: std::collections::BTreeMap<String, usize>,
     /// Std of the Gaussian noise added to the expert's executed action (labels stay clean).
     pub expert_noise: f64,
     /// Seed of the demonstrations' episode identities (separate from scan seeds).
@@ -54,6 +56,7 @@ impl Default for BcConfig {
     fn default() -> Self {
         BcConfig {
             demos_per_task: 40,
+            demos_override: std::collections::BTreeMap::new(),
             expert_noise: 0.3,
             demo_seed: 7_000_001,
             epochs: 30,

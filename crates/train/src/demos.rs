@@ -38,21 +38,28 @@ impl DemoSet {
     }
 }
 
-/// Collects up to `per_task` successful demonstrations per task, trying at most `3·per_task`
-/// episodes per task. Episode `e` of task `k` has identity (k, e, `seed`); the action noise of
+/// Collects up to `per_task[k]` successful demonstrations of task k, trying at most
+/// `3·per_task[k]` episodes. Episode `e` of task `k` has identity (k, e, `seed`); the action noise of
 /// that episode is its own stream, so the set does not depend on how slots are batched.
-pub fn collect(suite: &dyn Suite, per_task: usize, noise: f64, seed: u64) -> Result<DemoSet> {
+pub fn collect(suite: &dyn Suite, per_task: &[usize], noise: f64, seed: u64) -> Result<DemoSet> {
     let spec = suite.spec().clone();
     let (od, ad) = (spec.obs_dim, spec.act_dim);
     let mut demos = Vec::new();
     let mut attempted = vec![0; spec.tasks.len()];
     let mut kept = vec![0; spec.tasks.len()];
-    let max_attempts = 3 * per_task;
+    if per_task.len() != spec.tasks.len() {
+        return Err(crate::error::TrainError::Run {
+            op: "demos",
+            reason: format!("{} budgets for {} tasks", per_task.len(), spec.tasks.len()),
+        });
+    }
     for task in 0..spec.tasks.len() {
+        let want = per_task[task];
+        let max_attempts = 3 * want;
         // Waves of `per_task` episodes until enough succeeded.
         let mut next_index = 0u64;
-        while kept[task] < per_task && (next_index as usize) < max_attempts {
-            let wave = (per_task - kept[task]).min(max_attempts - next_index as usize);
+        while kept[task] < want && (next_index as usize) < max_attempts {
+            let wave = (want - kept[task]).min(max_attempts - next_index as usize);
             let slots: Vec<usize> = (0..wave).collect();
             let mut env = suite.make(&vec![task; wave])?;
             let mut rngs: Vec<ChaCha8Rng> = Vec::with_capacity(wave);
@@ -117,7 +124,7 @@ pub fn collect(suite: &dyn Suite, per_task: usize, noise: f64, seed: u64) -> Res
                 active = still;
             }
             for (s, tr) in traces.into_iter().enumerate() {
-                if success[s] && kept[task] < per_task {
+                if success[s] && kept[task] < want {
                     kept[task] += 1;
                     demos.push(tr);
                 }

@@ -61,6 +61,29 @@ pub fn protocol(cfg: &Config, spec: &envs::SuiteSpec, noise_seed: u64) -> Protoc
     }
 }
 
+/// Demonstrations per task: `bc.demos_per_task`, or the task's entry in `bc.demos_override`.
+pub fn demo_budgets(cfg: &Config, spec: &envs::SuiteSpec) -> Result<Vec<usize>> {
+    for name in cfg.bc.demos_override.keys() {
+        if !spec.tasks.iter().any(|t| &t.name == name) {
+            return Err(TrainError::config(
+                format!("bc.demos_override.{name}"),
+                format!("suite {} has no task {name:?}", spec.name),
+            ));
+        }
+    }
+    Ok(spec
+        .tasks
+        .iter()
+        .map(|t| {
+            cfg.bc
+                .demos_override
+                .get(&t.name)
+                .copied()
+                .unwrap_or(cfg.bc.demos_per_task)
+        })
+        .collect())
+}
+
 pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutcome> {
     let start = std::time::Instant::now();
     let ck = ckpt::checkpoint_dir(out, 0);
@@ -74,17 +97,18 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
     let pc = resolved_policy(cfg, &spec)?;
+    let budgets = demo_budgets(cfg, &spec)?;
     if progress {
         eprintln!(
-            "pretrain: collecting {} demonstrations per task on {} ({} tasks)",
-            cfg.bc.demos_per_task,
+            "pretrain: collecting {} demonstrations on {} ({} tasks)",
+            budgets.iter().sum::<usize>(),
             spec.name,
             spec.tasks.len()
         );
     }
     let demos = demos::collect(
         suite.as_ref(),
-        cfg.bc.demos_per_task,
+        &budgets,
         cfg.bc.expert_noise,
         cfg.bc.demo_seed,
     )?;

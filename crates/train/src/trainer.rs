@@ -36,13 +36,15 @@ pub fn make_arm(cfg: &Config, feature_dim: usize) -> Result<Box<dyn Arm>> {
     Ok(match cfg.arm.kind.as_str() {
         "F" => Box::new(explore::Fixed::new(cfg.arm.fixed_sigma)),
         "R" => Box::new(explore::Learned),
-        "K" => {
-            let _ = feature_dim;
-            return Err(TrainError::config(
-                "arm.kind",
-                "K: the controller is being wired in",
-            ));
-        }
+        "K" => Box::new(
+            explore::Controller::new(
+                &cfg.arm.controller,
+                feature_dim,
+                &cfg.policy.value_hidden,
+                cfg.seed,
+            )
+            .map_err(|e| TrainError::config("arm.controller", e.to_string()))?,
+        ),
         other => {
             return Err(TrainError::config(
                 "arm.kind",
@@ -714,6 +716,8 @@ impl Trainer {
                 (r - &batch.old_value).var(true).double_value(&[]),
             )
         });
+        // The arm's diagnostics belong to this iteration: take them before the checkpoint.
+        let arm_log = self.state.arm.take_log();
         self.state.iteration += 1;
         let weights_iter = self.state.iteration;
         let mut scan_s = 0.0;
@@ -774,7 +778,7 @@ impl Trainer {
             "episodes_per_task": stats.per_task_finished,
             "successes_per_task": stats.per_task_successes,
             "mean_reward": buffers.iter().flat_map(|b| b.rewards.iter().flatten()).map(|&r| r as f64).sum::<f64>() / samples as f64,
-            "arm": Value::Object(self.state.arm.take_log()),
+            "arm": Value::Object(arm_log),
             "seconds": { "rollout": rollout_s, "arm_update": arm_s, "update": update_s, "checkpoint": ckpt_s, "scan": scan_s },
         });
         if let Some(o) = line.as_object_mut() {

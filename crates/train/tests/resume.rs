@@ -117,3 +117,8 @@ fn resumed_fixed_arm_run_is_bit_identical() {
 fn resumed_learned_arm_run_is_bit_identical() {
     resume_equals_uninterrupted("R");
 }
+
+#[test]
+fn resumed_controller_arm_run_is_bit_identical() {
+    resume_equals_uninterrupted("K");
+}
