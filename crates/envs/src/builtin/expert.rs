@@ -6,7 +6,7 @@
 
 use super::geom::*;
 use super::scene::*;
-use super::task::{Task, CLOSED_AT};
+use super::task::{Task, CLOSED_AT, OPEN_AT};
 
 const OPEN: f32 = -1.0;
 const CLOSE: f32 = 1.0;
@@ -99,14 +99,22 @@ fn press(s: &Scene, button: usize, ph: &Physics) -> [f32; 3] {
 
 /// Grasp the handle and slide the drawer to `goal` opening (0 or 1), then keep holding it.
 fn drawer(s: &Scene, goal: f32, ph: &Physics) -> [f32; 3] {
+    let done = if goal > 0.5 {
+        s.opening >= OPEN_AT
+    } else {
+        s.opening <= CLOSED_AT
+    };
     match s.held {
         Held::Block(_) => [0.0, 0.0, OPEN],
+        // At the goal: let go of the handle.
+        Held::Handle if done => [0.0, 0.0, OPEN],
         Held::Handle => {
             let hy_max = CABINET_FRONT - HANDLE_OFFSET;
             // Aim a little past the end stop so the last step is not a slow approach.
             let y = hy_max - DRAWER_TRAVEL * goal + if goal > 0.5 { -0.01 } else { 0.01 };
             go(s, [s.drawer_x, y], CLOSE, ph)
         }
+        Held::Nothing if done => retreat(s, s.handle(), ph),
         Held::Nothing => grab_handle(s, ph),
     }
 }

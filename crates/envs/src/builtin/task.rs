@@ -110,8 +110,9 @@ impl Task {
         };
         match self {
             Task::PressRed => pressing(RED_BUTTON),
-            Task::OpenDrawer => s.opening >= OPEN_AT,
-            Task::CloseDrawer => s.opening <= CLOSED_AT,
+            // The handle must be let go: a drawer still in hand is not yet opened or closed.
+            Task::OpenDrawer => s.opening >= OPEN_AT && s.held != Held::Handle,
+            Task::CloseDrawer => s.opening <= CLOSED_AT && s.held != Held::Handle,
             Task::PushGreen => s.on_table(GREEN) && dist(s.blocks[GREEN], s.zone) < ZONE_RADIUS,
             Task::PlaceRed => {
                 s.held != Held::Block(RED as u8)
@@ -130,8 +131,8 @@ impl Task {
     pub fn success_text(self) -> &'static str {
         match self {
             Task::PressRed => "steady, closed, empty gripper within button_radius of the red button",
-            Task::OpenDrawer => "drawer opening >= 0.85",
-            Task::CloseDrawer => "drawer opening <= 0.05",
+            Task::OpenDrawer => "drawer opening >= 0.85 and the handle released",
+            Task::CloseDrawer => "drawer opening <= 0.05 and the handle released",
             Task::PushGreen => "green block on the table, centre within 0.07 of the zone centre",
             Task::PlaceRed => {
                 "red block not held, not in the drawer, centre within 0.07 of the zone centre"

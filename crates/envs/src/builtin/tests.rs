@@ -237,9 +237,13 @@ fn handle_grasp_slides_the_drawer_and_its_contents() {
         s.step([0.0, -1.0, 1.0], &PH);
     }
     assert_eq!(s.opening, 1.0, "the drawer stops at full travel");
-    assert!(Task::OpenDrawer.success(&s, &PH));
+    assert!(
+        !Task::OpenDrawer.success(&s, &PH),
+        "a drawer still in hand is not yet opened"
+    );
     s.step([0.0, 0.0, -1.0], &PH);
     assert_eq!(s.held, Held::Nothing);
+    assert!(Task::OpenDrawer.success(&s, &PH));
     s.step([0.0, 1.0, 0.0], &PH);
     assert_eq!(s.opening, 1.0, "a released drawer stays put");
 }
@@ -267,6 +271,11 @@ fn block_released_over_the_open_drawer_falls_in_and_rides_it_shut() {
     }
     assert_eq!(s.opening, 0.0);
     assert!(close(s.blocks[BLUE][1], centre[1] + DRAWER_TRAVEL));
+    assert!(
+        !Task::CloseDrawer.success(&s, &PH),
+        "the handle is still held"
+    );
+    s.step([0.0, 0.0, -1.0], &PH);
     assert!(Task::CloseDrawer.success(&s, &PH));
 }
 
