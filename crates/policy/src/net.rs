@@ -4,6 +4,7 @@
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Kind, Tensor};
 
+use crate::config::PolicyConfig;
 use crate::layers::{Activation, Linear, Mlp};
 
 /// A velocity network over action chunks.
@@ -52,29 +53,21 @@ pub struct MlpVelocity {
 }
 
 impl MlpVelocity {
-    /// Variables under `trunk.` and `head.` of `root`.
-    pub fn new(
-        root: &nn::Path,
-        chunk: usize,
-        pad: usize,
-        prefix: usize,
-        hidden: usize,
-        depth: usize,
-        freqs: usize,
-        rng: &mut ChaCha8Rng,
-    ) -> Self {
-        let input = (chunk * pad + 2 * freqs + prefix) as i64;
+    /// Variables under `trunk.` and `head.` of `root`, sized by the policy configuration.
+    pub fn new(root: &nn::Path, cfg: &PolicyConfig, rng: &mut ChaCha8Rng) -> Self {
+        let (chunk, pad) = (cfg.chunk, cfg.pad_dim);
+        let input = (chunk * pad + 2 * cfg.time_freqs + cfg.prefix_dim) as i64;
         let mut widths = vec![input];
-        widths.extend(std::iter::repeat_n(hidden as i64, depth));
+        widths.extend(std::iter::repeat_n(cfg.hidden as i64, cfg.depth));
         let trunk = Mlp::new(root / "trunk", &widths, Activation::Silu, true, rng);
-        let head = Linear::new(root / "head", hidden as i64, (chunk * pad) as i64, rng);
+        let head = Linear::new(root / "head", cfg.hidden as i64, (chunk * pad) as i64, rng);
         MlpVelocity {
             trunk,
             head,
             chunk: chunk as i64,
             pad: pad as i64,
-            freqs,
-            hidden,
+            freqs: cfg.time_freqs,
+            hidden: cfg.hidden,
             kind: root.kind(),
         }
     }

@@ -217,7 +217,7 @@ impl AdamW {
                 let denom = s.v.sqrt().g_div_scalar(bc2_sqrt).g_add_scalar(c.eps);
                 let _ = target.addcdiv_(&(&s.m * -step_size), &denom);
                 if s.master.is_some() {
-                    let _ = s.param.copy_(&target.to_kind(s.param.kind()));
+                    s.param.copy_(&target.to_kind(s.param.kind()));
                 }
             }
         });

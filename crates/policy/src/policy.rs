@@ -132,16 +132,7 @@ impl FlowPolicy {
             true,
             rng,
         );
-        let net = MlpVelocity::new(
-            root,
-            cfg.chunk,
-            cfg.pad_dim,
-            cfg.prefix_dim,
-            cfg.hidden,
-            cfg.depth,
-            cfg.time_freqs,
-            rng,
-        );
+        let net = MlpVelocity::new(root, cfg, rng);
         let value = ValueHead::new(root / "value", net.feature_dim(), &cfg.value_hidden, rng);
         let noise = NoiseHead::new(
             root / "noise",

@@ -10,6 +10,9 @@ use tch::{Kind, Tensor};
 
 use crate::error::{PolicyError, Result};
 
+/// Named tensors, sorted by name.
+pub type Named = Vec<(String, Tensor)>;
+
 /// One tensor as raw little-endian bytes, ready for safetensors.
 pub struct TensorBytes {
     dtype: Dtype,
@@ -126,7 +129,7 @@ fn canonical_header(raw: Vec<u8>) -> Vec<u8> {
     let mut text = String::new();
     write(&header, &mut text);
     // The data section starts on an 8-byte boundary; safetensors pads the header with spaces.
-    while (8 + text.len()) % 8 != 0 {
+    while !(8 + text.len()).is_multiple_of(8) {
         text.push(' ');
     }
     let mut out = Vec::with_capacity(raw.len());
@@ -137,10 +140,7 @@ fn canonical_header(raw: Vec<u8>) -> Vec<u8> {
 }
 
 /// Reads every tensor of a safetensors buffer; `file` names the source in errors.
-pub fn deserialize(
-    bytes: &[u8],
-    file: &str,
-) -> Result<(Vec<(String, Tensor)>, BTreeMap<String, String>)> {
+pub fn deserialize(bytes: &[u8], file: &str) -> Result<(Named, BTreeMap<String, String>)> {
     let bad = |reason: String| PolicyError::Weights {
         file: file.to_string(),
         reason,
@@ -164,31 +164,6 @@ pub fn deserialize(
     }
     out.sort_by(|a, b| a.0.cmp(&b.0));
     Ok((out, meta))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn serialized_bytes_do_not_depend_on_hash_order() {
-        let named = vec![
-            ("b.w".to_string(), Tensor::from_slice(&[1.0f32, 2.0])),
-            ("a.w".to_string(), Tensor::from_slice(&[3i64])),
-        ];
-        let meta: BTreeMap<String, String> = (0..20)
-            .map(|i| (format!("key{i}"), format!("v{i}")))
-            .collect();
-        let first = serialize(&named, &meta).unwrap();
-        for _ in 0..10 {
-            assert_eq!(serialize(&named, &meta).unwrap(), first);
-        }
-        let (back, m) = deserialize(&first, "mem").unwrap();
-        assert_eq!(m, meta);
-        assert_eq!(back[0].0, "a.w");
-        assert_eq!(Vec::<f32>::try_from(&back[1].1).unwrap(), vec![1.0, 2.0]);
-        assert_eq!(u64::from_le_bytes(first[..8].try_into().unwrap()) % 8, 0);
-    }
 }
 
 /// All variables of a VarStore, sorted by name.
@@ -240,4 +215,29 @@ pub fn load_into(
         .filter(|(n, _)| !vars.contains_key(n))
         .map(|(n, _)| n.clone())
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn serialized_bytes_do_not_depend_on_hash_order() {
+        let named = vec![
+            ("b.w".to_string(), Tensor::from_slice(&[1.0f32, 2.0])),
+            ("a.w".to_string(), Tensor::from_slice(&[3i64])),
+        ];
+        let meta: BTreeMap<String, String> = (0..20)
+            .map(|i| (format!("key{i}"), format!("v{i}")))
+            .collect();
+        let first = serialize(&named, &meta).unwrap();
+        for _ in 0..10 {
+            assert_eq!(serialize(&named, &meta).unwrap(), first);
+        }
+        let (back, m) = deserialize(&first, "mem").unwrap();
+        assert_eq!(m, meta);
+        assert_eq!(back[0].0, "a.w");
+        assert_eq!(Vec::<f32>::try_from(&back[1].1).unwrap(), vec![1.0, 2.0]);
+        assert_eq!(u64::from_le_bytes(first[..8].try_into().unwrap()) % 8, 0);
+    }
 }

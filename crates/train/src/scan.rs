@@ -5,8 +5,9 @@
 //! - episode `e` of task `k` starts from the state of `EpisodeId { task: k, index: e, seed:
 //!   scan_seed }`, and draws its SDE noise from its own stream of (`noise_seed`, k, e);
 //! - every policy forward runs in row blocks of `policy.block_rows` at one intra-op thread, and a
-//!   row's numbers inside a block do not depend on the other rows;
-//! so which lane, worker or batch an episode runs in changes nothing: `--envs` and `--threads`
+//!   row's numbers inside a block do not depend on the other rows.
+//!
+//! So which lane, worker or batch an episode runs in changes nothing: `--envs` and `--threads`
 //! only change the speed. A repeat scan changes only the noise seed.
 
 use std::sync::atomic::{AtomicU64, Ordering};

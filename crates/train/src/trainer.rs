@@ -31,6 +31,10 @@ use crate::scan::{self, code_version, ScanRequest};
 use crate::suites::build_suite;
 use crate::{rng, TrainError as E};
 
+/// A checkpoint read back for resume: the model file's extra tensors (the arm's networks), the
+/// training state's tensors, and the state file's name for errors.
+type Saved = (HashMap<String, Tensor>, HashMap<String, Tensor>, String);
+
 /// Builds the arm a configuration names.
 pub fn make_arm(cfg: &Config, feature_dim: usize) -> Result<Box<dyn Arm>> {
     Ok(match cfg.arm.kind.as_str() {
@@ -366,7 +370,7 @@ impl Trainer {
         run: &Path,
         suite: Box<dyn envs::Suite>,
         model: PolicyModel,
-        saved: Option<(HashMap<String, Tensor>, HashMap<String, Tensor>, String)>,
+        saved: Option<Saved>,
         progress: bool,
     ) -> Result<Trainer> {
         tch::set_num_threads(cfg.threads as i32);
@@ -723,9 +727,11 @@ impl Trainer {
         let mut scan_s = 0.0;
         let mut ckpt_s = 0.0;
         let mut scan_rec = None;
-        let scan_due = weights_iter % cfg.run.scan_every == 0 || weights_iter == cfg.run.iterations;
+        let scan_due =
+            weights_iter.is_multiple_of(cfg.run.scan_every) || weights_iter == cfg.run.iterations;
         let ckpt_due = scan_due
-            || (cfg.run.checkpoint_every > 0 && weights_iter % cfg.run.checkpoint_every == 0);
+            || (cfg.run.checkpoint_every > 0
+                && weights_iter.is_multiple_of(cfg.run.checkpoint_every));
         if ckpt_due {
             let tc = Instant::now();
             self.state.save(&self.run)?;

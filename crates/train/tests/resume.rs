@@ -87,11 +87,12 @@ fn resume_equals_uninterrupted(arm: &str) {
     t.run_until(2).unwrap();
     drop(t);
     // Simulate a crash inside iteration 3: a torn log line must not survive the resume.
-    std::fs::OpenOptions::new()
+    let mut log = std::fs::OpenOptions::new()
         .append(true)
         .open(b.join("log.jsonl"))
-        .map(|mut f| std::io::Write::write_all(&mut f, b"{\"iteration\": 2, \"torn"))
         .unwrap();
+    std::io::Write::write_all(&mut log, b"{\"iteration\": 2, \"torn").unwrap();
+    drop(log);
     let mut r = Trainer::resume(&b, false).unwrap();
     assert_eq!(r.iteration(), 2);
     r.run().unwrap();
