@@ -7,12 +7,14 @@
 //! Inputs are loaded by [`input::load`] into one model (runs → scans → per-task counts) with
 //! incomplete scans marked; [`tare`] supplies thresholds; [`collapse`], [`survival`],
 //! [`rescoring`] and [`allocation`] read that model; [`screen`] reads return-valued results;
-//! [`stats`] holds the plain statistics and [`plot`] the figures.
+//! [`stats`] holds the plain statistics and [`plot`] the figures; [`report`] assembles all of
+//! them into a campaign's `report.md`/`report.html`.
 pub mod allocation;
 pub mod collapse;
 pub mod error;
 pub mod input;
 pub mod plot;
+pub mod report;
 pub mod rescoring;
 pub mod scan;
 pub mod screen;

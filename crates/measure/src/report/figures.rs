@@ -1,0 +1,434 @@
+//! The report's figure sections: learning curves with Wilson bands and tare lines, survival
+//! curves, and applied noise. Each section holds the numbers its figure draws as a table too.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use super::doc::Section;
+use super::{arm_key, ordered, sigma_series, ReportOptions};
+use crate::allocation::AllocationReport;
+use crate::collapse::{CollapseReport, RunCollapse};
+use crate::error::Result;
+use crate::input::Dataset;
+use crate::plot::{Figure, HLine, Panel, Rgb, Series, PALETTE};
+use crate::scan::ScanKind;
+use crate::stats::{wilson, Z95};
+use crate::survival::SurvivalReport;
+use crate::table::num;
+use crate::tare::Tares;
+
+/// Colours by arm, in report order.
+fn arm_colors(arms: &[String]) -> impl Fn(&str) -> Rgb + '_ {
+    move |arm: &str| PALETTE[arms.iter().position(|a| a == arm).unwrap_or(0) % PALETTE.len()]
+}
+
+fn arms_in_order(runs: &[&RunCollapse], order: &[String]) -> Vec<String> {
+    let mut arms: Vec<String> = runs.iter().map(|r| r.arm.clone()).collect();
+    arms.sort_by_key(|a| arm_key(order, a));
+    arms.dedup();
+    arms
+}
+
+/// One point per complete canonical scan (iteration 0 = the run's tare), with its Wilson band.
+struct Curve {
+    points: Vec<(f64, f64)>,
+    band: Vec<(f64, f64, f64)>,
+    tare: f64,
+}
+
+fn curve(ds: &Dataset, tares: &Tares, r: &RunCollapse) -> Result<Curve> {
+    let run = ds.run(&r.run).expect("collapse reads dataset runs");
+    let t = tares.lookup(&r.run, &r.instrument)?;
+    let (tk, tn) = t
+        .tare
+        .tasks
+        .values()
+        .fold((0, 0), |(a, b), &(s, e)| (a + s, b + e));
+    let mut pts = vec![(0u64, tk, tn)];
+    pts.extend(
+        run.scans
+            .iter()
+            .filter(|s| s.kind == ScanKind::Canonical && s.iteration > 0 && s.is_complete())
+            .filter(|s| s.instrument == r.instrument)
+            .map(|s| (s.iteration, s.successes(), s.episodes())),
+    );
+    let mut c = Curve {
+        points: Vec::new(),
+        band: Vec::new(),
+        tare: tk as f64 / tn as f64,
+    };
+    for (i, k, n) in pts {
+        let w = wilson(k, n, Z95)?;
+        c.points.push((i as f64, w.rate));
+        c.band.push((i as f64, w.lo, w.hi));
+    }
+    Ok(c)
+}
+
+pub(super) fn curves_section(
+    ds: &Dataset,
+    c: &CollapseReport,
+    opts: &ReportOptions,
+    sd_ruler: Option<f64>,
+    out: &Path,
+) -> Result<Section> {
+    let mut s = Section::new("Learning curves");
+    let runs = ordered(c, &opts.arm_order);
+    if runs.is_empty() {
+        s.para("No run has a series of complete canonical scans: nothing to draw.");
+        return Ok(s);
+    }
+    let tares = Tares::collect(ds);
+    let arms = arms_in_order(&runs, &opts.arm_order);
+    let color = arm_colors(&arms);
+    let mut curves = Vec::new();
+    for r in &runs {
+        curves.push((*r, curve(ds, &tares, r)?));
+    }
+    let x_max = curves
+        .iter()
+        .flat_map(|(_, c)| c.points.iter().map(|p| p.0))
+        .fold(0.0f64, f64::max);
+    let x_range = Some((0.0, (x_max * 1.06).max(1.0)));
+    // Seeds of one arm share its colour and differ in dash and markers.
+    let style = |k: usize| (k % 2 == 1, k >= 2);
+    let mut all = Panel {
+        title: "Canonical success, every arm and seed".into(),
+        x_label: "outer iteration".into(),
+        y_label: "success rate".into(),
+        x_range,
+        y_range: Some((0.0, 1.0)),
+        legend: true,
+        ..Panel::default()
+    };
+    let mut per_arm: BTreeMap<String, Panel> = BTreeMap::new();
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    let mut tare_lines: Vec<f64> = Vec::new();
+    for (r, cv) in &curves {
+        let k = seen.entry(r.arm.clone()).or_insert(0);
+        let (dashed, markers) = style(*k);
+        *k += 1;
+        let line = Series {
+            color: Some(color(&r.arm)),
+            dashed,
+            markers,
+            ..Series::line(format!("{} s{}", r.arm, r.seed), cv.points.clone())
+        };
+        all.series.push(line.clone());
+        if !tare_lines.iter().any(|t| (t - cv.tare).abs() < 1e-12) {
+            tare_lines.push(cv.tare);
+        }
+        let p = per_arm.entry(r.arm.clone()).or_insert_with(|| Panel {
+            title: format!("Arm {}", r.arm),
+            x_label: "outer iteration".into(),
+            y_label: "success rate".into(),
+            x_range,
+            y_range: Some((0.0, 1.0)),
+            legend: true,
+            ..Panel::default()
+        });
+        p.series.push(Series {
+            band: cv.band.clone(),
+            ..line
+        });
+        if !p.hlines.iter().any(|h| (h.y - cv.tare).abs() < 1e-12) {
+            p.hlines.push(HLine {
+                y: cv.tare,
+                label: Some(format!("tare {:.3}", cv.tare)),
+                color: Some(Rgb(120, 120, 120)),
+                dashed: true,
+            });
+        }
+    }
+    for t in &tare_lines {
+        all.hlines.push(HLine {
+            y: *t,
+            label: Some(format!("tare {t:.3}")),
+            color: Some(Rgb(120, 120, 120)),
+            dashed: true,
+        });
+    }
+    // The second ruler: a bar of ± the largest rescoring SD at the right margin, on the tare.
+    if let (Some(sd), Some(t)) = (sd_ruler, tare_lines.first()) {
+        let x = x_max * 1.03;
+        for p in per_arm.values_mut().chain(std::iter::once(&mut all)) {
+            p.series.push(Series {
+                color: Some(Rgb(0, 0, 0)),
+                width: 4,
+                ..Series::line(
+                    format!("rescoring SD ±{sd:.4}"),
+                    vec![(x, t - sd), (x, t + sd)],
+                )
+            });
+        }
+    }
+    Figure {
+        width: 1100,
+        height: 620,
+        cols: 1,
+        panels: vec![all],
+    }
+    .save_png(&out.join("curves.png"))?;
+    let panels: Vec<Panel> = arms.iter().filter_map(|a| per_arm.remove(a)).collect();
+    let cols = panels.len().clamp(1, 3);
+    let rows = panels.len().div_ceil(cols);
+    Figure {
+        width: 560 * cols as u32,
+        height: 460 * rows as u32,
+        cols,
+        panels,
+    }
+    .save_png(&out.join("curves_by_arm.png"))?;
+    s.figure(
+        "curves.png",
+        "Canonical success rate against outer iteration, one line per arm and seed (iteration 0 \
+         is the tare); dashed grey lines are the tares; the black bar at the right margin is the \
+         largest run-to-run rescoring SD, centred on the tare.",
+    );
+    s.figure(
+        "curves_by_arm.png",
+        "The same curves grouped by arm, each with the Wilson 95% interval of every single scan \
+         as a shaded band and the arm's tare as the dashed grey line.",
+    );
+    // The numbers the figure draws.
+    let mut iters: Vec<u64> = curves
+        .iter()
+        .flat_map(|(_, c)| c.points.iter().map(|p| p.0 as u64))
+        .collect();
+    iters.sort();
+    iters.dedup();
+    let mut headers = vec!["run".to_string()];
+    headers.extend(iters.iter().map(|i| i.to_string()));
+    let rows = curves
+        .iter()
+        .map(|(r, cv)| {
+            let mut row = vec![r.run.clone()];
+            for i in &iters {
+                row.push(
+                    cv.points
+                        .iter()
+                        .find(|p| p.0 as u64 == *i)
+                        .map_or("—".into(), |p| format!("{:.3}", p.1)),
+                );
+            }
+            row
+        })
+        .collect();
+    s.para("Success rate per scan (iteration 0 = tare; — = no complete scan):")
+        .table(&headers, rows);
+    Ok(s)
+}
+
+pub(super) fn survival_section(
+    r: &SurvivalReport,
+    opts: &ReportOptions,
+    out: &Path,
+) -> Result<Section> {
+    let mut s = Section::new("Survival");
+    s.para(
+        "Kaplan–Meier estimate of the fraction of tasks not yet collapsed under the point-wise \
+         definition (the event of a task-seed pair is its first scan below threshold), \
+         right-censored at each run's last complete scan. The per-arm curve pools the pairs of \
+         its seeds; pairs of one seed share one trajectory and are not independent replicates.",
+    );
+    if r.per_run.is_empty() {
+        s.para("No run has a series: no curve.");
+        return Ok(s);
+    }
+    r.save_png(&out.join("survival.png"))?;
+    s.figure(
+        "survival.png",
+        "Fraction of tasks not collapsed by outer iteration (point-wise definition), per run and \
+         per arm.",
+    );
+    let mut arms: Vec<_> = r.per_arm.iter().collect();
+    arms.sort_by_key(|c| arm_key(&opts.arm_order, &c.arm));
+    let mut rows = Vec::new();
+    for c in arms {
+        let events = c.pairs.iter().filter(|p| p.event).count();
+        for st in &c.km.steps {
+            rows.push(vec![
+                c.arm.clone(),
+                format!("{}", st.time),
+                st.at_risk.to_string(),
+                st.events.to_string(),
+                st.censored.to_string(),
+                format!("{:.4}", st.survival),
+                format!("{events}/{}", c.pairs.len()),
+            ]);
+        }
+    }
+    s.table(
+        &[
+            "arm",
+            "iteration",
+            "at risk",
+            "events",
+            "censored",
+            "survival",
+            "pairs with an event",
+        ],
+        rows,
+    );
+    Ok(s)
+}
+
+pub(super) fn allocation_section(
+    ds: &Dataset,
+    a: &std::result::Result<AllocationReport, String>,
+    opts: &ReportOptions,
+    out: &Path,
+) -> Result<Section> {
+    let mut s = Section::new("Noise allocation");
+    s.para(
+        "Mean applied σ over the logged outer iterations (the logged `sigma_mean` field) and, per \
+         task, the mean of the per-task field (the slot → task binding is used only after the \
+         fact); the three lowest- and highest-tare tasks and the Spearman rank correlation of tare \
+         against per-task mean σ (undefined when σ is the same for every task, as on a fixed arm).",
+    );
+    let a = match a {
+        Ok(a) => a,
+        Err(e) => {
+            s.para(format!("Not computed: {e}"));
+            return Ok(s);
+        }
+    };
+    let mut runs: Vec<_> = a.runs.iter().collect();
+    runs.sort_by(|x, y| {
+        (arm_key(&opts.arm_order, &x.arm), x.seed, &x.run).cmp(&(
+            arm_key(&opts.arm_order, &y.arm),
+            y.seed,
+            &y.run,
+        ))
+    });
+    let rows = runs
+        .iter()
+        .map(|r| {
+            vec![
+                r.run.clone(),
+                r.arm.clone(),
+                r.seed.to_string(),
+                format!("{}/{}", r.present, r.expected),
+                format!("{:.4}", r.mean_sigma),
+                format!("{:.4}", r.lower.mean_sigma),
+                format!("{:.4}", r.higher.mean_sigma),
+                num(r.spearman, 3),
+                format!("{:.4}", r.max_iteration_gap),
+            ]
+        })
+        .collect();
+    s.table(
+        &[
+            "run",
+            "arm",
+            "seed",
+            "coverage",
+            "mean σ",
+            "lower-tare σ",
+            "higher-tare σ",
+            "spearman",
+            "max gap",
+        ],
+        rows,
+    );
+    let notes: Vec<String> = runs
+        .iter()
+        .filter_map(|r| {
+            r.spearman_note
+                .as_ref()
+                .map(|n| format!("`{}` spearman: {n}", r.run))
+        })
+        .collect();
+    if !notes.is_empty() {
+        s.list(notes);
+    }
+    if let Some(first) = runs.first() {
+        let mut headers = vec!["task".to_string(), "tare".to_string()];
+        headers.extend(runs.iter().map(|r| r.run.clone()));
+        let rows = first
+            .per_task
+            .iter()
+            .map(|t| {
+                let mut row = vec![t.name.clone(), format!("{:.4}", t.tare_rate)];
+                for r in &runs {
+                    row.push(
+                        r.per_task
+                            .iter()
+                            .find(|x| x.name == t.name)
+                            .map_or("—".into(), |x| format!("{:.4}", x.mean_sigma)),
+                    );
+                }
+                row
+            })
+            .collect();
+        s.para("Per-task mean σ:").table(&headers, rows);
+    }
+    let arms: Vec<String> = {
+        let mut v: Vec<String> = runs.iter().map(|r| r.arm.clone()).collect();
+        v.sort_by_key(|x| arm_key(&opts.arm_order, x));
+        v.dedup();
+        v
+    };
+    let color = arm_colors(&arms);
+    let mut over_time = Panel {
+        title: "Mean applied σ per outer iteration".into(),
+        x_label: "outer iteration".into(),
+        y_label: "σ".into(),
+        legend: true,
+        ..Panel::default()
+    };
+    let mut by_tare = Panel {
+        title: "Per-task mean σ against tare".into(),
+        x_label: "tare success rate".into(),
+        y_label: "mean σ".into(),
+        legend: true,
+        ..Panel::default()
+    };
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    for r in &runs {
+        let k = seen.entry(r.arm.clone()).or_insert(0);
+        let (dashed, markers) = (*k % 2 == 1, true);
+        *k += 1;
+        let label = format!("{} s{}", r.arm, r.seed);
+        if let Some(p) = ds.run(&r.run).and_then(|x| x.log_path()) {
+            over_time.series.push(Series {
+                color: Some(color(&r.arm)),
+                dashed,
+                ..Series::line(label.clone(), sigma_series(&p)?)
+            });
+        }
+        let mut pts: Vec<(f64, f64)> = r
+            .per_task
+            .iter()
+            .map(|t| (t.tare_rate, t.mean_sigma))
+            .collect();
+        pts.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
+        by_tare.series.push(Series {
+            color: Some(color(&r.arm)),
+            dashed,
+            markers,
+            ..Series::line(label, pts)
+        });
+    }
+    Figure {
+        width: 1400,
+        height: 560,
+        cols: 2,
+        panels: vec![over_time, by_tare],
+    }
+    .save_png(&out.join("sigma.png"))?;
+    s.figure(
+        "sigma.png",
+        "Left: the logged mean applied σ of every outer iteration, per run. Right: each task's \
+         mean σ against its tare, per run (points joined in tare order).",
+    );
+    if !a.without_log.is_empty() {
+        s.list(
+            a.without_log
+                .iter()
+                .map(|n| format!("not read for allocation: `{}`: {}", n.run, n.reason))
+                .collect(),
+        );
+    }
+    Ok(s)
+}

@@ -1,0 +1,607 @@
+//! The campaign report: the paper's tables and figures (plateau pool, collapse definitions,
+//! seed-level tests, learning curves, survival, rescoring, noise allocation) computed from run
+//! directories by the instruments of this crate, never typed.
+//!
+//! [`build`] reads a [`Dataset`] and writes the PNG figures into the report directory, returning
+//! a [`Document`] that renders to `report.md` and `report.html`. Sections that need other
+//! crates (the parameter-movement table reads checkpoints through `ckpt`) are appended by the
+//! caller before [`Document::write`].
+
+pub mod doc;
+mod figures;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+pub use doc::{write_atomic, Block, Document, Section};
+
+use crate::allocation::{allocation, read_log, AllocationOptions, AllocationReport};
+use crate::collapse::{collapse, CollapseOptions, CollapseReport, RunCollapse};
+use crate::error::Result;
+use crate::input::Dataset;
+use crate::rescoring::{rescoring, RescoringReport};
+use crate::scan::ScanKind;
+use crate::stats::{wilson, Z95};
+use crate::survival::{survival, SurvivalReport};
+use crate::table::{iter_or_none, num};
+use crate::tare::Tares;
+
+/// What the report is about and how its runs are grouped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportOptions {
+    pub title: String,
+    /// Complete canonical scans in the pooled window (paper: 5).
+    pub window: usize,
+    /// Run name → arm label, replacing the scans' own arm (e.g. `F0.15` for an ablation of arm
+    /// F, so that it is not counted as a seed of F in the seed-level tests).
+    pub labels: BTreeMap<String, String>,
+    /// Arm labels in the order the tables list them; arms not named follow alphabetically.
+    pub arm_order: Vec<String>,
+    /// Lines about where the runs came from (campaign file, wall time), shown first.
+    pub notes: Vec<String>,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        ReportOptions {
+            title: "flowgate report".into(),
+            window: 5,
+            labels: BTreeMap::new(),
+            arm_order: Vec::new(),
+            notes: Vec::new(),
+        }
+    }
+}
+
+/// Everything the report was computed from, for callers that print or test it.
+#[derive(Debug, Clone)]
+pub struct Computed {
+    pub collapse: CollapseReport,
+    pub survival: SurvivalReport,
+    pub rescoring: RescoringReport,
+    /// `Err` holds why allocation could not be read (e.g. no run has a `log.jsonl`).
+    pub allocation: std::result::Result<AllocationReport, String>,
+}
+
+/// Replaces each named run's arm with its label.
+pub fn relabel(ds: &mut Dataset, labels: &BTreeMap<String, String>) {
+    for r in &mut ds.runs {
+        if let Some(l) = labels.get(&r.name) {
+            r.arm = l.clone();
+        }
+    }
+}
+
+fn rate(k: u64, n: u64) -> String {
+    if n == 0 {
+        return "—".into();
+    }
+    format!("{k}/{n} = {:.4}", k as f64 / n as f64)
+}
+
+fn frac(count: usize, total: usize) -> String {
+    format!("{count}/{total}")
+}
+
+fn names_or_none(v: &[String]) -> String {
+    if v.is_empty() {
+        "none".into()
+    } else {
+        v.join(", ")
+    }
+}
+
+/// Position of an arm in the report's order.
+fn arm_key(order: &[String], arm: &str) -> (usize, String) {
+    (
+        order.iter().position(|a| a == arm).unwrap_or(usize::MAX),
+        arm.to_string(),
+    )
+}
+
+/// The runs of a collapse report in report order: arm, then seed, then name.
+fn ordered<'a>(c: &'a CollapseReport, order: &[String]) -> Vec<&'a RunCollapse> {
+    let mut v: Vec<&RunCollapse> = c.runs.iter().collect();
+    v.sort_by(|a, b| {
+        (arm_key(order, &a.arm), a.seed, &a.run).cmp(&(arm_key(order, &b.arm), b.seed, &b.run))
+    });
+    v
+}
+
+/// Computes every instrument over `ds` (after relabelling), draws the figures into `out_dir`
+/// and returns the document.
+pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Document, Computed)> {
+    let mut ds = ds.clone();
+    relabel(&mut ds, &opts.labels);
+    std::fs::create_dir_all(out_dir)
+        .map_err(|e| crate::Error::io("create directory", out_dir, e))?;
+    let c = collapse(
+        &ds,
+        &CollapseOptions {
+            window: opts.window,
+        },
+    )?;
+    let surv = survival(&ds)?;
+    let resc = rescoring(&ds)?;
+    // Allocation reads the runs that have a series (a run stopped before its first scan has a
+    // log but nothing to read tasks from) and the tare sources; the others are listed.
+    let measured: Vec<&str> = c.runs.iter().map(|r| r.run.as_str()).collect();
+    let mut ds_alloc = ds.clone();
+    ds_alloc
+        .runs
+        .retain(|r| measured.contains(&r.name.as_str()) || r.log_path().is_none());
+    let alloc =
+        allocation(&ds_alloc, &AllocationOptions { iterations: None }).map_err(|e| e.to_string());
+    let computed = Computed {
+        collapse: c,
+        survival: surv,
+        rescoring: resc,
+        allocation: alloc,
+    };
+    let mut doc = Document {
+        title: opts.title.clone(),
+        preamble: Vec::new(),
+        sections: Vec::new(),
+    };
+    if !opts.notes.is_empty() {
+        doc.preamble.push(Block::List(opts.notes.clone()));
+    }
+    doc.preamble.push(Block::Para(
+        "Every number below is computed by flowgate's instruments from the scan records \
+         (`scans/*.json`), logs (`log.jsonl`) and checkpoints of the run directories listed under \
+         Runs; `flowgate collapse|survival|rescoring|allocation` print the same numbers. A task is \
+         below when its success rate is strictly under half of its own tare on the same \
+         instrument."
+            .into(),
+    ));
+    let sd_ruler = computed
+        .rescoring
+        .sets
+        .iter()
+        .filter_map(|s| s.sd)
+        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))));
+    doc.sections
+        .push(runs_section(&ds, &computed.collapse, opts)?);
+    doc.sections
+        .push(pool_section(&computed.collapse, opts, sd_ruler));
+    doc.sections
+        .push(definitions_section(&computed.collapse, opts));
+    doc.sections.push(seed_section(&computed.collapse, opts));
+    doc.sections.push(figures::curves_section(
+        &ds,
+        &computed.collapse,
+        opts,
+        sd_ruler,
+        out_dir,
+    )?);
+    doc.sections.push(figures::survival_section(
+        &computed.survival,
+        opts,
+        out_dir,
+    )?);
+    doc.sections.push(rescoring_section(&computed.rescoring));
+    doc.sections.push(figures::allocation_section(
+        &ds_alloc,
+        &computed.allocation,
+        opts,
+        out_dir,
+    )?);
+    doc.sections.push(excluded_section(&computed.collapse));
+    Ok((doc, computed))
+}
+
+fn runs_section(ds: &Dataset, c: &CollapseReport, opts: &ReportOptions) -> Result<Section> {
+    let mut s = Section::new("Runs");
+    let tares = Tares::collect(ds);
+    let mut rows = Vec::new();
+    for r in ordered(c, &opts.arm_order) {
+        let run = ds.run(&r.run).expect("collapse reads dataset runs");
+        let canon = run
+            .scans
+            .iter()
+            .filter(|x| x.kind == ScanKind::Canonical && x.iteration > 0 && x.is_complete())
+            .count();
+        let repeats = run
+            .scans
+            .iter()
+            .filter(|x| x.kind == ScanKind::Repeat)
+            .count();
+        let t = tares.lookup(&r.run, &r.instrument)?;
+        let (k, n) = t
+            .tare
+            .tasks
+            .values()
+            .fold((0, 0), |(a, b), &(s, e)| (a + s, b + e));
+        rows.push(vec![
+            r.run.clone(),
+            r.arm.clone(),
+            r.seed.to_string(),
+            r.last_iteration.to_string(),
+            canon.to_string(),
+            repeats.to_string(),
+            r.instrument.clone(),
+            rate(k, n),
+            if t.own { "own" } else { "shared" }.into(),
+        ]);
+    }
+    s.table(
+        &[
+            "run",
+            "arm",
+            "seed",
+            "last scan",
+            "complete scans",
+            "repeat scans",
+            "instrument",
+            "tare",
+            "tare source",
+        ],
+        rows,
+    );
+    let others: Vec<String> = c
+        .not_measured
+        .iter()
+        .map(|n| format!("`{}`: {}", n.run, n.reason))
+        .collect();
+    if !others.is_empty() {
+        s.para("Inputs without a series of canonical scans (tare sources, repeat sets, or runs that stopped before their first scan):")
+            .list(others);
+    }
+    Ok(s)
+}
+
+fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Section {
+    let mut s = Section::new("Plateau pool");
+    s.para(format!(
+        "Pooled success over the last {} complete canonical scans of each run, its Wilson 95% \
+         interval (z = {Z95}), and the number of tasks collapsed under the four definitions: \
+         pooled (window pooled, then thresholded; primary), point (the last scan alone), \
+         sustained (two consecutive scans below) and ever (any scan below). Every row is one \
+         seed and carries no arm-level verdict.",
+        opts.window
+    ));
+    let rows = ordered(c, &opts.arm_order)
+        .into_iter()
+        .map(|r| {
+            let n = r.tasks_total;
+            let d = &r.definitions;
+            vec![
+                r.arm.clone(),
+                r.seed.to_string(),
+                r.run.clone(),
+                r.last_iteration.to_string(),
+                r.window
+                    .iter()
+                    .map(u64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(","),
+                rate(r.pooled.successes, r.pooled.episodes),
+                format!("[{:.4}, {:.4}]", r.pooled_wilson.lo, r.pooled_wilson.hi),
+                frac(d.pooled.count, n),
+                frac(d.last.count, n),
+                frac(d.sustained.count, n),
+                frac(d.ever.count, n),
+            ]
+        })
+        .collect();
+    s.table(
+        &[
+            "arm",
+            "seed",
+            "run",
+            "last",
+            "window",
+            "pool SR",
+            "Wilson 95%",
+            "pool",
+            "point",
+            "sust.",
+            "ever",
+        ],
+        rows,
+    );
+    let short: Vec<String> = c
+        .runs
+        .iter()
+        .filter(|r| r.window.len() < opts.window)
+        .map(|r| {
+            format!(
+                "`{}` pools {} of {} scans: its series is shorter",
+                r.run,
+                r.window.len(),
+                opts.window
+            )
+        })
+        .collect();
+    if !short.is_empty() {
+        s.list(short);
+    }
+    // The two rulers, side by side and never merged.
+    let mut rulers = Vec::new();
+    if let Some(r) = c.runs.first() {
+        // An actual scan: the tare of the first run, the scan every threshold is read against.
+        let (k, n) = r.tasks.iter().fold((0, 0), |(a, b), t| {
+            (a + t.tare.successes, b + t.tare.episodes)
+        });
+        if let Ok(w) = wilson(k, n, Z95) {
+            rulers.push(format!(
+                "one scan: the tare of `{}`, {k}/{n} = {:.4}, has a Wilson 95% half-width of {:.4}",
+                r.run, w.rate, w.half_width
+            ));
+        }
+    }
+    rulers.push(match sd {
+        Some(v) => {
+            format!("largest run-to-run rescoring SD of the repeat sets (Rescoring below): {v:.4}")
+        }
+        None => "run-to-run rescoring SD: no repeat set of two or more scans".into(),
+    });
+    s.para("Two rulers (reported separately; neither contains the other):")
+        .list(rulers);
+    s
+}
+
+fn definitions_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
+    let mut s = Section::new("Collapse definitions");
+    s.para(
+        "The four definitions side by side, with the tasks behind each count. First crossing: \
+         the earliest scan at which any task fell below its threshold (the first event of ever); \
+         first sustained: the first iteration of the earliest run of two consecutive scans below.",
+    );
+    let runs = ordered(c, &opts.arm_order);
+    let rows = runs
+        .iter()
+        .map(|r| {
+            let n = r.tasks_total;
+            let d = &r.definitions;
+            vec![
+                format!("{}, seed {}", r.arm, r.seed),
+                r.last_iteration.to_string(),
+                frac(d.pooled.count, n),
+                frac(d.last.count, n),
+                frac(d.sustained.count, n),
+                frac(d.ever.count, n),
+                iter_or_none(r.first_crossing),
+                iter_or_none(r.first_sustained),
+            ]
+        })
+        .collect();
+    s.table(
+        &[
+            "arm",
+            "last",
+            "pooled",
+            "last scan",
+            "sustained",
+            "ever",
+            "first crossing",
+            "first sustained",
+        ],
+        rows,
+    );
+    let rows = runs
+        .iter()
+        .map(|r| {
+            let d = &r.definitions;
+            vec![
+                r.run.clone(),
+                names_or_none(&d.pooled.tasks),
+                names_or_none(&d.last.tasks),
+                names_or_none(&d.sustained.tasks),
+                names_or_none(&d.ever.tasks),
+            ]
+        })
+        .collect();
+    s.para("Task identities:")
+        .table(&["run", "pooled", "last scan", "sustained", "ever"], rows);
+    for r in runs {
+        let mark = |b: bool| if b { "x" } else { "." }.to_string();
+        let rows = r
+            .tasks
+            .iter()
+            .map(|t| {
+                vec![
+                    t.name.clone(),
+                    format!("{}/{}", t.tare.successes, t.tare.episodes),
+                    format!("{:.4}", t.threshold),
+                    format!("{:.4}", t.pooled.rate),
+                    format!("{:.4}", t.last.rate),
+                    mark(t.below_pooled),
+                    mark(t.below_last),
+                    mark(t.sustained),
+                    mark(t.ever),
+                    iter_or_none(t.first_crossing),
+                    iter_or_none(t.first_sustained),
+                    t.below_at
+                        .iter()
+                        .map(u64::to_string)
+                        .collect::<Vec<_>>()
+                        .join(","),
+                ]
+            })
+            .collect();
+        s.para(format!(
+            "`{}` (arm {}, seed {}; tare {}):",
+            r.run, r.arm, r.seed, r.tare.source
+        ))
+        .table(
+            &[
+                "task",
+                "tare",
+                "threshold",
+                "pooled",
+                "last",
+                "P",
+                "L",
+                "S",
+                "E",
+                "first",
+                "first sust.",
+                "below at",
+            ],
+            rows,
+        );
+    }
+    s
+}
+
+fn seed_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
+    let mut s = Section::new("Seed-level tests");
+    s.para(
+        "Per arm, the seeds with at least one pooled-collapsed task; per pair of arms, the \
+         two-sided Fisher exact test on (seeds with ≥ 1 pooled-collapsed task, seeds without) and \
+         the smallest p those seed counts can reach. The task-seed pairs of one seed share one \
+         training trajectory; the independent unit is the seed.",
+    );
+    let mut arms: Vec<_> = c.arms.iter().collect();
+    arms.sort_by_key(|a| arm_key(&opts.arm_order, &a.arm));
+    let rows = arms
+        .iter()
+        .map(|a| {
+            vec![
+                a.arm.clone(),
+                frac(a.collapsed, a.runs.len()),
+                a.seeds
+                    .iter()
+                    .map(u64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                a.runs.join(", "),
+            ]
+        })
+        .collect();
+    s.table(&["arm", "collapsed seeds", "seeds", "runs"], rows);
+    let notes: Vec<String> = arms.iter().flat_map(|a| a.notes.clone()).collect();
+    if !notes.is_empty() {
+        s.list(notes);
+    }
+    let mut pairs: Vec<_> = c.pairs.iter().collect();
+    pairs.sort_by_key(|p| {
+        (
+            arm_key(&opts.arm_order, &p.a),
+            arm_key(&opts.arm_order, &p.b),
+        )
+    });
+    let rows: Vec<Vec<String>> = pairs
+        .iter()
+        .map(|p| {
+            vec![
+                format!("{} vs {}", p.a, p.b),
+                frac(p.a_collapsed, p.a_seeds),
+                frac(p.b_collapsed, p.b_seeds),
+                format!("{:.3}", p.p),
+                format!("{:.3}", p.min_attainable),
+            ]
+        })
+        .collect();
+    if rows.is_empty() {
+        s.para("Fisher exact: fewer than two arms with a series, no pair to test.");
+    } else {
+        s.para("Fisher exact, two-sided, pooled definition:")
+            .table(&["arms", "a", "b", "p", "smallest attainable p"], rows);
+    }
+    s
+}
+
+fn rescoring_section(r: &RescoringReport) -> Section {
+    let mut s = Section::new("Rescoring");
+    s.para(
+        "Repeat scans of the same weights, changing only the noise seed: each scan's rate, the \
+         sample SD (n − 1) with the canonical (or tare) scan of those weights included where it \
+         is complete, the SD of the repeats alone, and the SD as a fraction of one scan's Wilson \
+         95% half-width at the pooled rate.",
+    );
+    if r.sets.is_empty() {
+        s.para("No checkpoint has complete repeat scans.");
+        return s;
+    }
+    let rows = r
+        .sets
+        .iter()
+        .map(|x| {
+            vec![
+                x.run.clone(),
+                x.arm.clone(),
+                x.iteration.to_string(),
+                x.scans.len().to_string(),
+                x.scans
+                    .iter()
+                    .map(|sc| {
+                        let star = if sc.kind == ScanKind::Repeat { "" } else { "*" };
+                        format!("{}/{}{star}", sc.successes, sc.episodes)
+                    })
+                    .collect::<Vec<_>>()
+                    .join(" "),
+                num(x.sd, 4),
+                num(x.sd_repeats_only, 4),
+                format!("{:.4}", x.pooled_rate),
+                format!("{:.4}", x.half_width),
+                num(x.sd_over_half_width, 3),
+            ]
+        })
+        .collect();
+    s.table(
+        &[
+            "run",
+            "arm",
+            "iteration",
+            "scans",
+            "successes (* = canonical or tare)",
+            "sd",
+            "sd repeats",
+            "pooled",
+            "half-width",
+            "sd/half-width",
+        ],
+        rows,
+    );
+    let notes: Vec<String> = r
+        .sets
+        .iter()
+        .filter_map(|x| {
+            x.canonical_note
+                .as_ref()
+                .map(|n| format!("`{}` iteration {}: {n}", x.run, x.iteration))
+        })
+        .collect();
+    if !notes.is_empty() {
+        s.list(notes);
+    }
+    s
+}
+
+fn excluded_section(c: &CollapseReport) -> Section {
+    let mut s = Section::new("Excluded scans");
+    if c.excluded.is_empty() && c.skipped.is_empty() {
+        s.para("None: every scan read was complete.");
+        return s;
+    }
+    let mut items: Vec<String> = c
+        .excluded
+        .iter()
+        .map(|e| {
+            format!(
+                "`{}` iteration {} ({}, {}): {} — {}",
+                e.run,
+                e.iteration,
+                e.kind.as_str(),
+                e.instrument,
+                e.reasons.join("; "),
+                e.source
+            )
+        })
+        .collect();
+    items.extend(c.skipped.iter().map(|x| format!("skipped: {x}")));
+    s.list(items);
+    s
+}
+
+/// The mean σ of each logged iteration of a run, for the allocation figure.
+pub(crate) fn sigma_series(path: &Path) -> Result<Vec<(f64, f64)>> {
+    let log = read_log(path)?;
+    Ok(log
+        .lines
+        .values()
+        .map(|l| (l.iteration as f64, l.sigma_mean))
+        .collect())
+}
