@@ -77,6 +77,10 @@ pub struct EpisodeOutcome {
     /// True when the episode could not be completed (e.g. a simulator worker died); never a success.
     #[serde(default)]
     pub failed: bool,
+    /// FNV-1a digest of the episode's final observation (hex), when the scorer records it: two
+    /// instruments that agree on it ran the episode identically, not just to the same outcome.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub final_obs_digest: String,
 }
 
 /// Outcomes of one task in one scan.

@@ -108,6 +108,18 @@ pub fn instrument(
     }
 }
 
+/// FNV-1a over the bits of an observation, as 16 hex digits.
+fn digest(obs: &[f32]) -> String {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for x in obs {
+        for b in x.to_bits().to_le_bytes() {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    format!("{h:016x}")
+}
+
 /// The stream of one episode's sampling noise.
 fn episode_noise(noise_seed: u64, task: usize, episode: u64) -> ChaCha8Rng {
     rng::stream(noise_seed, "scan-noise", (task as u64) << 32 | episode)
@@ -349,11 +361,13 @@ fn run_worker(
                 let (e, _, n_steps) = lane.episode.as_mut().expect("running");
                 *n_steps += 1;
                 if o.done() {
+                    env.observe(l, &mut obs)?;
                     let outcome = EpisodeOutcome {
                         episode: *e,
                         success: o.terminated && !o.failed,
                         steps: *n_steps,
                         failed: o.failed,
+                        final_obs_digest: digest(&obs),
                     };
                     results.lock().expect("lock")[lane.task][*e as usize] = Some(outcome);
                     bar.inc(1);

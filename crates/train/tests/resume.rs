@@ -6,7 +6,7 @@ use std::path::Path;
 use train::trainer::Trainer;
 use train::Config;
 
-fn tiny(arm: &str) -> Config {
+fn tiny(arm: &str, precision: &str) -> Config {
     let sets: Vec<String> = [
         "bc.demos_per_task=2",
         "bc.epochs=2",
@@ -30,7 +30,7 @@ fn tiny(arm: &str) -> Config {
     ]
     .iter()
     .map(|s| s.to_string())
-    .chain([format!("arm.kind={arm}")])
+    .chain([format!("arm.kind={arm}"), format!("precision={precision}")])
     .collect();
     Config::resolve(None, &sets).unwrap()
 }
@@ -72,9 +72,9 @@ fn scan_outcomes(run: &Path, it: u64) -> serde_json::Value {
     v
 }
 
-fn resume_equals_uninterrupted(arm: &str) {
+fn resume_equals_uninterrupted(arm: &str, precision: &str) {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = tiny(arm);
+    let cfg = tiny(arm, precision);
     let pre = dir.path().join("bc");
     train::pretrain::pretrain(&cfg, &pre, false).unwrap();
     let a = dir.path().join("a");
@@ -111,15 +111,25 @@ fn resume_equals_uninterrupted(arm: &str) {
 
 #[test]
 fn resumed_fixed_arm_run_is_bit_identical() {
-    resume_equals_uninterrupted("F");
+    resume_equals_uninterrupted("F", "fp32");
 }
 
 #[test]
 fn resumed_learned_arm_run_is_bit_identical() {
-    resume_equals_uninterrupted("R");
+    resume_equals_uninterrupted("R", "fp32");
 }
 
 #[test]
 fn resumed_controller_arm_run_is_bit_identical() {
-    resume_equals_uninterrupted("K");
+    resume_equals_uninterrupted("K", "fp32");
+}
+
+#[test]
+fn resumed_bf16_inplace_run_is_bit_identical() {
+    resume_equals_uninterrupted("F", "bf16-inplace");
+}
+
+#[test]
+fn resumed_fp32_master_run_is_bit_identical() {
+    resume_equals_uninterrupted("K", "fp32-master");
 }

@@ -66,6 +66,7 @@ pub fn record(
                         success: e < k,
                         steps: 10,
                         failed: false,
+                        final_obs_digest: String::new(),
                     })
                     .collect(),
             })

@@ -1,0 +1,140 @@
+//! The PPO update on a real (small) policy: the first ratio is exactly 1, every epoch is one
+//! optimizer step over the whole buffer, and a non-finite loss never reaches the weights.
+
+use explore::SigmaPlan;
+use policy::optim::{AdamW, AdamWConfig, Precision};
+use tch::{Kind, Tensor};
+use train::config::PpoConfig;
+use train::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
+use train::ppo::{update, Batch};
+use train::rng;
+use train::rollout::sample_rows;
+
+fn small_model() -> PolicyModel {
+    let cfg = policy::PolicyConfig {
+        obs_dim: 5,
+        act_dim: 2,
+        hidden: 32,
+        depth: 2,
+        prefix_dim: 16,
+        value_hidden: vec![16, 8],
+        block_rows: 8,
+        ..Default::default()
+    };
+    PolicyModel::new(&cfg, Precision::Fp32, 3).unwrap()
+}
+
+fn batch(model: &PolicyModel, rows: i64) -> Batch {
+    let mut r = rng::stream(5, "test", 0);
+    let obs = rng::normal_tensor(&mut r, &[rows, 5]);
+    let instr = model
+        .policy
+        .encode_instructions(&vec!["push the block".to_string(); rows as usize]);
+    let plan = SigmaPlan::PerSlot(vec![0.25; rows as usize]);
+    let (s, level, _) = sample_rows(model, &obs, &instr, &plan, &mut r).unwrap();
+    let adv = rng::normal_tensor(&mut r, &[rows]);
+    Batch {
+        obs,
+        instr,
+        returns: &s.value + &adv,
+        chain: s.chain,
+        sigma_rows: level,
+        learned_sigma: false,
+        stoch_step: None,
+        old_logprob: s.logprob,
+        old_value: s.value,
+        advantages: adv,
+    }
+}
+
+fn weights(model: &PolicyModel) -> Vec<(String, Vec<u8>)> {
+    model
+        .named()
+        .into_iter()
+        .map(|(n, t)| {
+            let t = t.to_kind(Kind::Float).contiguous();
+            let mut b = vec![0u8; t.numel() * 4];
+            t.copy_data_u8(&mut b, t.numel());
+            (n, b)
+        })
+        .collect()
+}
+
+fn optimizers(model: &PolicyModel) -> (AdamW, AdamW) {
+    (
+        AdamW::new(
+            model.params(ACTOR_PREFIXES),
+            AdamWConfig::new(1e-4),
+            Precision::Fp32,
+        )
+        .unwrap(),
+        AdamW::new(
+            model.params(CRITIC_PREFIXES),
+            AdamWConfig::new(1e-4),
+            Precision::Fp32,
+        )
+        .unwrap(),
+    )
+}
+
+#[test]
+fn first_ratio_is_exactly_one_and_each_epoch_is_one_step_over_the_buffer() {
+    tch::set_num_threads(1);
+    let model = small_model();
+    let b = batch(&model, 37);
+    let (mut a, mut c) = optimizers(&model);
+    let cfg = PpoConfig {
+        micro_batch: 10,
+        ..Default::default()
+    };
+    let before = weights(&model);
+    let st = update(&model, &mut a, &mut c, &b, &cfg).unwrap();
+    assert_eq!(st.ratio_first_mean, 1.0);
+    assert_eq!(st.ratio_first_max_dev, 0.0);
+    assert_eq!(st.optimizer_steps, 4);
+    assert_eq!(st.samples_per_step, vec![37; 4]);
+    assert_eq!(a.steps(), 4);
+    assert_eq!(
+        st.approx_kl_per_epoch[0], 0.0,
+        "no update before the first epoch's step"
+    );
+    assert!(st.nonfinite.is_none());
+    assert_ne!(before, weights(&model));
+    // The noise head is not in the graph for arms F and K: it must not move (no weight decay either).
+    let noise_before: Vec<_> = before
+        .iter()
+        .filter(|(n, _)| n.starts_with("noise."))
+        .collect();
+    let after = weights(&model);
+    let noise_after: Vec<_> = after
+        .iter()
+        .filter(|(n, _)| n.starts_with("noise."))
+        .collect();
+    assert_eq!(noise_before, noise_after);
+}
+
+#[test]
+fn nan_loss_stops_the_update_and_never_reaches_the_weights() {
+    tch::set_num_threads(1);
+    let model = small_model();
+    let mut b = batch(&model, 20);
+    let mut adv = Vec::<f32>::try_from(&b.advantages).unwrap();
+    adv[13] = f32::NAN;
+    b.advantages = Tensor::from_slice(&adv);
+    let (mut a, mut c) = optimizers(&model);
+    let before = weights(&model);
+    let cfg = PpoConfig {
+        micro_batch: 8,
+        normalize_advantages: false,
+        ..Default::default()
+    };
+    let st = update(&model, &mut a, &mut c, &b, &cfg).unwrap();
+    assert!(
+        st.nonfinite.as_deref().unwrap_or("").contains("epoch 0"),
+        "{:?}",
+        st.nonfinite
+    );
+    assert_eq!(st.optimizer_steps, 0);
+    assert_eq!(before, weights(&model));
+    assert_eq!(a.steps(), 0);
+}
