@@ -1,0 +1,479 @@
+//! The campaign file (TOML): one suite and base configuration, one pretrained policy, arms ×
+//! seeds, the run length and scan cadence, a repeat-scan plan, an executor and an output root.
+//! Unknown keys and wrong types are errors naming the dotted key; see docs/campaigns.md.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, TrainError};
+
+/// Presets shipped with flowgate, resolvable by name (`flowgate campaign --preset quick`).
+pub const PRESETS: &[(&str, &str)] = &[
+    (
+        "quick",
+        include_str!("../../../../configs/campaigns/quick.toml"),
+    ),
+    (
+        "paper",
+        include_str!("../../../../configs/campaigns/paper.toml"),
+    ),
+];
+
+/// Configuration applied to every run (and to pretraining).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaseSection {
+    /// A run configuration file (TOML), relative to the campaign file's directory.
+    pub config: Option<PathBuf>,
+    /// `key=value` overrides applied after `config`, e.g. `"scan.episodes_per_task=10"`.
+    pub set: Vec<String>,
+}
+
+/// The pretrained policy every run starts from: an existing `flowgate pretrain` output, or made
+/// by the campaign (once) under `<output>/pretrained`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PretrainedSection {
+    /// An existing pretrain output directory (relative to the current directory).
+    pub path: Option<PathBuf>,
+    /// Make it with `flowgate pretrain` when `path` is not given.
+    pub make: bool,
+    /// Overrides for pretraining only, applied after the base's.
+    pub set: Vec<String>,
+}
+
+/// One arm: a name (the arm label of its runs in the report) and its overrides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmSection {
+    /// Letters, digits, `.`, `_` and `-`; runs are named `<name>_s<seed>`.
+    pub name: String,
+    #[serde(default)]
+    pub set: Vec<String>,
+    /// Seeds of this arm; default: the campaign's `seeds`.
+    #[serde(default)]
+    pub seeds: Option<Vec<u64>>,
+}
+
+/// Repeat scans: the same weights rescored with other noise seeds (rescoring SD).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RepeatsSection {
+    /// Noise seeds of the repeat scans; empty = none.
+    pub noise_seeds: Vec<u64>,
+    /// Rescore every run's final checkpoint.
+    pub final_checkpoints: bool,
+    /// Rescore the pretrained (BC) weights.
+    pub pretrained: bool,
+}
+
+impl Default for RepeatsSection {
+    fn default() -> Self {
+        RepeatsSection {
+            noise_seeds: Vec::new(),
+            final_checkpoints: true,
+            pretrained: true,
+        }
+    }
+}
+
+/// Slurm settings: what `sbatch` is given for every array task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SlurmSection {
+    pub partition: Option<String>,
+    pub account: Option<String>,
+    /// Wall-time limit of one array task (`--time`), e.g. `"04:00:00"`.
+    pub time: Option<String>,
+    pub cpus_per_task: Option<u32>,
+    /// Memory per array task (`--mem`), e.g. `"8G"`.
+    pub mem: Option<String>,
+    /// Array tasks running at once (`--array=0-N%K`); none = no limit.
+    pub max_parallel: Option<u32>,
+    /// Further `sbatch` arguments, e.g. `["--qos=normal", "--gres=gpu:1"]`.
+    pub extra_args: Vec<String>,
+    /// The flowgate binary as the compute nodes see it; default: this executable.
+    pub binary: Option<PathBuf>,
+    /// Seconds between `squeue` polls.
+    pub poll_seconds: u64,
+}
+
+impl Default for SlurmSection {
+    fn default() -> Self {
+        SlurmSection {
+            partition: None,
+            account: None,
+            time: None,
+            cpus_per_task: None,
+            mem: None,
+            max_parallel: None,
+            extra_args: Vec::new(),
+            binary: None,
+            poll_seconds: 10,
+        }
+    }
+}
+
+/// Which executor runs the processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExecutorSection {
+    /// `local` (a process pool on this machine) or `slurm` (one `sbatch --array` per phase).
+    pub kind: String,
+    /// Processes at once for the local executor.
+    pub jobs: usize,
+    pub slurm: SlurmSection,
+}
+
+impl Default for ExecutorSection {
+    fn default() -> Self {
+        ExecutorSection {
+            kind: "local".into(),
+            jobs: 2,
+            slurm: SlurmSection::default(),
+        }
+    }
+}
+
+/// The whole campaign file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignFile {
+    /// Name of the campaign (the report's title).
+    pub name: String,
+    /// Output root (relative to the current directory): `pretrained/`, `runs/`, `report/`.
+    pub output: PathBuf,
+    /// Outer iterations of every run.
+    pub iterations: u64,
+    /// A canonical scan and a checkpoint every N iterations (and at the end).
+    pub scan_every: u64,
+    /// Seeds of the arms that give none of their own.
+    #[serde(default)]
+    pub seeds: Vec<u64>,
+    #[serde(default)]
+    pub base: BaseSection,
+    #[serde(default)]
+    pub pretrained: PretrainedSection,
+    pub arms: Vec<ArmSection>,
+    #[serde(default)]
+    pub repeats: RepeatsSection,
+    #[serde(default)]
+    pub executor: ExecutorSection,
+}
+
+/// Keys the campaign sets itself; an override of them would contradict `seeds`, `iterations`
+/// or `scan_every`.
+const OWNED_KEYS: &[&str] = &["seed", "run.iterations", "run.scan_every"];
+
+fn key_of(assignment: &str) -> &str {
+    assignment
+        .split_once('=')
+        .map_or(assignment, |(k, _)| k)
+        .trim()
+}
+
+/// Letters, digits, `.`, `_` and `-`, not starting with `.`.
+pub fn valid_name(s: &str) -> bool {
+    !s.is_empty()
+        && !s.starts_with('.')
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
+}
+
+impl CampaignFile {
+    /// Parses a campaign; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<CampaignFile> {
+        let c: CampaignFile = toml::from_str(text).map_err(|e| {
+            let span = e
+                .span()
+                .map(|s| {
+                    let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+                    format!(" (line {line})")
+                })
+                .unwrap_or_default();
+            TrainError::config(format!("{origin}{span}"), e.message().trim().to_string())
+        })?;
+        c.validate(origin)?;
+        Ok(c)
+    }
+
+    /// Reads and parses a campaign file.
+    pub fn read(path: &Path) -> Result<CampaignFile> {
+        let text = std::fs::read_to_string(path).map_err(TrainError::io(path))?;
+        if text.trim().is_empty() {
+            return Err(TrainError::File {
+                path: path.into(),
+                reason: "campaign file is empty".into(),
+            });
+        }
+        CampaignFile::parse(&text, &path.display().to_string())
+    }
+
+    /// A shipped preset by name.
+    pub fn preset(name: &str) -> Result<CampaignFile> {
+        let (_, text) = PRESETS.iter().find(|(n, _)| *n == name).ok_or_else(|| {
+            TrainError::config(
+                "--preset",
+                format!(
+                    "no preset {name:?}; the presets are {}",
+                    PRESETS.iter().map(|p| p.0).collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })?;
+        CampaignFile::parse(text, &format!("preset {name}"))
+    }
+
+    /// Checks that every value makes sense, naming the key.
+    pub fn validate(&self, origin: &str) -> Result<()> {
+        let err =
+            |key: &str, reason: String| TrainError::config(format!("{origin}: {key}"), reason);
+        if !valid_name(&self.name) {
+            return Err(err(
+                "name",
+                format!("{:?}: use letters, digits, '.', '_' and '-'", self.name),
+            ));
+        }
+        if self.output.as_os_str().is_empty() {
+            return Err(err("output", "must name a directory".into()));
+        }
+        if self.iterations == 0 {
+            return Err(err("iterations", "must be at least 1".into()));
+        }
+        if self.scan_every == 0 {
+            return Err(err("scan_every", "must be at least 1".into()));
+        }
+        if self.arms.is_empty() {
+            return Err(err("arms", "a campaign needs at least one arm".into()));
+        }
+        let mut names: Vec<&str> = Vec::new();
+        for (i, a) in self.arms.iter().enumerate() {
+            let k = format!("arms[{i}]");
+            if !valid_name(&a.name) {
+                return Err(err(
+                    &format!("{k}.name"),
+                    format!("{:?}: use letters, digits, '.', '_' and '-'", a.name),
+                ));
+            }
+            if names.contains(&a.name.as_str()) {
+                return Err(err(
+                    &format!("{k}.name"),
+                    format!("{:?} is used by two arms", a.name),
+                ));
+            }
+            names.push(&a.name);
+            let seeds = a.seeds.as_ref().unwrap_or(&self.seeds);
+            if seeds.is_empty() {
+                return Err(err(
+                    &format!("{k}.seeds"),
+                    format!(
+                        "arm {} has no seeds (give `seeds` at the top or in the arm)",
+                        a.name
+                    ),
+                ));
+            }
+            let mut s = seeds.clone();
+            s.sort();
+            s.dedup();
+            if s.len() != seeds.len() {
+                return Err(err(
+                    &format!("{k}.seeds"),
+                    format!("arm {} lists a seed twice: {seeds:?}", a.name),
+                ));
+            }
+            for o in &a.set {
+                check_override(o, &format!("{origin}: {k}.set"))?;
+            }
+        }
+        for o in &self.base.set {
+            check_override(o, &format!("{origin}: base.set"))?;
+        }
+        for o in &self.pretrained.set {
+            if !o.contains('=') {
+                return Err(err("pretrained.set", format!("{o:?} is not key=value")));
+            }
+        }
+        if self.pretrained.path.is_none() && !self.pretrained.make {
+            return Err(err(
+                "pretrained",
+                "give `path` (an existing pretrain output) or `make = true`".into(),
+            ));
+        }
+        if self.pretrained.path.is_some() && self.pretrained.make {
+            return Err(err(
+                "pretrained",
+                "`path` and `make = true` exclude each other".into(),
+            ));
+        }
+        let mut ns = self.repeats.noise_seeds.clone();
+        ns.sort();
+        ns.dedup();
+        if ns.len() != self.repeats.noise_seeds.len() {
+            return Err(err(
+                "repeats.noise_seeds",
+                format!("lists a seed twice: {:?}", self.repeats.noise_seeds),
+            ));
+        }
+        match self.executor.kind.as_str() {
+            "local" | "slurm" => {}
+            other => {
+                return Err(err(
+                    "executor.kind",
+                    format!("must be local or slurm, got {other:?}"),
+                ))
+            }
+        }
+        if self.executor.jobs == 0 {
+            return Err(err("executor.jobs", "must be at least 1".into()));
+        }
+        if self.executor.slurm.poll_seconds == 0 {
+            return Err(err(
+                "executor.slurm.poll_seconds",
+                "must be at least 1".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Every (arm, seed) in file order.
+    pub fn arm_seeds(&self) -> Vec<(&ArmSection, u64)> {
+        self.arms
+            .iter()
+            .flat_map(|a| {
+                a.seeds
+                    .as_ref()
+                    .unwrap_or(&self.seeds)
+                    .iter()
+                    .map(move |&s| (a, s))
+            })
+            .collect()
+    }
+}
+
+fn check_override(o: &str, key: &str) -> Result<()> {
+    if !o.contains('=') {
+        return Err(TrainError::config(key, format!("{o:?} is not key=value")));
+    }
+    let k = key_of(o);
+    if OWNED_KEYS.contains(&k) {
+        return Err(TrainError::config(
+            key,
+            format!(
+                "{o:?}: {k} is set by the campaign itself (its `seeds`, `iterations` and \
+                 `scan_every`)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MIN: &str = r#"
+name = "t"
+output = "out"
+iterations = 4
+scan_every = 2
+seeds = [1, 2]
+[pretrained]
+make = true
+[[arms]]
+name = "F"
+set = ["arm.kind=F"]
+[[arms]]
+name = "F0.15"
+set = ["arm.kind=F", "arm.fixed_sigma=0.15"]
+seeds = [1]
+"#;
+
+    #[test]
+    fn arms_take_the_campaign_seeds_unless_they_give_their_own() {
+        let c = CampaignFile::parse(MIN, "t.toml").unwrap();
+        let v: Vec<(String, u64)> = c
+            .arm_seeds()
+            .into_iter()
+            .map(|(a, s)| (a.name.clone(), s))
+            .collect();
+        assert_eq!(
+            v,
+            vec![("F".into(), 1), ("F".into(), 2), ("F0.15".into(), 1)]
+        );
+        assert_eq!(c.executor.kind, "local");
+        assert!(c.repeats.final_checkpoints && c.repeats.pretrained);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_line() {
+        let e = CampaignFile::parse(&MIN.replace("scan_every", "scan_evry"), "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("t.toml") && e.contains("scan_evry"), "{e}");
+        let e = CampaignFile::parse(&format!("{MIN}\n[executor]\njbos = 3\n"), "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("jbos") && e.contains("line"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        for (from, to, key) in [
+            ("name = \"F0.15\"", "name = \"F 0.15\"", "arms[1].name"),
+            ("name = \"F0.15\"", "name = \"F\"", "arms[1].name"),
+            ("seeds = [1]\n", "seeds = [1, 1]\n", "arms[1].seeds"),
+            ("iterations = 4", "iterations = 0", "iterations"),
+            (
+                "set = [\"arm.kind=F\"]",
+                "set = [\"run.iterations=9\"]",
+                "arms[0].set",
+            ),
+            ("make = true", "make = false", "pretrained"),
+        ] {
+            let text = MIN.replacen(from, to, 1);
+            let e = CampaignFile::parse(&text, "t.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{to}: {e}");
+        }
+        let e = CampaignFile::parse(&format!("{MIN}\n[executor]\nkind = \"pbs\"\n"), "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("executor.kind") && e.contains("pbs"), "{e}");
+    }
+
+    #[test]
+    fn shipped_presets_parse_and_have_the_paper_shape() {
+        let p = CampaignFile::preset("paper").unwrap();
+        assert_eq!((p.iterations, p.scan_every), (200, 20));
+        let runs: Vec<String> = p
+            .arm_seeds()
+            .into_iter()
+            .map(|(a, s)| format!("{}_s{s}", a.name))
+            .collect();
+        assert_eq!(
+            runs,
+            [
+                "F_s1337",
+                "F_s2337",
+                "F_s3337",
+                "R_s1337",
+                "R_s2337",
+                "R_s3337",
+                "K_s1337",
+                "K_s2337",
+                "K_s3337",
+                "F0.18_s1337",
+                "F0.15_s1337",
+                "F0.15_s2337"
+            ]
+        );
+        let q = CampaignFile::preset("quick").unwrap();
+        let qa: Vec<&str> = q.arms.iter().map(|a| a.name.as_str()).collect();
+        assert_eq!(qa, ["F", "R", "K", "F0.18", "F0.15"]);
+        assert!(CampaignFile::preset("nope")
+            .unwrap_err()
+            .to_string()
+            .contains("quick"));
+    }
+}

@@ -1,0 +1,345 @@
+//! The Slurm executor: the pending jobs of a phase become ONE `sbatch --array` job whose generated
+//! batch script maps `SLURM_ARRAY_TASK_ID` to a job's `flowgate` commands; the campaign waits with
+//! `squeue`, then reads each task's exit status from a file the script writes (no `sacct` or
+//! accounting database needed). Nothing finished is resubmitted, because the campaign only hands
+//! pending jobs to this executor, and a job array still queued from an earlier invocation is waited
+//! for instead of submitted twice.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use super::exec::{command_line, shell_quote, Job, JobOutcome};
+use super::file::SlurmSection;
+use crate::error::{Result, TrainError};
+use crate::rundir;
+
+/// What was submitted for a phase, kept in `<output>/slurm/<phase>.submitted.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Submitted {
+    pub job_id: String,
+    pub script: PathBuf,
+    /// Job names in array-index order.
+    pub jobs: Vec<String>,
+}
+
+fn run_err(op: &'static str, reason: String) -> TrainError {
+    TrainError::Run { op, reason }
+}
+
+/// The batch script for `jobs`: `#SBATCH` lines from the campaign, then a `case` over the array
+/// index. Each task appends its output to the job's own logs and writes its exit status to
+/// `<status_dir>/<array job id>_<index>.rc`.
+pub fn batch_script(
+    jobs: &[Job],
+    s: &SlurmSection,
+    bin: &Path,
+    job_name: &str,
+    slurm_dir: &Path,
+    workdir: &Path,
+) -> String {
+    let mut out = String::from("#!/bin/bash\n");
+    out.push_str(&format!("#SBATCH --job-name={}\n", shell_quote(job_name)));
+    let range = match s.max_parallel {
+        Some(k) => format!("0-{}%{k}", jobs.len().saturating_sub(1)),
+        None => format!("0-{}", jobs.len().saturating_sub(1)),
+    };
+    out.push_str(&format!("#SBATCH --array={range}\n"));
+    out.push_str(&format!(
+        "#SBATCH --output={}\n",
+        slurm_dir.join(format!("{job_name}_%A_%a.out")).display()
+    ));
+    for (flag, v) in [
+        ("partition", &s.partition),
+        ("account", &s.account),
+        ("time", &s.time),
+        ("mem", &s.mem),
+    ] {
+        if let Some(v) = v {
+            out.push_str(&format!("#SBATCH --{flag}={v}\n"));
+        }
+    }
+    if let Some(c) = s.cpus_per_task {
+        out.push_str(&format!("#SBATCH --cpus-per-task={c}\n"));
+    }
+    for a in &s.extra_args {
+        out.push_str(&format!("#SBATCH {a}\n"));
+    }
+    out.push_str("set -u\n");
+    out.push_str(&format!(
+        "cd {} || exit 1\n",
+        shell_quote(&workdir.to_string_lossy())
+    ));
+    out.push_str("task() {\n  case \"$1\" in\n");
+    for (i, j) in jobs.iter().enumerate() {
+        let cmds: Vec<String> = j
+            .commands
+            .iter()
+            .map(|c| {
+                format!(
+                    "{} >>{} 2>>{}",
+                    command_line(bin, c),
+                    shell_quote(&j.stdout.to_string_lossy()),
+                    shell_quote(&j.stderr.to_string_lossy())
+                )
+            })
+            .collect();
+        out.push_str(&format!(
+            "    {i}) # {}\n      mkdir -p {} && {} ;;\n",
+            j.name,
+            shell_quote(
+                &j.stderr
+                    .parent()
+                    .unwrap_or(Path::new("."))
+                    .to_string_lossy()
+            ),
+            cmds.join(" &&\n        ")
+        ));
+    }
+    out.push_str("    *) echo \"no task $1 in this array\" >&2; return 2 ;;\n  esac\n}\n");
+    out.push_str("task \"$SLURM_ARRAY_TASK_ID\"\nrc=$?\n");
+    out.push_str(&format!(
+        "echo \"$rc\" > {}/\"${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}.rc\"\nexit \"$rc\"\n",
+        shell_quote(&slurm_dir.to_string_lossy())
+    ));
+    out
+}
+
+/// Whether `squeue` still lists any task of the job. An unknown job id (purged after it ended)
+/// counts as gone.
+pub fn in_queue(job_id: &str) -> Result<bool> {
+    let o = Command::new("squeue")
+        .args(["-h", "-j", job_id, "-o", "%i"])
+        .output()
+        .map_err(|e| run_err("squeue", format!("cannot run squeue: {e}")))?;
+    if !o.status.success() {
+        let err = String::from_utf8_lossy(&o.stderr);
+        if err.contains("Invalid job id") {
+            return Ok(false);
+        }
+        return Err(run_err(
+            "squeue",
+            format!("squeue -j {job_id} failed: {}", err.trim()),
+        ));
+    }
+    Ok(!String::from_utf8_lossy(&o.stdout).trim().is_empty())
+}
+
+/// `sacct`'s state of each array task, where accounting is configured (else empty).
+fn sacct_states(job_id: &str) -> Vec<(String, String)> {
+    let Ok(o) = Command::new("sacct")
+        .args(["-n", "-P", "-X", "-j", job_id, "-o", "JobID,State"])
+        .output()
+    else {
+        return Vec::new();
+    };
+    if !o.status.success() {
+        return Vec::new();
+    }
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| l.split_once('|'))
+        .map(|(a, b)| (a.to_string(), b.to_string()))
+        .collect()
+}
+
+fn submitted_path(slurm_dir: &Path, phase: &str) -> PathBuf {
+    slurm_dir.join(format!("{phase}.submitted.json"))
+}
+
+/// Submits `jobs` as one array (or finds the array an earlier invocation left queued for the
+/// same jobs), waits until it leaves the queue, and returns one outcome per job.
+pub fn run_slurm(
+    jobs: &[Job],
+    s: &SlurmSection,
+    bin: &Path,
+    campaign: &str,
+    phase: &str,
+    slurm_dir: &Path,
+    workdir: &Path,
+    show: bool,
+) -> Result<Vec<JobOutcome>> {
+    std::fs::create_dir_all(slurm_dir).map_err(TrainError::io(slurm_dir))?;
+    let names: Vec<String> = jobs.iter().map(|j| j.name.clone()).collect();
+    let record = submitted_path(slurm_dir, phase);
+    let previous: Option<Submitted> = rundir::read_json(&record).ok();
+    let sub = match previous {
+        Some(p) if p.jobs == names && in_queue(&p.job_id)? => {
+            if show {
+                eprintln!(
+                    "slurm: array job {} for these {} {phase} jobs is still queued; waiting for it",
+                    p.job_id,
+                    names.len()
+                );
+            }
+            p
+        }
+        _ => {
+            let job_name = format!("flowgate-{campaign}-{}", phase.replace(' ', "-"));
+            let script = slurm_dir.join(format!("{}.sbatch", phase.replace(' ', "-")));
+            let text = batch_script(jobs, s, bin, &job_name, slurm_dir, workdir);
+            ckpt::atomic_write(&script, text.as_bytes())?;
+            let o = Command::new("sbatch")
+                .arg("--parsable")
+                .arg(&script)
+                .output()
+                .map_err(|e| run_err("sbatch", format!("cannot run sbatch: {e}")))?;
+            if !o.status.success() {
+                return Err(run_err(
+                    "sbatch",
+                    format!(
+                        "sbatch {} failed ({}): {}",
+                        script.display(),
+                        o.status,
+                        String::from_utf8_lossy(&o.stderr).trim()
+                    ),
+                ));
+            }
+            let out = String::from_utf8_lossy(&o.stdout);
+            let job_id = out
+                .trim()
+                .split(';')
+                .next()
+                .filter(|x| !x.is_empty() && x.chars().all(|c| c.is_ascii_digit()))
+                .ok_or_else(|| {
+                    run_err(
+                        "sbatch",
+                        format!("unexpected output of sbatch --parsable: {out:?}"),
+                    )
+                })?
+                .to_string();
+            let sub = Submitted {
+                job_id,
+                script,
+                jobs: names.clone(),
+            };
+            rundir::write_json(&record, &sub)?;
+            if show {
+                eprintln!(
+                    "slurm: submitted {} {phase} jobs as array job {} ({})",
+                    names.len(),
+                    sub.job_id,
+                    sub.script.display()
+                );
+            }
+            sub
+        }
+    };
+    let start = Instant::now();
+    let mut last_report = 0u64;
+    while in_queue(&sub.job_id)? {
+        std::thread::sleep(Duration::from_secs(s.poll_seconds));
+        let el = start.elapsed().as_secs();
+        if show && el >= last_report + 60 {
+            last_report = el;
+            let ended = (0..jobs.len())
+                .filter(|i| slurm_dir.join(format!("{}_{i}.rc", sub.job_id)).exists())
+                .count();
+            eprintln!(
+                "slurm: job {}: {ended}/{} {phase} tasks ended after {el} s",
+                sub.job_id,
+                jobs.len()
+            );
+        }
+    }
+    let states = sacct_states(&sub.job_id);
+    let secs = start.elapsed().as_secs_f64();
+    Ok(jobs
+        .iter()
+        .enumerate()
+        .map(|(i, j)| {
+            let rc_file = slurm_dir.join(format!("{}_{i}.rc", sub.job_id));
+            let (ok, detail) = match std::fs::read_to_string(&rc_file) {
+                Ok(t) if t.trim() == "0" => (true, "exit status 0".into()),
+                Ok(t) => (false, format!("exit status {} (array task {i})", t.trim())),
+                Err(_) => {
+                    let id = format!("{}_{i}", sub.job_id);
+                    let state = states
+                        .iter()
+                        .find(|(a, _)| *a == id)
+                        .map(|(_, st)| format!(", sacct state {st}"))
+                        .unwrap_or_default();
+                    (
+                        false,
+                        format!(
+                            "array task {id} wrote no exit status (cancelled, out of time or a \
+                             node failure{state}); see {}",
+                            slurm_dir
+                                .join(format!(
+                                    "flowgate-{campaign}-{}_{}_{i}.out",
+                                    phase.replace(' ', "-"),
+                                    sub.job_id
+                                ))
+                                .display()
+                        ),
+                    )
+                }
+            };
+            JobOutcome {
+                name: j.name.clone(),
+                ok,
+                detail,
+                seconds: secs,
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::ffi::OsString;
+
+    #[test]
+    fn batch_script_maps_array_indices_to_jobs_with_the_campaign_resources() {
+        let jobs: Vec<Job> = ["a", "b"]
+            .iter()
+            .map(|n| Job {
+                name: format!("run {n}"),
+                commands: vec![vec![
+                    OsString::from("train"),
+                    OsString::from("--set"),
+                    OsString::from(format!("x=[1, {n}]")),
+                ]],
+                stdout: PathBuf::from(format!("/shared/runs/{n}/stdout.log")),
+                stderr: PathBuf::from(format!("/shared/runs/{n}/stderr.log")),
+                progress: None,
+            })
+            .collect();
+        let s = SlurmSection {
+            partition: Some("gpu".into()),
+            account: Some("lab".into()),
+            time: Some("04:00:00".into()),
+            cpus_per_task: Some(4),
+            mem: Some("16G".into()),
+            max_parallel: Some(2),
+            extra_args: vec!["--qos=high".into()],
+            ..SlurmSection::default()
+        };
+        let t = batch_script(
+            &jobs,
+            &s,
+            Path::new("/opt/flowgate"),
+            "flowgate-c-runs",
+            Path::new("/shared/slurm"),
+            Path::new("/shared"),
+        );
+        for want in [
+            "#SBATCH --array=0-1%2\n",
+            "#SBATCH --partition=gpu\n",
+            "#SBATCH --account=lab\n",
+            "#SBATCH --time=04:00:00\n",
+            "#SBATCH --mem=16G\n",
+            "#SBATCH --cpus-per-task=4\n",
+            "#SBATCH --qos=high\n",
+            "#SBATCH --output=/shared/slurm/flowgate-c-runs_%A_%a.out\n",
+            "    1) # run b\n",
+            "/opt/flowgate train --set 'x=[1, b]' >>/shared/runs/b/stdout.log 2>>/shared/runs/b/stderr.log",
+            "echo \"$rc\" > /shared/slurm/\"${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}.rc\"",
+        ] {
+            assert!(t.contains(want), "missing {want:?} in\n{t}");
+        }
+    }
+}
