@@ -11,8 +11,10 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod bridge;
 pub mod builtin;
 
+pub use bridge::{BridgeConfig, BridgeEnv, BridgeSuite};
 pub use builtin::{BuiltinConfig, BuiltinSuite};
 
 /// One task of a suite, named by the instruction the policy is conditioned on.
@@ -60,6 +62,11 @@ pub struct StepOut {
     /// The episode could not go on (e.g. its simulator worker died); it ends and is never a
     /// success. Set together with `truncated`.
     pub failed: bool,
+    /// The env itself ended the episode in a terminal state that is not a success (a
+    /// gymnasium env's own `terminated`, e.g. a fallen Hopper). Set together with `truncated`;
+    /// unlike a time limit the final state is terminal, so a trainer must not bootstrap a
+    /// value from it.
+    pub env_terminal: bool,
 }
 
 impl StepOut {
@@ -123,10 +130,50 @@ pub enum EnvError {
         got: usize,
         expected: usize,
     },
-    #[error("{env}: this environment has no scripted expert")]
+    #[error(
+        "{env}: this environment has no scripted expert, so it cannot make demonstrations \
+         (pretrain); evaluate or fine-tune a policy trained elsewhere on it instead"
+    )]
     NoExpert { env: String },
+    #[error("{env}: worker {worker} did not start ({command}): {reason}{}", tail(stderr_tail))]
+    WorkerStart {
+        env: String,
+        worker: usize,
+        command: String,
+        reason: String,
+        stderr_tail: String,
+    },
+    #[error(
+        "{env}: worker {worker} keeps dying: {restarts} restarts in a row failed, last: \
+         {cause}{}",
+        tail(stderr_tail)
+    )]
+    WorkerGaveUp {
+        env: String,
+        worker: usize,
+        restarts: usize,
+        cause: String,
+        stderr_tail: String,
+    },
+    #[error("{env}: worker {worker} failed a {op} request: {reason}{}", tail(stderr_tail))]
+    Worker {
+        env: String,
+        worker: usize,
+        op: &'static str,
+        reason: String,
+        stderr_tail: String,
+    },
     #[error("{env}: {message}")]
     Other { env: String, message: String },
+}
+
+/// A worker's stderr tail as the end of an error message.
+fn tail(t: &str) -> String {
+    if t.trim().is_empty() {
+        String::new()
+    } else {
+        format!("\n  worker stderr (tail):\n    {}", t.lines().collect::<Vec<_>>().join("\n    "))
+    }
 }
 
 /// A vectorized multi-task environment: `num_slots` slots, slot `i` bound to `slot_task(i)`.
@@ -158,6 +205,12 @@ pub trait Suite: Send + Sync {
     fn spec(&self) -> &SuiteSpec;
     /// Builds an env with one slot per entry of `slot_tasks`, slot `i` bound to `slot_tasks[i]`.
     fn make(&self, slot_tasks: &[usize]) -> Result<Box<dyn VecEnv>, EnvError>;
+    /// Relative demonstration budget of each task for behaviour cloning (1 = the configured
+    /// `demos_per_task`): the suite's own knowledge of which tasks need more data to be learned
+    /// to the same level.
+    fn demo_weights(&self) -> Vec<f64> {
+        vec![1.0; self.spec().tasks.len()]
+    }
 }
 
 /// The suites that need no external files or processes, with their default configs (what

@@ -220,6 +220,20 @@ impl Suite for BuiltinSuite {
     fn make(&self, slot_tasks: &[usize]) -> Result<Box<dyn VecEnv>, EnvError> {
         Ok(Box::new(self.make_env(slot_tasks)?))
     }
+
+    /// Measured with the default BC recipe: pushing needs about twice the demonstrations of the
+    /// other tasks to reach the same middle range, and the two drawer tasks (whose skills the
+    /// drawer-blue demonstrations also teach) about half.
+    fn demo_weights(&self) -> Vec<f64> {
+        TASKS
+            .iter()
+            .map(|t| match t {
+                Task::PushGreen => 2.0,
+                Task::OpenDrawer | Task::CloseDrawer => 0.5,
+                _ => 1.0,
+            })
+            .collect()
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -432,6 +446,7 @@ impl VecEnv for BuiltinEnv {
                 terminated,
                 truncated,
                 failed: false,
+                env_terminal: false,
             };
         }
         Ok(())

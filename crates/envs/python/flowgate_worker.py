@@ -1,0 +1,463 @@
+"""flowgate environment worker: hosts gymnasium / Meta-World envs for the Rust bridge.
+
+Speaks the length-prefixed binary protocol of crates/envs/src/bridge/protocol.rs (version 1)
+over stdin (requests) and stdout (replies). Every message is a u32 little-endian payload
+length, then a tag byte and little-endian fields. Needs only numpy and the suite's own packages
+(gymnasium; metaworld for Meta-World). Anything a library prints goes to stderr, which the
+bridge keeps a tail of for its error messages.
+
+Usage: python flowgate_worker.py            (a worker; the bridge starts it)
+       python flowgate_worker.py bench ...  (in-process baseline of the bridge benchmark)
+"""
+
+import json
+import os
+import signal
+import struct
+import sys
+import time
+import traceback
+import warnings
+
+VERSION = 1
+MAGIC = b"FGBRIDGE"
+NO_VARIATION = 0xFFFFFFFF
+HELLO, RESET, STEP, EXPERT, CLOSE = 1, 2, 3, 4, 5
+SPEC, OBS, STEPPED, ACTIONS, BYE, ERROR = 101, 102, 103, 104, 105, 255
+FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED = 1, 2, 4
+METAWORLD_VERSION = "3.1.1"
+
+
+class WorkerError(Exception):
+    """An error the worker reports to the bridge (as an ERROR reply) and keeps serving."""
+
+
+def np_mod():
+    import numpy
+
+    return numpy
+
+
+class Box:
+    """Maps actions in [-1, 1] onto a finite Box action space and back."""
+
+    def __init__(self, space, name):
+        np = np_mod()
+        import gymnasium
+
+        if not isinstance(space, gymnasium.spaces.Box):
+            raise WorkerError(
+                f"{name}: action space {space} is not a Box; flowgate policies emit "
+                "continuous actions in [-1, 1]"
+            )
+        low = np.asarray(space.low, dtype=np.float64).reshape(-1)
+        high = np.asarray(space.high, dtype=np.float64).reshape(-1)
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+            raise WorkerError(
+                f"{name}: action space {space} is unbounded; [-1, 1] cannot be scaled onto it"
+            )
+        self.shape = space.shape
+        self.low, self.high = low, high
+        self.dim = low.size
+        self.identity = bool(np.all(low == -1.0) and np.all(high == 1.0))
+
+    def to_env(self, a):
+        np = np_mod()
+        a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
+        if not self.identity:
+            a = self.low + (a + 1.0) * 0.5 * (self.high - self.low)
+        return a.reshape(self.shape)
+
+    def from_env(self, a):
+        np = np_mod()
+        a = np.asarray(a, dtype=np.float64).reshape(-1)
+        if not self.identity:
+            a = 2.0 * (a - self.low) / (self.high - self.low) - 1.0
+        return np.clip(a, -1.0, 1.0)
+
+
+class Flat:
+    """Flattens an observation space (Box as is; Dict/Tuple through gymnasium.spaces.flatten)."""
+
+    def __init__(self, space, name):
+        import gymnasium
+
+        self.space = space
+        self.box = isinstance(space, gymnasium.spaces.Box)
+        try:
+            self.dim = int(gymnasium.spaces.flatdim(space))
+        except Exception as e:  # noqa: BLE001 - report the space, not the internals
+            raise WorkerError(f"{name}: observation space {space} cannot be flattened: {e}")
+
+    def __call__(self, obs):
+        np = np_mod()
+        import gymnasium
+
+        if self.box:
+            return np.asarray(obs, dtype=np.float64).reshape(-1)
+        return np.asarray(gymnasium.spaces.flatten(self.space, obs), dtype=np.float64)
+
+
+class GymSlot:
+    """One gymnasium env (`gymnasium.make(id, **kwargs)`); reset(seed) seeds the env."""
+
+    def __init__(self, env_id, kwargs, horizon):
+        import gymnasium
+
+        kw = dict(kwargs)
+        # Keep the env's own time limit out of the suite's way: the bridge truncates at the
+        # suite's horizon, so the env may run up to it.
+        if horizon:
+            kw.setdefault("max_episode_steps", horizon)
+        try:
+            self.env = gymnasium.make(env_id, **kw)
+        except Exception as e:  # noqa: BLE001
+            raise WorkerError(f"gymnasium.make({env_id!r}) failed: {type(e).__name__}: {e}")
+        self.name = env_id
+        self.act = Box(self.env.action_space, env_id)
+        self.flat = Flat(self.env.observation_space, env_id)
+        spec = getattr(self.env, "spec", None)
+        self.max_episode_steps = getattr(spec, "max_episode_steps", None)
+        self.obs = None
+
+    has_expert = False
+
+    def reset(self, seed, variation):
+        if variation != NO_VARIATION:
+            raise WorkerError(f"{self.name}: gymnasium envs have no goal variations")
+        obs, _ = self.env.reset(seed=seed)
+        self.obs = obs
+        return self.flat(obs)
+
+    def step(self, a):
+        obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a))
+        self.obs = obs
+        flags = 0
+        if bool(info.get("success", False)):
+            flags |= FLAG_SUCCESS
+        if terminated:
+            flags |= FLAG_TERMINATED
+        if truncated:
+            flags |= FLAG_TRUNCATED
+        return float(reward), flags, self.flat(obs)
+
+    def expert(self):
+        raise WorkerError(f"{self.name}: gymnasium envs have no scripted expert")
+
+    def close(self):
+        self.env.close()
+
+
+class MetaWorldSlot:
+    """One Meta-World v3 env in the MT setting (goal observable), with its scripted expert.
+
+    The initial state of an episode is the goal variation's `rand_vec`, drawn from the env's
+    own `_random_reset_space` by its seeded generator (Meta-World's `seeded_rand_vec` path),
+    so it is a pure function of the seed: the pool seed of (task, variation), or the episode
+    seed when variations are off. `mj_resetData` before each reset clears solver warm starts,
+    so nothing of the previous episode carries over.
+    """
+
+    def __init__(self, env_name, task_index, horizon, variation_seed):
+        import metaworld  # noqa: F401 - registers the envs
+        import mujoco
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS, MT10_V3_ARGS_KWARGS
+        from metaworld.policies import ENV_POLICY_MAP
+
+        if env_name not in ALL_V3_ENVIRONMENTS:
+            raise WorkerError(f"{env_name} is not a Meta-World v3 environment")
+        self.mujoco = mujoco
+        env = ALL_V3_ENVIRONMENTS[env_name]()
+        args = MT10_V3_ARGS_KWARGS.get(env_name)
+        kwargs = dict(args["kwargs"]) if args else {}
+        kwargs.pop("task_id", None)
+        # What metaworld.MT10 does for each of its tasks, minus the frozen goal: the goal is
+        # drawn per reset from the seeded generator.
+        env._set_task_inner(**kwargs)
+        env._set_task_called = True
+        env._freeze_rand_vec = False
+        env.seeded_rand_vec = True
+        if env._partially_observable:
+            env._partially_observable = False
+            del env.sawyer_observation_space
+        # The bridge truncates at the suite's horizon; Meta-World raises past max_path_length.
+        env.max_path_length = max(int(horizon), 1) + 1
+        self.env = env
+        self.name = env_name
+        self.task_index = task_index
+        self.variation_seed = variation_seed
+        self.act = Box(env.action_space, env_name)
+        self.obs_dim = int(env.observation_space.shape[0])
+        self.policy = ENV_POLICY_MAP[env_name]()
+        self.max_episode_steps = None
+        self.obs = None
+
+    has_expert = True
+
+    def variation_rng_seed(self, seed, variation):
+        if variation == NO_VARIATION:
+            return seed
+        np = np_mod()
+        ss = np.random.SeedSequence(
+            [self.variation_seed & 0xFFFFFFFF, self.variation_seed >> 32, self.task_index, variation]
+        )
+        w = ss.generate_state(2, np.uint32)
+        return int(w[0]) | (int(w[1]) << 32)
+
+    def reset(self, seed, variation):
+        self.mujoco.mj_resetData(self.env.model, self.env.data)
+        self.env.seed(self.variation_rng_seed(seed, variation))
+        obs, _ = self.env.reset()
+        self.obs = obs
+        return obs
+
+    def step(self, a):
+        obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a).astype(np_mod().float32))
+        self.obs = obs
+        flags = FLAG_SUCCESS if float(info.get("success", 0.0)) > 0.0 else 0
+        if terminated:
+            flags |= FLAG_TERMINATED
+        return float(reward), flags, obs
+
+    def expert(self):
+        return self.act.from_env(self.policy.get_action(self.obs))
+
+    def close(self):
+        self.env.close()
+
+
+def versions(kind):
+    import importlib.metadata as md
+
+    out = {"python": sys.version.split()[0]}
+    for pkg in ["numpy", "gymnasium"] + (["metaworld", "mujoco"] if kind == "metaworld" else []):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    return out
+
+
+def need(pkg, hint):
+    try:
+        __import__(pkg)
+    except ImportError as e:
+        raise WorkerError(
+            f"{sys.executable} cannot import {pkg} ({e}); {hint}"
+        )
+
+
+class Worker:
+    def __init__(self, out):
+        self.out = out
+        self.slots = []
+        self.probe = []
+
+    def hello(self, h):
+        kind = h["kind"]
+        for d in reversed(h.get("python_path", [])):
+            if d not in sys.path:
+                sys.path.insert(0, d)
+        hint = (
+            "create the Meta-World venv with scripts/setup-metaworld.sh, or point "
+            "suite.bridge.python at a Python that has metaworld==3.1.1"
+            if kind == "metaworld"
+            else "install gymnasium (and the env's own package) into the Python that "
+            "suite.bridge.python names"
+        )
+        need("numpy", hint)
+        need("gymnasium", hint)
+        if kind == "metaworld":
+            need("metaworld", hint)
+            v = versions(kind).get("metaworld")
+            if v != METAWORLD_VERSION:
+                raise WorkerError(
+                    f"metaworld {v} found in {sys.executable}; the bridge is written against "
+                    f"metaworld=={METAWORLD_VERSION} (scripts/setup-metaworld.sh installs it)"
+                )
+            make = lambda t: MetaWorldSlot(h["tasks"][t], t, h["horizon"], h["variation_seed"])
+        elif kind == "gym":
+            make = lambda t: GymSlot(h["tasks"][t], h["env_kwargs"], h["horizon"])
+        else:
+            raise WorkerError(f"unknown worker kind {kind!r} (metaworld or gym)")
+        # A probe (no slots) builds one env per task to report the shapes.
+        if h["slots"]:
+            self.slots = [make(t) for t in h["slots"]]
+            shown = {}
+            for t, s in zip(h["slots"], self.slots):
+                shown.setdefault(t, s)
+        else:
+            shown = {t: make(t) for t in range(len(h["tasks"]))}
+            self.probe = list(shown.values())
+        tasks = []
+        for t, name in enumerate(h["tasks"]):
+            s = shown.get(t)
+            if s is None:
+                tasks.append(None)
+                continue
+            obs_dim = s.obs_dim if isinstance(s, MetaWorldSlot) else s.flat.dim
+            tasks.append(
+                {
+                    "name": name,
+                    "obs_dim": obs_dim,
+                    "act_dim": s.act.dim,
+                    "has_expert": s.has_expert,
+                    "max_episode_steps": s.max_episode_steps,
+                }
+            )
+        tasks = [t for t in tasks if t is not None]
+        for s in self.probe:
+            s.close()
+        self.probe = []
+        return {"tasks": tasks, "versions": versions(kind)}
+
+    def slot(self, i):
+        if i >= len(self.slots):
+            raise WorkerError(f"slot {i} out of range (this worker hosts {len(self.slots)})")
+        return self.slots[i]
+
+
+def read_exact(inp, n):
+    buf = b""
+    while len(buf) < n:
+        chunk = inp.read(n - len(buf))
+        if not chunk:
+            return None
+        buf += chunk
+    return buf
+
+
+def send(out, payload):
+    out.write(struct.pack("<I", len(payload)) + payload)
+    out.flush()
+
+
+def f32s(values):
+    np = np_mod()
+    a = np.asarray(values, dtype="<f4").reshape(-1)
+    return struct.pack("<I", a.size) + a.tobytes()
+
+
+def serve(inp, out):
+    w = Worker(out)
+    hello_done = False
+    while True:
+        head = read_exact(inp, 4)
+        if head is None:
+            return  # the bridge is gone
+        (n,) = struct.unpack("<I", head)
+        msg = read_exact(inp, n)
+        if msg is None:
+            return
+        tag = msg[0]
+        try:
+            if tag == HELLO:
+                if msg[1:9] != MAGIC:
+                    raise WorkerError("HELLO without the FGBRIDGE magic")
+                (v, ln) = struct.unpack_from("<II", msg, 9)
+                if v != VERSION:
+                    raise WorkerError(f"protocol version {v}; this worker speaks {VERSION}")
+                h = json.loads(msg[17 : 17 + ln].decode())
+                spec = w.hello(h)
+                hello_done = True
+                text = json.dumps(spec).encode()
+                send(out, bytes([SPEC]) + struct.pack("<II", VERSION, len(text)) + text)
+                continue
+            if not hello_done:
+                raise WorkerError(f"request tag {tag} before HELLO")
+            if tag == RESET:
+                (k,) = struct.unpack_from("<I", msg, 1)
+                parts = [bytes([OBS]), struct.pack("<I", k)]
+                for j in range(k):
+                    slot, seed, variation = struct.unpack_from("<IQI", msg, 5 + 16 * j)
+                    parts.append(struct.pack("<I", slot) + f32s(w.slot(slot).reset(seed, variation)))
+                send(out, b"".join(parts))
+            elif tag == STEP:
+                np = np_mod()
+                k, d = struct.unpack_from("<II", msg, 1)
+                parts = [bytes([STEPPED]), struct.pack("<I", k)]
+                at = 9
+                for _ in range(k):
+                    (slot,) = struct.unpack_from("<I", msg, at)
+                    a = np.frombuffer(msg, dtype="<f4", count=d, offset=at + 4).astype(np.float64)
+                    at += 4 + 4 * d
+                    s = w.slot(slot)
+                    if d != s.act.dim:
+                        raise WorkerError(f"slot {slot}: {d} action values, the env takes {s.act.dim}")
+                    reward, flags, obs = s.step(a)
+                    parts.append(struct.pack("<IfB", slot, reward, flags) + f32s(obs))
+                send(out, b"".join(parts))
+            elif tag == EXPERT:
+                (k,) = struct.unpack_from("<I", msg, 1)
+                parts = [bytes([ACTIONS]), struct.pack("<I", k)]
+                for j in range(k):
+                    (slot,) = struct.unpack_from("<I", msg, 5 + 4 * j)
+                    parts.append(struct.pack("<I", slot) + f32s(w.slot(slot).expert()))
+                send(out, b"".join(parts))
+            elif tag == CLOSE:
+                for s in w.slots:
+                    s.close()
+                send(out, bytes([BYE]))
+                return
+            else:
+                raise WorkerError(f"unknown request tag {tag}")
+        except Exception as e:  # noqa: BLE001 - every failure goes back to the bridge
+            text = (str(e) if isinstance(e, WorkerError) else traceback.format_exc()).encode()
+            send(out, bytes([ERROR]) + struct.pack("<I", len(text)) + text)
+
+
+def bench(argv):
+    """In-process baseline: steps the same envs with the same actions as the bridge bench.
+
+    bench KIND TASKS(comma) SLOT_TASKS(comma) HORIZON ACTIONS_FILE STEPS -> prints steps/s.
+    The actions file holds STEPS x slots x act_dim little-endian f32 (what the Rust side used);
+    a slot whose episode reaches the horizon is reset with the next seed, outside the timing.
+    """
+    np = np_mod()
+    kind, tasks, slot_tasks, horizon, path, steps = argv
+    tasks = tasks.split(",")
+    slot_tasks = [int(t) for t in slot_tasks.split(",")]
+    horizon, steps = int(horizon), int(steps)
+    if kind == "metaworld":
+        slots = [MetaWorldSlot(tasks[t], t, horizon, 0) for t in slot_tasks]
+    else:
+        slots = [GymSlot(tasks[t], {}, horizon) for t in slot_tasks]
+    d = slots[0].act.dim
+    acts = np.fromfile(path, dtype="<f4").reshape(steps, len(slots), d)
+    seeds = [0] * len(slots)
+    counts = [0] * len(slots)
+    for i, s in enumerate(slots):
+        s.reset(i, NO_VARIATION)
+    spent = 0.0
+    for t in range(steps):
+        t0 = time.perf_counter()
+        for i, s in enumerate(slots):
+            _, _, obs = s.step(acts[t, i])
+            np.asarray(obs, dtype="<f4")  # the bridge converts too
+        spent += time.perf_counter() - t0
+        for i, s in enumerate(slots):
+            counts[i] += 1
+            if counts[i] >= horizon:
+                seeds[i] += 1
+                counts[i] = 0
+                s.reset(seeds[i] * 1000 + i, NO_VARIATION)
+    print(json.dumps({"steps_per_s": steps * len(slots) / spent, "seconds": spent}))
+
+
+def main():
+    warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
+    if len(sys.argv) > 1 and sys.argv[1] == "bench":
+        bench(sys.argv[2:])
+        return
+    # The bridge's Ctrl-C handling ends us through stdin; don't die mid-frame on SIGINT.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    inp = os.fdopen(os.dup(0), "rb", buffering=0)
+    out = os.fdopen(os.dup(1), "wb")
+    # Whatever a library prints must not corrupt the protocol stream: fd 1 becomes stderr.
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    serve(inp, out)
+
+
+if __name__ == "__main__":
+    main()
