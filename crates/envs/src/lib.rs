@@ -135,7 +135,10 @@ pub enum EnvError {
          (pretrain); evaluate or fine-tune a policy trained elsewhere on it instead"
     )]
     NoExpert { env: String },
-    #[error("{env}: worker {worker} did not start ({command}): {reason}{}", tail(stderr_tail))]
+    #[error(
+        "{env}: worker {worker} did not start ({command}): {reason}{}",
+        tail(stderr_tail)
+    )]
     WorkerStart {
         env: String,
         worker: usize,
@@ -155,7 +158,10 @@ pub enum EnvError {
         cause: String,
         stderr_tail: String,
     },
-    #[error("{env}: worker {worker} failed a {op} request: {reason}{}", tail(stderr_tail))]
+    #[error(
+        "{env}: worker {worker} failed a {op} request: {reason}{}",
+        tail(stderr_tail)
+    )]
     Worker {
         env: String,
         worker: usize,
@@ -172,7 +178,10 @@ fn tail(t: &str) -> String {
     if t.trim().is_empty() {
         String::new()
     } else {
-        format!("\n  worker stderr (tail):\n    {}", t.lines().collect::<Vec<_>>().join("\n    "))
+        format!(
+            "\n  worker stderr (tail):\n    {}",
+            t.lines().collect::<Vec<_>>().join("\n    ")
+        )
     }
 }
 

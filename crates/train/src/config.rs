@@ -34,9 +34,10 @@ impl Default for SuiteConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BcConfig {
-    /// Demonstrations collected per task (only successful ones are kept).
+    /// Demonstrations collected per task (only successful ones are kept), scaled per task by the
+    /// suite's demonstration weights (the built-in suite: push-green ×2, the drawer tasks ×0.5).
     pub demos_per_task: usize,
-    /// Per-task demonstration budgets that replace `demos_per_task`, by task name.
+    /// Per-task demonstration budgets that replace the scaled `demos_per_task`, by task name.
     pub demos_override: std::collections::BTreeMap<String, usize>,
     /// Std of the Gaussian noise added to the expert's executed action (labels stay clean).
     pub expert_noise: f64,
@@ -55,11 +56,11 @@ pub struct BcConfig {
 impl Default for BcConfig {
     fn default() -> Self {
         BcConfig {
-            demos_per_task: 40,
+            demos_per_task: 120,
             demos_override: std::collections::BTreeMap::new(),
             expert_noise: 0.3,
             demo_seed: 7_000_001,
-            epochs: 30,
+            epochs: 60,
             batch_size: 256,
             lr: 1e-3,
             weight_decay: 1e-4,

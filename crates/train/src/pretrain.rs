@@ -61,8 +61,10 @@ pub fn protocol(cfg: &Config, spec: &envs::SuiteSpec, noise_seed: u64) -> Protoc
     }
 }
 
-/// Demonstrations per task: `bc.demos_per_task`, or the task's entry in `bc.demos_override`.
-pub fn demo_budgets(cfg: &Config, spec: &envs::SuiteSpec) -> Result<Vec<usize>> {
+/// Demonstrations per task: the task's entry in `bc.demos_override`, else `bc.demos_per_task`
+/// scaled by the suite's demonstration weight for the task.
+pub fn demo_budgets(cfg: &Config, suite: &dyn envs::Suite) -> Result<Vec<usize>> {
+    let spec = suite.spec();
     for name in cfg.bc.demos_override.keys() {
         if !spec.tasks.iter().any(|t| &t.name == name) {
             return Err(TrainError::config(
@@ -71,15 +73,17 @@ pub fn demo_budgets(cfg: &Config, spec: &envs::SuiteSpec) -> Result<Vec<usize>> 
             ));
         }
     }
+    let weights = suite.demo_weights();
     Ok(spec
         .tasks
         .iter()
-        .map(|t| {
+        .zip(weights)
+        .map(|(t, w)| {
             cfg.bc
                 .demos_override
                 .get(&t.name)
                 .copied()
-                .unwrap_or(cfg.bc.demos_per_task)
+                .unwrap_or(((cfg.bc.demos_per_task as f64) * w).round().max(1.0) as usize)
         })
         .collect())
 }
@@ -97,7 +101,7 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
     let pc = resolved_policy(cfg, &spec)?;
-    let budgets = demo_budgets(cfg, &spec)?;
+    let budgets = demo_budgets(cfg, suite.as_ref())?;
     if progress {
         eprintln!(
             "pretrain: collecting {} demonstrations on {} ({} tasks)",
