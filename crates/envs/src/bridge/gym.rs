@@ -27,8 +27,7 @@ pub(crate) fn probe_def(
     if ids.is_empty() || ids.iter().any(|i| i.trim().is_empty()) {
         return Err(EnvError::Other {
             env: name,
-            message: "a gym suite needs env ids: gym:<EnvId>[,<EnvId>…], e.g. gym:Hopper-v5"
-                .into(),
+            message: "a gym suite needs env ids: gym:<EnvId>[,<EnvId>…], e.g. gym:Hopper-v5".into(),
         });
     }
     let start_err = |reason: String, tail: String| EnvError::WorkerStart {
@@ -38,7 +37,11 @@ pub(crate) fn probe_def(
         reason,
         stderr_tail: tail,
     };
-    let mut link = Link::new(launcher.launch(0).map_err(|e| start_err(e, String::new()))?);
+    let mut link = Link::new(
+        launcher
+            .launch(0)
+            .map_err(|e| start_err(e, String::new()))?,
+    );
     let hello = Request::Hello(Hello {
         kind: "gym".into(),
         tasks: ids.to_vec(),
@@ -109,7 +112,11 @@ pub(crate) fn probe_def(
         .iter()
         .map(|id| TaskSpec {
             name: id.clone(),
-            instruction: cfg.instructions.get(id).cloned().unwrap_or_else(|| id.clone()),
+            instruction: cfg
+                .instructions
+                .get(id)
+                .cloned()
+                .unwrap_or_else(|| id.clone()),
         })
         .collect();
     Ok(SuiteDef {

@@ -235,9 +235,7 @@ impl Link {
             }
             Ok(Err(why)) => Err(LinkError::Garbled(why)),
             Err(RecvTimeoutError::Timeout) => Err(LinkError::Timeout(timeout)),
-            Err(RecvTimeoutError::Disconnected) => {
-                Err(LinkError::Dead("its stdout closed".into()))
-            }
+            Err(RecvTimeoutError::Disconnected) => Err(LinkError::Dead("its stdout closed".into())),
         }
     }
 
@@ -277,7 +275,10 @@ impl Link {
         let _ = self
             .rx
             .recv_timeout(deadline.saturating_duration_since(Instant::now()));
-        drop(std::mem::replace(&mut self.stdin, Box::new(std::io::sink())));
+        drop(std::mem::replace(
+            &mut self.stdin,
+            Box::new(std::io::sink()),
+        ));
         let left = deadline.saturating_duration_since(Instant::now());
         if self.control.exit_status(left).is_none() {
             self.control.kill();

@@ -31,9 +31,17 @@ pub const DEFAULT_SUCCESS_HOLD: usize = 1;
 
 /// (short name, Meta-World env name, instruction), in MT10's order.
 pub const TASKS: [(&str, &str, &str); 10] = [
-    ("reach", "reach-v3", "reach the goal position with the gripper"),
+    (
+        "reach",
+        "reach-v3",
+        "reach the goal position with the gripper",
+    ),
     ("push", "push-v3", "push the puck to the goal"),
-    ("pick-place", "pick-place-v3", "pick up the puck and place it at the goal"),
+    (
+        "pick-place",
+        "pick-place-v3",
+        "pick up the puck and place it at the goal",
+    ),
     ("door-open", "door-open-v3", "open the door"),
     ("drawer-open", "drawer-open-v3", "open the drawer"),
     ("drawer-close", "drawer-close-v3", "close the drawer"),

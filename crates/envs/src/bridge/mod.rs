@@ -32,8 +32,8 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use crate::{episode_seed, EnvError, EpisodeId, StepOut, Suite, SuiteSpec, TaskSpec, VecEnv};
-use link::{Link, LinkError};
 pub use link::{Control, Launched, Launcher, ProcessLauncher};
+use link::{Link, LinkError};
 use protocol::{Hello, Reply, Request, WorkerSpec, NO_VARIATION};
 
 /// Settings of a bridge suite (`[suite.bridge]` in a run configuration).
@@ -306,7 +306,7 @@ impl std::fmt::Display for Incident {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "worker {} failed during {}: {} ({}); restarted ({} in a row); failed episodes: ",
+            "worker {} failed during {}: {} ({}); restarting it (attempt {} in a row); failed episodes: ",
             self.worker, self.op, self.cause, self.status, self.restart
         )?;
         if self.failed_episodes.is_empty() {
@@ -323,7 +323,11 @@ impl std::fmt::Display for Incident {
             )?;
         }
         if !self.stderr_tail.is_empty() {
-            write!(f, "\n  worker stderr (tail):\n    {}", indent(&self.stderr_tail))?;
+            write!(
+                f,
+                "\n  worker stderr (tail):\n    {}",
+                indent(&self.stderr_tail)
+            )?;
         }
         Ok(())
     }
@@ -498,8 +502,7 @@ impl BridgeEnv {
     /// Waits for the SPEC of a launched worker and checks it against the suite.
     fn handshake(&self, i: usize, started: (Link, Instant)) -> Result<Link, (String, String)> {
         let (mut link, t0) = started;
-        let wait = Duration::from_secs_f64(self.cfg.start_timeout_s)
-            .saturating_sub(t0.elapsed());
+        let wait = Duration::from_secs_f64(self.cfg.start_timeout_s).saturating_sub(t0.elapsed());
         let fail = |mut link: Link, why: String| {
             let (status, tail) = link.kill();
             Err((format!("{why} ({status})"), tail))
@@ -641,7 +644,7 @@ impl BridgeEnv {
                     cause: format!("{cause} ({status})"),
                     stderr_tail: tail,
                 };
-                eprintln!("flowgate bridge: {}: {e}", self.def.spec.name);
+                eprintln!("flowgate bridge: {e}");
                 return Err(e);
             }
             self.workers[w].in_a_row += 1;

@@ -117,7 +117,10 @@ pub struct Stepped {
 /// A reply, as a worker builds it and the client decodes it.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Reply {
-    Spec { version: u32, spec: WorkerSpec },
+    Spec {
+        version: u32,
+        spec: WorkerSpec,
+    },
     /// `(slot, observation)` per reset slot.
     Obs(Vec<(u32, Vec<f32>)>),
     Stepped(Vec<Stepped>),
@@ -200,15 +203,21 @@ impl<'a> Reader<'a> {
     }
 
     fn u32(&mut self) -> Result<u32, DecodeError> {
-        Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
     }
 
     fn u64(&mut self) -> Result<u64, DecodeError> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
 
     fn f32(&mut self) -> Result<f32, DecodeError> {
-        Ok(f32::from_le_bytes(self.take(4)?.try_into().expect("4 bytes")))
+        Ok(f32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
     }
 
     /// A count of items of at least `min_item` bytes each, checked against what is left so a
@@ -304,7 +313,9 @@ impl Request {
 
     /// Parses a request payload (what a worker written in Rust does).
     pub fn decode(payload: &[u8]) -> Result<Request, DecodeError> {
-        let tag = *payload.first().ok_or_else(|| bad("request", "empty payload"))?;
+        let tag = *payload
+            .first()
+            .ok_or_else(|| bad("request", "empty payload"))?;
         let r = match tag {
             HELLO => {
                 let mut r = Reader::new(payload, "HELLO");
@@ -411,7 +422,9 @@ impl Reply {
 
     /// Parses a reply payload.
     pub fn decode(payload: &[u8]) -> Result<Reply, DecodeError> {
-        let tag = *payload.first().ok_or_else(|| bad("reply", "empty payload"))?;
+        let tag = *payload
+            .first()
+            .ok_or_else(|| bad("reply", "empty payload"))?;
         let rows = |what: &'static str| -> Result<Vec<(u32, Vec<f32>)>, DecodeError> {
             let mut r = Reader::new(payload, what);
             let n = r.count(8)?;
@@ -564,12 +577,21 @@ mod tests {
         assert_eq!(e.what, "OBS");
         let mut long = full.clone();
         long.push(0);
-        assert!(Reply::decode(&long).unwrap_err().reason.contains("trailing"));
+        assert!(Reply::decode(&long)
+            .unwrap_err()
+            .reason
+            .contains("trailing"));
         // A count far beyond the payload is refused before allocating.
         let mut huge = vec![OBS];
         huge.extend_from_slice(&u32::MAX.to_le_bytes());
-        assert!(Reply::decode(&huge).unwrap_err().reason.contains("does not fit"));
-        assert!(Reply::decode(&[42]).unwrap_err().reason.contains("unknown tag 42"));
+        assert!(Reply::decode(&huge)
+            .unwrap_err()
+            .reason
+            .contains("does not fit"));
+        assert!(Reply::decode(&[42])
+            .unwrap_err()
+            .reason
+            .contains("unknown tag 42"));
         let mut wrong = Request::Hello(hello()).encode();
         wrong[9..13].copy_from_slice(&2u32.to_le_bytes());
         assert!(Request::decode(&wrong)

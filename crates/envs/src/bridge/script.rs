@@ -21,7 +21,11 @@ fn content_hash(s: &str) -> u64 {
 
 /// Where the script is written.
 pub fn cache_dir() -> PathBuf {
-    let var = |k: &str| std::env::var_os(k).filter(|v| !v.is_empty()).map(PathBuf::from);
+    let var = |k: &str| {
+        std::env::var_os(k)
+            .filter(|v| !v.is_empty())
+            .map(PathBuf::from)
+    };
     if let Some(d) = var("FLOWGATE_CACHE_DIR") {
         return d;
     }
@@ -34,10 +38,7 @@ pub fn cache_dir() -> PathBuf {
 /// Writes the script if it is not there yet (or differs) and returns its path.
 pub fn installed_path() -> std::io::Result<PathBuf> {
     let dir = cache_dir();
-    let path = dir.join(format!(
-        "flowgate_worker-{:016x}.py",
-        content_hash(SOURCE)
-    ));
+    let path = dir.join(format!("flowgate_worker-{:016x}.py", content_hash(SOURCE)));
     if std::fs::read(&path).is_ok_and(|b| b == SOURCE.as_bytes()) {
         return Ok(path);
     }
