@@ -19,6 +19,9 @@ pub struct SuiteConfig {
     pub name: String,
     /// Options of the built-in suite.
     pub builtin: envs::builtin::BuiltinConfig,
+    /// Options of the Python worker bridge (`metaworld-mt10`, `gym:<EnvId>`): interpreter,
+    /// workers, horizon, hold, timeouts, restart limit (defaults in `envs::BridgeConfig`).
+    pub bridge: envs::BridgeConfig,
 }
 
 impl Default for SuiteConfig {
@@ -26,6 +29,7 @@ impl Default for SuiteConfig {
         SuiteConfig {
             name: "builtin".into(),
             builtin: envs::builtin::BuiltinConfig::default(),
+            bridge: envs::BridgeConfig::default(),
         }
     }
 }
@@ -456,6 +460,10 @@ impl Config {
             .controller
             .validate()
             .map_err(|(k, reason)| TrainError::config(format!("arm.controller.{k}"), reason))?;
+        self.suite
+            .bridge
+            .validate()
+            .map_err(|(k, reason)| TrainError::config(format!("suite.bridge.{k}"), reason))?;
         nonzero("run.scan_every", self.run.scan_every)?;
         let mut pc = self.policy.clone();
         // The suite fills these in; validate the rest with placeholders.

@@ -11,9 +11,21 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
         "builtin" => Ok(Box::new(envs::builtin::BuiltinSuite::new(
             cfg.builtin.clone(),
         )?)),
+        "metaworld-mt10" => Ok(Box::new(envs::BridgeSuite::metaworld_mt10(
+            cfg.bridge.clone(),
+        )?)),
+        other if other.starts_with("gym:") => {
+            let ids: Vec<String> = other["gym:".len()..]
+                .split(',')
+                .map(|s| s.trim().to_string())
+                .collect();
+            Ok(Box::new(envs::BridgeSuite::gym(&ids, cfg.bridge.clone())?))
+        }
         other => Err(TrainError::config(
             "suite.name",
-            format!("unknown suite {other:?} (known: builtin)"),
+            format!(
+                "unknown suite {other:?} (known: builtin, metaworld-mt10, gym:<EnvId>[,<EnvId>…])"
+            ),
         )),
     }
 }

@@ -1122,3 +1122,36 @@ pub(crate) fn spec_of(
         tasks,
     }
 }
+
+/// A suite that needs something outside the binary, as `flowgate suite list` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OptionalSuite {
+    pub spec: SuiteSpec,
+    /// What it needs, with the command that installs it.
+    pub requires: String,
+    /// The interpreter the default settings would use, and whether it exists.
+    pub python: String,
+    pub python_found: bool,
+}
+
+/// The optional suites with a fixed spec (Meta-World MT10); starts no process.
+pub fn optional_suites() -> Vec<OptionalSuite> {
+    let cfg = BridgeConfig::default();
+    let python = cfg.resolve_python();
+    let found = if python.components().count() > 1 {
+        python.exists()
+    } else {
+        // A bare name (python3): look it up on PATH.
+        std::env::var_os("PATH").is_some_and(|p| {
+            std::env::split_paths(&p).any(|d| d.join(&python).exists())
+        })
+    };
+    vec![OptionalSuite {
+        spec: metaworld::mt10_def(&cfg).spec,
+        requires: "a Python with metaworld==3.1.1 (scripts/setup-metaworld.sh creates \
+                   .venv-metaworld; or set suite.bridge.python)"
+            .into(),
+        python: python.display().to_string(),
+        python_found: found,
+    }]
+}

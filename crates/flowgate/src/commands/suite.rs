@@ -26,11 +26,11 @@ pub fn run(cmd: SuiteCommand) -> anyhow::Result<()> {
                 .iter()
                 .map(|s| s.spec().clone())
                 .collect();
+            let optional = envs::bridge::optional_suites();
             let text = if args.json {
-                serde_json::to_string_pretty(&specs).context("encoding the suite list as JSON")?
-                    + "\n"
+                list_json(&specs, &optional)?
             } else {
-                list_text(&specs)
+                list_text(&specs) + &optional_text(&optional)
             };
             std::io::stdout()
                 .lock()
@@ -38,6 +38,41 @@ pub fn run(cmd: SuiteCommand) -> anyhow::Result<()> {
                 .context("writing the suite list to stdout")
         }
     }
+}
+
+/// The suites as a JSON array of specs; an optional suite's spec also carries `requires`,
+/// `python` and `python_found`.
+fn list_json(specs: &[SuiteSpec], optional: &[envs::bridge::OptionalSuite]) -> anyhow::Result<String> {
+    let mut all = Vec::new();
+    for s in specs {
+        all.push(serde_json::to_value(s)?);
+    }
+    for o in optional {
+        let mut v = serde_json::to_value(&o.spec)?;
+        let m = v.as_object_mut().expect("a spec is an object");
+        m.insert("requires".into(), o.requires.clone().into());
+        m.insert("python".into(), o.python.clone().into());
+        m.insert("python_found".into(), o.python_found.into());
+        all.push(v);
+    }
+    Ok(serde_json::to_string_pretty(&all).context("encoding the suite list as JSON")? + "\n")
+}
+
+/// The optional suites like the embedded ones, each with what it needs, then the gym family.
+fn optional_text(optional: &[envs::bridge::OptionalSuite]) -> String {
+    let mut out = String::new();
+    for o in optional {
+        out += &list_text(std::slice::from_ref(&o.spec));
+        out += &format!(
+            "  needs {}; python {} ({})\n",
+            o.requires,
+            o.python,
+            if o.python_found { "found" } else { "not found" }
+        );
+    }
+    out += "gym:<EnvId>[,<EnvId>...]: any gymnasium env, one task per id, obs/act/horizon from the \
+            env, the env's own reward; needs a Python with gymnasium and the env's package\n";
+    out
 }
 
 /// One header line per suite, then one line per task: index, name, instruction.
@@ -87,9 +122,26 @@ mod tests {
             .iter()
             .map(|s| s.spec().clone())
             .collect();
-        let json = serde_json::to_string_pretty(&specs).unwrap();
+        let optional = envs::bridge::optional_suites();
+        let json = list_json(&specs, &optional).unwrap();
         let back: Vec<SuiteSpec> = serde_json::from_str(&json).unwrap();
-        assert_eq!(back, specs);
+        assert_eq!(back[..specs.len()], specs[..]);
+        assert_eq!(back[specs.len()], optional[0].spec);
+        assert_eq!(back[specs.len()].name, "metaworld-mt10");
+        assert!(json.contains("\"requires\": \"a Python with metaworld==3.1.1"));
         assert!(json.contains("\"instruction\": \"stack the green block on the red block\""));
+    }
+
+    #[test]
+    fn text_lists_mt10_with_what_it_needs_and_the_gym_family() {
+        let text = optional_text(&envs::bridge::optional_suites());
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines[0],
+            "metaworld-mt10: 10 tasks, obs 39, act 4, horizon 200, success hold 1"
+        );
+        assert!(lines[5].starts_with("   4  drawer-open") && lines[5].ends_with("open the drawer"));
+        assert!(lines[11].starts_with("  needs a Python with metaworld==3.1.1"), "{}", lines[11]);
+        assert!(lines[12].starts_with("gym:<EnvId>"));
     }
 }
