@@ -58,25 +58,32 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
     let cfg = a.config.resolve()?;
     let out = train::pretrain::pretrain(&cfg, &a.out, !a.quiet)?;
     println!(
-        "pretrained {} in {:.1} s (bc {:.1} s, {} samples, final loss {:.4})",
+        "pretrained {} in {:.1} s (bc {:.1} s, {} samples, final loss {:.4}); demos = kept/tried",
         a.out.display(),
         out.seconds,
         out.bc.seconds,
         out.bc.samples,
         out.bc.loss.last().copied().unwrap_or(f64::NAN)
     );
+    let w = out
+        .tare
+        .tasks
+        .iter()
+        .map(|t| t.name.len())
+        .max()
+        .unwrap_or(4)
+        .max(4);
     println!(
-        "{:<6} {:<60} {:>7} {:>6}",
-        "task", "instruction", "demos", "tare"
+        "{:<w$}  {:>9}  {:>13}  instruction",
+        "task", "demos", "tare"
     );
     let mut total = 0.0;
     for t in &out.tare.tasks {
         let rate = t.successes as f64 / t.episodes as f64;
         total += rate;
-        println!(
-            "{:<6} {:<60} {:>3}/{:<3} {:>6.3}",
-            t.name, t.instruction, out.demos_kept[t.task], out.demos_attempted[t.task], rate
-        );
+        let demos = format!("{}/{}", out.demos_kept[t.task], out.demos_attempted[t.task]);
+        let tare = format!("{}/{} {:.3}", t.successes, t.episodes, rate);
+        println!("{:<w$}  {demos:>9}  {tare:>13}  {}", t.name, t.instruction);
     }
     println!(
         "mean tare {:.3} over {} tasks; scan written to {}",
@@ -144,6 +151,14 @@ pub fn stored_config(run: &Path) -> Result<Option<(String, String)>> {
     )))
 }
 
+/// `bc` when the checkpoint is a pretrain output's (its tare carries that arm, and a repeat scan
+/// of the same weights must agree with it).
+fn pretrain_arm(ckpt_dir: &Path) -> Option<String> {
+    let run = run_of(ckpt_dir)?;
+    let v: serde_json::Value = rundir::read_json(&run.join("config.json")).ok()?;
+    (v.get("kind")?.as_str()? == "pretrain").then(|| "bc".to_string())
+}
+
 pub fn eval(a: EvalArgs) -> Result<()> {
     let kind = match a.kind.as_str() {
         "canonical" => ScanKind::Canonical,
@@ -196,7 +211,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             instrument: cfg.scan.instrument.clone(),
             kind,
             run: run_name,
-            arm: cfg.arm.kind.clone(),
+            arm: pretrain_arm(&a.ckpt).unwrap_or_else(|| cfg.arm.kind.clone()),
             seed: cfg.seed,
             iteration,
             weights_sha256: sha,
@@ -208,15 +223,21 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         .tasks
         .iter()
         .fold((0, 0), |(s, n), t| (s + t.successes, n + t.episodes));
+    let w = record
+        .tasks
+        .iter()
+        .map(|t| t.name.len())
+        .max()
+        .unwrap_or(4)
+        .max(4);
     for t in &record.tasks {
-        println!(
-            "{:<6} {:>3}/{:<3} {:.3}  {}",
-            t.name,
+        let rate = format!(
+            "{}/{} {:.3}",
             t.successes,
             t.episodes,
-            t.successes as f64 / t.episodes as f64,
-            t.instruction
+            t.successes as f64 / t.episodes as f64
         );
+        println!("{:<w$}  {rate:>13}  {}", t.name, t.instruction);
     }
     println!(
         "total {s}/{n} = {:.4} in {:.1} s; written to {}",
