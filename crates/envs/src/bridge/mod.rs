@@ -1142,9 +1142,8 @@ pub fn optional_suites() -> Vec<OptionalSuite> {
         python.exists()
     } else {
         // A bare name (python3): look it up on PATH.
-        std::env::var_os("PATH").is_some_and(|p| {
-            std::env::split_paths(&p).any(|d| d.join(&python).exists())
-        })
+        std::env::var_os("PATH")
+            .is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(&python).exists()))
     };
     vec![OptionalSuite {
         spec: metaworld::mt10_def(&cfg).spec,

@@ -1,0 +1,362 @@
+//! The bridge client against a worker written in Rust (in-process, over channels): the
+//! protocol round trip, one frame per worker per call, the suite's reward/hold/horizon rule,
+//! and what a garbled stream or a wrong reply does. No Python needed.
+
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use envs::bridge::protocol::{
+    frame, Reply, Request, Stepped, WorkerSpec, WorkerTask, FLAG_SUCCESS, VERSION,
+};
+use envs::bridge::{BridgeConfig, BridgeSuite, Control, Launched, Launcher, RewardMode, SuiteDef};
+use envs::{EnvError, EpisodeId, StepOut, SuiteSpec, TaskSpec, VecEnv};
+
+struct ChanWriter(Sender<Vec<u8>>);
+impl Write for ChanWriter {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0
+            .send(b.to_vec())
+            .map_err(|_| std::io::Error::from(std::io::ErrorKind::BrokenPipe))?;
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+struct ChanReader {
+    rx: Receiver<Vec<u8>>,
+    buf: Vec<u8>,
+    at: usize,
+}
+impl Read for ChanReader {
+    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
+        if self.at == self.buf.len() {
+            match self.rx.recv() {
+                Ok(b) => {
+                    self.buf = b;
+                    self.at = 0;
+                }
+                Err(_) => return Ok(0),
+            }
+        }
+        let n = out.len().min(self.buf.len() - self.at);
+        out[..n].copy_from_slice(&self.buf[self.at..self.at + n]);
+        self.at += n;
+        Ok(n)
+    }
+}
+
+fn pipe() -> (ChanWriter, ChanReader) {
+    let (tx, rx) = mpsc::channel();
+    (
+        ChanWriter(tx),
+        ChanReader {
+            rx,
+            buf: Vec::new(),
+            at: 0,
+        },
+    )
+}
+
+struct FakeControl;
+impl Control for FakeControl {
+    fn pid(&self) -> Option<u32> {
+        None
+    }
+    fn kill(&mut self) {}
+    fn exit_status(&mut self, _: Duration) -> Option<String> {
+        Some("fake worker ended".into())
+    }
+}
+
+/// What the fake does wrong, by launch number.
+#[derive(Clone, Copy, PartialEq)]
+enum Mode {
+    Good,
+    /// Prints text to stdout on its first STEP.
+    Garble,
+    /// Answers STEP with the slots reversed.
+    WrongSlots,
+}
+
+#[derive(Default)]
+struct Fake {
+    /// (worker, request tag, entries) of every request received.
+    log: Mutex<Vec<(usize, u8, usize)>>,
+    launches: AtomicUsize,
+    modes: Mutex<Vec<Mode>>,
+}
+
+struct FakeLauncher(Arc<Fake>);
+
+impl Launcher for FakeLauncher {
+    fn launch(&self, index: usize) -> Result<Launched, String> {
+        let n = self.0.launches.fetch_add(1, Ordering::SeqCst);
+        let mode = self
+            .0
+            .modes
+            .lock()
+            .unwrap()
+            .get(n)
+            .copied()
+            .unwrap_or(Mode::Good);
+        let (to_worker, mut worker_in) = pipe();
+        let (mut worker_out, from_worker) = pipe();
+        let fake = Arc::clone(&self.0);
+        std::thread::spawn(move || {
+            // One point per slot: obs (x, task), x0 from the seed, x += a, success at x ≥ 1.
+            let mut slots: Vec<(usize, f32)> = Vec::new();
+            loop {
+                let mut head = [0u8; 4];
+                if worker_in.read_exact(&mut head).is_err() {
+                    return;
+                }
+                let mut p = vec![0u8; u32::from_le_bytes(head) as usize];
+                worker_in.read_exact(&mut p).unwrap();
+                let req = Request::decode(&p).unwrap();
+                let (tag, entries) = match &req {
+                    Request::Hello(h) => (1, h.slots.len()),
+                    Request::Reset(e) => (2, e.len()),
+                    Request::Step { slots, .. } => (3, slots.len()),
+                    Request::Expert(s) => (4, s.len()),
+                    Request::Close => (5, 0),
+                };
+                fake.log.lock().unwrap().push((index, tag, entries));
+                let reply = match req {
+                    Request::Hello(h) => {
+                        slots = h.slots.iter().map(|&t| (t, 0.0)).collect();
+                        Reply::Spec {
+                            version: VERSION,
+                            spec: WorkerSpec {
+                                tasks: vec![WorkerTask {
+                                    name: "point".into(),
+                                    obs_dim: 2,
+                                    act_dim: 1,
+                                    has_expert: true,
+                                    max_episode_steps: None,
+                                }],
+                                versions: Default::default(),
+                            },
+                        }
+                    }
+                    Request::Reset(e) => Reply::Obs(
+                        e.iter()
+                            .map(|&(s, seed, _)| {
+                                let x = (seed % 1000) as f32 / 1000.0;
+                                slots[s as usize].1 = x;
+                                (s, vec![x, slots[s as usize].0 as f32])
+                            })
+                            .collect(),
+                    ),
+                    Request::Step {
+                        slots: ss, actions, ..
+                    } => {
+                        if mode == Mode::Garble {
+                            worker_out.write_all(b"Hello from a print()\n").unwrap();
+                            continue;
+                        }
+                        let mut rows: Vec<Stepped> = ss
+                            .iter()
+                            .zip(&actions)
+                            .map(|(&s, &a)| {
+                                let p = &mut slots[s as usize];
+                                p.1 += a;
+                                Stepped {
+                                    slot: s,
+                                    reward: p.1,
+                                    flags: if p.1 >= 1.0 { FLAG_SUCCESS } else { 0 },
+                                    obs: vec![p.1, p.0 as f32],
+                                }
+                            })
+                            .collect();
+                        if mode == Mode::WrongSlots {
+                            rows.reverse();
+                        }
+                        Reply::Stepped(rows)
+                    }
+                    Request::Expert(ss) => Reply::Actions(
+                        ss.iter()
+                            .map(|&s| (s, vec![(1.0 - slots[s as usize].1).clamp(-1.0, 1.0)]))
+                            .collect(),
+                    ),
+                    Request::Close => {
+                        let _ = worker_out.write_all(&frame(&Reply::Bye.encode()));
+                        return;
+                    }
+                };
+                if worker_out.write_all(&frame(&reply.encode())).is_err() {
+                    return;
+                }
+            }
+        });
+        Ok(Launched {
+            stdin: Box::new(to_worker),
+            stdout: Box::new(from_worker),
+            stderr: None,
+            control: Box::new(FakeControl),
+        })
+    }
+
+    fn describe(&self) -> String {
+        "fake point worker".into()
+    }
+}
+
+fn suite(
+    fake: &Arc<Fake>,
+    reward: RewardMode,
+    hold: usize,
+    horizon: usize,
+    workers: usize,
+) -> BridgeSuite {
+    let def = SuiteDef {
+        spec: SuiteSpec {
+            name: "fake".into(),
+            obs_dim: 2,
+            act_dim: 1,
+            horizon,
+            success_hold: hold,
+            tasks: vec![
+                TaskSpec {
+                    name: "a".into(),
+                    instruction: "reach one".into(),
+                },
+                TaskSpec {
+                    name: "b".into(),
+                    instruction: "reach one again".into(),
+                },
+            ],
+        },
+        kind: "fake".into(),
+        worker_tasks: vec!["a".into(), "b".into()],
+        reward,
+        has_expert: true,
+        uses_variations: false,
+    };
+    BridgeSuite::new(
+        def,
+        BridgeConfig {
+            workers,
+            step_timeout_s: 5.0,
+            ..BridgeConfig::default()
+        },
+        Arc::new(FakeLauncher(Arc::clone(fake))),
+    )
+    .unwrap()
+}
+
+fn ep(task: usize, index: u64) -> EpisodeId {
+    EpisodeId {
+        task,
+        index,
+        seed: 1,
+    }
+}
+
+#[test]
+fn every_call_sends_one_frame_per_worker_with_all_its_slots() {
+    let fake = Arc::new(Fake::default());
+    let s = suite(&fake, RewardMode::Sparse, 1, 100, 3);
+    let mut env = s.make_env(&[0, 1, 0, 1, 0, 1]).unwrap();
+    for slot in 0..6 {
+        env.reset(slot, ep(slot % 2, slot as u64)).unwrap();
+    }
+    fake.log.lock().unwrap().clear();
+    let mut out = [StepOut::default(); 6];
+    env.step(&[0, 1, 2, 3, 4, 5], &[0.01; 6], &mut out).unwrap();
+    let mut log = std::mem::take(&mut *fake.log.lock().unwrap());
+    log.sort();
+    // Slot i lives on worker i % 3: two slots each, one STEP frame each.
+    assert_eq!(log, vec![(0, 3, 2), (1, 3, 2), (2, 3, 2)]);
+    env.step(&[3, 0], &[0.01; 2], &mut out[..2]).unwrap();
+    env.expert(&[0, 3, 1], &mut [0.0; 3]).unwrap();
+    let log = std::mem::take(&mut *fake.log.lock().unwrap());
+    assert_eq!(log[0], (0, 3, 2));
+    let mut experts = log[1..].to_vec();
+    experts.sort();
+    assert_eq!(experts, vec![(0, 4, 2), (1, 4, 1)]);
+    drop(env);
+    let closes = fake.log.lock().unwrap().iter().filter(|e| e.1 == 5).count();
+    assert_eq!(closes, 3, "every worker is closed once");
+}
+
+#[test]
+fn sparse_reward_on_the_step_the_hold_completes_else_truncation_at_the_horizon() {
+    let fake = Arc::new(Fake::default());
+    let s = suite(&fake, RewardMode::Sparse, 3, 10, 1);
+    let mut env = s.make_env(&[0, 1]).unwrap();
+    env.reset(0, ep(0, 0)).unwrap();
+    env.reset(1, ep(1, 0)).unwrap();
+    let mut o = vec![0.0; 2];
+    env.observe(0, &mut o).unwrap();
+    let x0 = o[0];
+    assert!((0.0..1.0).contains(&x0));
+    let mut out = [StepOut::default(); 2];
+    // Slot 0: x0 + 0.5 t ≥ 1 from t = k on; a hold of 3 completes at t = k + 2.
+    let k = (1..).find(|&t| x0 + 0.5 * t as f32 >= 1.0).unwrap();
+    let end = k + 2;
+    for t in 1..=end {
+        env.step(&[0, 1], &[0.5, -0.5], &mut out).unwrap();
+        assert_eq!(out[0].terminated, t == end, "t {t}");
+        assert_eq!(out[0].reward, if t == end { 1.0 } else { 0.0 });
+    }
+    for t in end + 1..=10 {
+        env.step(&[1], &[-0.5], &mut out[..1]).unwrap();
+        assert_eq!(out[0].truncated, t == 10);
+        assert!(!out[0].terminated && out[0].reward == 0.0);
+    }
+    env.observe(1, &mut o).unwrap();
+    assert_eq!(o[1], 1.0, "slot 1 is bound to task 1");
+    let e = env.reset(1, ep(0, 3)).unwrap_err();
+    assert!(matches!(
+        e,
+        EnvError::WrongTask {
+            slot: 1,
+            bound: 1,
+            asked: 0,
+            ..
+        }
+    ));
+    // The env's own reward passes through in RewardMode::Env.
+    let s = suite(&fake, RewardMode::Env, 1, 10, 1);
+    let mut env = s.make_env(&[0]).unwrap();
+    env.reset(0, ep(0, 0)).unwrap();
+    env.step(&[0], &[0.25], &mut out[..1]).unwrap();
+    assert!((out[0].reward - (x0 + 0.25)).abs() < 1e-6);
+}
+
+#[test]
+fn a_garbled_stream_restarts_the_worker_and_a_wrong_reply_is_an_error() {
+    let fake = Arc::new(Fake::default());
+    *fake.modes.lock().unwrap() = vec![Mode::Garble, Mode::Good];
+    let s = suite(&fake, RewardMode::Sparse, 1, 10, 1);
+    let mut env = s.make_env(&[0]).unwrap();
+    env.reset(0, ep(0, 0)).unwrap();
+    let mut out = [StepOut::default()];
+    env.step(&[0], &[0.1], &mut out).unwrap();
+    assert!(out[0].failed && out[0].truncated);
+    let inc = &env.incidents()[0];
+    assert!(inc.cause.contains("did something print"), "{}", inc.cause);
+    env.reset(0, ep(0, 1)).unwrap();
+    env.step(&[0], &[0.1], &mut out).unwrap();
+    assert!(!out[0].done());
+
+    let fake = Arc::new(Fake::default());
+    *fake.modes.lock().unwrap() = vec![Mode::WrongSlots];
+    let s = suite(&fake, RewardMode::Sparse, 1, 10, 1);
+    let mut env = s.make_env(&[0, 0]).unwrap();
+    env.reset(0, ep(0, 0)).unwrap();
+    env.reset(1, ep(0, 1)).unwrap();
+    let e = env
+        .step(&[0, 1], &[0.1, 0.1], &mut [StepOut::default(); 2])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("asked for [0, 1]") && e.contains("[1, 0]"),
+        "{e}"
+    );
+}
