@@ -33,6 +33,10 @@ enum Command {
     /// Checkpoints: diff, parameter movement, verify, export
     #[command(subcommand)]
     Ckpt(commands::ckpt::CkptCommand),
+    /// Arms × seeds as independent train processes (local pool or Slurm array), then the report
+    Campaign(commands::campaign::CampaignArgs),
+    /// The campaign report: tables and figures of the paper from run directories
+    Report(commands::report::ReportArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -43,6 +47,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => commands::run::eval(a),
         Command::Train(a) => commands::run::train(a),
         Command::Ckpt(c) => commands::ckpt::run(c),
+        Command::Campaign(a) => commands::campaign::run(a),
+        Command::Report(a) => commands::report::report(a),
     }
 }
 

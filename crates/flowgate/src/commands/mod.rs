@@ -1,6 +1,8 @@
 //! One module per group of subcommands.
 
+pub mod campaign;
 pub mod ckpt;
 pub mod measure;
+pub mod report;
 pub mod run;
 pub mod suite;

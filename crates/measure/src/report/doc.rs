@@ -292,6 +292,33 @@ impl Document {
         out
     }
 
+    /// Replaces `from` by `to` in every text of the document (e.g. an absolute directory prefix
+    /// by nothing, so that the report names files relative to the campaign's output root).
+    pub fn replace_text(&mut self, from: &str, to: &str) {
+        if from.is_empty() {
+            return;
+        }
+        let r = |s: &mut String| {
+            if s.contains(from) {
+                *s = s.replace(from, to);
+            }
+        };
+        let fix = |b: &mut Block| match b {
+            Block::Para(t) | Block::Code(t) => r(t),
+            Block::Table { headers, rows } => {
+                headers.iter_mut().for_each(r);
+                rows.iter_mut().flatten().for_each(r);
+            }
+            Block::Figure { caption, .. } => r(caption),
+            Block::List(items) => items.iter_mut().for_each(r),
+        };
+        self.preamble.iter_mut().for_each(fix);
+        for s in &mut self.sections {
+            r(&mut s.title);
+            s.blocks.iter_mut().for_each(fix);
+        }
+    }
+
     /// File names of every figure the document shows, in order.
     pub fn figures(&self) -> Vec<&str> {
         self.preamble

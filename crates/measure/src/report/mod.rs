@@ -318,7 +318,7 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
     }
     // The two rulers, side by side and never merged.
     let mut rulers = Vec::new();
-    if let Some(r) = c.runs.first() {
+    if let Some(r) = ordered(c, &opts.arm_order).first() {
         // An actual scan: the tare of the first run, the scan every threshold is read against.
         let (k, n) = r.tasks.iter().fold((0, 0), |(a, b), t| {
             (a + t.tare.successes, b + t.tare.episodes)

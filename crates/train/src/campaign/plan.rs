@@ -169,11 +169,19 @@ pub fn config_differences(planned: &Config, stored: &Value) -> Vec<String> {
         }
     }
     let mut out = Vec::new();
-    diff_json("", &want, &have, &mut out);
+    let defaults = Config::default().to_json();
+    diff_json("", &want, &have, &defaults, &mut out);
     out
 }
 
-fn diff_json(prefix: &str, a: &Value, b: &Value, out: &mut Vec<String>) {
+/// The value at a dotted path.
+fn at<'a>(v: &'a Value, path: &str) -> Option<&'a Value> {
+    path.split('.').try_fold(v, |v, k| v.get(k))
+}
+
+/// Differences of `a` (planned) from `b` (stored). A key the stored configuration lacks is no
+/// difference when the plan holds its default there: the run was made before the key existed.
+fn diff_json(prefix: &str, a: &Value, b: &Value, defaults: &Value, out: &mut Vec<String>) {
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
             let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
@@ -186,7 +194,8 @@ fn diff_json(prefix: &str, a: &Value, b: &Value, out: &mut Vec<String>) {
                     format!("{prefix}.{k}")
                 };
                 match (x.get(k), y.get(k)) {
-                    (Some(va), Some(vb)) => diff_json(&p, va, vb, out),
+                    (Some(va), Some(vb)) => diff_json(&p, va, vb, defaults, out),
+                    (Some(va), None) if at(defaults, &p) == Some(va) => {}
                     (Some(va), None) => out.push(format!("{p}: campaign {va}, run has none")),
                     (None, Some(vb)) => out.push(format!("{p}: campaign has none, run {vb}")),
                     (None, None) => {}
@@ -313,6 +322,9 @@ mod tests {
         let planned = Config::resolve(None, &["run.iterations=20".into()]).unwrap();
         let mut stored = planned.to_json();
         stored["policy"]["obs_dim"] = json!(32);
+        assert!(config_differences(&planned, &stored).is_empty());
+        // A key added to the code after the run was made, at its default: no difference.
+        stored["suite"].as_object_mut().unwrap().remove("name");
         assert!(config_differences(&planned, &stored).is_empty());
         stored["run"]["iterations"] = json!(10);
         stored["arm"]["fixed_sigma"] = json!(0.15);
