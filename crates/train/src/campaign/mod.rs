@@ -183,10 +183,12 @@ impl Executor<'_> {
                     jobs,
                     s,
                     &bin,
-                    &self.plan.file.name,
-                    phase,
-                    &self.plan.out.join("slurm"),
-                    &cwd,
+                    slurm::Phase {
+                        campaign: &self.plan.file.name,
+                        phase,
+                        slurm_dir: &self.plan.out.join("slurm"),
+                        workdir: &cwd,
+                    },
                     self.show,
                 )
             }

@@ -151,16 +151,32 @@ fn submitted_path(slurm_dir: &Path, phase: &str) -> PathBuf {
 
 /// Submits `jobs` as one array (or finds the array an earlier invocation left queued for the
 /// same jobs), waits until it leaves the queue, and returns one outcome per job.
+/// Where and under which names a phase is submitted.
+#[derive(Debug, Clone, Copy)]
+pub struct Phase<'a> {
+    /// Campaign name (part of the Slurm job name).
+    pub campaign: &'a str,
+    /// `pretrain`, `runs` or `repeat scans`.
+    pub phase: &'a str,
+    /// `<output>/slurm`: scripts, submission records, task output and exit-status files.
+    pub slurm_dir: &'a Path,
+    /// The directory the batch script `cd`s into.
+    pub workdir: &'a Path,
+}
+
 pub fn run_slurm(
     jobs: &[Job],
     s: &SlurmSection,
     bin: &Path,
-    campaign: &str,
-    phase: &str,
-    slurm_dir: &Path,
-    workdir: &Path,
+    at: Phase<'_>,
     show: bool,
 ) -> Result<Vec<JobOutcome>> {
+    let Phase {
+        campaign,
+        phase,
+        slurm_dir,
+        workdir,
+    } = at;
     std::fs::create_dir_all(slurm_dir).map_err(TrainError::io(slurm_dir))?;
     let names: Vec<String> = jobs.iter().map(|j| j.name.clone()).collect();
     let record = submitted_path(slurm_dir, phase);
