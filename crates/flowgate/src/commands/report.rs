@@ -322,3 +322,79 @@ pub fn report(a: ReportArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use measure::input::Run;
+
+    fn run(root: &Path, name: &str, config: Option<serde_json::Value>, label: Option<&str>) -> Run {
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        if let Some(c) = config {
+            let v = serde_json::json!({"kind": "train", "config": c});
+            std::fs::write(dir.join("config.json"), v.to_string()).unwrap();
+        }
+        if let Some(l) = label {
+            let v = serde_json::json!({"format": "flowgate.campaign-run/1", "arm": l});
+            std::fs::write(dir.join("campaign.json"), v.to_string()).unwrap();
+        }
+        Run {
+            name: name.into(),
+            arm: "F".into(),
+            seed: 1,
+            dir: Some(dir),
+            scans: Vec::new(),
+        }
+    }
+
+    fn cfg(kind: &str, sigma: f64, precision: &str) -> serde_json::Value {
+        serde_json::json!({"arm": {"kind": kind, "fixed_sigma": sigma}, "precision": precision})
+    }
+
+    #[test]
+    fn labels_prefer_the_campaign_then_derive_sigma_and_mixed_precision() {
+        let d = tempfile::tempdir().unwrap();
+        let ds = Dataset {
+            runs: vec![
+                run(d.path(), "a", Some(cfg("F", 0.25, "fp32")), None),
+                run(d.path(), "b", Some(cfg("F", 0.15, "fp32")), None),
+                run(d.path(), "c", Some(cfg("K", 0.25, "fp32")), Some("K-table")),
+                run(d.path(), "pre", None, None),
+            ],
+            skipped: Vec::new(),
+        };
+        let l = labels(&ds);
+        assert_eq!(l["a"], "F");
+        assert_eq!(l["b"], "F0.15");
+        assert_eq!(l["c"], "K-table");
+        assert!(!l.contains_key("pre"));
+        let mut ds2 = ds.clone();
+        ds2.runs.push(run(
+            d.path(),
+            "m",
+            Some(cfg("K", 0.25, "fp32-master")),
+            None,
+        ));
+        let l = labels(&ds2);
+        assert_eq!(
+            (l["a"].as_str(), l["m"].as_str()),
+            ("F-fp32", "K-fp32-master")
+        );
+    }
+
+    #[test]
+    fn movement_windows_span_two_kept_intervals_at_start_middle_and_end() {
+        let w = |k: &[u64]| {
+            windows(k)
+                .iter()
+                .map(|w| (w.start, w.end))
+                .collect::<Vec<_>>()
+        };
+        let paper: Vec<u64> = (0..=200).step_by(20).collect();
+        assert_eq!(w(&paper), [(0, 40), (80, 120), (160, 200)]);
+        assert_eq!(w(&[0, 4, 8, 12, 16, 20]), [(0, 8), (8, 16), (12, 20)]);
+        assert_eq!(w(&[0, 2]), [(0, 2)]);
+        assert!(w(&[0]).is_empty());
+    }
+}
