@@ -85,7 +85,7 @@ poll_seconds = 1
     let t = text(&o);
     assert!(o.status.success(), "{t}");
     assert!(
-        t.contains("slurm: submitted 2 runs jobs as array job"),
+        t.contains("slurm: submitted 2 jobs of phase runs as array job"),
         "{t}"
     );
     assert!(t.contains("campaign: 2/2 runs finished (0 already, 2 started, 0 resumed); 3 repeat scans taken; pretrained made"), "{t}");

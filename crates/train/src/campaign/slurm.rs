@@ -234,7 +234,7 @@ pub fn run_slurm(
             rundir::write_json(&record, &sub)?;
             if show {
                 eprintln!(
-                    "slurm: submitted {} {phase} jobs as array job {} ({})",
+                    "slurm: submitted {} jobs of phase {phase} as array job {} ({})",
                     names.len(),
                     sub.job_id,
                     sub.script.display()
@@ -253,10 +253,24 @@ pub fn run_slurm(
             let ended = (0..jobs.len())
                 .filter(|i| slurm_dir.join(format!("{}_{i}.rc", sub.job_id)).exists())
                 .count();
+            let progress: Vec<String> = jobs
+                .iter()
+                .filter_map(|j| {
+                    j.progress.as_ref().map(|(dir, target)| {
+                        format!(
+                            "{} {}/{target}",
+                            j.name,
+                            super::plan::logged_iterations(dir).min(*target)
+                        )
+                    })
+                })
+                .collect();
             eprintln!(
-                "slurm: job {}: {ended}/{} {phase} tasks ended after {el} s",
+                "slurm: job {}: {ended}/{} {phase} tasks ended after {el} s{}{}",
                 sub.job_id,
-                jobs.len()
+                jobs.len(),
+                if progress.is_empty() { "" } else { "; " },
+                progress.join(", ")
             );
         }
     }
