@@ -181,7 +181,7 @@ impl Default for PpoConfig {
             truncation_compensation: true,
             actor_max_grad_norm: 2.0,
             critic_max_grad_norm: 2.0,
-            actor_lr: 3e-5,
+            actor_lr: 1e-4,
             critic_lr: 1e-4,
             beta1: 0.9,
             beta2: 0.95,
