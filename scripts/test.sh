@@ -1,9 +1,29 @@
 #!/usr/bin/env bash
-# Installs what the tests need (libtorch, the Python oracles) and runs the whole test suite.
+# Installs what the tests need and runs the whole test suite:
+# - libtorch (scripts/setup.sh) and the Python oracles the statistics and file formats are checked
+#   against (scipy, lifelines, numpy, safetensors) in .venv;
+# - Meta-World for the worker-bridge tests (scripts/setup-metaworld.sh, in .venv-metaworld);
+# - Debian's slurm-wlm + munge (a real single-node Slurm, started by scripts/ci-slurm.sh) for the
+#   Slurm executor test, and chromium for the report.html check (needs root for apt-get).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
-# Independent implementations the statistics and file formats are checked against.
 .venv/bin/pip install -q scipy==1.17.1 lifelines==0.30.3 numpy safetensors
+./scripts/setup-metaworld.sh
+missing=()
+command -v slurmctld >/dev/null || missing+=(slurm-wlm)
+command -v munged >/dev/null || missing+=(munge)
+command -v chromium >/dev/null || missing+=(chromium)
+if [ ${#missing[@]} -gt 0 ]; then
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+  else
+    echo "test.sh: please install ${missing[*]} (Debian packages) or run as root" >&2
+    exit 1
+  fi
+fi
+bash scripts/ci-slurm.sh
 export FLOWGATE_PYTHON="$PWD/.venv/bin/python"
+export FLOWGATE_METAWORLD_PYTHON="$PWD/.venv-metaworld/bin/python"
 cargo test --workspace --locked "$@"
