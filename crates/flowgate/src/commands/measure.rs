@@ -148,14 +148,20 @@ fn emit<T: Serialize>(json: bool, value: &T, text: impl FnOnce() -> String) -> a
         .context("writing to stdout")
 }
 
+/// Loads the inputs and labels each flowgate run with its arm as the report does (a campaign's
+/// label, else `F0.15`-style labels from the stored configuration), so that an ablation is its own
+/// arm in the seed-level tests rather than extra seeds of F.
 fn dataset(a: &InputArgs) -> anyhow::Result<Dataset> {
-    load(
+    let mut ds = load(
         &a.inputs,
         &LoadOptions {
             episodes_per_task: a.episodes_per_task,
         },
     )
-    .context("reading the inputs")
+    .context("reading the inputs")?;
+    let labels = crate::commands::report::labels(&ds);
+    measure::report::relabel(&mut ds, &labels);
+    Ok(ds)
 }
 
 #[derive(Serialize)]
