@@ -224,6 +224,9 @@ pub struct RunConfig {
     /// Extra checkpoints (no scan) every N iterations; 0 = only at scans. Kept checkpoints are
     /// never pruned.
     pub checkpoint_every: u64,
+    /// Further iterations to checkpoint (e.g. `[100, 101, 102, 103]` for the update-absorption
+    /// measurement over consecutive iterations).
+    pub extra_checkpoints: Vec<u64>,
 }
 
 impl Default for RunConfig {
@@ -232,6 +235,7 @@ impl Default for RunConfig {
             iterations: 200,
             scan_every: 20,
             checkpoint_every: 0,
+            extra_checkpoints: Vec::new(),
         }
     }
 }

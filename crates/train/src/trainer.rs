@@ -731,7 +731,8 @@ impl Trainer {
             weights_iter.is_multiple_of(cfg.run.scan_every) || weights_iter == cfg.run.iterations;
         let ckpt_due = scan_due
             || (cfg.run.checkpoint_every > 0
-                && weights_iter.is_multiple_of(cfg.run.checkpoint_every));
+                && weights_iter.is_multiple_of(cfg.run.checkpoint_every))
+            || cfg.run.extra_checkpoints.contains(&weights_iter);
         if ckpt_due {
             let tc = Instant::now();
             self.state.save(&self.run)?;
