@@ -267,6 +267,64 @@ impl Figure {
     }
 }
 
+/// The corner of the plot whose box (a third of the width, two fifths of the height) holds the
+/// fewest data points, lines sampled between them, and band edges, so the legend hides as little
+/// as possible; ties go to the lower left.
+fn legend_corner(p: &Panel, (x0, x1): (f64, f64), (y0, y1): (f64, f64)) -> SeriesLabelPosition {
+    let ty = |y: f64| {
+        if p.log_y {
+            (y.max(f64::MIN_POSITIVE).ln() - y0.ln()) / (y1.ln() - y0.ln())
+        } else {
+            (y - y0) / (y1 - y0)
+        }
+    };
+    let mut counts = [0usize; 4]; // lower left, lower right, upper left, upper right
+    let mut add = |x: f64, y: f64| {
+        let (u, v) = ((x - x0) / (x1 - x0), ty(y));
+        let left = u < 0.34;
+        let right = u > 0.66;
+        let low = v < 0.4;
+        let high = v > 0.6;
+        for (i, hit) in [left && low, right && low, left && high, right && high]
+            .into_iter()
+            .enumerate()
+        {
+            counts[i] += hit as usize;
+        }
+    };
+    for s in &p.series {
+        for w in s.points.windows(2) {
+            for k in 0..8 {
+                let f = k as f64 / 8.0;
+                add(
+                    w[0].0 + f * (w[1].0 - w[0].0),
+                    w[0].1 + f * (w[1].1 - w[0].1),
+                );
+            }
+        }
+        if let Some(&(x, y)) = s.points.last() {
+            add(x, y);
+        }
+        for &(x, lo, hi) in &s.band {
+            add(x, lo);
+            add(x, hi);
+        }
+    }
+    for h in &p.hlines {
+        for k in 0..=8 {
+            add(x0 + (x1 - x0) * k as f64 / 8.0, h.y);
+        }
+    }
+    let best = (0..4).min_by_key(|&i| (counts[i], i)).unwrap_or(0);
+    [
+        SeriesLabelPosition::LowerLeft,
+        SeriesLabelPosition::LowerRight,
+        SeriesLabelPosition::UpperLeft,
+        SeriesLabelPosition::UpperRight,
+    ][best]
+        .clone()
+}
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     p: &Panel,
@@ -305,12 +363,12 @@ fn draw_panel<DB: DrawingBackend>(
         let chart = builder
             .build_cartesian_2d(x0..x1, (y0..y1).log_scale())
             .map_err(|e| e.to_string())?;
-        fill(chart, p, (x0, x1))
+        fill(chart, p, (x0, x1), (y0, y1))
     } else {
         let chart = builder
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(|e| e.to_string())?;
-        fill(chart, p, (x0, x1))
+        fill(chart, p, (x0, x1), (y0, y1))
     }
 }
 
@@ -318,6 +376,7 @@ fn fill<'a, DB, Y>(
     mut chart: ChartContext<'a, DB, Cartesian2d<RangedCoordf64, Y>>,
     p: &Panel,
     (x0, x1): (f64, f64),
+    y_range: (f64, f64),
 ) -> std::result::Result<usize, String>
 where
     DB: DrawingBackend + 'a,
@@ -434,7 +493,7 @@ where
             .background_style(WHITE.mix(0.85))
             .border_style(RGBColor(160, 160, 160))
             .label_font(("sans-serif", 13))
-            .position(SeriesLabelPosition::LowerLeft)
+            .position(legend_corner(p, (x0, x1), y_range))
             .draw()
             .map_err(|e| e.to_string())?;
     }
@@ -549,5 +608,25 @@ mod tests {
         assert!(e.contains("bad.png") && e.contains("invalid range"), "{e}");
         assert!(!path.exists());
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn legend_goes_to_the_emptiest_corner() {
+        let mut p = Panel {
+            legend: true,
+            ..Panel::default()
+        };
+        // A curve that falls from the upper left to the lower right leaves the other two corners free;
+        // a tare line at the bottom then rules out the lower left.
+        p.series
+            .push(Series::line("falling", vec![(0.0, 1.0), (1.0, 0.0)]));
+        let c = legend_corner(&p, (0.0, 1.0), (0.0, 1.0));
+        assert!(matches!(c, SeriesLabelPosition::LowerLeft), "{c:?}");
+        p.hlines.push(HLine {
+            y: 0.05,
+            ..HLine::default()
+        });
+        let c = legend_corner(&p, (0.0, 1.0), (0.0, 1.0));
+        assert!(matches!(c, SeriesLabelPosition::UpperRight), "{c:?}");
     }
 }
