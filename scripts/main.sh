@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# The main job on the embedded default suite: installs libtorch, builds flowgate, and runs it.
+# The main job on the embedded default suite: installs libtorch, builds flowgate, and runs the
+# `quick` campaign (BC policy and tare, {F, R, K} × 3 seeds plus the fixed-σ ablations, repeat
+# scans, and the report in runs/quick/report/). About 15 minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
 cargo build --release --locked -p flowgate
-exec ./target/release/flowgate pretrain --out "${1:-runs/bc}"
+exec ./target/release/flowgate campaign --preset quick "$@"
