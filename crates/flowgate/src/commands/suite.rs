@@ -42,7 +42,10 @@ pub fn run(cmd: SuiteCommand) -> anyhow::Result<()> {
 
 /// The suites as a JSON array of specs; an optional suite's spec also carries `requires`,
 /// `python` and `python_found`.
-fn list_json(specs: &[SuiteSpec], optional: &[envs::bridge::OptionalSuite]) -> anyhow::Result<String> {
+fn list_json(
+    specs: &[SuiteSpec],
+    optional: &[envs::bridge::OptionalSuite],
+) -> anyhow::Result<String> {
     let mut all = Vec::new();
     for s in specs {
         all.push(serde_json::to_value(s)?);
@@ -70,7 +73,8 @@ fn optional_text(optional: &[envs::bridge::OptionalSuite]) -> String {
             if o.python_found { "found" } else { "not found" }
         );
     }
-    out += "gym:<EnvId>[,<EnvId>...]: any gymnasium env, one task per id, obs/act/horizon from the \
+    out +=
+        "gym:<EnvId>[,<EnvId>...]: any gymnasium env, one task per id, obs/act/horizon from the \
             env, the env's own reward; needs a Python with gymnasium and the env's package\n";
     out
 }
@@ -141,7 +145,11 @@ mod tests {
             "metaworld-mt10: 10 tasks, obs 39, act 4, horizon 200, success hold 1"
         );
         assert!(lines[5].starts_with("   4  drawer-open") && lines[5].ends_with("open the drawer"));
-        assert!(lines[11].starts_with("  needs a Python with metaworld==3.1.1"), "{}", lines[11]);
+        assert!(
+            lines[11].starts_with("  needs a Python with metaworld==3.1.1"),
+            "{}",
+            lines[11]
+        );
         assert!(lines[12].starts_with("gym:<EnvId>"));
     }
 }
