@@ -18,9 +18,11 @@ pub(crate) fn var_from(path: &nn::Path, name: &str, dims: &[i64], values: &[f32]
 
 /// Creates a frozen (non-trainable) variable at `path/name` holding `values`.
 pub(crate) fn frozen_from(path: &nn::Path, name: &str, dims: &[i64], values: &[f32]) -> Tensor {
+    // tch creates non-trainable variables in f32 whatever the store's kind; replace the data so
+    // frozen parts are stored in the regime's kind too (the store keeps the same handle).
     let mut t = path.zeros_no_train(name, dims);
     let init = Tensor::from_slice(values).view(dims).to_kind(path.kind());
-    tch::no_grad(|| t.copy_(&init));
+    tch::no_grad(|| t.set_data(&init));
     t
 }
 

@@ -571,7 +571,10 @@ mod tests {
             ("arm.fixed_sigma=-0.1", "arm.fixed_sigma"),
             ("ppo.gamma=1.5", "ppo.gamma"),
             ("policy.exec_steps=99", "policy.exec_steps"),
-            ("suite.bridge.step_timeout_s=0", "suite.bridge.step_timeout_s"),
+            (
+                "suite.bridge.step_timeout_s=0",
+                "suite.bridge.step_timeout_s",
+            ),
         ] {
             let e = Config::resolve(None, &[set.into()])
                 .unwrap_err()

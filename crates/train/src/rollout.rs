@@ -296,9 +296,10 @@ impl Collector {
                 }
                 running = still;
             }
-            // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation.
+            // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation
+            // (not when a worker died, nor at the env's own terminal state).
             let truncated: Vec<usize> = (0..n)
-                .filter(|&s| ended[s].is_some_and(|o| o.truncated && !o.failed))
+                .filter(|&s| ended[s].is_some_and(|o| o.truncated && !o.failed && !o.env_terminal))
                 .collect();
             if truncation_compensation && !truncated.is_empty() {
                 let final_obs = self.observe_all(od)?.index_select(
