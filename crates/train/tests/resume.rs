@@ -133,3 +133,24 @@ fn resumed_bf16_inplace_run_is_bit_identical() {
 fn resumed_fp32_master_run_is_bit_identical() {
     resume_equals_uninterrupted("K", "fp32-master");
 }
+
+#[test]
+fn pretraining_twice_gives_the_same_bits() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny("F", "fp32");
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    train::pretrain::pretrain(&cfg, &a, false).unwrap();
+    train::pretrain::pretrain(&cfg, &b, false).unwrap();
+    files_equal(&a, &b, "ckpt/iter_000000/model.safetensors");
+    files_equal(&a, &b, "ckpt/iter_000000/manifest.json");
+    assert_eq!(scan_outcomes(&a, 0), scan_outcomes(&b, 0));
+    // Another seed is another policy.
+    let mut other = cfg.clone();
+    other.seed += 1;
+    let c = dir.path().join("c");
+    train::pretrain::pretrain(&other, &c, false).unwrap();
+    assert_ne!(
+        std::fs::read(a.join("ckpt/iter_000000/model.safetensors")).unwrap(),
+        std::fs::read(c.join("ckpt/iter_000000/model.safetensors")).unwrap()
+    );
+}
