@@ -76,13 +76,41 @@ fn print_plan(p: &Plan) -> Result<()> {
         .context("writing to stdout")
 }
 
-/// Appends this invocation's wall time to `<output>/timings.jsonl` and returns the total.
-fn record_time(p: &Plan, s: &campaign::Summary, executor: &str) -> Result<(f64, usize)> {
+/// Marks an invocation's start in `<output>/timings.jsonl`, so one that is killed before it ends
+/// is still counted (as interrupted, its wall time unknown) instead of vanishing from the total.
+fn record_start(p: &Plan) -> Result<u64> {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    append_timing(
+        p,
+        serde_json::json!({"event": "start", "started_unix": now}),
+    )?;
+    Ok(now)
+}
+
+fn append_timing(p: &Plan, line: serde_json::Value) -> Result<String> {
+    std::fs::create_dir_all(&p.out).with_context(|| format!("creating {}", p.out.display()))?;
     let path = p.out.join("timings.jsonl");
     let mut text = std::fs::read_to_string(&path).unwrap_or_default();
-    text.push_str(&format!(
-        "{}\n",
+    text.push_str(&format!("{line}\n"));
+    ckpt::atomic_write(&path, text.as_bytes())?;
+    Ok(text)
+}
+
+/// Appends this invocation's wall time to `<output>/timings.jsonl` and returns the totals.
+fn record_time(
+    p: &Plan,
+    s: &campaign::Summary,
+    executor: &str,
+    started_unix: u64,
+) -> Result<Timings> {
+    let text = append_timing(
+        p,
         serde_json::json!({
+            "event": "end",
+            "started_unix": started_unix,
             "seconds": s.seconds,
             "executor": executor,
             "started": s.started,
@@ -90,21 +118,68 @@ fn record_time(p: &Plan, s: &campaign::Summary, executor: &str) -> Result<(f64, 
             "pretrained_made": s.pretrained_made,
             "repeats_taken": s.repeats_taken,
             "failures": s.failures.len(),
-        })
-    ));
-    ckpt::atomic_write(&path, text.as_bytes())?;
-    let mut total = 0.0;
-    let mut n = 0;
-    for l in text.lines() {
-        if let Some(x) = serde_json::from_str::<serde_json::Value>(l)
-            .ok()
-            .and_then(|v| v["seconds"].as_f64())
-        {
-            total += x;
-            n += 1;
+        }),
+    )?;
+    Ok(Timings::parse(&text))
+}
+
+/// What `timings.jsonl` says about the campaign's invocations.
+#[derive(Debug, PartialEq)]
+struct Timings {
+    /// Summed wall time of the invocations that ended.
+    seconds: f64,
+    ended: usize,
+    /// Invocations that wrote a start line and never their end line (killed).
+    interrupted: usize,
+}
+
+impl Timings {
+    fn parse(text: &str) -> Timings {
+        let lines: Vec<serde_json::Value> = text
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect();
+        let ended_starts: std::collections::BTreeSet<u64> = lines
+            .iter()
+            .filter(|v| v["event"] != "start")
+            .filter_map(|v| v["started_unix"].as_u64())
+            .collect();
+        let mut t = Timings {
+            seconds: 0.0,
+            ended: 0,
+            interrupted: 0,
+        };
+        for v in &lines {
+            if v["event"] == "start" {
+                if !v["started_unix"]
+                    .as_u64()
+                    .is_some_and(|s| ended_starts.contains(&s))
+                {
+                    t.interrupted += 1;
+                }
+            } else if v["event"] == "aborted" {
+                continue;
+            } else if let Some(x) = v["seconds"].as_f64() {
+                t.seconds += x;
+                t.ended += 1;
+            }
         }
+        t
     }
-    Ok((total, n))
+
+    fn describe(&self) -> String {
+        let mut s = format!(
+            "wall time {:.0} s over {} invocation(s) of `flowgate campaign`",
+            self.seconds, self.ended
+        );
+        if self.interrupted > 0 {
+            s.push_str(&format!(
+                ", plus {} interrupted invocation(s) whose wall time is not recorded",
+                self.interrupted
+            ));
+        }
+        s
+    }
 }
 
 pub fn run(a: CampaignArgs) -> Result<()> {
@@ -126,6 +201,7 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         .executor
         .clone()
         .unwrap_or_else(|| plan.file.executor.kind.clone());
+    let started_unix = record_start(&plan)?;
     let summary = campaign::run(
         &plan,
         &campaign::Options {
@@ -134,8 +210,19 @@ pub fn run(a: CampaignArgs) -> Result<()> {
             bin,
             show: !a.quiet,
         },
-    )?;
-    let (total, invocations) = record_time(&plan, &summary, &executor)?;
+    );
+    let summary = match summary {
+        Ok(s) => s,
+        Err(e) => {
+            // Refused before or during its work (a held lock, a config conflict): not a killed run.
+            let _ = append_timing(
+                &plan,
+                serde_json::json!({"event": "aborted", "started_unix": started_unix}),
+            );
+            return Err(e.into());
+        }
+    };
+    let timings = record_time(&plan, &summary, &executor, started_unix)?;
     print!("{}", summary.to_text());
     let labels: BTreeMap<String, String> = plan
         .runs
@@ -154,8 +241,8 @@ pub fn run(a: CampaignArgs) -> Result<()> {
             plan.file.repeats.noise_seeds
         ),
         format!(
-            "wall time {total:.0} s over {invocations} invocation(s) of `flowgate campaign` \
-             (this one {:.0} s, {executor} executor; `timings.jsonl` in the output root)",
+            "{} (this one {:.0} s, {executor} executor; `timings.jsonl` in the output root)",
+            timings.describe(),
             summary.seconds
         ),
     ];
@@ -198,4 +285,35 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         );
     }
     report.map(|_| ())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Timings;
+
+    #[test]
+    fn a_killed_invocation_is_counted_as_interrupted_not_dropped() {
+        let text = concat!(
+            "{\"seconds\":100.0,\"executor\":\"local\"}\n", // written before start lines existed
+            "{\"event\":\"start\",\"started_unix\":10}\n",   // killed: no end line
+            "{\"event\":\"start\",\"started_unix\":20}\n",
+            "{\"event\":\"end\",\"started_unix\":20,\"seconds\":5.5}\n",
+            "{\"event\":\"start\",\"started_unix\":30}\n", // refused (lock held)
+            "{\"event\":\"aborted\",\"started_unix\":30}\n",
+        );
+        let t = Timings::parse(text);
+        assert_eq!(
+            t,
+            Timings {
+                seconds: 105.5,
+                ended: 2,
+                interrupted: 1
+            }
+        );
+        assert_eq!(
+            t.describe(),
+            "wall time 106 s over 2 invocation(s) of `flowgate campaign`, plus 1 interrupted \
+             invocation(s) whose wall time is not recorded"
+        );
+    }
 }
