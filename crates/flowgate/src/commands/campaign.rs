@@ -295,7 +295,7 @@ mod tests {
     fn a_killed_invocation_is_counted_as_interrupted_not_dropped() {
         let text = concat!(
             "{\"seconds\":100.0,\"executor\":\"local\"}\n", // written before start lines existed
-            "{\"event\":\"start\",\"started_unix\":10}\n",   // killed: no end line
+            "{\"event\":\"start\",\"started_unix\":10}\n",  // killed: no end line
             "{\"event\":\"start\",\"started_unix\":20}\n",
             "{\"event\":\"end\",\"started_unix\":20,\"seconds\":5.5}\n",
             "{\"event\":\"start\",\"started_unix\":30}\n", // refused (lock held)
