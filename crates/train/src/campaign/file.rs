@@ -151,6 +151,10 @@ pub struct CampaignFile {
     /// Seeds of the arms that give none of their own.
     #[serde(default)]
     pub seeds: Vec<u64>,
+    /// The suite every run and the pretraining use (`builtin`, `metaworld-mt10`, `gym:<EnvId>`);
+    /// absent: the run configuration's own `suite.name` (default `builtin`).
+    #[serde(default)]
+    pub suite: Option<String>,
     #[serde(default)]
     pub base: BaseSection,
     #[serde(default)]
@@ -182,6 +186,16 @@ pub fn valid_name(s: &str) -> bool {
 }
 
 impl CampaignFile {
+    /// The overrides every process of the campaign starts from: `suite.name` when the file
+    /// names a suite, then `base.set`.
+    pub fn base_sets(&self) -> Vec<String> {
+        let suite = self
+            .suite
+            .iter()
+            .map(|s| format!("suite.name={}", toml::Value::String(s.clone())));
+        suite.chain(self.base.set.iter().cloned()).collect()
+    }
+
     /// Parses a campaign; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<CampaignFile> {
         let c: CampaignFile = toml::from_str(text).map_err(|e| {
@@ -287,6 +301,16 @@ impl CampaignFile {
         }
         for o in &self.base.set {
             check_override(o, &format!("{origin}: base.set"))?;
+        }
+        if self.suite.is_some() {
+            let sets = self.base.set.iter().chain(&self.pretrained.set);
+            let sets = sets.chain(self.arms.iter().flat_map(|a| &a.set));
+            if let Some(o) = sets.into_iter().find(|o| key_of(o) == "suite.name") {
+                return Err(err(
+                    "suite",
+                    format!("the campaign names its suite, so {o:?} would contradict it"),
+                ));
+            }
         }
         for o in &self.pretrained.set {
             if !o.contains('=') {
@@ -402,6 +426,36 @@ seeds = [1]
         );
         assert_eq!(c.executor.kind, "local");
         assert!(c.repeats.final_checkpoints && c.repeats.pretrained);
+    }
+
+    #[test]
+    fn the_campaign_suite_comes_first_and_no_override_may_contradict_it() {
+        let c = CampaignFile::parse(
+            &MIN.replace(
+                "seeds = [1, 2]\n",
+                "seeds = [1, 2]\nsuite = \"gym:Pendulum-v1\"\n",
+            ),
+            "t.toml",
+        )
+        .unwrap();
+        assert_eq!(
+            c.base_sets(),
+            vec!["suite.name=\"gym:Pendulum-v1\"".to_string()]
+        );
+        let cfg = crate::config::Config::resolve(None, &c.base_sets()).unwrap();
+        assert_eq!(cfg.suite.name, "gym:Pendulum-v1");
+        assert!(CampaignFile::parse(MIN, "t.toml")
+            .unwrap()
+            .base_sets()
+            .is_empty());
+        let e = CampaignFile::parse(
+            &MIN.replace("seeds = [1, 2]\n", "seeds = [1, 2]\nsuite = \"builtin\"\n")
+                .replace("\"arm.kind=F\"]", "\"arm.kind=F\", \"suite.name=builtin\"]"),
+            "t.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("suite") && e.contains("contradict"), "{e}");
     }
 
     #[test]

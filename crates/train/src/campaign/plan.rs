@@ -108,13 +108,13 @@ impl Plan {
             Some(p) => (absolute(p)?, false),
             None => (out.join("pretrained"), true),
         };
-        let mut pretrain_sets = file.base.set.clone();
+        let mut pretrain_sets = file.base_sets();
         pretrain_sets.extend(file.pretrained.set.iter().cloned());
         resolve(&pretrain_sets, "pretrained")?;
         let mut runs = Vec::new();
         for (arm, seed) in file.arm_seeds() {
             let name = format!("{}_s{seed}", arm.name);
-            let mut sets = file.base.set.clone();
+            let mut sets = file.base_sets();
             sets.extend(arm.set.iter().cloned());
             sets.extend([
                 format!("seed={seed}"),
