@@ -317,6 +317,9 @@ pub fn set_override(tree: &mut toml::Table, assignment: &str) -> Result<()> {
     Ok(())
 }
 
+/// The largest noise level any σ setting may take.
+pub const SIGMA_MAX: f64 = 2.0;
+
 /// Merges `over` into `base`, table by table.
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
@@ -329,10 +332,32 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
-/// Turns a toml deserialization error into one that names the key path.
-fn toml_error(source: &str, e: toml::de::Error) -> TrainError {
-    let msg = e.message().to_string();
-    TrainError::config(source, msg.trim().to_string())
+/// Turns a toml parse error into one that names the source and line.
+fn toml_error(source: &str, text: &str, e: toml::de::Error) -> TrainError {
+    let line = e
+        .span()
+        .map(|s| {
+            format!(
+                " (line {})",
+                text[..s.start.min(text.len())].matches('\n').count() + 1
+            )
+        })
+        .unwrap_or_default();
+    TrainError::config(format!("{source}{line}"), e.message().trim().to_string())
+}
+
+/// Deserializes a merged tree into a `Config`; an error names the dotted key it happened at
+/// (`ppo.epochs: invalid type: string "four", expected usize`).
+fn deserialize_tree(source: &str, tree: toml::Table) -> Result<Config> {
+    serde_path_to_error::deserialize(toml::Value::Table(tree)).map_err(|e| {
+        let path = e.path().to_string();
+        let msg = e.into_inner().message().trim().to_string();
+        if path.is_empty() || path == "." {
+            TrainError::config(source, msg)
+        } else {
+            TrainError::config(source, format!("{path}: {msg}"))
+        }
+    })
 }
 
 impl Config {
@@ -340,21 +365,17 @@ impl Config {
     pub fn resolve(file_text: Option<(&str, &str)>, overrides: &[String]) -> Result<Config> {
         let mut tree = toml::Table::try_from(Config::default()).expect("defaults serialize");
         if let Some((name, text)) = file_text {
-            let file: toml::Table = toml::from_str(text).map_err(|e| toml_error(name, e))?;
-            // Deserialize the file alone first so that its own unknown keys are reported
-            // against the file, with its key path.
-            Config::deserialize(toml::Value::Table(file.clone()))
-                .map_err(|e| TrainError::config(name, e.message().trim().to_string()))?;
+            let file: toml::Table = toml::from_str(text).map_err(|e| toml_error(name, text, e))?;
+            // Deserialize the file alone first so that its own unknown keys and wrong types are
+            // reported against the file, with their key path.
+            deserialize_tree(name, file.clone())?;
             merge(&mut tree, file);
         }
         for o in overrides {
             set_override(&mut tree, o)?;
-            Config::deserialize(toml::Value::Table(tree.clone())).map_err(|e| {
-                TrainError::config(format!("--set {o}"), e.message().trim().to_string())
-            })?;
+            deserialize_tree(&format!("--set {o}"), tree.clone())?;
         }
-        let cfg =
-            Config::deserialize(toml::Value::Table(tree)).map_err(|e| toml_error("config", e))?;
+        let cfg = deserialize_tree("config", tree)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -388,6 +409,17 @@ impl Config {
                 ))
             }
         };
+        // Every noise level: the Flow-SDE step is meant for σ of order 0.1–1.
+        let sigma = |key: &str, v: f64| -> Result<()> {
+            if v.is_finite() && v > 0.0 && v <= SIGMA_MAX {
+                Ok(())
+            } else {
+                Err(TrainError::config(
+                    key,
+                    format!("must be in (0, {SIGMA_MAX}], got {v}"),
+                ))
+            }
+        };
         nonzero("threads", self.threads as u64)?;
         let b = &self.bc;
         nonzero("bc.demos_per_task", b.demos_per_task as u64)?;
@@ -405,7 +437,7 @@ impl Config {
         nonzero("scan.episodes_per_task", s.episodes_per_task as u64)?;
         nonzero("scan.envs", s.envs as u64)?;
         nonzero("scan.threads", s.threads as u64)?;
-        pos("scan.sigma_eval", s.sigma_eval)?;
+        sigma("scan.sigma_eval", s.sigma_eval)?;
         let r = &self.rollout;
         nonzero("rollout.slots_per_task", r.slots_per_task as u64)?;
         nonzero("rollout.steps", r.steps as u64)?;
@@ -415,7 +447,12 @@ impl Config {
         nonzero("ppo.micro_batch", p.micro_batch as u64)?;
         unit("ppo.gamma", p.gamma)?;
         unit("ppo.gae_lambda", p.gae_lambda)?;
-        pos("ppo.clip", p.clip)?;
+        if !(p.clip > 0.0 && p.clip < 1.0) {
+            return Err(TrainError::config(
+                "ppo.clip",
+                format!("must be in (0, 1), got {}", p.clip),
+            ));
+        }
         if !(p.dual_clip == 0.0 || p.dual_clip > 1.0) {
             return Err(TrainError::config(
                 "ppo.dual_clip",
@@ -451,15 +488,10 @@ impl Config {
                 ))
             }
         }
-        if !(self.arm.fixed_sigma.is_finite()
-            && self.arm.fixed_sigma > 0.0
-            && self.arm.fixed_sigma <= 2.0)
-        {
-            return Err(TrainError::config(
-                "arm.fixed_sigma",
-                format!("must be in (0, 2], got {}", self.arm.fixed_sigma),
-            ));
-        }
+        sigma("arm.fixed_sigma", self.arm.fixed_sigma)?;
+        sigma("arm.controller.sigma0", self.arm.controller.sigma0)?;
+        sigma("arm.controller.clip_max", self.arm.controller.clip_max)?;
+        sigma("policy.noise.sigma_max", self.policy.noise.sigma_max)?;
         self.arm
             .controller
             .validate()
@@ -575,11 +607,45 @@ mod tests {
                 "suite.bridge.step_timeout_s=0",
                 "suite.bridge.step_timeout_s",
             ),
+            ("scan.sigma_eval=1e9", "scan.sigma_eval"),
+            ("policy.noise.sigma_max=100", "policy.noise.sigma_max"),
+            ("arm.controller.sigma0=5", "arm.controller.sigma0"),
+            ("arm.controller.clip_max=3", "arm.controller.clip_max"),
+            ("ppo.clip=5", "ppo.clip"),
         ] {
             let e = Config::resolve(None, &[set.into()])
                 .unwrap_err()
                 .to_string();
             assert!(e.contains(key), "{set}: {e}");
         }
+    }
+
+    #[test]
+    fn config_file_type_errors_name_the_dotted_key_and_the_file() {
+        for (text, key) in [
+            ("[ppo]\nepochs = \"four\"\n", "ppo.epochs"),
+            ("[ppo]\nfoo = 1\n", "ppo"),
+            (
+                "[arm.controller]\nsigma0 = \"high\"\n",
+                "arm.controller.sigma0",
+            ),
+        ] {
+            let e = Config::resolve(Some(("run.toml", text)), &[])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("run.toml") && e.contains(key), "{text:?}: {e}");
+        }
+        let e = Config::resolve(Some(("run.toml", "[ppo]\nfoo = 1\n")), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("foo"), "{e}");
+        let e = Config::resolve(None, &["ppo.epochs=\"four\"".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ppo.epochs"), "{e}");
+        let e = Config::resolve(Some(("run.toml", "[ppo\nepochs = 4\n")), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("run.toml (line 1)"), "{e}");
     }
 }
