@@ -1,6 +1,7 @@
 //! The bridge client against a worker written in Rust (in-process, over channels): the
 //! protocol round trip, one frame per worker per call, the suite's reward/hold/horizon rule,
-//! and what a garbled stream or a wrong reply does. No Python needed.
+//! what a garbled stream or a wrong reply does, and when a worker that keeps dying is given up
+//! on. No Python needed.
 
 use std::io::{Read, Write};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -81,6 +82,8 @@ enum Mode {
     Garble,
     /// Answers STEP with the slots reversed.
     WrongSlots,
+    /// Answers this many STEPs, then dies (ends its stdout) on the next one.
+    DieAfter(u32),
 }
 
 #[derive(Default)]
@@ -110,6 +113,7 @@ impl Launcher for FakeLauncher {
         std::thread::spawn(move || {
             // One point per slot: obs (x, task), x0 from the seed, x += a, success at x ≥ 1.
             let mut slots: Vec<(usize, f32)> = Vec::new();
+            let mut steps = 0;
             loop {
                 let mut head = [0u8; 4];
                 if worker_in.read_exact(&mut head).is_err() {
@@ -159,6 +163,10 @@ impl Launcher for FakeLauncher {
                             worker_out.write_all(b"Hello from a print()\n").unwrap();
                             continue;
                         }
+                        if mode == Mode::DieAfter(steps) {
+                            return;
+                        }
+                        steps += 1;
                         let mut rows: Vec<Stepped> = ss
                             .iter()
                             .zip(&actions)
@@ -213,7 +221,21 @@ fn suite(
     horizon: usize,
     workers: usize,
 ) -> BridgeSuite {
-    let def = SuiteDef {
+    let cfg = BridgeConfig {
+        workers,
+        step_timeout_s: 5.0,
+        ..BridgeConfig::default()
+    };
+    BridgeSuite::new(
+        def(reward, hold, horizon),
+        cfg,
+        Arc::new(FakeLauncher(Arc::clone(fake))),
+    )
+    .unwrap()
+}
+
+fn def(reward: RewardMode, hold: usize, horizon: usize) -> SuiteDef {
+    SuiteDef {
         spec: SuiteSpec {
             name: "fake".into(),
             obs_dim: 2,
@@ -236,17 +258,7 @@ fn suite(
         reward,
         has_expert: true,
         uses_variations: false,
-    };
-    BridgeSuite::new(
-        def,
-        BridgeConfig {
-            workers,
-            step_timeout_s: 5.0,
-            ..BridgeConfig::default()
-        },
-        Arc::new(FakeLauncher(Arc::clone(fake))),
-    )
-    .unwrap()
+    }
 }
 
 fn ep(task: usize, index: u64) -> EpisodeId {
@@ -359,4 +371,125 @@ fn a_garbled_stream_restarts_the_worker_and_a_wrong_reply_is_an_error() {
         e.contains("asked for [0, 1]") && e.contains("[1, 0]"),
         "{e}"
     );
+}
+
+/// One worker hosting slots 0 (task a) and 1 (task b), whose launches behave as `modes`.
+fn dying(modes: Vec<Mode>, max_restarts: usize, healthy_steps: usize) -> (Arc<Fake>, BridgeSuite) {
+    let fake = Arc::new(Fake::default());
+    *fake.modes.lock().unwrap() = modes;
+    let cfg = BridgeConfig {
+        workers: 1,
+        step_timeout_s: 5.0,
+        max_restarts,
+        healthy_steps,
+        ..BridgeConfig::default()
+    };
+    let launcher = Arc::new(FakeLauncher(Arc::clone(&fake)));
+    let s = BridgeSuite::new(def(RewardMode::Sparse, 1, 100), cfg, launcher).unwrap();
+    (fake, s)
+}
+
+/// Steps slots 0 and 1 `calls` times with zero actions (no success, far from the horizon),
+/// resetting each episode that ended. Returns the outputs and the error that stopped it.
+fn run(env: &mut dyn VecEnv, calls: usize) -> (Vec<StepOut>, Option<EnvError>) {
+    let mut outs = Vec::new();
+    let mut next = 0;
+    let mut over = [true; 2];
+    for _ in 0..calls {
+        for (slot, &ended) in over.iter().enumerate() {
+            if ended {
+                env.reset(slot, ep(slot, next)).unwrap();
+                next += 1;
+            }
+        }
+        let mut out = [StepOut::default(); 2];
+        let r = env.step(&[0, 1], &[0.0; 2], &mut out);
+        outs.extend(out);
+        if let Err(e) = r {
+            return (outs, Some(e));
+        }
+        over = [out[0].done(), out[1].done()];
+    }
+    (outs, None)
+}
+
+fn only_failures_end_episodes(outs: &[StepOut]) {
+    for o in outs {
+        assert!(!o.terminated && o.reward == 0.0, "{o:?}");
+        assert_eq!(o.done(), o.failed, "{o:?}");
+        assert!(!o.failed || o.truncated, "{o:?}");
+    }
+}
+
+#[test]
+fn a_worker_dying_on_every_step_is_given_up_on_after_max_restarts() {
+    let (fake, s) = dying(vec![Mode::DieAfter(0); 10], 2, 100);
+    let mut env = s.make_env(&[0, 1]).unwrap();
+    // Each call kills the worker (a successful reset in between does not count as healthy).
+    let (outs, e) = run(&mut env, 10);
+    assert_eq!(outs.len(), 6, "gave up on the third death");
+    assert!(outs.iter().all(|o| o.failed), "{outs:?}");
+    only_failures_end_episodes(&outs);
+    let e = e.expect("the env gives up");
+    assert!(
+        matches!(
+            e,
+            EnvError::WorkerGaveUp {
+                worker: 0,
+                restarts: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let text = e.to_string();
+    for part in [
+        "worker 0 keeps dying",
+        "worker died (its stdout closed) during step",
+        "hosts slots 0, 1 (tasks a, b)",
+        "without completing 100 steps",
+    ] {
+        assert!(text.contains(part), "{part:?} not in {text}");
+    }
+    assert_eq!(fake.launches.load(Ordering::SeqCst), 3);
+    let restarts: Vec<usize> = env.incidents().iter().map(|i| i.restart).collect();
+    assert_eq!(restarts, vec![1, 2]);
+}
+
+#[test]
+fn a_worker_dying_after_healthy_steps_is_restarted_for_as_long_as_the_run_lasts() {
+    // healthy_steps 3, max_restarts 1: every launch answers 3 steps, then dies on the 4th.
+    let (fake, s) = dying(vec![Mode::DieAfter(3); 20], 1, 3);
+    let mut env = s.make_env(&[0, 1]).unwrap();
+    let (outs, e) = run(&mut env, 32);
+    assert!(e.is_none(), "{e:?}");
+    only_failures_end_episodes(&outs);
+    let failed: Vec<usize> = (0..32).filter(|&c| outs[2 * c].failed).collect();
+    assert_eq!(failed, vec![3, 7, 11, 15, 19, 23, 27, 31]);
+    assert!(failed.iter().all(|&c| outs[2 * c + 1].failed));
+    assert_eq!(fake.launches.load(Ordering::SeqCst), 9);
+    assert!(env.incidents().iter().all(|i| i.restart == 1));
+
+    // One step short of healthy: the restart count stands, and the second death is the end.
+    let (fake, s) = dying(vec![Mode::DieAfter(2); 20], 1, 3);
+    let mut env = s.make_env(&[0, 1]).unwrap();
+    let (outs, e) = run(&mut env, 32);
+    assert!(
+        matches!(e, Some(EnvError::WorkerGaveUp { restarts: 1, .. })),
+        "{e:?}"
+    );
+    assert_eq!(outs.len(), 12);
+    only_failures_end_episodes(&outs);
+    assert_eq!(fake.launches.load(Ordering::SeqCst), 2);
+
+    let e = BridgeSuite::new(
+        def(RewardMode::Sparse, 1, 100),
+        BridgeConfig {
+            healthy_steps: 0,
+            ..BridgeConfig::default()
+        },
+        Arc::new(FakeLauncher(Arc::new(Fake::default()))),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("suite.bridge.healthy_steps"), "{e}");
 }

@@ -23,7 +23,8 @@ pub struct Incident {
     pub stderr_tail: String,
     /// Episodes that ended as failed: (slot, identity).
     pub failed_episodes: Vec<(usize, EpisodeId)>,
-    /// The worker's restarts in a row after this incident.
+    /// The worker's restart count after this incident: restarts since it last completed
+    /// `healthy_steps` step requests after a restart.
     pub restart: usize,
 }
 
@@ -31,7 +32,7 @@ impl std::fmt::Display for Incident {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "worker {} failed during {}: {} ({}); restarting it (attempt {} in a row); failed episodes: ",
+            "worker {} failed during {}: {} ({}); restarting it (restart {} since it last ran healthily); failed episodes: ",
             self.worker, self.op, self.cause, self.status, self.restart
         )?;
         if self.failed_episodes.is_empty() {
@@ -66,7 +67,10 @@ struct Worker {
     link: Option<Link>,
     /// Env slots hosted, in the worker's own slot order.
     slots: Vec<usize>,
-    in_a_row: usize,
+    /// Restarts since the worker last completed `healthy_steps` steps after a restart.
+    restarts: usize,
+    /// Step requests completed since the last restart (counted while `restarts > 0`).
+    healthy: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -138,7 +142,8 @@ impl BridgeEnv {
             .map(|_| Worker {
                 link: None,
                 slots: Vec::new(),
-                in_a_row: 0,
+                restarts: 0,
+                healthy: 0,
             })
             .collect();
         let slots = slot_tasks
@@ -332,7 +337,8 @@ impl BridgeEnv {
     }
 
     /// Kills and restarts worker `w` after `cause`; its episodes in flight fail. Errs once the
-    /// worker has been restarted `max_restarts` times in a row.
+    /// worker has been restarted `max_restarts` times without completing `healthy_steps`
+    /// steps after any of those restarts.
     fn restart(
         &mut self,
         w: usize,
@@ -345,6 +351,7 @@ impl BridgeEnv {
             None => ("not running".into(), String::new()),
         };
         let mut cause = cause.to_string();
+        let mut last = format!("{cause} during {op}");
         let mut failed = Vec::new();
         for &s in &self.workers[w].slots.clone() {
             let slot = &mut self.slots[s];
@@ -360,19 +367,27 @@ impl BridgeEnv {
                 }
             }
         }
+        self.workers[w].healthy = 0;
         loop {
-            if self.workers[w].in_a_row >= self.cfg.max_restarts {
+            if self.workers[w].restarts >= self.cfg.max_restarts {
+                let restarts = self.workers[w].restarts;
                 let e = EnvError::WorkerGaveUp {
                     env: self.def.spec.name.clone(),
                     worker: w,
-                    restarts: self.workers[w].in_a_row,
-                    cause: format!("{cause} ({status})"),
+                    restarts,
+                    cause: format!(
+                        "{last} ({status}); worker {w} hosts {}; it was given up \
+                         on after {restarts} restart(s) without completing {} steps after any \
+                         of them (suite.bridge.max_restarts, suite.bridge.healthy_steps)",
+                        self.hosted(w),
+                        self.cfg.healthy_steps
+                    ),
                     stderr_tail: tail,
                 };
                 eprintln!("flowgate bridge: {e}");
                 return Err(e);
             }
-            self.workers[w].in_a_row += 1;
+            self.workers[w].restarts += 1;
             let started = self.launch(w).and_then(|l| self.handshake(w, l));
             let incident = Incident {
                 worker: w,
@@ -381,7 +396,7 @@ impl BridgeEnv {
                 status: status.clone(),
                 stderr_tail: tail.clone(),
                 failed_episodes: std::mem::take(&mut failed),
-                restart: self.workers[w].in_a_row,
+                restart: self.workers[w].restarts,
             };
             eprintln!("flowgate bridge: {}: {incident}", self.def.spec.name);
             self.incidents.push(incident);
@@ -392,9 +407,43 @@ impl BridgeEnv {
                 }
                 Err((c, t)) => {
                     cause = format!("restart failed: {c}");
+                    last = cause.clone();
                     status = "did not start".into();
                     tail = t;
                 }
+            }
+        }
+    }
+
+    /// The slots worker `w` hosts and their tasks, for messages.
+    fn hosted(&self, w: usize) -> String {
+        let slots = &self.workers[w].slots;
+        let mut tasks: Vec<&str> = Vec::new();
+        for &s in slots {
+            let t = self.def.spec.tasks[self.slots[s].task].name.as_str();
+            if !tasks.contains(&t) {
+                tasks.push(t);
+            }
+        }
+        let slot_list: Vec<String> = slots.iter().map(|s| s.to_string()).collect();
+        format!(
+            "slot{} {} (task{} {})",
+            if slots.len() == 1 { "" } else { "s" },
+            slot_list.join(", "),
+            if tasks.len() == 1 { "" } else { "s" },
+            tasks.join(", "),
+        )
+    }
+
+    /// Worker `w` completed a step request: after `healthy_steps` of them since its last
+    /// restart, its restart count goes back to 0.
+    fn stepped_ok(&mut self, w: usize) {
+        let wk = &mut self.workers[w];
+        if wk.restarts > 0 {
+            wk.healthy += 1;
+            if wk.healthy >= self.cfg.healthy_steps {
+                wk.restarts = 0;
+                wk.healthy = 0;
             }
         }
     }
@@ -549,7 +598,6 @@ impl VecEnv for BridgeEnv {
                     let mut obs = self.rows(w, "OBS", rows, &[local])?;
                     let obs = obs.pop().expect("one row");
                     self.check_obs(slot, &obs)?;
-                    self.workers[w].in_a_row = 0;
                     let s = &mut self.slots[slot];
                     s.obs = obs;
                     s.episode = Some(episode);
@@ -704,7 +752,7 @@ impl VecEnv for BridgeEnv {
                         self.check_obs(slots[j], &row.obs)?;
                         results.push((j, row));
                     }
-                    self.workers[w].in_a_row = 0;
+                    self.stepped_ok(w);
                 }
                 Ok(other) => {
                     return Err(self.fault_error(
@@ -792,7 +840,6 @@ impl VecEnv for BridgeEnv {
                             *o = v.clamp(-1.0, 1.0);
                         }
                     }
-                    self.workers[w].in_a_row = 0;
                 }
                 Ok(other) => {
                     return Err(self.fault_error(

@@ -12,9 +12,12 @@
 //! `step_timeout_s` (it hangs) is killed and restarted; the episodes it hosted end as
 //! `truncated + failed` (never a success) — those in the failing call at once, the others at
 //! their next step — and each incident is logged to stderr with the worker's stderr tail and
-//! kept in [`BridgeEnv::incidents`]. A worker restarted `max_restarts` times in a row without
-//! completing an exchange fails the env with [`EnvError::WorkerGaveUp`]. Bad actions are
-//! refused before they are sent; bad observations are errors naming the env and slot.
+//! kept in [`BridgeEnv::incidents`]. A worker's restart count goes back to 0 only once it has
+//! completed `healthy_steps` step requests since its last restart; a worker that needs more
+//! than `max_restarts` restarts without that (it dies at start-up, or every few steps) fails
+//! the env with [`EnvError::WorkerGaveUp`], naming the worker, its slots and tasks and the last
+//! error. Bad actions are refused before they are sent; bad observations are errors naming the
+//! env and slot.
 
 pub mod link;
 pub mod metaworld;
@@ -56,9 +59,14 @@ pub struct BridgeConfig {
     /// Seconds a worker may take to answer any other request; past it, it is hung: killed,
     /// restarted, its episodes failed.
     pub step_timeout_s: f64,
-    /// Restarts of one worker in a row, without a completed exchange in between, before the
-    /// env fails (0 = the first death fails the env).
+    /// Restarts of one worker, counted since it last completed `healthy_steps` step requests
+    /// after a restart, before the env fails (0 = the first death fails the env).
     pub max_restarts: usize,
+    /// Step requests a restarted worker must complete (all since its last restart, so all
+    /// in a row) before its restart count goes back to 0. A worker that dies more often than
+    /// this is given up on after `max_restarts` restarts; one that dies rarely is restarted
+    /// for as long as the run lasts. At least 1.
+    pub healthy_steps: usize,
     /// Meta-World goal variations per task (the MT10 benchmark's 50); episode identities map
     /// onto this fixed pool. 0 = every episode draws its own goal from its seed.
     pub variations: usize,
@@ -83,6 +91,7 @@ impl Default for BridgeConfig {
             start_timeout_s: 120.0,
             step_timeout_s: 30.0,
             max_restarts: 3,
+            healthy_steps: 100,
             variations: 50,
             variation_seed: 0,
             env_kwargs: serde_json::Map::new(),
@@ -114,6 +123,12 @@ impl BridgeConfig {
                     "{} is longer than the horizon {}",
                     self.success_hold, self.horizon
                 ),
+            ));
+        }
+        if self.healthy_steps == 0 || self.healthy_steps > u32::MAX as usize {
+            return Err((
+                "healthy_steps".into(),
+                format!("must be in [1, 2^32) steps, got {}", self.healthy_steps),
             ));
         }
         if self.variations >= NO_VARIATION as usize {
