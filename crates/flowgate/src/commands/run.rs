@@ -96,7 +96,8 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// A checkpoint directory (`RUN/ckpt/iter_NNNNNN`) or an exported model file.
+    /// A checkpoint directory (`RUN/ckpt/iter_NNNNNN`), a run or pretrain output directory (its
+    /// newest complete checkpoint), or an exported model file.
     #[arg(long, value_name = "DIR|FILE")]
     pub ckpt: PathBuf,
     /// Where to write the scan record.
@@ -159,6 +160,30 @@ fn pretrain_arm(ckpt_dir: &Path) -> Option<String> {
     (v.get("kind")?.as_str()? == "pretrain").then(|| "bc".to_string())
 }
 
+/// `--ckpt` as given, or, for a run or pretrain output directory (one holding `ckpt/`), its
+/// newest checkpoint that verifies.
+fn checkpoint_of(path: &Path) -> Result<PathBuf> {
+    if !path.join("ckpt").is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    let latest = ckpt::latest_complete(path)?;
+    for s in &latest.skipped {
+        eprintln!(
+            "note: skipping {} (incomplete: {})",
+            s.dir.display(),
+            s.error
+        );
+    }
+    let (iteration, dir, _) = latest
+        .found
+        .with_context(|| format!("{}: no complete checkpoint under ckpt/", path.display()))?;
+    eprintln!(
+        "using {} (iteration {iteration}, the newest complete checkpoint)",
+        dir.display()
+    );
+    Ok(dir)
+}
+
 pub fn eval(a: EvalArgs) -> Result<()> {
     let kind = match a.kind.as_str() {
         "canonical" => ScanKind::Canonical,
@@ -166,18 +191,24 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         "tare" => ScanKind::Tare,
         other => bail!("--kind {other:?}: must be canonical, repeat or tare"),
     };
+    for (flag, v) in [("--envs", a.envs), ("--threads", a.threads)] {
+        if v == Some(0) {
+            bail!("{flag} must be at least 1");
+        }
+    }
+    let ckpt_path = checkpoint_of(&a.ckpt)?;
     // A checkpoint directory or an exported file, verified against its digests first.
-    let model = ckpt::open_model(&a.ckpt)?;
+    let model = ckpt::open_model(&ckpt_path)?;
     let bytes = std::fs::read(&model.model_file)
         .with_context(|| format!("reading {}", model.model_file.display()))?;
     let label = model.model_file.display().to_string();
-    let run_name = run_of(&a.ckpt)
+    let run_name = run_of(&ckpt_path)
         .and_then(|r| r.file_name().map(|n| n.to_string_lossy().into_owned()))
         .unwrap_or_default();
     let (sha, iteration) = (model.source_sha256.clone(), model.iteration);
     let base = match (
         &a.config.config,
-        a.ckpt.is_dir().then(|| run_of(&a.ckpt)).flatten(),
+        ckpt_path.is_dir().then(|| run_of(&ckpt_path)).flatten(),
     ) {
         (None, Some(run)) => stored_config(&run)?,
         _ => None,
@@ -211,7 +242,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             instrument: cfg.scan.instrument.clone(),
             kind,
             run: run_name,
-            arm: pretrain_arm(&a.ckpt).unwrap_or_else(|| cfg.arm.kind.clone()),
+            arm: pretrain_arm(&ckpt_path).unwrap_or_else(|| cfg.arm.kind.clone()),
             seed: cfg.seed,
             iteration,
             weights_sha256: sha,
