@@ -147,7 +147,7 @@ pub enum EnvError {
         stderr_tail: String,
     },
     #[error(
-        "{env}: worker {worker} keeps dying: {restarts} restarts in a row failed, last: \
+        "{env}: worker {worker} keeps dying: {restarts} restarts without a healthy stretch in between, last: \
          {cause}{}",
         tail(stderr_tail)
     )]
