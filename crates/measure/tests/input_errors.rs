@@ -275,3 +275,31 @@ fn campaign_directory_lists_runs_without_scans() {
     let ds = load(&[runs.clone(), runs.join("a")], &LoadOptions::default()).unwrap();
     assert_eq!(ds.runs[0].scans.len(), 2);
 }
+
+#[test]
+fn campaign_directory_includes_its_pretrained_weights() {
+    // Regression: `flowgate rescoring runs/paper` dropped the BC weights' repeat set.
+    let dir = tempfile::tempdir().unwrap();
+    let campaign = dir.path().join("campaign");
+    common::run_dir(
+        &campaign.join("runs"),
+        "a",
+        "F",
+        1,
+        &["t0"],
+        Some(&[20]),
+        &[vec![20]],
+    );
+    common::pretrained_dir(&campaign, &["t0"], &[18], "i");
+    let ds = load(&[campaign.clone()], &LoadOptions::default()).unwrap();
+    let names: Vec<&str> = ds.runs.iter().map(|r| r.name.as_str()).collect();
+    assert!(names.contains(&"pretrained"), "{names:?}");
+    // Naming it as well reads it once.
+    let ds = load(
+        &[campaign.clone(), campaign.join("pretrained")],
+        &LoadOptions::default(),
+    )
+    .unwrap();
+    let pre = ds.runs.iter().find(|r| r.name == "pretrained").unwrap();
+    assert_eq!(pre.scans.len(), 1);
+}

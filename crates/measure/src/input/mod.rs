@@ -224,7 +224,8 @@ fn load_input(
         out.extend(scans);
         return Ok(());
     }
-    let runs_dir = if input.join("runs").is_dir() {
+    let campaign = input.join("runs").is_dir();
+    let runs_dir = if campaign {
         input.join("runs")
     } else {
         input.to_path_buf()
@@ -235,6 +236,10 @@ fn load_input(
         .filter(|p| p.is_dir())
         .collect();
     subdirs.sort();
+    // A campaign's BC weights (their tare and repeat scans) belong to it as much as its runs.
+    if campaign && input.join("pretrained").join("scans").is_dir() {
+        subdirs.push(input.join("pretrained"));
+    }
     let mut any = false;
     for d in subdirs {
         if d.join("scans").is_dir() {
