@@ -90,8 +90,8 @@ pub fn labels(ds: &Dataset) -> BTreeMap<String, String> {
     out
 }
 
-/// Windows of two kept-checkpoint intervals at the start, middle and end of a run (the paper's
-/// 40-iteration windows at a 20-iteration cadence).
+/// Windows of two intervals between scanned checkpoints at the start, middle and end of a run
+/// (the paper's 40-iteration windows at a 20-iteration cadence).
 fn windows(kept: &[u64]) -> Vec<ckpt::Window> {
     let n = kept.len();
     let mut w: Vec<(u64, u64)> = match n {
@@ -130,7 +130,7 @@ pub fn movement_section(
     let mut s = Section::new("Parameter movement");
     s.para(
         "Read from the sha256-verified checkpoints of each run (`flowgate ckpt movement`): per \
-         window of two kept-checkpoint intervals, the relative Frobenius movement ‖W1 − W0‖/‖W0‖ \
+         window of two scan intervals (checkpoints kept without a scan are not window ends), the relative Frobenius movement ‖W1 − W0‖/‖W0‖ \
          of each trained group of tensors, the fraction of the frozen group's elements that are \
          bit-identical (the null control: it must read 100%), and the fraction of trained tensors \
          that did not change in any element. A window whose end is missing or fails verification \
@@ -156,9 +156,14 @@ pub fn movement_section(
     let mut first_of_regime: BTreeMap<String, PathBuf> = BTreeMap::new();
     for (r, label) in &runs {
         let dir = r.dir.as_ref().expect("filtered");
+        // Windows follow the scan cadence: checkpoints kept only for other reasons (e.g.
+        // `run.extra_checkpoints`) would make one run's windows incomparable with another's.
+        let scanned: std::collections::BTreeSet<u64> =
+            r.scans.iter().map(|s| s.iteration).collect();
         let kept: Vec<u64> = ckpt::list_checkpoints(dir)?
             .into_iter()
             .map(|(i, _)| i)
+            .filter(|i| scanned.contains(i))
             .collect();
         let rep = ckpt::movement(dir, &windows(&kept), &opts)
             .with_context(|| format!("movement of {}", dir.display()))?;
