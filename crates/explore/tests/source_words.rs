@@ -1,5 +1,6 @@
 //! The paper's code-level claim (appendix "Controller": on the word), made a test: no file of
-//! this crate's source names the benchmark unit a slot happens to be bound to.
+//! this crate's source (modules, benches, examples, build script, manifest) names the benchmark
+//! unit a slot happens to be bound to.
 
 use std::path::{Path, PathBuf};
 
@@ -17,9 +18,20 @@ fn files(dir: &Path, out: &mut Vec<PathBuf>) {
 #[test]
 fn crate_source_contains_no_task_identifier() {
     let word = ["ta", "sk"].concat();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut all = Vec::new();
-    files(&src, &mut all);
+    files(&root.join("src"), &mut all);
+    // Everything that is built into or alongside the crate, not only its modules.
+    for extra in ["benches", "examples"] {
+        if root.join(extra).is_dir() {
+            files(&root.join(extra), &mut all);
+        }
+    }
+    for extra in ["build.rs", "Cargo.toml"] {
+        if root.join(extra).is_file() {
+            all.push(root.join(extra));
+        }
+    }
     assert!(
         all.len() >= 8,
         "expected the crate's modules, found {all:?}"
