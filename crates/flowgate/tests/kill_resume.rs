@@ -1,5 +1,6 @@
-//! Killing `flowgate train` at some moment loses at most the iteration in progress: resuming
-//! ends bit-identical to the run done in one go, and no checkpoint it left loads wrongly.
+//! Killing `flowgate train` at some moment loses at most the iterations since its last complete
+//! checkpoint: resuming ends bit-identical to the run done in one go (checkpoints, scans, log
+//! lines apart from their timings), and no checkpoint it left loads wrongly.
 
 use std::path::Path;
 use std::process::Command;
@@ -44,6 +45,19 @@ fn ok(mut c: Command) {
         c,
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// The log's lines, timings aside.
+fn log_lines(p: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(p.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("seconds");
+            v
+        })
+        .collect()
 }
 
 fn lines(p: &Path) -> usize {
@@ -102,6 +116,13 @@ fn killed_run_resumes_to_the_same_bits() {
         };
         assert_eq!(scan(&a), scan(&b));
     }
+    let (la, lb) = (log_lines(&a), log_lines(&b));
+    assert_eq!(
+        la.iter().map(|v| v["iteration"].as_u64().unwrap()).collect::<Vec<_>>(),
+        (0..6).collect::<Vec<_>>(),
+        "the uninterrupted run logs every iteration once"
+    );
+    assert_eq!(la, lb, "log lines differ (timings aside)");
     let mut c = flowgate();
     c.args(["ckpt", "verify"]).arg(&b);
     ok(c);

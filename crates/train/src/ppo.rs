@@ -132,7 +132,9 @@ pub struct UpdateStats {
     pub clip_frac_per_epoch: Vec<f64>,
     pub actor_grad_norm: Vec<f64>,
     pub critic_grad_norm: Vec<f64>,
-    /// Set when a non-finite loss or gradient stopped the update; nothing reached the weights.
+    /// Set when a non-finite loss or gradient stopped the update: the epoch it happened in takes
+    /// no optimizer step (its gradients are dropped), the steps of the epochs before it stay
+    /// applied, and nothing non-finite reaches the weights or the optimizer state.
     pub nonfinite: Option<String>,
 }
 

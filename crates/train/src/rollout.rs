@@ -42,12 +42,19 @@ pub struct BufferData {
     pub chain: Vec<Tensor>,
     /// σ per row as given to the sampler (arms F/K); the learned head's mean σ for arm R.
     pub sigma_level: Vec<Tensor>,
+    /// `[N, S]` σ applied at each row's stochastic denoising steps (S = K in `joint` mode, 1 in
+    /// `single` mode): constant per row for arms F/K, per step for arm R.
+    pub sigma_steps: Vec<Tensor>,
     pub stoch_step: Vec<Tensor>,
     pub logprob: Vec<Tensor>,
     pub value: Vec<Tensor>,
     pub features: Vec<Tensor>,
     pub rewards: Vec<Vec<f32>>,
+    /// The episode ended on this step, for whatever reason (no bootstrap past it).
     pub dones: Vec<Vec<bool>>,
+    /// The episode ended on this step at its time limit (see [`time_limit_truncations`]): the
+    /// steps truncation compensation applies to.
+    pub truncated: Vec<Vec<bool>>,
     /// V at the observation after the buffer's last step, per slot.
     pub last_values: Vec<f32>,
 }
@@ -57,7 +64,13 @@ pub struct BufferData {
 pub struct EpisodeStats {
     pub finished: usize,
     pub successes: usize,
+    /// Episodes that ended at their time limit (not a failed worker, not the env's own terminal
+    /// state).
     pub truncated: usize,
+    /// Episodes whose worker failed.
+    pub failed: usize,
+    /// Episodes the env itself ended in a terminal state that is not a success.
+    pub env_terminal: usize,
     pub per_task_finished: Vec<usize>,
     pub per_task_successes: Vec<usize>,
 }
@@ -136,6 +149,48 @@ pub fn sample_rows(
         }
     };
     Ok((sample, rows, steps))
+}
+
+/// The slots whose episode ended at its time limit on this step: truncated, and neither a failed
+/// worker nor the env's own terminal state. Truncation compensation applies to these only.
+pub fn time_limit_truncations(ended: &[Option<StepOut>]) -> Vec<usize> {
+    ended
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.is_some_and(|o| o.truncated && !o.failed && !o.env_terminal))
+        .map(|(s, _)| s)
+        .collect()
+}
+
+/// Truncation compensation: `r_t += γ·V(final observation)` on each slot of `slots`, with
+/// `final_values[j]` the value at slot `slots[j]`'s final observation.
+pub fn compensate_truncations(
+    reward: &mut [f32],
+    slots: &[usize],
+    final_values: &[f32],
+    gamma: f64,
+) {
+    assert_eq!(
+        slots.len(),
+        final_values.len(),
+        "one value per truncated slot"
+    );
+    for (&s, &v) in slots.iter().zip(final_values) {
+        reward[s] += (gamma * v as f64) as f32;
+    }
+}
+
+/// `[N, S]` σ applied at each row's stochastic steps, from the sampler's `[N, K]` σ (zero at
+/// deterministic steps): all K steps in `joint` mode, the row's `stoch_step` in `single` mode.
+fn applied_sigma(sample: &Sample, mode: LogProbMode, stoch: &Tensor) -> Tensor {
+    match mode {
+        LogProbMode::Joint => sample.sigma.to_kind(Kind::Float),
+        LogProbMode::Single => sample.sigma.to_kind(Kind::Float).gather(
+            1,
+            &stoch.to_kind(Kind::Int64).unsqueeze(1),
+            false,
+        ),
+    }
 }
 
 impl Collector {
@@ -242,12 +297,14 @@ impl Collector {
             slot_instr: slot_instr.shallow_clone(),
             chain: Vec::with_capacity(steps),
             sigma_level: Vec::with_capacity(steps),
+            sigma_steps: Vec::with_capacity(steps),
             stoch_step: Vec::with_capacity(steps),
             logprob: Vec::with_capacity(steps),
             value: Vec::with_capacity(steps),
             features: Vec::with_capacity(steps),
             rewards: Vec::with_capacity(steps),
             dones: Vec::with_capacity(steps),
+            truncated: Vec::with_capacity(steps),
             last_values: Vec::new(),
         };
         let mut plan = arm.begin_buffer(iteration, n);
@@ -298,18 +355,12 @@ impl Collector {
             }
             // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation
             // (not when a worker died, nor at the env's own terminal state).
-            let truncated: Vec<usize> = (0..n)
-                .filter(|&s| ended[s].is_some_and(|o| o.truncated && !o.failed && !o.env_terminal))
-                .collect();
+            let truncated = time_limit_truncations(&ended);
             if truncation_compensation && !truncated.is_empty() {
-                let final_obs = self.observe_all(od)?.index_select(
-                    0,
-                    &Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>()),
-                );
-                let sub_instr = slot_instr.index_select(
-                    0,
-                    &Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>()),
-                );
+                let rows =
+                    Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>());
+                let final_obs = self.observe_all(od)?.index_select(0, &rows);
+                let sub_instr = slot_instr.index_select(0, &rows);
                 let sub_plan = match &plan {
                     SigmaPlan::PerSlot(v) => {
                         SigmaPlan::PerSlot(truncated.iter().map(|&s| v[s]).collect())
@@ -319,9 +370,11 @@ impl Collector {
                 let (fs, _, _) =
                     sample_rows(model, &final_obs, &sub_instr, &sub_plan, &mut self.rng)?;
                 let fv = Vec::<f32>::try_from(&fs.value).expect("f32 values");
-                for (j, &s) in truncated.iter().enumerate() {
-                    reward[s] += (gamma * fv[j] as f64) as f32;
-                }
+                compensate_truncations(&mut reward, &truncated, &fv, gamma);
+            }
+            let mut trunc = vec![false; n];
+            for &s in &truncated {
+                trunc[s] = true;
             }
             let mut done = vec![false; n];
             for s in 0..n {
@@ -334,7 +387,11 @@ impl Collector {
                         stats.successes += 1;
                         stats.per_task_successes[task] += 1;
                     }
-                    if o.truncated {
+                    if o.failed {
+                        stats.failed += 1;
+                    } else if o.env_terminal {
+                        stats.env_terminal += 1;
+                    } else if o.truncated {
                         stats.truncated += 1;
                     }
                     let episode = EpisodeId {
@@ -350,6 +407,8 @@ impl Collector {
                     };
                 }
             }
+            buf.sigma_steps
+                .push(applied_sigma(&sample, c.logprob, &stoch));
             buf.obs.push(obs);
             buf.chain.push(sample.chain);
             buf.sigma_level.push(level);
@@ -359,6 +418,7 @@ impl Collector {
             buf.features.push(sample.features);
             buf.rewards.push(reward);
             buf.dones.push(done);
+            buf.truncated.push(trunc);
             plan = next_plan;
         }
         // Bootstrap: V at the observation after the last step.
@@ -366,5 +426,48 @@ impl Collector {
         let (last, _, _) = sample_rows(model, &obs, &slot_instr, &plan, &mut self.rng)?;
         buf.last_values = Vec::<f32>::try_from(&last.value).expect("f32 values");
         Ok(buf)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn out(truncated: bool, terminated: bool, failed: bool, env_terminal: bool) -> StepOut {
+        StepOut {
+            reward: 0.0,
+            terminated,
+            truncated,
+            failed,
+            env_terminal,
+        }
+    }
+
+    #[test]
+    fn truncation_compensation_adds_gamma_times_the_final_value_on_time_limits_only() {
+        // Six slots: still running, time limit, success, failed worker, env terminal, time limit.
+        let ended = [
+            None,
+            Some(out(true, false, false, false)),
+            Some(out(false, true, false, false)),
+            Some(out(true, false, true, false)),
+            Some(out(true, false, false, true)),
+            Some(out(true, false, false, false)),
+        ];
+        let slots = time_limit_truncations(&ended);
+        assert_eq!(slots, vec![1, 5]);
+        let before = [0.25f32, 0.0, 1.0, 0.0, 0.0, 0.5];
+        let mut reward = before;
+        // V(final obs) of slots 1 and 5; γ = 0.5: increments 0.5·3 = 1.5 and 0.5·(−0.75) = −0.375.
+        compensate_truncations(&mut reward, &slots, &[3.0, -0.75], 0.5);
+        assert_eq!(reward, [0.25, 1.5, 1.0, 0.0, 0.0, 0.125]);
+        // γ = 0.99, V = 2: the increment is exactly (0.99·2) rounded once to f32.
+        let mut reward = before;
+        compensate_truncations(&mut reward, &slots, &[2.0, 0.0], 0.99);
+        assert_eq!(reward[1], 1.98f32);
+        assert_eq!(reward[1] - before[1], (0.99f64 * 2.0) as f32);
+        for s in [0, 2, 3, 4, 5] {
+            assert_eq!(reward[s], before[s], "slot {s} must not change");
+        }
     }
 }

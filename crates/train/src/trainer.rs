@@ -6,6 +6,12 @@
 //! 20, 40, …, and at the last iteration. A checkpoint is written at every scan iteration (and
 //! every `checkpoint_every`), holding the model, both optimizers, the arm's state, the rollout
 //! stream and each slot's current episode, so that a resumed run continues bit for bit.
+//!
+//! A checkpoint's manifest is the last thing written for it: the scan of its weights and the log
+//! line of the iteration that produced them (for checkpoint 0: the tare) are on disk before it.
+//! A resume starts from the newest checkpoint that verifies and has its scan and every log line
+//! before it; with none, from the pretrained policy. So a run killed at any moment and resumed
+//! ends bit-identical to one done in one go.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
@@ -192,11 +198,8 @@ impl State {
         v
     }
 
-    fn save(&self, run: &Path) -> Result<()> {
-        let dir = ckpt::checkpoint_dir(run, self.iteration);
-        if dir.join(ckpt::MANIFEST_FILE).exists() {
-            return Ok(()); // already saved (e.g. iteration 0 on resume)
-        }
+    /// The checkpoint's model and training-state files, serialized.
+    fn serialize(&self) -> Result<(Vec<u8>, Vec<u8>)> {
         let model = self.model.to_bytes(&self.arm.model_tensors())?;
         let mut meta = BTreeMap::new();
         meta.insert(
@@ -204,9 +207,35 @@ impl State {
             "flowgate.train_state/1".to_string(),
         );
         let state = weights::serialize(&self.train_state_tensors(), &meta)?;
+        Ok((model, state))
+    }
+
+    /// Writes the checkpoint of the current iteration from its serialized files, the manifest
+    /// last: it is complete only then. A complete one already there (a resume that went back past
+    /// it) is kept if it holds the same bits, and refused otherwise.
+    fn write(&self, run: &Path, model: &[u8], state: &[u8]) -> Result<()> {
+        let dir = ckpt::checkpoint_dir(run, self.iteration);
+        if dir.join(ckpt::MANIFEST_FILE).exists() {
+            let m = ckpt::read_manifest(&dir)?;
+            for (name, bytes) in [(ckpt::MODEL_FILE, model), (ckpt::TRAIN_STATE_FILE, state)] {
+                if m.files.get(name).map(|d| d.sha256.as_str())
+                    != Some(&ckpt::checkpoint::sha256_hex(bytes))
+                {
+                    return Err(TrainError::Run {
+                        op: "checkpoint",
+                        reason: format!(
+                            "{} already holds a complete checkpoint whose {name} differs from the \
+                             one this run rebuilt: the run is not deterministic",
+                            dir.display()
+                        ),
+                    });
+                }
+            }
+            return Ok(());
+        }
         ckpt::write_checkpoint(
             &dir,
-            &[(ckpt::MODEL_FILE, &model), (ckpt::TRAIN_STATE_FILE, &state)],
+            &[(ckpt::MODEL_FILE, model), (ckpt::TRAIN_STATE_FILE, state)],
             &ckpt::CheckpointMeta {
                 iteration: self.iteration,
                 precision: self.model.precision.as_str().into(),
@@ -215,6 +244,11 @@ impl State {
             },
         )?;
         Ok(())
+    }
+
+    fn save(&self, run: &Path) -> Result<()> {
+        let (model, state) = self.serialize()?;
+        self.write(run, &model, &state)
     }
 }
 
@@ -256,13 +290,90 @@ fn truncate_log(run: &Path, iteration: u64) -> Result<()> {
     Ok(())
 }
 
-/// Histogram of applied σ values, rounded to 0.01.
-fn sigma_histogram(levels: &[f32]) -> BTreeMap<String, usize> {
-    let mut h = BTreeMap::new();
-    for &l in levels {
-        *h.entry(format!("{:.2}", l)).or_insert(0) += 1;
+/// The iterations `log.jsonl` holds a (well-formed) line for.
+fn logged_iterations(run: &Path) -> std::collections::BTreeSet<u64> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter_map(|v| v.get("iteration").and_then(Value::as_u64))
+        .collect()
+}
+
+/// Whether the weights of iteration `it` get a scan: the tare (0), every `run.scan_every`, and
+/// the last iteration.
+fn scan_due(cfg: &Config, it: u64) -> bool {
+    it.is_multiple_of(cfg.run.scan_every) || it == cfg.run.iterations
+}
+
+/// The newest checkpoint a resume can start from: it verifies, its scan (if its iteration has
+/// one) is on disk, and so is the log line of every iteration before it. Newer ones that fail
+/// are named and passed over; `None` when no checkpoint qualifies (a run killed before
+/// checkpoint 0 was complete).
+fn usable_checkpoint(run: &Path, cfg: &Config) -> Result<Option<(u64, PathBuf)>> {
+    if !run.join("ckpt").is_dir() {
+        return Ok(None);
     }
-    h
+    let logged = logged_iterations(run);
+    for (it, dir) in ckpt::list_checkpoints(run)?.into_iter().rev() {
+        let why = if let Err(e) = ckpt::verify(&dir) {
+            format!("incomplete: {e}")
+        } else if scan_due(cfg, it)
+            && !rundir::read_scan(&rundir::scan_path(run, it)).is_ok_and(|s| s.iteration == it)
+        {
+            format!(
+                "its scan {} is missing",
+                rundir::scan_path(run, it).display()
+            )
+        } else if let Some(i) = (0..it).find(|i| !logged.contains(i)) {
+            format!("log.jsonl has no line for iteration {i}")
+        } else {
+            return Ok(Some((it, dir)));
+        };
+        eprintln!("resume: skipping checkpoint {}: {why}", dir.display());
+    }
+    Ok(None)
+}
+
+/// σ statistics of one iteration from the σ applied at each sample's stochastic denoising
+/// steps: `values` holds `per_row` values per sample, samples in (buffer, step, slot) order over
+/// `slots` slots. Returns the mean over all applied values, the mean per slot, and the histogram
+/// (values rounded to 0.01 → samples, each sample's `per_row` values counting 1/`per_row` each,
+/// so a sample whose σ is constant over its steps — arms F and K — counts 1 in its bin).
+fn sigma_summary(
+    values: &[f32],
+    per_row: usize,
+    slots: usize,
+) -> (f64, Vec<f64>, BTreeMap<String, Value>) {
+    let per_row = per_row.max(1);
+    let rows = values.len() / per_row;
+    let mut per_slot = vec![0f64; slots];
+    let mut sum = 0f64;
+    let mut pairs: BTreeMap<String, usize> = BTreeMap::new();
+    for (r, row) in values.chunks(per_row).enumerate() {
+        // The row's mean, exactly its value when σ is constant over its steps.
+        let v0 = row[0] as f64;
+        let m = v0 + row.iter().map(|&v| v as f64 - v0).sum::<f64>() / per_row as f64;
+        per_slot[r % slots] += m;
+        sum += m;
+        for &v in row {
+            *pairs.entry(format!("{v:.2}")).or_insert(0) += 1;
+        }
+    }
+    let steps = (rows / slots.max(1)).max(1) as f64;
+    per_slot.iter_mut().for_each(|x| *x /= steps);
+    let hist = pairs
+        .into_iter()
+        .map(|(k, c)| {
+            let v = if c % per_row == 0 {
+                json!(c / per_row)
+            } else {
+                json!(c as f64 / per_row as f64)
+            };
+            (k, v)
+        })
+        .collect();
+    (sum / rows.max(1) as f64, per_slot, hist)
 }
 
 pub struct Trainer {
@@ -294,13 +405,7 @@ impl Trainer {
         let pre = open_pretrained(pretrained)?;
         let suite = build_suite(&cfg.suite)?;
         let spec = suite.spec().clone();
-        let (mut model, _) = PolicyModel::from_bytes(&pre.bytes, &pre.label, Some(cfg.precision))?;
-        // The sampler's settings are the run's choice; the rest must match the checkpoint.
-        model.policy.cfg.logprob = cfg.policy.logprob;
-        model.policy.cfg.block_rows = cfg.policy.block_rows;
-        let mut cfg = cfg;
-        check_architecture(&cfg, &model.policy.cfg, &spec)?;
-        cfg.policy = model.policy.cfg.clone();
+        let (cfg, model) = starting_model(cfg, &pre, &spec)?;
         let trainer = Self::assemble(cfg.clone(), run, suite, model, None, progress)?;
         std::fs::create_dir_all(run).map_err(E::io(run))?;
         rundir::write_json(
@@ -317,9 +422,14 @@ impl Trainer {
                 "logprob": cfg.policy.logprob,
             }),
         )?;
-        trainer.state.save(run)?;
-        trainer.write_tare(&pre)?;
+        trainer.begin(&pre)?;
         Ok(trainer)
+    }
+
+    /// Iteration 0: the tare, then checkpoint 0 (complete only once the tare is on disk).
+    fn begin(&self, pre: &Pretrained) -> Result<()> {
+        self.write_tare(pre)?;
+        self.state.save(&self.run)
     }
 
     /// Continues the run in `run` from its latest complete checkpoint.
@@ -333,18 +443,9 @@ impl Trainer {
             reason: format!("config: {e}"),
         })?;
         cfg.validate()?;
-        let latest = ckpt::latest_complete(run)?;
-        for s in &latest.skipped {
-            eprintln!(
-                "resume: skipping incomplete checkpoint {}: {}",
-                s.dir.display(),
-                s.error
-            );
-        }
-        let (_, dir, _) = latest.found.ok_or_else(|| TrainError::File {
-            path: run.into(),
-            reason: "has no complete checkpoint to resume from".into(),
-        })?;
+        let Some((_, dir)) = usable_checkpoint(run, &cfg)? else {
+            return Self::start_over(stored, cfg, run, progress);
+        };
         let c = ckpt::read_checkpoint(&dir)?;
         let label = dir.join(ckpt::MODEL_FILE).display().to_string();
         let (model, extra) = PolicyModel::from_bytes(c.model()?, &label, Some(cfg.precision))?;
@@ -362,6 +463,44 @@ impl Trainer {
             progress,
         )?;
         truncate_log(run, t.state.iteration)?;
+        Ok(t)
+    }
+
+    /// Resume of a run killed before checkpoint 0 was complete: from the pretrained policy its
+    /// `config.json` names (and whose digest it recorded), as `start` began it.
+    fn start_over(stored: Value, cfg: Config, run: &Path, progress: bool) -> Result<Trainer> {
+        let file = run.join("config.json");
+        let field = |k: &str| {
+            stored["pretrained"][k]
+                .as_str()
+                .map(str::to_string)
+                .ok_or_else(|| TrainError::File {
+                    path: file.clone(),
+                    reason: format!("pretrained.{k} is missing"),
+                })
+        };
+        let (path, sha) = (PathBuf::from(field("path")?), field("sha256")?);
+        eprintln!(
+            "resume: {} has no checkpoint to resume from; starting over from {}",
+            run.display(),
+            path.display()
+        );
+        let pre = open_pretrained(&path)?;
+        if pre.sha256 != sha {
+            return Err(TrainError::File {
+                path: path.clone(),
+                reason: format!(
+                    "has sha256 {} but the run started from {sha}; cannot start the run over",
+                    pre.sha256
+                ),
+            });
+        }
+        let suite = build_suite(&cfg.suite)?;
+        let spec = suite.spec().clone();
+        let (cfg, model) = starting_model(cfg, &pre, &spec)?;
+        let t = Self::assemble(cfg, run, suite, model, None, progress)?;
+        truncate_log(run, 0)?;
+        t.begin(&pre)?;
         Ok(t)
     }
 
@@ -685,23 +824,20 @@ impl Trainer {
                 reason: format!("optimizer_steps_this_outer={} (expected {}) samples_per_step={:?} (expected {samples} each)", up.optimizer_steps, up.expected_optimizer_steps, up.samples_per_step),
             });
         }
-        // Logging: σ per slot, and per task only after the fact from the slot binding.
-        let levels: Vec<f32> = buffers
+        // Logging: σ per slot from the σ applied at each stochastic denoising step, and per
+        // task only after the fact from the slot binding.
+        let per_row = buffers[0].sigma_steps[0].size()[1] as usize;
+        let applied: Vec<f32> = buffers
             .iter()
             .flat_map(|b| {
-                b.sigma_level
+                b.sigma_steps
                     .iter()
-                    .flat_map(|t| Vec::<f32>::try_from(t).expect("f32"))
+                    .flat_map(|t| Vec::<f32>::try_from(t.contiguous().view([-1])).expect("f32"))
             })
             .collect();
         let n = self.state.collector.slot_tasks.len();
         let tasks = self.suite.spec().tasks.len();
-        let mut per_slot = vec![0f64; n];
-        for (j, &l) in levels.iter().enumerate() {
-            per_slot[j % n] += l as f64;
-        }
-        let steps_total = (levels.len() / n) as f64;
-        per_slot.iter_mut().for_each(|x| *x /= steps_total);
+        let (sigma_mean, per_slot, sigma_hist) = sigma_summary(&applied, per_row, n);
         let mut per_task = vec![0f64; tasks];
         let mut per_task_n = vec![0f64; tasks];
         for (slot, &t) in self.state.collector.slot_tasks.iter().enumerate() {
@@ -712,7 +848,6 @@ impl Trainer {
             .iter_mut()
             .zip(&per_task_n)
             .for_each(|(x, n)| *x /= n.max(1.0));
-        let sigma_mean = levels.iter().map(|&x| x as f64).sum::<f64>() / levels.len().max(1) as f64;
         let (ret_var, resid_var) = tch::no_grad(|| {
             let r = &batch.returns;
             (
@@ -727,32 +862,32 @@ impl Trainer {
         let mut scan_s = 0.0;
         let mut ckpt_s = 0.0;
         let mut scan_rec = None;
-        let scan_due =
-            weights_iter.is_multiple_of(cfg.run.scan_every) || weights_iter == cfg.run.iterations;
+        let scan_due = scan_due(&cfg, weights_iter);
         let ckpt_due = scan_due
             || (cfg.run.checkpoint_every > 0
                 && weights_iter.is_multiple_of(cfg.run.checkpoint_every))
             || cfg.run.extra_checkpoints.contains(&weights_iter);
-        if ckpt_due {
+        // What belongs to checkpoint `weights_iter` — the scan of its weights and this
+        // iteration's log line — reaches the disk before the checkpoint's manifest, the last file
+        // written: killed at any moment, the run leaves checkpoints that each come with their scan
+        // and every log line before them, and a resume goes back to the newest such one.
+        let files = if ckpt_due {
             let tc = Instant::now();
-            self.state.save(&self.run)?;
+            let f = self.state.serialize()?;
             ckpt_s = tc.elapsed().as_secs_f64();
-        }
+            Some(f)
+        } else {
+            None
+        };
         if scan_due {
             let ts = Instant::now();
-            let c = ckpt::read_checkpoint(&ckpt::checkpoint_dir(&self.run, weights_iter))?;
-            let sha = c
-                .manifest
-                .files
-                .get(ckpt::MODEL_FILE)
-                .map(|d| d.sha256.clone())
-                .unwrap_or_default();
+            let (model, _) = files.as_ref().expect("a scan iteration has a checkpoint");
             let rec = self.scan_weights(
-                c.model()?,
+                model,
                 weights_iter,
                 ScanKind::Canonical,
                 cfg.scan.noise_seed,
-                &sha,
+                &ckpt::checkpoint::sha256_hex(model),
             )?;
             rundir::write_scan(&rundir::scan_path(&self.run, weights_iter), &rec)?;
             scan_s = ts.elapsed().as_secs_f64();
@@ -779,8 +914,11 @@ impl Trainer {
             "sigma_mean": sigma_mean,
             "sigma_per_slot": per_slot,
             "sigma_per_task": per_task,
-            "sigma_hist": sigma_histogram(&levels),
+            "sigma_hist": sigma_hist,
             "episodes_finished": stats.finished,
+            "episodes_truncated": stats.truncated,
+            "episodes_failed": stats.failed,
+            "episodes_env_terminal": stats.env_terminal,
             "train_success_rate": if stats.finished > 0 { stats.successes as f64 / stats.finished as f64 } else { f64::NAN },
             "episodes_per_task": stats.per_task_finished,
             "successes_per_task": stats.per_task_successes,
@@ -796,6 +934,9 @@ impl Trainer {
             }
         }
         append_log(&self.run, &line)?;
+        if let Some((model, state)) = files {
+            self.state.write(&self.run, &model, &state)?;
+        }
         Ok((line, scan_rec))
     }
 
@@ -855,6 +996,21 @@ impl Trainer {
     }
 }
 
+/// The pretrained model under the run's sampler settings (`logprob`, `block_rows`; the rest must
+/// match the checkpoint), and the configuration with the checkpoint's policy section.
+fn starting_model(
+    mut cfg: Config,
+    pre: &Pretrained,
+    spec: &envs::SuiteSpec,
+) -> Result<(Config, PolicyModel)> {
+    let (mut model, _) = PolicyModel::from_bytes(&pre.bytes, &pre.label, Some(cfg.precision))?;
+    model.policy.cfg.logprob = cfg.policy.logprob;
+    model.policy.cfg.block_rows = cfg.policy.block_rows;
+    check_architecture(&cfg, &model.policy.cfg, spec)?;
+    cfg.policy = model.policy.cfg.clone();
+    Ok((cfg, model))
+}
+
 /// The run's policy section must describe the checkpoint's architecture; only the sampler's
 /// `logprob` and `block_rows` may be chosen per run.
 fn check_architecture(
@@ -877,4 +1033,45 @@ fn check_architecture(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sigma_summary_counts_constant_rows_once_and_spreads_varying_rows() {
+        // Two slots, two steps, three stochastic denoising steps per sample. Rows 0–2 hold a
+        // constant σ (arms F/K); row 3 varies over its steps (arm R).
+        let values = [
+            0.25, 0.25, 0.25, // step 0, slot 0
+            0.5, 0.5, 0.5, // step 0, slot 1
+            0.25, 0.25, 0.25, // step 1, slot 0
+            0.1, 0.5, 0.9, // step 1, slot 1
+        ];
+        let (mean, per_slot, hist) = sigma_summary(&values, 3, 2);
+        assert_eq!(per_slot[0], 0.25);
+        assert!((per_slot[1] - 0.5).abs() < 1e-7, "{per_slot:?}");
+        assert!((mean - 0.375).abs() < 1e-7, "{mean}");
+        assert_eq!(hist["0.25"], json!(2));
+        assert_eq!(hist["0.50"], json!(1.0 + 1.0 / 3.0));
+        assert_eq!(hist["0.10"], json!(1.0 / 3.0));
+        assert_eq!(hist["0.90"], json!(1.0 / 3.0));
+        assert_eq!(hist.len(), 4);
+    }
+
+    #[test]
+    fn sigma_summary_of_constant_rows_equals_the_per_row_levels() {
+        // σ constant per row: the numbers are those of the rows' σ, whatever the step count.
+        let rows = [0.3f32, 0.7, 0.3, 0.3, 0.1, 0.7];
+        let per_row: Vec<f32> = rows.iter().flat_map(|&r| [r; 10]).collect();
+        let (m1, s1, h1) = sigma_summary(&rows, 1, 2);
+        let (m10, s10, h10) = sigma_summary(&per_row, 10, 2);
+        assert_eq!(m1, m10);
+        assert_eq!(s1, s10);
+        assert_eq!(h1, h10);
+        assert_eq!(h1["0.30"], json!(3));
+        let old_mean = rows.iter().map(|&x| x as f64).sum::<f64>() / rows.len() as f64;
+        assert_eq!(m1, old_mean);
+    }
 }

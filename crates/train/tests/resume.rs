@@ -107,6 +107,9 @@ fn resume_equals_uninterrupted(arm: &str, precision: &str) {
     }
     assert_eq!(log_lines(&a), log_lines(&b));
     assert_eq!(log_lines(&a).len(), 4);
+    for l in log_lines(&a) {
+        eprintln!("PEEK {} {} {} {} {} {}", l["episodes_finished"], l["successes_per_task"], l["episodes_truncated"], l["episodes_failed"], l["episodes_env_terminal"], l["sigma_hist"]);
+    }
 }
 
 #[test]
@@ -132,6 +135,122 @@ fn resumed_bf16_inplace_run_is_bit_identical() {
 #[test]
 fn resumed_fp32_master_run_is_bit_identical() {
     resume_equals_uninterrupted("K", "fp32-master");
+}
+
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Everything a run leaves — checkpoints (byte for byte), scans, log lines apart from timings —
+/// is the same in `a` and `b`.
+fn runs_equal(a: &Path, b: &Path, what: &str) {
+    assert_eq!(
+        names(&a.join("ckpt")),
+        names(&b.join("ckpt")),
+        "{what}: checkpoints"
+    );
+    for it in names(&a.join("ckpt")) {
+        for f in names(&a.join("ckpt").join(&it)) {
+            files_equal(a, b, &format!("ckpt/{it}/{f}"));
+        }
+        assert_eq!(
+            names(&a.join("ckpt").join(&it)),
+            names(&b.join("ckpt").join(&it)),
+            "{what}: files of {it}"
+        );
+    }
+    assert_eq!(
+        names(&a.join("scans")),
+        names(&b.join("scans")),
+        "{what}: scans"
+    );
+    for it in [0u64, 2, 4] {
+        assert_eq!(
+            scan_outcomes(a, it),
+            scan_outcomes(b, it),
+            "{what}: scan at {it}"
+        );
+    }
+    assert_eq!(log_lines(a), log_lines(b), "{what}: log lines");
+}
+
+/// Removes the log line of iteration `it`, as if the process died before appending it.
+fn drop_log_line(run: &Path, it: u64) {
+    let p = run.join("log.jsonl");
+    let kept: String = std::fs::read_to_string(&p)
+        .unwrap()
+        .lines()
+        .filter(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["iteration"] != it)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&p, kept).unwrap();
+}
+
+/// A process killed between writing a checkpoint and writing what belongs to it (the scan of its
+/// weights, the log line of the iteration that made them) must not resume from that checkpoint
+/// and lose them. Each case leaves the run directory exactly as a kill in one window would; the
+/// resumed run must end with every scan and log line, equal to the run done in one go.
+#[test]
+fn killed_between_checkpoint_and_scan_resumes_with_every_scan_and_log_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny("K", "fp32");
+    let pre = dir.path().join("bc");
+    train::pretrain::pretrain(&cfg, &pre, false).unwrap();
+    let a = dir.path().join("a");
+    Trainer::start(cfg.clone(), &pre, &a, false)
+        .unwrap()
+        .run()
+        .unwrap();
+    let rm = |p: std::path::PathBuf| std::fs::remove_file(&p).unwrap();
+    type Kill = fn(&Path, &dyn Fn(std::path::PathBuf));
+    let cases: [(&str, u64, Kill); 5] = [
+        // The old order: checkpoint 2 complete, then killed before its scan and log line.
+        ("after checkpoint 2, before its scan", 2, |b, rm| {
+            rm(b.join("scans/iter_000002.json"));
+            drop_log_line(b, 1);
+        }),
+        // The scan written, killed before the log line (checkpoint 2 has no manifest yet).
+        ("after scan 2, before log line 1", 2, |b, rm| {
+            rm(b.join("ckpt/iter_000002/manifest.json"));
+            drop_log_line(b, 1);
+        }),
+        // Scan and log line written, killed before the checkpoint's manifest.
+        ("after log line 1, before manifest 2", 2, |b, rm| {
+            rm(b.join("ckpt/iter_000002/manifest.json"));
+        }),
+        // At the start: the tare written, killed before checkpoint 0's manifest.
+        ("after the tare, before manifest 0", 0, |b, rm| {
+            rm(b.join("ckpt/iter_000000/manifest.json"));
+        }),
+        // At the start: config.json written, killed before the tare.
+        ("after config.json, before the tare", 0, |b, _| {
+            std::fs::remove_dir_all(b.join("ckpt")).unwrap();
+            std::fs::remove_dir_all(b.join("scans")).unwrap();
+        }),
+    ];
+    for (i, (what, stop, kill)) in cases.into_iter().enumerate() {
+        let b = dir.path().join(format!("b{i}"));
+        let mut t = Trainer::start(cfg.clone(), &pre, &b, false).unwrap();
+        t.run_until(stop).unwrap();
+        drop(t);
+        kill(&b, &rm);
+        let mut r = Trainer::resume(&b, false).unwrap();
+        assert_eq!(
+            r.iteration(),
+            0,
+            "{what}: resumed from the wrong checkpoint"
+        );
+        r.run().unwrap();
+        runs_equal(&a, &b, what);
+        assert_eq!(log_lines(&b).len(), 4, "{what}");
+    }
 }
 
 #[test]
