@@ -118,7 +118,9 @@ fn killed_run_resumes_to_the_same_bits() {
     }
     let (la, lb) = (log_lines(&a), log_lines(&b));
     assert_eq!(
-        la.iter().map(|v| v["iteration"].as_u64().unwrap()).collect::<Vec<_>>(),
+        la.iter()
+            .map(|v| v["iteration"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
         (0..6).collect::<Vec<_>>(),
         "the uninterrupted run logs every iteration once"
     );

@@ -107,9 +107,6 @@ fn resume_equals_uninterrupted(arm: &str, precision: &str) {
     }
     assert_eq!(log_lines(&a), log_lines(&b));
     assert_eq!(log_lines(&a).len(), 4);
-    for l in log_lines(&a) {
-        eprintln!("PEEK {} {} {} {} {} {}", l["episodes_finished"], l["successes_per_task"], l["episodes_truncated"], l["episodes_failed"], l["episodes_env_terminal"], l["sigma_hist"]);
-    }
 }
 
 #[test]
