@@ -366,7 +366,8 @@ fn worker_dying_on_every_restart_fails_after_the_bounded_restarts() {
     );
     let text = e.to_string();
     assert!(
-        text.contains("2 restarts without a healthy stretch") && text.contains("simulated crash on start 2"),
+        text.contains("2 restarts without a healthy stretch")
+            && text.contains("simulated crash on start 2"),
         "{text}"
     );
     assert_eq!(std::fs::read_to_string(&count).unwrap().trim(), "3");
