@@ -291,7 +291,7 @@ fn campaign_directory_includes_its_pretrained_weights() {
         &[vec![20]],
     );
     common::pretrained_dir(&campaign, &["t0"], &[18], "i");
-    let ds = load(&[campaign.clone()], &LoadOptions::default()).unwrap();
+    let ds = load(std::slice::from_ref(&campaign), &LoadOptions::default()).unwrap();
     let names: Vec<&str> = ds.runs.iter().map(|r| r.name.as_str()).collect();
     assert!(names.contains(&"pretrained"), "{names:?}");
     // Naming it as well reads it once.
