@@ -65,14 +65,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         out.bc.samples,
         out.bc.loss.last().copied().unwrap_or(f64::NAN)
     );
-    let w = out
-        .tare
-        .tasks
-        .iter()
-        .map(|t| t.name.len())
-        .max()
-        .unwrap_or(4)
-        .max(4);
+    let w = name_width(&out.tare);
     println!(
         "{:<w$}  {:>9}  {:>13}  instruction",
         "task", "demos", "tare"
@@ -82,7 +75,7 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         let rate = t.successes as f64 / t.episodes as f64;
         total += rate;
         let demos = format!("{}/{}", out.demos_kept[t.task], out.demos_attempted[t.task]);
-        let tare = format!("{}/{} {:.3}", t.successes, t.episodes, rate);
+        let tare = rate_text(t);
         println!("{:<w$}  {demos:>9}  {tare:>13}  {}", t.name, t.instruction);
     }
     println!(
@@ -92,6 +85,26 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         rundir::scan_path(&a.out, 0).display()
     );
     Ok(())
+}
+
+/// Width of the task-name column of a scan's per-task table.
+fn name_width(r: &measure::scan::ScanRecord) -> usize {
+    r.tasks
+        .iter()
+        .map(|t| t.name.len())
+        .max()
+        .unwrap_or(4)
+        .max(4)
+}
+
+/// `k/n rate` of one task of a scan.
+fn rate_text(t: &measure::scan::TaskOutcome) -> String {
+    format!(
+        "{}/{} {:.3}",
+        t.successes,
+        t.episodes,
+        t.successes as f64 / t.episodes as f64
+    )
 }
 
 #[derive(Args, Debug)]
@@ -254,21 +267,9 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         .tasks
         .iter()
         .fold((0, 0), |(s, n), t| (s + t.successes, n + t.episodes));
-    let w = record
-        .tasks
-        .iter()
-        .map(|t| t.name.len())
-        .max()
-        .unwrap_or(4)
-        .max(4);
+    let w = name_width(&record);
     for t in &record.tasks {
-        let rate = format!(
-            "{}/{} {:.3}",
-            t.successes,
-            t.episodes,
-            t.successes as f64 / t.episodes as f64
-        );
-        println!("{:<w$}  {rate:>13}  {}", t.name, t.instruction);
+        println!("{:<w$}  {:>13}  {}", t.name, rate_text(t), t.instruction);
     }
     println!(
         "total {s}/{n} = {:.4} in {:.1} s; written to {}",
