@@ -8,31 +8,17 @@ use std::path::Path;
 use train::trainer::Trainer;
 use train::Config;
 
+mod common;
+
 fn tiny(extra: &[&str]) -> Config {
-    let sets: Vec<String> = [
-        "bc.demos_per_task=2",
-        "bc.epochs=2",
-        "bc.batch_size=128",
+    let mut sets = vec![
         "scan.episodes_per_task=1",
-        "scan.envs=8",
-        "rollout.slots_per_task=1",
-        "rollout.steps=6",
-        "rollout.accumulation=2",
-        "ppo.micro_batch=20",
         "run.iterations=1",
         "run.scan_every=1",
-        "policy.hidden=64",
-        "policy.depth=2",
-        "policy.prefix_dim=32",
-        "policy.value_hidden=[64, 32]",
         "arm.kind=K",
-        "arm.controller.ensemble_size=2",
-    ]
-    .iter()
-    .chain(extra)
-    .map(|s| s.to_string())
-    .collect();
-    Config::resolve(None, &sets).unwrap()
+    ];
+    sets.extend_from_slice(extra);
+    common::tiny(&sets)
 }
 
 fn one_iteration(cfg: Config, pre: &Path, run: &Path) {

@@ -6,33 +6,19 @@ use std::path::Path;
 use train::trainer::Trainer;
 use train::Config;
 
+mod common;
+
 fn tiny(arm: &str, precision: &str) -> Config {
-    let sets: Vec<String> = [
-        "bc.demos_per_task=2",
-        "bc.epochs=2",
-        "bc.batch_size=128",
-        "scan.episodes_per_task=2",
-        "scan.envs=8",
+    let (arm, precision) = (format!("arm.kind={arm}"), format!("precision={precision}"));
+    common::tiny(&[
         "scan.threads=2",
-        "rollout.slots_per_task=1",
-        "rollout.steps=6",
-        "rollout.accumulation=2",
-        "ppo.micro_batch=20",
         "run.iterations=4",
         "run.scan_every=2",
-        "policy.hidden=64",
-        "policy.depth=2",
-        "policy.prefix_dim=32",
-        "policy.value_hidden=[64, 32]",
-        "arm.controller.ensemble_size=2",
         "arm.controller.novelty_min_count=8",
         "arm.controller.competence_warmup=1",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([format!("arm.kind={arm}"), format!("precision={precision}")])
-    .collect();
-    Config::resolve(None, &sets).unwrap()
+        &arm,
+        &precision,
+    ])
 }
 
 fn strip_timing(mut v: serde_json::Value) -> serde_json::Value {
