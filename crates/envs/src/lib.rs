@@ -222,6 +222,101 @@ pub trait Suite: Send + Sync {
     }
 }
 
+/// The argument check every env runs at the top of [`VecEnv::step`], before it touches any
+/// slot (so an error leaves the env unchanged). It keeps a per-slot mark of the last call that
+/// listed the slot, which finds a slot listed twice without allocating or clearing anything
+/// per call.
+#[derive(Debug, Clone)]
+pub(crate) struct StepCheck {
+    act_dim: usize,
+    stamp: Vec<u32>,
+    generation: u32,
+}
+
+impl StepCheck {
+    pub(crate) fn new(slots: usize, act_dim: usize) -> Self {
+        StepCheck {
+            act_dim,
+            stamp: vec![0; slots],
+            generation: 0,
+        }
+    }
+
+    /// Checks the shapes, then each listed slot in order: in range, reset (`state(slot).0`),
+    /// episode not over (`state(slot).1`), not listed twice, a finite action. Errors name
+    /// `env`, except a bad action, which names `action_env(slot)`.
+    pub(crate) fn check(
+        &mut self,
+        env: &str,
+        slots: &[usize],
+        actions: &[f32],
+        outs: usize,
+        state: impl Fn(usize) -> (bool, bool),
+        action_env: impl Fn(usize) -> String,
+    ) -> Result<(), EnvError> {
+        let act_dim = self.act_dim;
+        if actions.len() != slots.len() * act_dim {
+            return Err(EnvError::Shape {
+                env: env.into(),
+                what: "actions",
+                got: actions.len(),
+                expected: slots.len() * act_dim,
+            });
+        }
+        if outs != slots.len() {
+            return Err(EnvError::Shape {
+                env: env.into(),
+                what: "step outputs",
+                got: outs,
+                expected: slots.len(),
+            });
+        }
+        self.generation = self.generation.wrapping_add(1);
+        if self.generation == 0 {
+            self.stamp.iter_mut().for_each(|s| *s = 0);
+            self.generation = 1;
+        }
+        for (j, &slot) in slots.iter().enumerate() {
+            if slot >= self.stamp.len() {
+                return Err(EnvError::SlotOutOfRange {
+                    env: env.into(),
+                    slot,
+                    slots: self.stamp.len(),
+                });
+            }
+            let (reset, done) = state(slot);
+            if !reset {
+                return Err(EnvError::NotReset {
+                    env: env.into(),
+                    slot,
+                });
+            }
+            if done {
+                return Err(EnvError::EpisodeOver {
+                    env: env.into(),
+                    slot,
+                });
+            }
+            if self.stamp[slot] == self.generation {
+                return Err(EnvError::DuplicateSlot {
+                    env: env.into(),
+                    slot,
+                });
+            }
+            self.stamp[slot] = self.generation;
+            let a = &actions[j * act_dim..(j + 1) * act_dim];
+            if let Some(k) = a.iter().position(|v| !v.is_finite()) {
+                return Err(EnvError::BadAction {
+                    env: action_env(slot),
+                    slot,
+                    reason: format!("component {k} is {}, not a finite number", a[k]),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The suites that need no external files or processes, with their default configs (what
 /// `flowgate suite list` shows).
 pub fn embedded_suites() -> Vec<Box<dyn Suite>> {

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use super::link::{Launcher, Link, LinkError};
 use super::protocol::{self, Hello, Reply, Request, WorkerSpec, NO_VARIATION};
 use super::{variation_of, BridgeConfig, RewardMode, SuiteDef};
-use crate::{episode_seed, EnvError, EpisodeId, StepOut, SuiteSpec, VecEnv};
+use crate::{episode_seed, EnvError, EpisodeId, StepCheck, StepOut, SuiteSpec, VecEnv};
 
 /// One worker death or hang, and what it cost.
 #[derive(Debug, Clone, PartialEq)]
@@ -95,7 +95,7 @@ pub struct BridgeEnv {
     workers: Vec<Worker>,
     slots: Vec<Slot>,
     incidents: Vec<Incident>,
-    seen: Vec<bool>,
+    check: StepCheck,
 }
 
 impl std::fmt::Debug for BridgeEnv {
@@ -167,13 +167,13 @@ impl BridgeEnv {
             })
             .collect();
         let mut env = BridgeEnv {
+            check: StepCheck::new(n, def.spec.act_dim),
             def,
             cfg,
             launcher,
             workers,
             slots,
             incidents: Vec::new(),
-            seen: vec![false; n],
         };
         if n == 0 {
             return Ok(env);
@@ -648,65 +648,17 @@ impl VecEnv for BridgeEnv {
         out: &mut [StepOut],
     ) -> Result<(), EnvError> {
         let ad = self.def.spec.act_dim;
-        let name = self.def.spec.name.clone();
-        if actions.len() != slots.len() * ad {
-            return Err(EnvError::Shape {
-                env: name,
-                what: "actions",
-                got: actions.len(),
-                expected: slots.len() * ad,
-            });
-        }
-        if out.len() != slots.len() {
-            return Err(EnvError::Shape {
-                env: name,
-                what: "step outputs",
-                got: out.len(),
-                expected: slots.len(),
-            });
-        }
         // Everything is checked before anything is sent: an error leaves the env unchanged.
-        let mut seen = std::mem::take(&mut self.seen);
-        let mut check = || -> Result<(), EnvError> {
-            for (j, &slot) in slots.iter().enumerate() {
-                let s = self.slot_ref(slot)?;
-                if s.episode.is_none() {
-                    return Err(EnvError::NotReset {
-                        env: name.clone(),
-                        slot,
-                    });
-                }
-                if s.done {
-                    return Err(EnvError::EpisodeOver {
-                        env: name.clone(),
-                        slot,
-                    });
-                }
-                if seen[slot] {
-                    return Err(EnvError::DuplicateSlot {
-                        env: name.clone(),
-                        slot,
-                    });
-                }
-                seen[slot] = true;
-                let a = &actions[j * ad..(j + 1) * ad];
-                if let Some(k) = a.iter().position(|v| !v.is_finite()) {
-                    return Err(EnvError::BadAction {
-                        env: self.env_name(slot),
-                        slot,
-                        reason: format!("component {k} is {}, not a finite number", a[k]),
-                    });
-                }
-            }
-            Ok(())
-        };
-        let checked = check();
-        for &slot in slots {
-            if let Some(s) = seen.get_mut(slot) {
-                *s = false;
-            }
-        }
-        self.seen = seen;
+        let mut check = std::mem::replace(&mut self.check, StepCheck::new(0, 0));
+        let checked = check.check(
+            &self.def.spec.name,
+            slots,
+            actions,
+            out.len(),
+            |s| (self.slots[s].episode.is_some(), self.slots[s].done),
+            |s| self.env_name(s),
+        );
+        self.check = check;
         checked?;
 
         // One STEP per worker, listing its slots in call order.

@@ -29,7 +29,9 @@ pub use obs::{OBS_DIM, OBS_FIELDS};
 pub use scene::{Held, Scene};
 pub use task::{Task, TASKS};
 
-use crate::{episode_seed, EnvError, EpisodeId, StepOut, Suite, SuiteSpec, TaskSpec, VecEnv};
+use crate::{
+    episode_seed, EnvError, EpisodeId, StepCheck, StepOut, Suite, SuiteSpec, TaskSpec, VecEnv,
+};
 
 /// The suite's name (part of every episode seed).
 pub const SUITE_NAME: &str = "builtin";
@@ -199,8 +201,7 @@ impl BuiltinSuite {
             physics: self.config.physics(),
             horizon: self.config.horizon as u32,
             hold: self.config.success_hold as u32,
-            stamp: vec![0; slots.len()],
-            generation: 0,
+            check: StepCheck::new(slots.len(), ACT_DIM),
             slots,
         })
     }
@@ -266,9 +267,7 @@ pub struct BuiltinEnv {
     horizon: u32,
     hold: u32,
     slots: Vec<Slot>,
-    /// Per-slot mark of the last `step` call that listed it: finds duplicates without allocating.
-    stamp: Vec<u32>,
-    generation: u32,
+    check: StepCheck,
 }
 
 impl BuiltinEnv {
@@ -375,58 +374,15 @@ impl VecEnv for BuiltinEnv {
         actions: &[f32],
         out: &mut [StepOut],
     ) -> Result<(), EnvError> {
-        if actions.len() != slots.len() * ACT_DIM {
-            return Err(EnvError::Shape {
-                env: SUITE_NAME.into(),
-                what: "actions",
-                got: actions.len(),
-                expected: slots.len() * ACT_DIM,
-            });
-        }
-        if out.len() != slots.len() {
-            return Err(EnvError::Shape {
-                env: SUITE_NAME.into(),
-                what: "step outputs",
-                got: out.len(),
-                expected: slots.len(),
-            });
-        }
-        // Validate everything before touching any slot, so an error leaves the env unchanged.
-        self.generation = self.generation.wrapping_add(1);
-        if self.generation == 0 {
-            self.stamp.iter_mut().for_each(|s| *s = 0);
-            self.generation = 1;
-        }
-        for (j, &slot) in slots.iter().enumerate() {
-            let s = self.slot(slot)?;
-            if s.scene.is_none() {
-                return Err(EnvError::NotReset {
-                    env: SUITE_NAME.into(),
-                    slot,
-                });
-            }
-            if s.done {
-                return Err(EnvError::EpisodeOver {
-                    env: SUITE_NAME.into(),
-                    slot,
-                });
-            }
-            if self.stamp[slot] == self.generation {
-                return Err(EnvError::DuplicateSlot {
-                    env: SUITE_NAME.into(),
-                    slot,
-                });
-            }
-            self.stamp[slot] = self.generation;
-            let a = &actions[j * ACT_DIM..(j + 1) * ACT_DIM];
-            if let Some(k) = a.iter().position(|v| !v.is_finite()) {
-                return Err(EnvError::BadAction {
-                    env: SUITE_NAME.into(),
-                    slot,
-                    reason: format!("component {k} is {}, not a finite number", a[k]),
-                });
-            }
-        }
+        let slot_state = &self.slots;
+        self.check.check(
+            SUITE_NAME,
+            slots,
+            actions,
+            out.len(),
+            |s| (slot_state[s].scene.is_some(), slot_state[s].done),
+            |_| SUITE_NAME.into(),
+        )?;
         for (j, &slot) in slots.iter().enumerate() {
             let s = &mut self.slots[slot];
             let scene = s.scene.as_mut().expect("checked above");
