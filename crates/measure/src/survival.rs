@@ -12,7 +12,9 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::collapse::{collapse, notes_text, CollapseOptions, NotMeasured, RunCollapse};
+use crate::collapse::{
+    collapse, notes_text, CollapseOptions, CollapseReport, NotMeasured, RunCollapse,
+};
 use crate::error::Result;
 use crate::input::{Dataset, Excluded};
 use crate::plot::{Figure, Panel, Series, PALETTE};
@@ -90,7 +92,12 @@ pub fn pairs_of(r: &RunCollapse) -> Vec<Pair> {
 
 /// Kaplan–Meier per run and per arm.
 pub fn survival(ds: &Dataset) -> Result<SurvivalReport> {
-    let c = collapse(ds, &CollapseOptions::default())?;
+    survival_of(&collapse(ds, &CollapseOptions::default())?)
+}
+
+/// Kaplan–Meier per run and per arm from collapse readings already made (the survival event and
+/// censoring time do not depend on the pooled window).
+pub fn survival_of(c: &CollapseReport) -> Result<SurvivalReport> {
     let mut per_run = Vec::new();
     let mut by_arm: BTreeMap<String, (Vec<String>, Vec<Pair>)> = BTreeMap::new();
     for r in &c.runs {
@@ -112,9 +119,9 @@ pub fn survival(ds: &Dataset) -> Result<SurvivalReport> {
     Ok(SurvivalReport {
         per_run,
         per_arm,
-        not_measured: c.not_measured,
-        excluded: c.excluded,
-        skipped: c.skipped,
+        not_measured: c.not_measured.clone(),
+        excluded: c.excluded.clone(),
+        skipped: c.skipped.clone(),
     })
 }
 

@@ -22,7 +22,7 @@ use crate::input::Dataset;
 use crate::rescoring::{rescoring, RescoringReport};
 use crate::scan::ScanKind;
 use crate::stats::{wilson, Z95};
-use crate::survival::{survival, SurvivalReport};
+use crate::survival::{survival_of, SurvivalReport};
 use crate::table::{iter_or_none, num};
 use crate::tare::Tares;
 
@@ -121,7 +121,8 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
             window: opts.window,
         },
     )?;
-    let surv = survival(&ds)?;
+    // Survival reads the same collapse readings rather than computing them again.
+    let surv = survival_of(&c)?;
     let resc = rescoring(&ds)?;
     // Allocation reads the runs that have a series (a run stopped before its first scan has a
     // log but nothing to read tasks from) and the tare sources; the others are listed.
