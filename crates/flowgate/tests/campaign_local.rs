@@ -3,8 +3,11 @@
 //! invocation redoes nothing; an unfinished run is resumed (bit-exactly) and nothing else is
 //! touched; a failing run is reported with its log tail and does not stop the others.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+
+use common::{flowgate, ok, text};
 
 const TINY_SETS: &str = r#"["bc.demos_per_task=2", "bc.epochs=2", "bc.batch_size=128",
   "scan.episodes_per_task=2", "scan.envs=8", "rollout.slots_per_task=1", "rollout.steps=6",
@@ -21,22 +24,6 @@ fn campaign_text(pretrained: &str, arms: &str) -> String {
 
 const ARMS: &str = "[[arms]]\nname = \"F\"\nset = [\"arm.kind=F\"]\n\
                     [[arms]]\nname = \"F0.15\"\nset = [\"arm.kind=F\", \"arm.fixed_sigma=0.15\"]\nseeds = [1]\n";
-
-fn flowgate(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flowgate"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("flowgate runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
 
 fn sha(p: &Path) -> String {
     let m: serde_json::Value =
@@ -56,9 +43,7 @@ fn campaign_runs_resumes_and_redoes_nothing_finished() {
     let d = tempfile::tempdir().unwrap();
     let root = d.path();
     std::fs::write(root.join("tiny.toml"), campaign_text("make = true", ARMS)).unwrap();
-    let o = flowgate(root, &["campaign", "tiny.toml", "--quiet"]);
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
+    let t = ok(&flowgate(root, &["campaign", "tiny.toml", "--quiet"]));
     assert!(
         t.contains("campaign: 3/3 runs finished (0 already, 3 started, 0 resumed)"),
         "{t}"
@@ -101,9 +86,7 @@ fn campaign_runs_resumes_and_redoes_nothing_finished() {
     let before = sha(&run_dir(root, "F_s2").join("ckpt/iter_000004"));
     let mtime = |p: PathBuf| std::fs::metadata(p).unwrap().modified().unwrap();
     let m_before = mtime(run_dir(root, "F_s2").join("ckpt/iter_000004/manifest.json"));
-    let o = flowgate(root, &["campaign", "tiny.toml", "--quiet"]);
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
+    let t = ok(&flowgate(root, &["campaign", "tiny.toml", "--quiet"]));
     assert!(t.contains("3/3 runs finished (3 already, 0 started, 0 resumed); 0 repeat scans taken; pretrained reused"), "{t}");
 
     // An unfinished run (its last checkpoint and scans gone) is resumed, bit-exactly.
@@ -122,9 +105,7 @@ fn campaign_runs_resumes_and_redoes_nothing_finished() {
     }
     let plan = flowgate(root, &["campaign", "tiny.toml", "--plan"]);
     assert!(text(&plan).contains("to resume from 2"), "{}", text(&plan));
-    let o = flowgate(root, &["campaign", "tiny.toml", "--quiet"]);
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
+    let t = ok(&flowgate(root, &["campaign", "tiny.toml", "--quiet"]));
     assert!(
         t.contains("(2 already, 0 started, 1 resumed); 2 repeat scans taken"),
         "{t}"
@@ -183,11 +164,9 @@ fn campaign_file_errors_name_the_key_before_anything_runs() {
     );
     let o = flowgate(d.path(), &["campaign", "--preset", "nope"]);
     assert!(text(&o).contains("no preset \"nope\""), "{}", text(&o));
-    let o = flowgate(
+    let t = ok(&flowgate(
         d.path(),
         &["campaign", "--preset", "paper", "--plan", "--out", "p"],
-    );
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
+    ));
     assert!(t.contains("F0.15_s2337") && t.contains("to start"), "{t}");
 }

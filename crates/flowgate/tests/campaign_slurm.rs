@@ -4,8 +4,11 @@
 //!
 //! Where `sinfo` does not answer the test FAILS, unless `FLOWGATE_SKIP_SLURM=1` is set.
 
-use std::path::Path;
-use std::process::{Command, Output};
+mod common;
+
+use std::process::Command;
+
+use common::{flowgate, ok};
 
 fn slurm_answers() -> bool {
     Command::new("sinfo")
@@ -13,22 +16,6 @@ fn slurm_answers() -> bool {
         .output()
         .map(|o| o.status.success() && !o.stdout.is_empty())
         .unwrap_or(false)
-}
-
-fn flowgate(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flowgate"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("flowgate runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 #[test]
@@ -81,9 +68,10 @@ poll_seconds = 1
 "#,
     )
     .unwrap();
-    let o = flowgate(root, &["campaign", "tiny.toml", "--executor", "slurm"]);
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
+    let t = ok(&flowgate(
+        root,
+        &["campaign", "tiny.toml", "--executor", "slurm"],
+    ));
     assert!(
         t.contains("slurm: submitted 2 jobs of phase runs as array job"),
         "{t}"
@@ -111,9 +99,10 @@ poll_seconds = 1
     let sub = std::fs::read_to_string(root.join("out/slurm/runs.submitted.json")).unwrap();
     assert!(root.join("out/report/report.md").is_file());
 
-    let o = flowgate(root, &["campaign", "tiny.toml", "--executor", "slurm"]);
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
+    let t = ok(&flowgate(
+        root,
+        &["campaign", "tiny.toml", "--executor", "slurm"],
+    ));
     assert!(
         !t.contains("slurm: submitted"),
         "a second invocation submitted: {t}"

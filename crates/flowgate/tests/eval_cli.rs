@@ -2,8 +2,11 @@
 //! same per-episode outcomes as naming the checkpoint itself), and zero lanes or threads are
 //! refused by flag name before any work.
 
+mod common;
+
 use std::path::Path;
-use std::process::{Command, Output};
+
+use common::{flowgate, ok};
 
 const TINY: &[&str] = &[
     "bc.demos_per_task=2",
@@ -16,24 +19,6 @@ const TINY: &[&str] = &[
     "policy.prefix_dim=16",
     "policy.value_hidden=[16]",
 ];
-
-fn flowgate(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_flowgate"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .expect("flowgate runs")
-}
-
-fn ok(o: &Output) -> String {
-    let t = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    assert!(o.status.success(), "{t}");
-    t
-}
 
 fn episodes(p: &Path) -> serde_json::Value {
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap();
