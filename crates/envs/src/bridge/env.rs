@@ -487,25 +487,51 @@ impl BridgeEnv {
         Ok(())
     }
 
+    /// Sorts worker `w`'s answer to `op`: `Ok(Ok(_))` is the reply `pick` takes, `Ok(Err(_))`
+    /// a dead or hung link (the caller restarts the worker), `Err` any other fault.
+    fn answer<T>(
+        &self,
+        w: usize,
+        op: &'static str,
+        r: Result<Reply, Fault>,
+        pick: impl FnOnce(Reply) -> Result<T, Reply>,
+    ) -> Result<Result<T, LinkError>, EnvError> {
+        match r {
+            Ok(reply) => pick(reply).map(Ok).map_err(|other| {
+                self.fault_error(
+                    w,
+                    op,
+                    Fault::Protocol(format!(
+                        "answered {} with {}",
+                        op.to_uppercase(),
+                        other.name()
+                    )),
+                )
+            }),
+            Err(Fault::Link(e)) => Ok(Err(e)),
+            Err(f) => Err(self.fault_error(w, op, f)),
+        }
+    }
+
     /// Checks that a reply lists exactly `want` (local slots, in order).
-    fn rows<T>(
+    fn check_rows(
         &self,
         w: usize,
         what: &str,
-        rows: Vec<(u32, T)>,
+        got: impl Iterator<Item = u32> + Clone,
         want: &[u32],
-    ) -> Result<Vec<T>, EnvError> {
-        let got: Vec<u32> = rows.iter().map(|r| r.0).collect();
-        if got != want {
-            return Err(self.fault_error(
-                w,
-                "reply",
-                Fault::Protocol(format!(
-                    "{what} reply for worker slots {got:?}, asked for {want:?}"
-                )),
-            ));
+    ) -> Result<(), EnvError> {
+        if got.clone().eq(want.iter().copied()) {
+            return Ok(());
         }
-        Ok(rows.into_iter().map(|r| r.1).collect())
+        let got: Vec<u32> = got.collect();
+        Err(self.fault_error(
+            w,
+            "reply",
+            Fault::Protocol(format!(
+                "{what} reply for worker slots {got:?}, asked for {want:?}"
+            )),
+        ))
     }
 
     fn reset_args(&self, episode: EpisodeId) -> (u64, u32) {
@@ -593,10 +619,14 @@ impl VecEnv for BridgeEnv {
         loop {
             let req = Request::Reset(vec![(local, seed, variation)]);
             let (_, r) = self.exchange(vec![(w, req)]).pop().expect("one reply");
-            match r {
-                Ok(Reply::Obs(rows)) => {
-                    let mut obs = self.rows(w, "OBS", rows, &[local])?;
-                    let obs = obs.pop().expect("one row");
+            let pick = |r: Reply| match r {
+                Reply::Obs(rows) => Ok(rows),
+                other => Err(other),
+            };
+            match self.answer(w, "reset", r, pick)? {
+                Ok(rows) => {
+                    self.check_rows(w, "OBS", rows.iter().map(|r| r.0), &[local])?;
+                    let obs = rows.into_iter().next().expect("one row").1;
                     self.check_obs(slot, &obs)?;
                     let s = &mut self.slots[slot];
                     s.obs = obs;
@@ -607,16 +637,8 @@ impl VecEnv for BridgeEnv {
                     s.lost = false;
                     return Ok(());
                 }
-                Ok(other) => {
-                    return Err(self.fault_error(
-                        w,
-                        "reset",
-                        Fault::Protocol(format!("answered RESET with {}", other.name())),
-                    ))
-                }
                 // A reset holds no episode state: restart the worker and try again.
-                Err(Fault::Link(e)) => self.restart(w, "reset", e, &[])?,
-                Err(f) => return Err(self.fault_error(w, "reset", f)),
+                Err(e) => self.restart(w, "reset", e, &[])?,
             }
         }
     }
@@ -695,26 +717,20 @@ impl VecEnv for BridgeEnv {
         let mut results = Vec::new();
         for (w, r) in replies {
             let (js, locals, _) = &per_worker[&w];
-            match r {
-                Ok(Reply::Stepped(rows)) => {
-                    let rows: Vec<(u32, protocol::Stepped)> =
-                        rows.into_iter().map(|r| (r.slot, r)).collect();
-                    let rows = self.rows(w, "STEPPED", rows, locals)?;
+            let pick = |r: Reply| match r {
+                Reply::Stepped(rows) => Ok(rows),
+                other => Err(other),
+            };
+            match self.answer(w, "step", r, pick)? {
+                Ok(rows) => {
+                    self.check_rows(w, "STEPPED", rows.iter().map(|r| r.slot), locals)?;
                     for (&j, row) in js.iter().zip(rows) {
                         self.check_obs(slots[j], &row.obs)?;
                         results.push((j, row));
                     }
                     self.stepped_ok(w);
                 }
-                Ok(other) => {
-                    return Err(self.fault_error(
-                        w,
-                        "step",
-                        Fault::Protocol(format!("answered STEP with {}", other.name())),
-                    ))
-                }
-                Err(Fault::Link(e)) => dead.push((w, e)),
-                Err(f) => return Err(self.fault_error(w, "step", f)),
+                Err(e) => dead.push((w, e)),
             }
         }
         for (j, row) in results {
@@ -775,10 +791,14 @@ impl VecEnv for BridgeEnv {
         let mut dead = Vec::new();
         for (w, r) in replies {
             let (js, locals) = &per_worker[&w];
-            match r {
-                Ok(Reply::Actions(rows)) => {
-                    let rows = self.rows(w, "ACTIONS", rows, locals)?;
-                    for (&j, a) in js.iter().zip(rows) {
+            let pick = |r: Reply| match r {
+                Reply::Actions(rows) => Ok(rows),
+                other => Err(other),
+            };
+            match self.answer(w, "expert", r, pick)? {
+                Ok(rows) => {
+                    self.check_rows(w, "ACTIONS", rows.iter().map(|r| r.0), locals)?;
+                    for (&j, (_, a)) in js.iter().zip(rows) {
                         if a.len() != ad || a.iter().any(|v| !v.is_finite()) {
                             return Err(EnvError::Other {
                                 env: self.env_name(slots[j]),
@@ -793,15 +813,7 @@ impl VecEnv for BridgeEnv {
                         }
                     }
                 }
-                Ok(other) => {
-                    return Err(self.fault_error(
-                        w,
-                        "expert",
-                        Fault::Protocol(format!("answered EXPERT with {}", other.name())),
-                    ))
-                }
-                Err(Fault::Link(e)) => dead.push((w, e)),
-                Err(f) => return Err(self.fault_error(w, "expert", f)),
+                Err(e) => dead.push((w, e)),
             }
         }
         for (w, e) in dead {
