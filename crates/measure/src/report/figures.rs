@@ -5,13 +5,12 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::doc::Section;
-use super::{arm_key, ordered, sigma_series, ReportOptions};
+use super::{arm_key, ordered, sigma_series, tare_total, ReportOptions};
 use crate::allocation::AllocationReport;
-use crate::collapse::{CollapseReport, RunCollapse};
+use crate::collapse::{series, CollapseReport, RunCollapse};
 use crate::error::Result;
 use crate::input::Dataset;
 use crate::plot::{Figure, HLine, Panel, Rgb, Series, PALETTE};
-use crate::scan::ScanKind;
 use crate::stats::{wilson, Z95};
 use crate::survival::SurvivalReport;
 use crate::table::num;
@@ -38,18 +37,13 @@ struct Curve {
 
 fn curve(ds: &Dataset, tares: &Tares, r: &RunCollapse) -> Result<Curve> {
     let run = ds.run(&r.run).expect("collapse reads dataset runs");
-    let t = tares.lookup(&r.run, &r.instrument)?;
-    let (tk, tn) = t
-        .tare
-        .tasks
-        .values()
-        .fold((0, 0), |(a, b), &(s, e)| (a + s, b + e));
+    let (tk, tn) = tare_total(tares, r)?;
     let mut pts = vec![(0u64, tk, tn)];
+    // The series collapse read (one instrument, r.instrument).
     pts.extend(
-        run.scans
+        series(run)
+            .expect("collapse read this run's series")
             .iter()
-            .filter(|s| s.kind == ScanKind::Canonical && s.iteration > 0 && s.is_complete())
-            .filter(|s| s.instrument == r.instrument)
             .map(|s| (s.iteration, s.successes(), s.episodes())),
     );
     let mut c = Curve {
@@ -67,6 +61,7 @@ fn curve(ds: &Dataset, tares: &Tares, r: &RunCollapse) -> Result<Curve> {
 
 pub(super) fn curves_section(
     ds: &Dataset,
+    tares: &Tares,
     c: &CollapseReport,
     opts: &ReportOptions,
     sd_ruler: Option<f64>,
@@ -78,12 +73,11 @@ pub(super) fn curves_section(
         s.para("No run has a series of complete canonical scans: nothing to draw.");
         return Ok(s);
     }
-    let tares = Tares::collect(ds);
     let arms = arms_in_order(&runs, &opts.arm_order);
     let color = arm_colors(&arms);
     let mut curves = Vec::new();
     for r in &runs {
-        curves.push((*r, curve(ds, &tares, r)?));
+        curves.push((*r, curve(ds, tares, r)?));
     }
     let x_max = curves
         .iter()

@@ -161,8 +161,9 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         .iter()
         .filter_map(|s| s.sd)
         .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))));
+    let tares = Tares::collect(&ds);
     doc.sections
-        .push(runs_section(&ds, &computed.collapse, opts)?);
+        .push(runs_section(&ds, &tares, &computed.collapse, opts)?);
     doc.sections
         .push(pool_section(&computed.collapse, opts, sd_ruler));
     doc.sections
@@ -170,6 +171,7 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
     doc.sections.push(seed_section(&computed.collapse, opts));
     doc.sections.push(figures::curves_section(
         &ds,
+        &tares,
         &computed.collapse,
         opts,
         sd_ruler,
@@ -191,38 +193,43 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
     Ok((doc, computed))
 }
 
-fn runs_section(ds: &Dataset, c: &CollapseReport, opts: &ReportOptions) -> Result<Section> {
+/// Successes and episodes of the whole tare `r` is read against (every task of the tare scan).
+fn tare_total(tares: &Tares, r: &RunCollapse) -> Result<(u64, u64)> {
+    Ok(tares
+        .lookup(&r.run, &r.instrument)?
+        .tare
+        .tasks
+        .values()
+        .fold((0, 0), |(a, b), &(s, e)| (a + s, b + e)))
+}
+
+fn runs_section(
+    ds: &Dataset,
+    tares: &Tares,
+    c: &CollapseReport,
+    opts: &ReportOptions,
+) -> Result<Section> {
     let mut s = Section::new("Runs");
-    let tares = Tares::collect(ds);
     let mut rows = Vec::new();
     for r in ordered(c, &opts.arm_order) {
         let run = ds.run(&r.run).expect("collapse reads dataset runs");
-        let canon = run
-            .scans
-            .iter()
-            .filter(|x| x.kind == ScanKind::Canonical && x.iteration > 0 && x.is_complete())
-            .count();
         let repeats = run
             .scans
             .iter()
             .filter(|x| x.kind == ScanKind::Repeat)
             .count();
-        let t = tares.lookup(&r.run, &r.instrument)?;
-        let (k, n) = t
-            .tare
-            .tasks
-            .values()
-            .fold((0, 0), |(a, b), &(s, e)| (a + s, b + e));
+        let (k, n) = tare_total(tares, r)?;
         rows.push(vec![
             r.run.clone(),
             r.arm.clone(),
             r.seed.to_string(),
             r.last_iteration.to_string(),
-            canon.to_string(),
+            // The series: the complete canonical scans after iteration 0.
+            r.iterations.len().to_string(),
             repeats.to_string(),
             r.instrument.clone(),
             rate(k, n),
-            if t.own { "own" } else { "shared" }.into(),
+            if r.tare.own { "own" } else { "shared" }.into(),
         ]);
     }
     s.table(
