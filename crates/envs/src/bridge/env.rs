@@ -700,14 +700,14 @@ impl VecEnv for BridgeEnv {
             e.2.extend_from_slice(&actions[j * ad..(j + 1) * ad]);
         }
         let reqs = per_worker
-            .iter()
+            .iter_mut()
             .map(|(&w, (_, locals, acts))| {
                 (
                     w,
                     Request::Step {
                         slots: locals.clone(),
                         act_dim: ad as u32,
-                        actions: acts.clone(),
+                        actions: std::mem::take(acts),
                     },
                 )
             })

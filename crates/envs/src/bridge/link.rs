@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::protocol::{frame, Reply, Request, MAX_FRAME};
+use super::protocol::{Reply, Request, MAX_FRAME};
 
 /// The streams and control of a started worker.
 pub struct Launched {
@@ -221,7 +221,7 @@ impl Link {
     }
 
     pub fn send(&mut self, req: &Request) -> Result<(), LinkError> {
-        let bytes = frame(&req.encode());
+        let bytes = req.encode_frame();
         self.stdin
             .write_all(&bytes)
             .and_then(|_| self.stdin.flush())

@@ -269,20 +269,35 @@ impl Request {
     /// The payload (without the length header).
     pub fn encode(&self) -> Vec<u8> {
         let mut b = Vec::new();
+        self.encode_into(&mut b);
+        b
+    }
+
+    /// The whole frame, [`frame`]`(&self.encode())`, built in one buffer (what a step sends).
+    pub fn encode_frame(&self) -> Vec<u8> {
+        let mut b = vec![0u8; 4];
+        self.encode_into(&mut b);
+        let n = (b.len() - 4) as u32;
+        b[..4].copy_from_slice(&n.to_le_bytes());
+        b
+    }
+
+    /// Appends the payload to `b`.
+    fn encode_into(&self, b: &mut Vec<u8>) {
         match self {
             Request::Hello(h) => {
                 b.push(HELLO);
                 b.extend_from_slice(MAGIC);
-                put_u32(&mut b, VERSION);
-                put_json(&mut b, h);
+                put_u32(b, VERSION);
+                put_json(b, h);
             }
             Request::Reset(entries) => {
                 b.push(RESET);
-                put_u32(&mut b, entries.len() as u32);
+                put_u32(b, entries.len() as u32);
                 for &(slot, seed, variation) in entries {
-                    put_u32(&mut b, slot);
+                    put_u32(b, slot);
                     b.extend_from_slice(&seed.to_le_bytes());
-                    put_u32(&mut b, variation);
+                    put_u32(b, variation);
                 }
             }
             Request::Step {
@@ -291,24 +306,23 @@ impl Request {
                 actions,
             } => {
                 b.push(STEP);
-                put_u32(&mut b, slots.len() as u32);
-                put_u32(&mut b, *act_dim);
+                put_u32(b, slots.len() as u32);
+                put_u32(b, *act_dim);
                 for (j, &slot) in slots.iter().enumerate() {
-                    put_u32(&mut b, slot);
+                    put_u32(b, slot);
                     let d = *act_dim as usize;
-                    put_f32s(&mut b, &actions[j * d..(j + 1) * d]);
+                    put_f32s(b, &actions[j * d..(j + 1) * d]);
                 }
             }
             Request::Expert(slots) => {
                 b.push(EXPERT);
-                put_u32(&mut b, slots.len() as u32);
+                put_u32(b, slots.len() as u32);
                 for &s in slots {
-                    put_u32(&mut b, s);
+                    put_u32(b, s);
                 }
             }
             Request::Close => b.push(CLOSE),
         }
-        b
     }
 
     /// Parses a request payload (what a worker written in Rust does).
@@ -568,6 +582,15 @@ mod tests {
         want.extend_from_slice(&1.0f32.to_le_bytes());
         assert_eq!(p, want);
         assert_eq!(&frame(&p)[..4], &(want.len() as u32).to_le_bytes());
+        assert_eq!(
+            Request::Step {
+                slots: vec![7],
+                act_dim: 1,
+                actions: vec![1.0],
+            }
+            .encode_frame(),
+            frame(&p)
+        );
     }
 
     #[test]
