@@ -300,8 +300,8 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
 
     // 2. Every run that is not finished: start or resume.
     let mut jobs_runs = Vec::new();
-    let mut plans = Vec::new();
-    for r in &plan.runs {
+    let mut job_runs = Vec::new();
+    for (i, r) in plan.runs.iter().enumerate() {
         let state = plan::run_state(r)?;
         let state = if state == RunState::NoCheckpoint {
             let to = move_aside(plan, &r.dir, &r.name)?;
@@ -349,7 +349,7 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
             stderr: r.dir.join("stderr.log"),
             progress: Some((r.dir.clone(), r.config.run.iterations)),
         });
-        plans.push(r);
+        job_runs.push(i);
     }
     say(&format!(
         "runs: {} of {} finished already; {} to start, {} to resume ({} executor{})",
@@ -365,8 +365,15 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
         }
     ));
     let outcomes = ex.run(&jobs_runs, "runs")?;
-    for ((o, job), r) in outcomes.iter().zip(&jobs_runs).zip(&plans) {
-        match plan::run_state(r)? {
+    // Every run judged once now (judging verifies its newest checkpoint): failures, finished
+    // runs and repeat scans all read these states.
+    let states = plan
+        .runs
+        .iter()
+        .map(plan::run_state)
+        .collect::<Result<Vec<_>>>()?;
+    for ((o, job), &i) in outcomes.iter().zip(&jobs_runs).zip(&job_runs) {
+        match &states[i] {
             RunState::Finished if o.ok => {}
             st => {
                 let detail = if o.ok {
@@ -378,14 +385,17 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
             }
         }
     }
-    for r in &plan.runs {
-        if plan::run_state(r)? == RunState::Finished {
-            sum.finished.push(r.name.clone());
-        }
-    }
+    let finished: Vec<&RunPlan> = plan
+        .runs
+        .iter()
+        .zip(&states)
+        .filter(|(_, st)| **st == RunState::Finished)
+        .map(|(r, _)| r)
+        .collect();
+    sum.finished = finished.iter().map(|r| r.name.clone()).collect();
 
     // 3. Repeat scans of the final checkpoints and of the BC weights.
-    let pending = plan::pending_repeats(plan)?;
+    let pending = plan::missing_repeats(plan, &finished);
     let mut owners: Vec<String> = pending.iter().map(|p| p.owner.clone()).collect();
     owners.dedup();
     let jobs_rep: Vec<Job> = owners
@@ -428,8 +438,8 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
             sum.failures.push(failure(o, &job.stderr, o.detail.clone()));
         }
     }
-    let still = plan::pending_repeats(plan)?;
-    sum.repeats_taken = pending.len() - still.len().min(pending.len());
+    let still = plan::missing_repeats(plan, &finished);
+    sum.repeats_taken = pending.len().saturating_sub(still.len());
     sum.seconds = start.elapsed().as_secs_f64();
     Ok(sum)
 }

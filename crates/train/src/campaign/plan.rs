@@ -267,6 +267,19 @@ pub struct RepeatPlan {
 
 /// The repeat scans of finished runs and of the pretrained weights that are not on disk yet.
 pub fn pending_repeats(plan: &Plan) -> Result<Vec<RepeatPlan>> {
+    let mut finished = Vec::new();
+    if plan.file.repeats.final_checkpoints {
+        for r in &plan.runs {
+            if run_state(r)? == RunState::Finished {
+                finished.push(r);
+            }
+        }
+    }
+    Ok(missing_repeats(plan, &finished))
+}
+
+/// [`pending_repeats`] where the finished runs are already known.
+pub fn missing_repeats(plan: &Plan, finished: &[&RunPlan]) -> Vec<RepeatPlan> {
     let seeds = &plan.file.repeats.noise_seeds;
     let mut out = Vec::new();
     let mut add = |owner: &str, run: &Path, iteration: u64| {
@@ -286,13 +299,11 @@ pub fn pending_repeats(plan: &Plan) -> Result<Vec<RepeatPlan>> {
         add("pretrained", &plan.pretrained, 0);
     }
     if plan.file.repeats.final_checkpoints {
-        for r in &plan.runs {
-            if run_state(r)? == RunState::Finished {
-                add(&r.name, &r.dir, r.config.run.iterations);
-            }
+        for r in finished {
+            add(&r.name, &r.dir, r.config.run.iterations);
         }
     }
-    Ok(out)
+    out
 }
 
 /// Writes the run's label file (arm and seed) if it is not there.
