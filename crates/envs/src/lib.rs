@@ -173,8 +173,8 @@ pub enum EnvError {
     Other { env: String, message: String },
 }
 
-/// A worker's stderr tail as the end of an error message.
-fn tail(t: &str) -> String {
+/// A worker's stderr tail as the end of an error or incident message.
+pub(crate) fn tail(t: &str) -> String {
     if t.trim().is_empty() {
         String::new()
     } else {

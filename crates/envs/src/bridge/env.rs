@@ -48,19 +48,8 @@ impl std::fmt::Display for Incident {
                 e.task, e.index, e.seed
             )?;
         }
-        if !self.stderr_tail.is_empty() {
-            write!(
-                f,
-                "\n  worker stderr (tail):\n    {}",
-                indent(&self.stderr_tail)
-            )?;
-        }
-        Ok(())
+        write!(f, "{}", crate::tail(&self.stderr_tail))
     }
-}
-
-fn indent(s: &str) -> String {
-    s.lines().collect::<Vec<_>>().join("\n    ")
 }
 
 struct Worker {
