@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::doc::Section;
-use super::{arm_key, ordered, sigma_series, tare_total, ReportOptions};
+use super::{arm_key, ordered, run_key, sigma_series, tare_total, ReportOptions};
 use crate::allocation::AllocationReport;
 use crate::collapse::{series, CollapseReport, RunCollapse};
 use crate::error::Result;
@@ -21,11 +21,35 @@ fn arm_colors(arms: &[String]) -> impl Fn(&str) -> Rgb + '_ {
     move |arm: &str| PALETTE[arms.iter().position(|a| a == arm).unwrap_or(0) % PALETTE.len()]
 }
 
-fn arms_in_order(runs: &[&RunCollapse], order: &[String]) -> Vec<String> {
-    let mut arms: Vec<String> = runs.iter().map(|r| r.arm.clone()).collect();
+/// The distinct arms of some runs, in report order.
+fn arms_in_order<'a>(arms: impl IntoIterator<Item = &'a str>, order: &[String]) -> Vec<String> {
+    let mut arms: Vec<String> = arms.into_iter().map(str::to_string).collect();
     arms.sort_by_key(|a| arm_key(order, a));
     arms.dedup();
     arms
+}
+
+/// A success-rate panel against outer iteration.
+fn success_panel(title: String, x_range: Option<(f64, f64)>) -> Panel {
+    Panel {
+        title,
+        x_label: "outer iteration".into(),
+        y_label: "success rate".into(),
+        x_range,
+        y_range: Some((0.0, 1.0)),
+        legend: true,
+        ..Panel::default()
+    }
+}
+
+/// The dashed grey line of a tare.
+fn tare_line(y: f64) -> HLine {
+    HLine {
+        y,
+        label: Some(format!("tare {y:.3}")),
+        color: Some(Rgb(120, 120, 120)),
+        dashed: true,
+    }
 }
 
 /// One point per complete canonical scan (iteration 0 = the run's tare), with its Wilson band.
@@ -73,7 +97,7 @@ pub(super) fn curves_section(
         s.para("No run has a series of complete canonical scans: nothing to draw.");
         return Ok(s);
     }
-    let arms = arms_in_order(&runs, &opts.arm_order);
+    let arms = arms_in_order(runs.iter().map(|r| r.arm.as_str()), &opts.arm_order);
     let color = arm_colors(&arms);
     let mut curves = Vec::new();
     for r in &runs {
@@ -86,15 +110,7 @@ pub(super) fn curves_section(
     let x_range = Some((0.0, (x_max * 1.06).max(1.0)));
     // Seeds of one arm share its colour and differ in dash and markers.
     let style = |k: usize| (k % 2 == 1, k >= 2);
-    let mut all = Panel {
-        title: "Canonical success, every arm and seed".into(),
-        x_label: "outer iteration".into(),
-        y_label: "success rate".into(),
-        x_range,
-        y_range: Some((0.0, 1.0)),
-        legend: true,
-        ..Panel::default()
-    };
+    let mut all = success_panel("Canonical success, every arm and seed".into(), x_range);
     let mut per_arm: BTreeMap<String, Panel> = BTreeMap::new();
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     let mut tare_lines: Vec<f64> = Vec::new();
@@ -112,36 +128,18 @@ pub(super) fn curves_section(
         if !tare_lines.iter().any(|t| (t - cv.tare).abs() < 1e-12) {
             tare_lines.push(cv.tare);
         }
-        let p = per_arm.entry(r.arm.clone()).or_insert_with(|| Panel {
-            title: format!("Arm {}", r.arm),
-            x_label: "outer iteration".into(),
-            y_label: "success rate".into(),
-            x_range,
-            y_range: Some((0.0, 1.0)),
-            legend: true,
-            ..Panel::default()
-        });
+        let p = per_arm
+            .entry(r.arm.clone())
+            .or_insert_with(|| success_panel(format!("Arm {}", r.arm), x_range));
         p.series.push(Series {
             band: cv.band.clone(),
             ..line
         });
         if !p.hlines.iter().any(|h| (h.y - cv.tare).abs() < 1e-12) {
-            p.hlines.push(HLine {
-                y: cv.tare,
-                label: Some(format!("tare {:.3}", cv.tare)),
-                color: Some(Rgb(120, 120, 120)),
-                dashed: true,
-            });
+            p.hlines.push(tare_line(cv.tare));
         }
     }
-    for t in &tare_lines {
-        all.hlines.push(HLine {
-            y: *t,
-            label: Some(format!("tare {t:.3}")),
-            color: Some(Rgb(120, 120, 120)),
-            dashed: true,
-        });
-    }
+    all.hlines.extend(tare_lines.iter().map(|&t| tare_line(t)));
     // The second ruler: a bar of ± the largest rescoring SD at the right margin, on the tare.
     if let (Some(sd), Some(t)) = (sd_ruler, tare_lines.first()) {
         let x = x_max * 1.03;
@@ -288,13 +286,7 @@ pub(super) fn allocation_section(
         }
     };
     let mut runs: Vec<_> = a.runs.iter().collect();
-    runs.sort_by(|x, y| {
-        (arm_key(&opts.arm_order, &x.arm), x.seed, &x.run).cmp(&(
-            arm_key(&opts.arm_order, &y.arm),
-            y.seed,
-            &y.run,
-        ))
-    });
+    runs.sort_by_key(|r| run_key(&opts.arm_order, &r.arm, r.seed, &r.run));
     let rows = runs
         .iter()
         .map(|r| {
@@ -357,12 +349,7 @@ pub(super) fn allocation_section(
             .collect();
         s.para("Per-task mean σ:").table(&headers, rows);
     }
-    let arms: Vec<String> = {
-        let mut v: Vec<String> = runs.iter().map(|r| r.arm.clone()).collect();
-        v.sort_by_key(|x| arm_key(&opts.arm_order, x));
-        v.dedup();
-        v
-    };
+    let arms = arms_in_order(runs.iter().map(|r| r.arm.as_str()), &opts.arm_order);
     let color = arm_colors(&arms);
     let mut over_time = Panel {
         title: "Mean applied σ per outer iteration".into(),

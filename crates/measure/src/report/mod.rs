@@ -99,12 +99,20 @@ fn arm_key(order: &[String], arm: &str) -> (usize, String) {
     )
 }
 
-/// The runs of a collapse report in report order: arm, then seed, then name.
+/// Position of a run in the report's order: arm, then seed, then name.
+fn run_key<'a>(
+    order: &[String],
+    arm: &str,
+    seed: u64,
+    run: &'a str,
+) -> ((usize, String), u64, &'a str) {
+    (arm_key(order, arm), seed, run)
+}
+
+/// The runs of a collapse report in report order.
 fn ordered<'a>(c: &'a CollapseReport, order: &[String]) -> Vec<&'a RunCollapse> {
     let mut v: Vec<&RunCollapse> = c.runs.iter().collect();
-    v.sort_by(|a, b| {
-        (arm_key(order, &a.arm), a.seed, &a.run).cmp(&(arm_key(order, &b.arm), b.seed, &b.run))
-    });
+    v.sort_by_key(|r: &&'a RunCollapse| run_key(order, &r.arm, r.seed, &r.run));
     v
 }
 
