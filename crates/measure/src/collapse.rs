@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 use crate::input::{Dataset, Excluded, Run, Scan};
 use crate::scan::ScanKind;
 use crate::stats::{fisher_min_attainable, fisher_two_sided, wilson, Wilson, Z95};
-use crate::table::{iter_or_none, num, Table};
+use crate::table::{iter_or_none, iters, names_or_none, num, Table};
 use crate::tare::{below_exact, Tares};
 
 /// Options of the collapse instruments.
@@ -416,13 +416,6 @@ fn frac(d: &Definition, total: usize) -> String {
     format!("{}/{}", d.count, total)
 }
 
-fn iters(v: &[u64]) -> String {
-    v.iter()
-        .map(|i| i.to_string())
-        .collect::<Vec<_>>()
-        .join(",")
-}
-
 impl CollapseReport {
     /// Aligned tables for people.
     pub fn to_text(&self) -> String {
@@ -490,12 +483,7 @@ impl CollapseReport {
                 ("sustained", &d.sustained),
                 ("ever", &d.ever),
             ] {
-                let list = if def.tasks.is_empty() {
-                    "none".to_string()
-                } else {
-                    def.tasks.join(", ")
-                };
-                out.push_str(&format!("  {name:<10} {list}\n"));
+                out.push_str(&format!("  {name:<10} {}\n", names_or_none(&def.tasks)));
             }
             let mut t = Table::new(&[
                 "  task",

@@ -105,6 +105,20 @@ pub fn iter_or_none(v: Option<u64>) -> String {
     v.map_or_else(|| "none".into(), |i| i.to_string())
 }
 
+/// Iterations joined by commas (`20,40,60`).
+pub fn iters(v: &[u64]) -> String {
+    v.iter().map(u64::to_string).collect::<Vec<_>>().join(",")
+}
+
+/// Names joined by `, `, or "none".
+pub fn names_or_none(v: &[String]) -> String {
+    if v.is_empty() {
+        "none".into()
+    } else {
+        v.join(", ")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -23,7 +23,7 @@ use crate::rescoring::{rescoring, RescoringReport};
 use crate::scan::ScanKind;
 use crate::stats::{wilson, Z95};
 use crate::survival::{survival_of, SurvivalReport};
-use crate::table::{iter_or_none, num};
+use crate::table::{iter_or_none, iters, names_or_none, num};
 use crate::tare::Tares;
 
 /// What the report is about and how its runs are grouped.
@@ -81,14 +81,6 @@ fn rate(k: u64, n: u64) -> String {
 
 fn frac(count: usize, total: usize) -> String {
     format!("{count}/{total}")
-}
-
-fn names_or_none(v: &[String]) -> String {
-    if v.is_empty() {
-        "none".into()
-    } else {
-        v.join(", ")
-    }
 }
 
 /// Position of an arm in the report's order.
@@ -168,7 +160,7 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         .sets
         .iter()
         .filter_map(|s| s.sd)
-        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))));
+        .reduce(f64::max);
     let tares = Tares::collect(&ds);
     doc.sections
         .push(runs_section(&ds, &tares, &computed.collapse, opts)?);
@@ -276,8 +268,9 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
          seed and carries no arm-level verdict.",
         opts.window
     ));
-    let rows = ordered(c, &opts.arm_order)
-        .into_iter()
+    let runs = ordered(c, &opts.arm_order);
+    let rows = runs
+        .iter()
         .map(|r| {
             let n = r.tasks_total;
             let d = &r.definitions;
@@ -286,11 +279,7 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
                 r.seed.to_string(),
                 r.run.clone(),
                 r.last_iteration.to_string(),
-                r.window
-                    .iter()
-                    .map(u64::to_string)
-                    .collect::<Vec<_>>()
-                    .join(","),
+                iters(&r.window),
                 rate(r.pooled.successes, r.pooled.episodes),
                 format!("[{:.4}, {:.4}]", r.pooled_wilson.lo, r.pooled_wilson.hi),
                 frac(d.pooled.count, n),
@@ -334,7 +323,7 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
     }
     // The two rulers, side by side and never merged.
     let mut rulers = Vec::new();
-    if let Some(r) = ordered(c, &opts.arm_order).first() {
+    if let Some(r) = runs.first() {
         // An actual scan: the tare of the first run, the scan every threshold is read against.
         let (k, n) = r.tasks.iter().fold((0, 0), |(a, b), t| {
             (a + t.tare.successes, b + t.tare.episodes)
@@ -428,11 +417,7 @@ fn definitions_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
                     mark(t.ever),
                     iter_or_none(t.first_crossing),
                     iter_or_none(t.first_sustained),
-                    t.below_at
-                        .iter()
-                        .map(u64::to_string)
-                        .collect::<Vec<_>>()
-                        .join(","),
+                    iters(&t.below_at),
                 ]
             })
             .collect();
