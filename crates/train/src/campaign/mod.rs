@@ -261,7 +261,7 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
             sum.moved_aside.push((plan.pretrained.clone(), to));
         }
         let mut args = vec!["pretrain".to_string()];
-        args.extend(config_args(&plan.pretrain_config_file, &plan.pretrain_sets));
+        args.extend(config_args(&plan.config_file, &plan.pretrain_sets));
         args.extend([
             "--out".into(),
             plan.pretrained.display().to_string(),
@@ -320,7 +320,7 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
                 plan::write_run_label(plan, r)?;
                 sum.started.push(r.name.clone());
                 let mut a = vec!["train".to_string()];
-                a.extend(config_args(&r.config_file, &r.sets));
+                a.extend(config_args(&plan.config_file, &r.sets));
                 a.extend([
                     "--pretrained".into(),
                     plan.pretrained.display().to_string(),

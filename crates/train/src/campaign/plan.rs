@@ -24,8 +24,6 @@ pub struct RunPlan {
     pub arm: String,
     pub seed: u64,
     pub dir: PathBuf,
-    /// The base config file (absolute), if any.
-    pub config_file: Option<PathBuf>,
     /// Base, arm and campaign overrides, in the order `flowgate train --set` applies them.
     pub sets: Vec<String>,
     /// The configuration those resolve to (checked before any process starts).
@@ -55,7 +53,8 @@ pub struct Plan {
     pub pretrained: PathBuf,
     /// Whether the campaign makes it (else it must exist and be complete).
     pub make_pretrained: bool,
-    pub pretrain_config_file: Option<PathBuf>,
+    /// The base config file (absolute), if any, of pretraining and of every run.
+    pub config_file: Option<PathBuf>,
     pub pretrain_sets: Vec<String>,
     pub runs: Vec<RunPlan>,
 }
@@ -127,7 +126,6 @@ impl Plan {
                 name,
                 arm: arm.name.clone(),
                 seed,
-                config_file: config_file.clone(),
                 sets,
                 config,
             });
@@ -136,7 +134,7 @@ impl Plan {
             out,
             pretrained,
             make_pretrained: make,
-            pretrain_config_file: config_file,
+            config_file,
             pretrain_sets,
             runs,
             file,
