@@ -145,12 +145,15 @@ fn sacct_states(job_id: &str) -> Vec<(String, String)> {
         .collect()
 }
 
+/// The exit-status file the batch script writes for array task `index`.
+fn rc_path(slurm_dir: &Path, job_id: &str, index: usize) -> PathBuf {
+    slurm_dir.join(format!("{job_id}_{index}.rc"))
+}
+
 fn submitted_path(slurm_dir: &Path, phase: &str) -> PathBuf {
     slurm_dir.join(format!("{phase}.submitted.json"))
 }
 
-/// Submits `jobs` as one array (or finds the array an earlier invocation left queued for the
-/// same jobs), waits until it leaves the queue, and returns one outcome per job.
 /// Where and under which names a phase is submitted.
 #[derive(Debug, Clone, Copy)]
 pub struct Phase<'a> {
@@ -164,6 +167,8 @@ pub struct Phase<'a> {
     pub workdir: &'a Path,
 }
 
+/// Submits `jobs` as one array (or finds the array an earlier invocation left queued for the
+/// same jobs), waits until it leaves the queue, and returns one outcome per job.
 pub fn run_slurm(
     jobs: &[Job],
     s: &SlurmSection,
@@ -178,6 +183,7 @@ pub fn run_slurm(
         workdir,
     } = at;
     std::fs::create_dir_all(slurm_dir).map_err(TrainError::io(slurm_dir))?;
+    let job_name = format!("flowgate-{campaign}-{}", phase.replace(' ', "-"));
     let names: Vec<String> = jobs.iter().map(|j| j.name.clone()).collect();
     let record = submitted_path(slurm_dir, phase);
     let previous: Option<Submitted> = rundir::read_json(&record).ok();
@@ -193,7 +199,6 @@ pub fn run_slurm(
             p
         }
         _ => {
-            let job_name = format!("flowgate-{campaign}-{}", phase.replace(' ', "-"));
             let script = slurm_dir.join(format!("{}.sbatch", phase.replace(' ', "-")));
             let text = batch_script(jobs, s, bin, &job_name, slurm_dir, workdir);
             ckpt::atomic_write(&script, text.as_bytes())?;
@@ -251,7 +256,7 @@ pub fn run_slurm(
         if show && el >= last_report + 60 {
             last_report = el;
             let ended = (0..jobs.len())
-                .filter(|i| slurm_dir.join(format!("{}_{i}.rc", sub.job_id)).exists())
+                .filter(|&i| rc_path(slurm_dir, &sub.job_id, i).exists())
                 .count();
             let progress: Vec<String> = jobs
                 .iter()
@@ -280,7 +285,7 @@ pub fn run_slurm(
         .iter()
         .enumerate()
         .map(|(i, j)| {
-            let rc_file = slurm_dir.join(format!("{}_{i}.rc", sub.job_id));
+            let rc_file = rc_path(slurm_dir, &sub.job_id, i);
             let (ok, detail) = match std::fs::read_to_string(&rc_file) {
                 Ok(t) if t.trim() == "0" => (true, "exit status 0".into()),
                 Ok(t) => (false, format!("exit status {} (array task {i})", t.trim())),
@@ -297,11 +302,7 @@ pub fn run_slurm(
                             "array task {id} wrote no exit status (cancelled, out of time or a \
                              node failure{state}); see {}",
                             slurm_dir
-                                .join(format!(
-                                    "flowgate-{campaign}-{}_{}_{i}.out",
-                                    phase.replace(' ', "-"),
-                                    sub.job_id
-                                ))
+                                .join(format!("{job_name}_{}_{i}.out", sub.job_id))
                                 .display()
                         ),
                     )
