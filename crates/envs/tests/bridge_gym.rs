@@ -5,8 +5,10 @@
 
 mod common;
 
+use common::{obs, step, step_err};
+
 use envs::bridge::{BridgeConfig, BridgeEnv, BridgeSuite};
-use envs::{EnvError, EpisodeId, StepOut, Suite, VecEnv};
+use envs::{EnvError, EpisodeId, Suite, VecEnv};
 
 fn cfg() -> BridgeConfig {
     BridgeConfig {
@@ -30,18 +32,6 @@ fn ep(task: usize, index: u64) -> EpisodeId {
         index,
         seed: 5,
     }
-}
-
-fn obs(env: &dyn VecEnv, slot: usize) -> Vec<f32> {
-    let mut o = vec![0.0; env.spec().obs_dim];
-    env.observe(slot, &mut o).unwrap();
-    o
-}
-
-fn step(env: &mut dyn VecEnv, slots: &[usize], a: &[f32]) -> Vec<StepOut> {
-    let mut out = vec![StepOut::default(); slots.len()];
-    env.step(slots, a, &mut out).unwrap();
-    out
 }
 
 #[test]
@@ -122,9 +112,7 @@ fn success_must_hold_and_env_terminals_are_not_successes() {
         assert_eq!(o.terminated, t == 4, "step {t}");
         assert!(!o.truncated);
     }
-    let e = env
-        .step(&[0], &[0.0], &mut [StepOut::default()])
-        .unwrap_err();
+    let e = step_err(env.as_mut(), &[0], &[0.0]);
     assert!(matches!(e, EnvError::EpisodeOver { slot: 0, .. }), "{e}");
     // The env's own termination at step 3 (no success): truncated + env_terminal.
     let suite = point("falls", cfg());
@@ -144,14 +132,10 @@ fn bad_actions_are_refused_before_the_worker_sees_them() {
     env.reset(0, ep(0, 0)).unwrap();
     env.reset(1, ep(0, 1)).unwrap();
     let before = obs(env.as_ref(), 0);
-    let e = env
-        .step(&[0, 1], &[0.1, f32::NAN], &mut [StepOut::default(); 2])
-        .unwrap_err();
+    let e = step_err(env.as_mut(), &[0, 1], &[0.1, f32::NAN]);
     assert!(matches!(e, EnvError::BadAction { slot: 1, .. }), "{e}");
     assert!(e.to_string().contains("NaN"), "{e}");
-    let e = env
-        .step(&[0, 1], &[0.1], &mut [StepOut::default(); 2])
-        .unwrap_err();
+    let e = step_err(env.as_mut(), &[0, 1], &[0.1]);
     assert!(matches!(
         e,
         EnvError::Shape {
@@ -161,9 +145,7 @@ fn bad_actions_are_refused_before_the_worker_sees_them() {
             ..
         }
     ));
-    let e = env
-        .step(&[0, 0], &[0.1, 0.1], &mut [StepOut::default(); 2])
-        .unwrap_err();
+    let e = step_err(env.as_mut(), &[0, 0], &[0.1, 0.1]);
     assert!(matches!(e, EnvError::DuplicateSlot { slot: 0, .. }), "{e}");
     // Nothing moved: slot 0 is where it was, and steps on.
     assert_eq!(obs(env.as_ref(), 0), before);
@@ -181,9 +163,7 @@ fn bad_observations_are_errors_naming_env_and_slot() {
         env.reset(1, ep(0, 1)).unwrap();
         step(env.as_mut(), &[0, 1], &[0.0, 0.0]);
         step(env.as_mut(), &[0, 1], &[0.0, 0.0]);
-        let e = env
-            .step(&[1], &[0.0], &mut [StepOut::default()])
-            .unwrap_err();
+        let e = step_err(env.as_mut(), &[1], &[0.0]);
         assert!(
             matches!(e, EnvError::BadObservation { slot: 1, .. }),
             "{mode}: {e}"
@@ -357,9 +337,7 @@ fn worker_dying_on_every_restart_fails_after_the_bounded_restarts() {
     let mut env = suite.make_env(&[0]).unwrap();
     env.reset(0, ep(0, 0)).unwrap();
     common::signal(pids(&env)[0], "KILL");
-    let e = env
-        .step(&[0], &[0.0], &mut [StepOut::default()])
-        .unwrap_err();
+    let e = step_err(&mut env, &[0], &[0.0]);
     assert!(
         matches!(e, EnvError::WorkerGaveUp { restarts: 2, .. }),
         "{e}"

@@ -4,9 +4,11 @@
 
 mod common;
 
-use envs::bridge::metaworld::{OBS_DIM, TASKS};
+use common::obs;
+
+use envs::bridge::metaworld::TASKS;
 use envs::bridge::{BridgeConfig, BridgeSuite};
-use envs::{EpisodeId, StepOut, Suite, VecEnv};
+use envs::{EpisodeId, StepOut, Suite};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -25,12 +27,6 @@ fn ep(task: usize, index: u64) -> EpisodeId {
         index,
         seed: 11,
     }
-}
-
-fn obs(env: &dyn VecEnv, slot: usize) -> Vec<f32> {
-    let mut o = vec![0.0; OBS_DIM];
-    env.observe(slot, &mut o).unwrap();
-    o
 }
 
 #[test]

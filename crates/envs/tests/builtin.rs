@@ -1,6 +1,9 @@
 //! The built-in suite through the public `Suite`/`VecEnv` API: episode identity, success-hold
 //! and time-limit semantics, errors, expert and random-policy success rates, bounds.
 
+mod common;
+
+use common::obs;
 use envs::builtin::{BuiltinConfig, BuiltinEnv, BuiltinSuite, ACT_DIM, OBS_DIM, OBS_FIELDS, TASKS};
 use envs::{EnvError, EpisodeId, StepOut, Suite, VecEnv};
 use proptest::prelude::*;
@@ -16,12 +19,6 @@ fn ep(task: usize, index: u64) -> EpisodeId {
         index,
         seed: 42,
     }
-}
-
-fn obs(env: &dyn VecEnv, slot: usize) -> Vec<f32> {
-    let mut o = vec![0.0; OBS_DIM];
-    env.observe(slot, &mut o).unwrap();
-    o
 }
 
 fn step1(env: &mut dyn VecEnv, slot: usize, a: [f32; 3]) -> StepOut {

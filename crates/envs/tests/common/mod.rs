@@ -1,9 +1,13 @@
-//! Shared by the bridge tests: where the Meta-World venv's Python is.
+//! Shared by the envs integration tests: where the Meta-World venv's Python is, and the
+//! observe and step calls the tests make.
 
 use std::path::PathBuf;
 
+use envs::{EnvError, StepOut, VecEnv};
+
 /// `$FLOWGATE_METAWORLD_PYTHON`, else `<workspace>/.venv-metaworld/bin/python`; panics with
 /// the fix when it is missing (these tests never skip).
+#[allow(dead_code)]
 pub fn python() -> PathBuf {
     let p = std::env::var_os("FLOWGATE_METAWORLD_PYTHON")
         .filter(|p| !p.is_empty())
@@ -38,4 +42,27 @@ pub fn signal(pid: u32, sig: &str) {
         .status()
         .expect("run kill");
     assert!(st.success(), "kill -{sig} {pid} failed");
+}
+
+/// The current observation of `slot`.
+pub fn obs(env: &dyn VecEnv, slot: usize) -> Vec<f32> {
+    let mut o = vec![0.0; env.spec().obs_dim];
+    env.observe(slot, &mut o).unwrap();
+    o
+}
+
+/// One step of `slots` with actions `a`; panics on an error.
+#[allow(dead_code)]
+pub fn step(env: &mut dyn VecEnv, slots: &[usize], a: &[f32]) -> Vec<StepOut> {
+    let mut out = vec![StepOut::default(); slots.len()];
+    env.step(slots, a, &mut out).unwrap();
+    out
+}
+
+/// The error of a step of `slots` with actions `a` (one output per slot); panics if it
+/// succeeds.
+#[allow(dead_code)]
+pub fn step_err(env: &mut dyn VecEnv, slots: &[usize], a: &[f32]) -> EnvError {
+    let mut out = vec![StepOut::default(); slots.len()];
+    env.step(slots, a, &mut out).unwrap_err()
 }
