@@ -55,13 +55,13 @@ pub fn labels(ds: &Dataset) -> BTreeMap<String, String> {
             out.insert(r.name.clone(), arm);
             continue;
         }
-        let Some(cfg) = read_json(&dir.join("config.json")).and_then(|v| v.get("config").cloned())
-        else {
+        let Some(stored) = read_json(&dir.join("config.json")) else {
             continue;
         };
-        if read_json(&dir.join("config.json")).and_then(|v| v.get("kind").cloned())
-            != Some(serde_json::json!("train"))
-        {
+        let Some(cfg) = stored.get("config") else {
+            continue;
+        };
+        if stored.get("kind") != Some(&serde_json::json!("train")) {
             continue;
         }
         let kind = cfg["arm"]["kind"].as_str().unwrap_or(&r.arm).to_string();
@@ -140,11 +140,10 @@ pub fn movement_section(
     let mut runs: Vec<(&measure::input::Run, String)> = ds
         .runs
         .iter()
-        .filter(|r| r.dir.as_ref().is_some_and(|d| d.join("ckpt").is_dir()))
         .filter(|r| {
             r.dir
                 .as_ref()
-                .is_some_and(|d| d.join("log.jsonl").is_file())
+                .is_some_and(|d| d.join("ckpt").is_dir() && d.join("log.jsonl").is_file())
         })
         .map(|r| (r, labels.get(&r.name).cloned().unwrap_or(r.arm.clone())))
         .collect();
@@ -282,10 +281,10 @@ pub fn write_report(
     let ds = load(inputs, &LoadOptions { episodes_per_task }).context("reading the inputs")?;
     let mut l = labels(&ds);
     l.extend(extra_labels.iter().map(|(a, b)| (a.clone(), b.clone())));
-    opts.labels = l.clone();
+    opts.labels = l;
     let (mut doc, computed): (Document, _) =
         build(&ds, &opts, out).context("computing the report")?;
-    let mv = movement_section(&ds, &l, &opts.arm_order, out)?;
+    let mv = movement_section(&ds, &opts.labels, &opts.arm_order, out)?;
     // Before the list of excluded scans, which stays last.
     let at = doc.sections.len().saturating_sub(1);
     doc.sections.insert(at, mv);
