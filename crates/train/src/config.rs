@@ -333,7 +333,7 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 }
 
 /// Turns a toml parse error into one that names the source and line.
-fn toml_error(source: &str, text: &str, e: toml::de::Error) -> TrainError {
+pub(crate) fn toml_error(source: &str, text: &str, e: toml::de::Error) -> TrainError {
     let line = e
         .span()
         .map(|s| {

@@ -198,16 +198,8 @@ impl CampaignFile {
 
     /// Parses a campaign; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<CampaignFile> {
-        let c: CampaignFile = toml::from_str(text).map_err(|e| {
-            let span = e
-                .span()
-                .map(|s| {
-                    let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-                    format!(" (line {line})")
-                })
-                .unwrap_or_default();
-            TrainError::config(format!("{origin}{span}"), e.message().trim().to_string())
-        })?;
+        let c: CampaignFile =
+            toml::from_str(text).map_err(|e| crate::config::toml_error(origin, text, e))?;
         c.validate(origin)?;
         Ok(c)
     }
