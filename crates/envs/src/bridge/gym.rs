@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use super::link::{Launcher, Link};
 use super::protocol::{Hello, Reply, Request};
-use super::{spec_of, BridgeConfig, RewardMode, SuiteDef};
-use crate::{EnvError, TaskSpec};
+use super::{BridgeConfig, RewardMode, SuiteDef};
+use crate::{EnvError, SuiteSpec, TaskSpec};
 
 /// Horizon of an env without a time limit of its own, when the config gives none.
 pub const FALLBACK_HORIZON: usize = 1000;
@@ -120,7 +120,14 @@ pub(crate) fn probe_def(
         })
         .collect();
     Ok(SuiteDef {
-        spec: spec_of(&name, first.obs_dim, first.act_dim, horizon, hold, tasks),
+        spec: SuiteSpec {
+            name,
+            obs_dim: first.obs_dim,
+            act_dim: first.act_dim,
+            horizon,
+            success_hold: hold,
+            tasks,
+        },
         kind: "gym".into(),
         worker_tasks: ids.to_vec(),
         reward: RewardMode::Env,

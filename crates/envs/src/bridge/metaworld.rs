@@ -14,8 +14,8 @@
 //! data before it, so the initial state and the whole trajectory under a given action
 //! sequence are pure functions of the identity (pinned by the bridge tests).
 
-use super::{spec_of, BridgeConfig, RewardMode, SuiteDef};
-use crate::TaskSpec;
+use super::{BridgeConfig, RewardMode, SuiteDef};
+use crate::{SuiteSpec, TaskSpec};
 
 /// The suite's name (part of every episode seed).
 pub const SUITE_NAME: &str = "metaworld-mt10";
@@ -72,20 +72,20 @@ pub fn mt10_def(cfg: &BridgeConfig) -> SuiteDef {
         cfg.success_hold
     };
     SuiteDef {
-        spec: spec_of(
-            SUITE_NAME,
-            OBS_DIM,
-            ACT_DIM,
+        spec: SuiteSpec {
+            name: SUITE_NAME.into(),
+            obs_dim: OBS_DIM,
+            act_dim: ACT_DIM,
             horizon,
-            hold,
-            TASKS
+            success_hold: hold,
+            tasks: TASKS
                 .iter()
                 .map(|&(name, _, instruction)| TaskSpec {
                     name: name.into(),
                     instruction: instruction.into(),
                 })
                 .collect(),
-        ),
+        },
         kind: "metaworld".into(),
         worker_tasks: TASKS.iter().map(|t| t.1.to_string()).collect(),
         reward: RewardMode::Sparse,

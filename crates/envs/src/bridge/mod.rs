@@ -34,7 +34,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{episode_seed, EnvError, EpisodeId, Suite, SuiteSpec, TaskSpec, VecEnv};
+use crate::{episode_seed, EnvError, EpisodeId, Suite, SuiteSpec, VecEnv};
 pub use env::{BridgeEnv, Incident};
 pub use link::{Control, Launched, Launcher, ProcessLauncher};
 use protocol::NO_VARIATION;
@@ -298,25 +298,6 @@ impl Suite for BridgeSuite {
 fn variation_of(def: &SuiteDef, cfg: &BridgeConfig, episode: EpisodeId) -> Option<u32> {
     (def.uses_variations && cfg.variations > 0)
         .then(|| (episode_seed(&def.spec.name, episode, 1) % cfg.variations as u64) as u32)
-}
-
-/// Builds a spec for a bridge suite.
-pub(crate) fn spec_of(
-    name: &str,
-    obs_dim: usize,
-    act_dim: usize,
-    horizon: usize,
-    success_hold: usize,
-    tasks: Vec<TaskSpec>,
-) -> SuiteSpec {
-    SuiteSpec {
-        name: name.into(),
-        obs_dim,
-        act_dim,
-        horizon,
-        success_hold,
-        tasks,
-    }
 }
 
 /// A suite that needs something outside the binary, as `flowgate suite list` shows it.
