@@ -174,7 +174,7 @@ impl BridgeEnv {
         }
         let mut first_err = None;
         for (i, p) in pending.into_iter().enumerate() {
-            let r = p.and_then(|link| env.handshake(i, link));
+            let r = p.and_then(|link| env.handshake(link));
             match r {
                 Ok(link) => env.workers[i].link = Some(link),
                 Err((cause, tail)) => {
@@ -219,7 +219,7 @@ impl BridgeEnv {
     }
 
     /// Waits for the SPEC of a launched worker and checks it against the suite.
-    fn handshake(&self, i: usize, started: (Link, Instant)) -> Result<Link, (String, String)> {
+    fn handshake(&self, started: (Link, Instant)) -> Result<Link, (String, String)> {
         let (mut link, t0) = started;
         let wait = Duration::from_secs_f64(self.cfg.start_timeout_s).saturating_sub(t0.elapsed());
         let fail = |mut link: Link, why: String| {
@@ -237,7 +237,7 @@ impl BridgeEnv {
                         ),
                     );
                 }
-                if let Err(why) = self.check_spec(i, &spec) {
+                if let Err(why) = self.check_spec(&spec) {
                     return fail(link, why);
                 }
                 Ok(link)
@@ -248,7 +248,7 @@ impl BridgeEnv {
         }
     }
 
-    fn check_spec(&self, _i: usize, spec: &WorkerSpec) -> Result<(), String> {
+    fn check_spec(&self, spec: &WorkerSpec) -> Result<(), String> {
         let s = &self.def.spec;
         for t in &spec.tasks {
             if t.obs_dim != s.obs_dim || t.act_dim != s.act_dim {
@@ -377,7 +377,7 @@ impl BridgeEnv {
                 return Err(e);
             }
             self.workers[w].restarts += 1;
-            let started = self.launch(w).and_then(|l| self.handshake(w, l));
+            let started = self.launch(w).and_then(|l| self.handshake(l));
             let incident = Incident {
                 worker: w,
                 op,
@@ -560,7 +560,8 @@ impl BridgeEnv {
     }
 }
 
-/// One worker's share of a step call: positions in the call, its own slot ids, the actions.
+/// One worker's share of a step call: positions in the call, its own slot ids, the actions
+/// (moved into its STEP request when it is sent).
 type StepBatch = (Vec<usize>, Vec<u32>, Vec<f32>);
 
 const FAILED: StepOut = StepOut {
