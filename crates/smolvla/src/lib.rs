@@ -1,0 +1,29 @@
+//! LeRobot 0.6.1's SmolVLA on tch, flowgate's vision-language-action policy class
+//! (docs/smolvla.md).
+//!
+//! - [`config`]: LeRobot's `SmolVLAConfig` fields and the SmolVLM backbone's sizes.
+//! - [`spec`]: every parameter by LeRobot's state-dict name, shape, group and trainability.
+//! - [`model::SmolVla`]: SigLIP → pixel shuffle → SmolLM2 prefix, encoded once into a
+//!   [`model::PrefixCache`]; the action expert's velocity `v(x_t, t | cache)`.
+//! - [`flow`]: Euler sampling and the flow-matching loss over any [`flow::PrefixVelocity`].
+//!
+//! The model is standalone: the flow policy, its PPO trainer and the environments (crates
+//! `policy`, `train`, `envs`) do not use it yet.
+pub mod checkpoint;
+pub mod config;
+pub mod decoder;
+pub mod error;
+pub mod flow;
+pub mod layers;
+pub mod model;
+pub mod normalize;
+pub mod preprocess;
+pub mod spec;
+pub mod tokenize;
+pub mod vision;
+
+pub use config::SmolVlaConfig;
+pub use error::{Result, SmolVlaError};
+pub use flow::{PrefixVelocity, Trajectory};
+pub use layers::Init;
+pub use model::{PrefixCache, PrefixInputs, SmolVla, Velocity};
