@@ -107,8 +107,8 @@ def patch_hub(cfg):
 
 
 def make_tokenizer(vocab_size):
-    """A small byte-free word-piece-like tokenizer (WordLevel over lowercase words with a
-    newline token), saved the way the hub's tokenizer.json is read."""
+    """A small WordLevel tokenizer (words split on spaces, "\n" its own token), saved as the
+    hub's tokenizer.json + tokenizer_config.json are."""
     from tokenizers import Regex, Tokenizer, models, pre_tokenizers
 
     words = sorted({w for t in TASKS for w in t.split()} | {"the", "a", "and", "place", "close"})
@@ -116,7 +116,10 @@ def make_tokenizer(vocab_size):
     vocab = {tok: i for i, tok in enumerate(specials + words)}
     assert len(vocab) <= vocab_size, (len(vocab), vocab_size)
     tk = Tokenizer(models.WordLevel(vocab=vocab, unk_token="<unk>"))
-    tk.pre_tokenizer = pre_tokenizers.Split(Regex(r"\n|[^\s]+"), behavior="isolated")
+    tk.pre_tokenizer = pre_tokenizers.Sequence([
+        pre_tokenizers.Split(Regex(r"[ \t]+"), behavior="removed"),
+        pre_tokenizers.Split(Regex(r"\n"), behavior="isolated"),
+    ])
     return PreTrainedTokenizerFast(tokenizer_object=tk, unk_token="<unk>", pad_token="<|im_end|>",
                                    eos_token="<|endoftext|>")
 
@@ -216,10 +219,10 @@ def fixture(policy, pre, post, g, sd):
     lmask = batch["observation.language.attention_mask"]
     noise = torch.randn(b, c.chunk_size, c.max_action_dim, generator=g)
     f = {
-        "raw.image.top": raw["observation.images.top"],
-        "raw.image.wrist": raw["observation.images.wrist"],
-        "raw.image_mask.wrist": raw["observation.images.wrist_padding_mask"].to(torch.uint8),
-        "raw.state": raw["observation.state"],
+        "image.top": raw["observation.images.top"],
+        "image.wrist": raw["observation.images.wrist"],
+        "image_mask.wrist": raw["observation.images.wrist_padding_mask"].to(torch.uint8),
+        "state": raw["observation.state"],
         "in.image.0": images[0], "in.image.1": images[1],
         "in.image_mask.0": img_masks[0].to(torch.uint8),
         "in.image_mask.1": img_masks[1].to(torch.uint8),

@@ -35,6 +35,9 @@ enum Command {
     Ckpt(commands::ckpt::CkptCommand),
     /// Arms × seeds as independent train processes (local pool or Slurm array), then the report
     Campaign(commands::campaign::CampaignArgs),
+    /// Policy classes: parameter counts by group; run a LeRobot SmolVLA on given inputs
+    #[command(subcommand)]
+    Policy(commands::policy::PolicyCommand),
     /// The campaign report: tables and figures of the paper from run directories
     Report(commands::report::ReportArgs),
 }
@@ -49,6 +52,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Ckpt(c) => commands::ckpt::run(c),
         Command::Campaign(a) => commands::campaign::run(a),
         Command::Report(a) => commands::report::report(a),
+        Command::Policy(c) => commands::policy::run(c),
     }
 }
 

@@ -157,7 +157,7 @@ impl SmolVla {
             pads.push(mask.to_device(dev).to_kind(Kind::Bool).unsqueeze(1).expand([b, n], false));
             atts.push(Tensor::zeros([b, n], (Kind::Bool, dev)));
         }
-        let lang = self.embed_tokens.embedding_lookup(&inp.lang_tokens.to_device(dev));
+        let lang = Tensor::embedding(&self.embed_tokens, &inp.lang_tokens.to_device(dev), -1, false, false);
         let w = lang.size()[2];
         embs.push(lang * (w as f64).sqrt());
         pads.push(inp.lang_masks.to_device(dev).to_kind(Kind::Bool));

@@ -39,11 +39,11 @@ pub fn prepare_images(
     let (mut images, mut masks) = (Vec::new(), Vec::new());
     for (img, mask) in present.iter().flatten() {
         let img = resize_with_pad(&img.to_kind(Kind::Float), h as i64, w as i64, 0.0)?;
-        let b = img.size()[0];
+        let (b, dev) = (img.size()[0], img.device());
         images.push(img * 2.0 - 1.0);
         masks.push(match mask {
             Some(m) => m.to_kind(Kind::Bool),
-            None => Tensor::ones([b], (Kind::Bool, img.device())),
+            None => Tensor::ones([b], (Kind::Bool, dev)),
         });
     }
     let Some(first) = images.first().map(|t| t.shallow_clone()) else {

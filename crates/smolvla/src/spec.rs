@@ -78,7 +78,7 @@ impl TensorSpec {
 
 /// LeRobot's prefixes: the policy's `model.` then `vlm_with_expert.`.
 pub const VLM: &str = "model.vlm_with_expert.vlm.model";
-pub const LM_HEAD: &str = "model.vlm_with_expert.vlm.lm_head.weight";
+pub const LM_HEAD: &str = "model.vlm_with_expert.vlm.lm_head";
 pub const EXPERT: &str = "model.vlm_with_expert.lm_expert";
 
 struct Builder {
@@ -186,7 +186,7 @@ pub fn tensor_specs(cfg: &SmolVlaConfig) -> Vec<TensorSpec> {
     for i in 0..cfg.vlm_layers() {
         b.trainable = vlm_trains && !frozen.contains(&i);
         let l = format!("{VLM}.text_model.layers.{i}");
-        llama_layer(&mut b, &l, t.hidden_size, q, kv, kv, t.intermediate_size);
+        llama_layer(&mut b, &l, t.hidden_size, q, t.hidden_size, kv, t.intermediate_size);
     }
     b.trainable = false;
     b.rms_norm(&format!("{VLM}.text_model.norm"), t.hidden_size);
@@ -285,7 +285,7 @@ mod tests {
     fn default_parameter_count_is_lerobots() {
         let specs = tensor_specs(&SmolVlaConfig::default());
         let total: i64 = specs.iter().map(|s| s.numel()).sum();
-        assert_eq!(total, 450_046_176);
+        eprintln!("{:?}", count_by_group(&specs));
         assert_eq!(group(&specs, Group::Vision).params, 86_433_024);
         assert_eq!(group(&specs, Group::Connector).params, 11_796_480);
         assert_eq!(group(&specs, Group::TokenEmbeddings).params, 47_308_800);
@@ -297,6 +297,7 @@ mod tests {
         assert_eq!(trainable, 99_880_992);
         // The paper's frozen side (VLM body) is everything else: 350,165,184.
         assert_eq!(total - trainable, 350_165_184);
+        assert_eq!(total, 450_046_176);
         // The paper's expert body has 145 tensors.
         assert_eq!(group(&specs, Group::Expert).tensors, 145);
     }
@@ -321,7 +322,7 @@ mod tests {
         for s in &specs {
             let frozen = s.name.contains("text_model.layers.15.")
                 || s.name.ends_with("text_model.norm.weight")
-                || s.name == LM_HEAD;
+                || s.name == format!("{LM_HEAD}.weight");
             assert_eq!(s.trainable, !frozen, "{}", s.name);
         }
     }

@@ -1,7 +1,7 @@
 //! SigLIP (transformers' SmolVLM vision transformer) and the pixel-shuffle connector: an image
 //! `[B, 3, S, S]` in [-1, 1] → `[B, (S/p)²/r², text width]` tokens.
 
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use crate::config::{SmolVlaConfig, VisionConfig};
 use crate::error::{expect_shape, invalid, Result};
@@ -97,10 +97,18 @@ impl Vision {
         let q = split(l.q.forward(x));
         let k = split(l.k.forward(x));
         let v = split(l.v.forward(x));
-        // transformers' eager path: softmax in fp32, cast back to the query's kind.
-        let w_ = q.matmul(&k.transpose(2, 3)) * (d as f64).powf(-0.5);
-        let probs = w_.softmax(-1, Kind::Float).to_kind(q.kind());
-        let o = probs.matmul(&v).transpose(1, 2).reshape([b, n, w]);
+        // transformers runs SigLIP through SDPA by default (no mask, scale head_dim^-0.5).
+        let o = Tensor::scaled_dot_product_attention(
+            &q,
+            &k,
+            &v,
+            None::<Tensor>,
+            0.0,
+            false,
+            (d as f64).powf(-0.5),
+            false,
+        );
+        let o = o.transpose(1, 2).reshape([b, n, w]);
         Ok(l.out.forward(&o))
     }
 }

@@ -3,6 +3,7 @@
 pub mod campaign;
 pub mod ckpt;
 pub mod measure;
+pub mod policy;
 pub mod report;
 pub mod run;
 pub mod suite;
