@@ -171,10 +171,15 @@ def processors(policy, stats, tokenizer):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out")
     ap.add_argument("--variant", default="tiny", choices=sorted(VARIANTS))
     ap.add_argument("--weights-only", action="store_true")
+    ap.add_argument("--load", metavar="DIR", help="check that LeRobot loads DIR and exit")
     a = ap.parse_args()
+    if a.load:
+        return check_load(Path(a.load))
+    if not a.out:
+        ap.error("--out is required")
     out = Path(a.out)
     d = out / "lerobot"
     d.mkdir(parents=True, exist_ok=True)
@@ -198,6 +203,25 @@ def main():
     save_file(fixture(policy, pre, post, g, sd), out / "fixture.safetensors",
               metadata={"tasks": json.dumps(TASKS), "variant": a.variant})
     print(f"wrote {out}")
+
+
+def check_load(d):
+    """SmolVLAPolicy.from_pretrained(d) (backbone config from d/vlm_config.json), then every
+    tensor of the loaded policy must equal d/model.safetensors under the same name."""
+    from safetensors.torch import load_file
+
+    raw = json.loads((d / "vlm_config.json").read_text())
+    patch_hub(SmolVLMConfig(text_config=dict(raw["text_config"], model_type="llama",
+                                             tie_word_embeddings=False),
+                            vision_config=raw["vision_config"], scale_factor=raw["scale_factor"],
+                            tie_word_embeddings=False))
+    policy = SmolVLAPolicy.from_pretrained(d)
+    want = load_file(d / "model.safetensors")
+    got = policy.state_dict()
+    assert sorted(got) == sorted(want), sorted(set(got) ^ set(want))
+    for k, v in want.items():
+        assert torch.equal(got[k].to(v.dtype), v), k
+    print(f"LeRobot loaded {d}: {len(want)} tensors equal")
 
 
 @torch.no_grad()
