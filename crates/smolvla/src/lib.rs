@@ -13,6 +13,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod decoder;
 pub mod error;
+pub mod flops;
 pub mod flow;
 pub mod layers;
 pub mod model;
