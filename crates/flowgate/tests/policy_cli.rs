@@ -13,7 +13,10 @@ fn fixture() -> PathBuf {
 #[test]
 fn info_counts_smolvla_like_lerobot() {
     let dir = tempfile::tempdir().unwrap();
-    let out = ok(&flowgate(dir.path(), &["policy", "info", "--set", "policy.kind=smolvla", "--json"]));
+    let out = ok(&flowgate(
+        dir.path(),
+        &["policy", "info", "--set", "policy.kind=smolvla", "--json"],
+    ));
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     let group = |g: &str| {
         v["groups"]
@@ -28,13 +31,21 @@ fn info_counts_smolvla_like_lerobot() {
     assert_eq!(group("expert")["trainable"], 98_245_840);
     assert_eq!(group("lm_head")["frozen"], 47_308_800);
     // The model's own 450,046,176 plus the heads flowgate attaches.
-    let heads = group("heads.value")["params"].as_i64().unwrap() + group("heads.noise")["params"].as_i64().unwrap();
+    let heads = group("heads.value")["params"].as_i64().unwrap()
+        + group("heads.noise")["params"].as_i64().unwrap();
     assert_eq!(v["total"]["params"].as_i64().unwrap(), 450_046_176 + heads);
     assert_eq!(v["total"]["frozen"].as_i64().unwrap(), 350_165_184);
 
     let t = ok(&flowgate(
         dir.path(),
-        &["policy", "info", "--set", "policy.smolvla.train_expert_only=false", "--set", "policy.smolvla.freeze_vision_encoder=false"],
+        &[
+            "policy",
+            "info",
+            "--set",
+            "policy.smolvla.train_expert_only=false",
+            "--set",
+            "policy.smolvla.freeze_vision_encoder=false",
+        ],
     ));
     assert!(t.contains("policy: smolvla") && t.contains("vision"), "{t}");
 }
@@ -52,18 +63,31 @@ fn info_counts_the_mlp_policy_by_building_it() {
         .filter(|r| r["trainable"] == 0)
         .map(|r| r["group"].as_str().unwrap())
         .collect();
-    assert!(frozen.contains(&"instr") && frozen.contains(&"norm"), "{frozen:?}");
+    assert!(
+        frozen.contains(&"instr") && frozen.contains(&"norm"),
+        "{frozen:?}"
+    );
     assert!(v["total"]["params"].as_i64().unwrap() > 100_000);
 }
 
 #[test]
 fn info_refuses_an_unknown_field_or_kind() {
     let dir = tempfile::tempdir().unwrap();
-    let o = flowgate(dir.path(), &["policy", "info", "--set", "policy.smolvla.no_such=1"]);
+    let o = flowgate(
+        dir.path(),
+        &["policy", "info", "--set", "policy.smolvla.no_such=1"],
+    );
     assert!(!o.status.success());
     assert!(text(&o).contains("policy.smolvla.no_such"), "{}", text(&o));
-    let o = flowgate(dir.path(), &["policy", "info", "--set", "policy.kind=transformer"]);
-    assert!(!o.status.success() && text(&o).contains("policy.kind"), "{}", text(&o));
+    let o = flowgate(
+        dir.path(),
+        &["policy", "info", "--set", "policy.kind=transformer"],
+    );
+    assert!(
+        !o.status.success() && text(&o).contains("policy.kind"),
+        "{}",
+        text(&o)
+    );
 }
 
 #[test]
@@ -86,7 +110,10 @@ fn sample_reproduces_the_lerobot_fixture() {
             f.join("fixture.safetensors").to_str().unwrap(),
         ],
     ));
-    assert!(t.contains("traj.x") && t.contains("actions.unnormalized"), "{t}");
+    assert!(
+        t.contains("traj.x") && t.contains("actions.unnormalized"),
+        "{t}"
+    );
     assert!(t.contains("tensors compared"), "{t}");
     assert!(out.exists());
 }

@@ -25,7 +25,10 @@ use smolvla::pipeline::Loaded;
 use tch::{Device, Kind, Tensor};
 
 fn env(name: &str, default: usize) -> usize {
-    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 fn randn(rng: &mut ChaCha8Rng, shape: &[i64]) -> Tensor {
@@ -42,17 +45,32 @@ fn inputs(b: i64, vocab: i64, seed: u64) -> Vec<(String, Tensor)> {
     let tok = Uniform::new(0i64, vocab).expect("range");
     let ids: Vec<i64> = (0..b * 48).map(|_| tok.sample(&mut rng)).collect();
     vec![
-        ("image".into(), Tensor::from_slice(&img).view([b, 3, 512, 512])),
-        ("image_mask".into(), Tensor::ones([b], (Kind::Uint8, Device::Cpu))),
+        (
+            "image".into(),
+            Tensor::from_slice(&img).view([b, 3, 512, 512]),
+        ),
+        (
+            "image_mask".into(),
+            Tensor::ones([b], (Kind::Uint8, Device::Cpu)),
+        ),
         ("lang_tokens".into(), Tensor::from_slice(&ids).view([b, 48])),
-        ("lang_masks".into(), Tensor::ones([b, 48], (Kind::Uint8, Device::Cpu))),
+        (
+            "lang_masks".into(),
+            Tensor::ones([b, 48], (Kind::Uint8, Device::Cpu)),
+        ),
         ("state".into(), randn(&mut rng, &[b, 32])),
         ("noise".into(), randn(&mut rng, &[b, 50, 32])),
     ]
 }
 
 fn prefix_inputs(x: &[(String, Tensor)]) -> PrefixInputs {
-    let g = |k: &str| x.iter().find(|(n, _)| n == k).expect("input").1.shallow_clone();
+    let g = |k: &str| {
+        x.iter()
+            .find(|(n, _)| n == k)
+            .expect("input")
+            .1
+            .shallow_clone()
+    };
     PrefixInputs {
         images: vec![g("image")],
         image_masks: vec![g("image_mask").to_kind(Kind::Bool)],
@@ -109,18 +127,44 @@ fn rust_update(l: &Loaded, inp: &PrefixInputs, noise: &Tensor) -> Tensor {
     last.expect("steps")
 }
 
-fn python(dir: &Path, inp: &Path, out: &Path, threads: usize, reps: usize, dtype: &str, mode: &str) -> (Vec<f64>, Tensor) {
+fn python(
+    dir: &Path,
+    inp: &Path,
+    out: &Path,
+    threads: usize,
+    reps: usize,
+    dtype: &str,
+    mode: &str,
+) -> (Vec<f64>, Tensor) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let status = Command::new(root.join(".venv-lerobot/bin/python"))
         .arg(root.join("scripts/lerobot/bench.py"))
-        .args(["--dir", &dir.display().to_string(), "--inputs", &inp.display().to_string()])
-        .args(["--out", &out.display().to_string(), "--threads", &threads.to_string()])
-        .args(["--reps", &reps.to_string(), "--dtype", dtype, "--mode", mode])
+        .args([
+            "--dir",
+            &dir.display().to_string(),
+            "--inputs",
+            &inp.display().to_string(),
+        ])
+        .args([
+            "--out",
+            &out.display().to_string(),
+            "--threads",
+            &threads.to_string(),
+        ])
+        .args([
+            "--reps",
+            &reps.to_string(),
+            "--dtype",
+            dtype,
+            "--mode",
+            mode,
+        ])
         .stderr(std::process::Stdio::null())
         .status()
         .expect("run bench.py");
     assert!(status.success(), "bench.py failed");
-    let (named, meta) = policy::weights::deserialize(&std::fs::read(out).expect("out"), "py").expect("read");
+    let (named, meta) =
+        policy::weights::deserialize(&std::fs::read(out).expect("out"), "py").expect("read");
     let secs: Vec<f64> = serde_json::from_str(&meta["seconds"]).expect("seconds");
     (secs, named[0].1.shallow_clone())
 }
@@ -138,7 +182,10 @@ fn main() {
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join("target/smolvla-bench/default"));
     if !dir.join("lerobot/model.safetensors").exists() {
-        eprintln!("making the full-size random-weight LeRobot directory in {}", dir.display());
+        eprintln!(
+            "making the full-size random-weight LeRobot directory in {}",
+            dir.display()
+        );
         let s = Command::new(&py)
             .arg(root.join("scripts/lerobot/make_fixture.py"))
             .args(["--variant", "default", "--weights-only", "--out"])
@@ -151,11 +198,17 @@ fn main() {
     tch::set_num_threads(threads as i32);
     let load = uptime();
     println!("SmolVLA full size, {threads} thread(s), load before: {load}");
-    println!("{:<22} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10}", "case", "flowgate s", "lerobot s", "speedup", "ours %pk", "theirs %pk", "max|Δ|");
+    println!(
+        "{:<22} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10}",
+        "case", "flowgate s", "lerobot s", "speedup", "ours %pk", "theirs %pk", "max|Δ|"
+    );
     let tmp = std::env::temp_dir().join(format!("smolvla-bench-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).expect("tmp");
     let cases: Vec<(&str, Kind, i64, &str)> = {
-        let mut c = vec![("sample_actions fp32", Kind::Float, 1, "sample"), ("sample_actions bf16", Kind::BFloat16, 1, "sample")];
+        let mut c = vec![
+            ("sample_actions fp32", Kind::Float, 1, "sample"),
+            ("sample_actions bf16", Kind::BFloat16, 1, "sample"),
+        ];
         if env("SMOLVLA_BENCH_UPDATE", 1) == 1 {
             c.push(("update×14 fp32", Kind::Float, 14, "update"));
         }
@@ -165,9 +218,18 @@ fn main() {
         let l = Loaded::from_dir(&lr, Device::Cpu, kind).expect("load");
         let x = inputs(b, l.processors.cfg.vlm.text_config.vocab_size as i64, 7);
         let inp_file = tmp.join(format!("in_{b}.safetensors"));
-        std::fs::write(&inp_file, policy::weights::serialize(&x, &Default::default()).expect("ser")).expect("write");
+        std::fs::write(
+            &inp_file,
+            policy::weights::serialize(&x, &Default::default()).expect("ser"),
+        )
+        .expect("write");
         let inp = prefix_inputs(&x);
-        let noise = x.iter().find(|(n, _)| n == "noise").expect("noise").1.shallow_clone();
+        let noise = x
+            .iter()
+            .find(|(n, _)| n == "noise")
+            .expect("noise")
+            .1
+            .shallow_clone();
         let mut ours = Vec::new();
         let mut chunk = None;
         for _ in 0..=reps {
@@ -175,7 +237,9 @@ fn main() {
             let out = if mode == "sample" {
                 tch::no_grad(|| {
                     let cache = l.model.encode_prefix(&inp).expect("prefix");
-                    sample_ode(&l.model, &cache, &noise, l.model.cfg.num_steps).expect("sample").actions()
+                    sample_ode(&l.model, &cache, &noise, l.model.cfg.num_steps)
+                        .expect("sample")
+                        .actions()
                 })
             } else {
                 rust_update(&l, &inp, &noise)
@@ -185,12 +249,23 @@ fn main() {
         }
         drop(l);
         let dtype = if kind == Kind::Float { "fp32" } else { "bf16" };
-        let (theirs, their_chunk) = python(&lr, &inp_file, &tmp.join("out.safetensors"), threads, reps, dtype, mode);
+        let (theirs, their_chunk) = python(
+            &lr,
+            &inp_file,
+            &tmp.join("out.safetensors"),
+            threads,
+            reps,
+            dtype,
+            mode,
+        );
         let (o, t) = (median(ours[1..].to_vec()), median(theirs));
         let cfg = smolvla::SmolVlaConfig { ..read_cfg(&lr) };
         let flops = sample_flops(&cfg, 1, 48) * b as f64 * if mode == "update" { 3.0 } else { 1.0 };
         let peak = matmul_peak(kind);
-        let diff = (chunk.expect("ran").to_kind(Kind::Double) - their_chunk.to_kind(Kind::Double)).abs().max().double_value(&[]);
+        let diff = (chunk.expect("ran").to_kind(Kind::Double) - their_chunk.to_kind(Kind::Double))
+            .abs()
+            .max()
+            .double_value(&[]);
         println!(
             "{name:<22} {o:>10.3} {t:>10.3} {:>7.2}× {:>9.1}% {:>9.1}% {diff:>10.2e}",
             t / o,
@@ -198,7 +273,12 @@ fn main() {
             100.0 * flops / t / peak
         );
     }
-    println!("matmul peak (2048³, this process): fp32 {:.0} GFLOP/s, bf16 {:.0} GFLOP/s; load after: {}", matmul_peak(Kind::Float) / 1e9, matmul_peak(Kind::BFloat16) / 1e9, uptime());
+    println!(
+        "matmul peak (2048³, this process): fp32 {:.0} GFLOP/s, bf16 {:.0} GFLOP/s; load after: {}",
+        matmul_peak(Kind::Float) / 1e9,
+        matmul_peak(Kind::BFloat16) / 1e9,
+        uptime()
+    );
     println!("update FLOPs counted as 3× the forward (forward + backward); %pk = matmul FLOPs / time / peak");
     let _ = std::fs::remove_dir_all(&tmp);
 }
@@ -208,5 +288,7 @@ fn read_cfg(dir: &Path) -> smolvla::SmolVlaConfig {
 }
 
 fn uptime() -> String {
-    std::fs::read_to_string("/proc/loadavg").map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")).unwrap_or_default()
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_default()
 }

@@ -60,7 +60,10 @@ impl<'de> Deserialize<'de> for Features {
             fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
                 f.write_str("a map of features")
             }
-            fn visit_map<A: MapAccess<'de>>(self, mut m: A) -> std::result::Result<Features, A::Error> {
+            fn visit_map<A: MapAccess<'de>>(
+                self,
+                mut m: A,
+            ) -> std::result::Result<Features, A::Error> {
                 let mut v = Vec::new();
                 while let Some((k, f)) = m.next_entry::<String, Feature>()? {
                     v.push((k, f));
@@ -99,14 +102,20 @@ pub struct Io {
 pub fn read_config(dir: &Path) -> Result<(SmolVlaConfig, Io)> {
     let file = dir.join("config.json");
     let bytes = read(&file)?;
-    let head: PolicyHeader = serde_json::from_slice(&bytes).map_err(|e| err(&file, e.to_string()))?;
+    let head: PolicyHeader =
+        serde_json::from_slice(&bytes).map_err(|e| err(&file, e.to_string()))?;
     if head.kind != "smolvla" {
-        return Err(err(&file, format!("type = {:?}, expected \"smolvla\"", head.kind)));
+        return Err(err(
+            &file,
+            format!("type = {:?}, expected \"smolvla\"", head.kind),
+        ));
     }
-    let mut cfg: SmolVlaConfig = serde_json::from_slice(&bytes).map_err(|e| err(&file, e.to_string()))?;
+    let mut cfg: SmolVlaConfig =
+        serde_json::from_slice(&bytes).map_err(|e| err(&file, e.to_string()))?;
     let vfile = dir.join("vlm_config.json");
     cfg.vlm = if vfile.exists() {
-        serde_json::from_value::<VlmConfig>(read_json(&vfile)?).map_err(|e| err(&vfile, e.to_string()))?
+        serde_json::from_value::<VlmConfig>(read_json(&vfile)?)
+            .map_err(|e| err(&vfile, e.to_string()))?
     } else if cfg.vlm_model_name == SMOLVLM2_500M {
         VlmConfig::default()
     } else {
@@ -147,10 +156,14 @@ pub fn read_config(dir: &Path) -> Result<(SmolVlaConfig, Io)> {
 pub fn load_weights(vs: &VarStore, cfg: &SmolVlaConfig, file: &Path) -> Result<()> {
     let bytes = read(file)?;
     let fname = file.display().to_string();
-    let (named, _) = policy::weights::deserialize(&bytes, &fname).map_err(|e| err(file, e.to_string()))?;
+    let (named, _) =
+        policy::weights::deserialize(&bytes, &fname).map_err(|e| err(file, e.to_string()))?;
     let specs = tensor_specs(cfg);
     let by_name: HashMap<&str, &Tensor> = named.iter().map(|(n, t)| (n.as_str(), t)).collect();
-    let wanted: HashMap<&str, &[i64]> = specs.iter().map(|s| (s.name.as_str(), s.shape.as_slice())).collect();
+    let wanted: HashMap<&str, &[i64]> = specs
+        .iter()
+        .map(|s| (s.name.as_str(), s.shape.as_slice()))
+        .collect();
     let mut problems = Vec::new();
     for s in &specs {
         match by_name.get(s.name.as_str()) {
@@ -172,13 +185,22 @@ pub fn load_weights(vs: &VarStore, cfg: &SmolVlaConfig, file: &Path) -> Result<(
     if !problems.is_empty() {
         let n = problems.len();
         problems.truncate(20);
-        return Err(err(file, format!("{n} problem(s): {}", problems.join("; "))));
+        return Err(err(
+            file,
+            format!("{n} problem(s): {}", problems.join("; ")),
+        ));
     }
     let vars = vs.variables();
     for s in &specs {
-        let var = vars
-            .get(&s.name)
-            .ok_or_else(|| err(file, format!("the model has no variable {} (built under a sub-path?)", s.name)))?;
+        let var = vars.get(&s.name).ok_or_else(|| {
+            err(
+                file,
+                format!(
+                    "the model has no variable {} (built under a sub-path?)",
+                    s.name
+                ),
+            )
+        })?;
         let mut dst = var.shallow_clone();
         let src = by_name[s.name.as_str()];
         tch::no_grad(|| dst.copy_(&src.to_kind(var.kind()).to_device(var.device())));

@@ -258,7 +258,10 @@ impl SmolVlaConfig {
     pub fn image_hw(&self) -> (usize, usize) {
         match self.resize_imgs_with_padding {
             Some((w, h)) => (h, w),
-            None => (self.vlm.vision_config.image_size, self.vlm.vision_config.image_size),
+            None => (
+                self.vlm.vision_config.image_size,
+                self.vlm.vision_config.image_size,
+            ),
         }
     }
 
@@ -281,7 +284,11 @@ impl SmolVlaConfig {
             ));
         }
         if self.prefix_length > 0 {
-            return Err(bad("prefix_length", self.prefix_length, "only -1 is implemented"));
+            return Err(bad(
+                "prefix_length",
+                self.prefix_length,
+                "only -1 is implemented",
+            ));
         }
         if !matches!(self.pad_language_to.as_str(), "longest" | "max_length") {
             return Err(bad(
@@ -316,7 +323,11 @@ impl SmolVlaConfig {
             ));
         }
         if t.head_dim % 2 != 0 {
-            return Err(bad("text_config.head_dim", t.head_dim, "must be even (RoPE)"));
+            return Err(bad(
+                "text_config.head_dim",
+                t.head_dim,
+                "must be even (RoPE)",
+            ));
         }
         if v.hidden_size % v.num_attention_heads != 0 {
             return Err(bad(
@@ -371,7 +382,11 @@ impl SmolVlaConfig {
             ));
         }
         if self.n_action_steps > self.chunk_size {
-            return Err(bad("n_action_steps", self.n_action_steps, "must be ≤ chunk_size"));
+            return Err(bad(
+                "n_action_steps",
+                self.n_action_steps,
+                "must be ≤ chunk_size",
+            ));
         }
         Ok(())
     }

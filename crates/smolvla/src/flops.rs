@@ -21,7 +21,12 @@ pub fn prefix_flops(cfg: &SmolVlaConfig, cameras: usize, lang_len: usize) -> f64
     let per_layer = 4.0 * lin(n, v.hidden_size, v.hidden_size)
         + lin(n, v.hidden_size, v.intermediate_size)
         + lin(n, v.intermediate_size, v.hidden_size)
-        + attn(v.num_attention_heads, n, n, v.hidden_size / v.num_attention_heads);
+        + attn(
+            v.num_attention_heads,
+            n,
+            n,
+            v.hidden_size / v.num_attention_heads,
+        );
     let patch = lin(n, 3 * v.patch_size * v.patch_size, v.hidden_size);
     let shuffled = v.hidden_size * cfg.vlm.scale_factor.pow(2);
     let connector = lin(cfg.image_tokens() as f64, shuffled, t.hidden_size);

@@ -86,7 +86,11 @@ impl SmolVla {
     /// steps over the cache.
     pub fn sample_actions(&self, inp: &PrefixInputs, noise: &Tensor) -> Result<Trajectory> {
         let b = inp.state.size()[0];
-        let shape = [b, self.cfg.chunk_size as i64, self.cfg.max_action_dim as i64];
+        let shape = [
+            b,
+            self.cfg.chunk_size as i64,
+            self.cfg.max_action_dim as i64,
+        ];
         expect_shape("noise", noise, &shape)?;
         let cache = self.encode_prefix(inp)?;
         sample_ode(self, &cache, noise, self.cfg.num_steps)

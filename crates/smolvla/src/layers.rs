@@ -75,7 +75,8 @@ fn initial_value(s: &TensorSpec, init: Init, index: u64) -> Tensor {
             Tensor::zeros(&s.shape, (Kind::Float, tch::Device::Cpu))
         }
         (InitKind::Weight, Init::Seeded(seed)) => {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
             let normal = Normal::new(0.0f32, 0.02).expect("valid normal");
             let v: Vec<f32> = (0..s.numel()).map(|_| normal.sample(&mut rng)).collect();
             Tensor::from_slice(&v).view(s.shape.as_slice())
@@ -127,7 +128,13 @@ impl LayerNorm {
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let n = self.weight.size();
-        x.layer_norm(n.as_slice(), Some(&self.weight), Some(&self.bias), self.eps, false)
+        x.layer_norm(
+            n.as_slice(),
+            Some(&self.weight),
+            Some(&self.bias),
+            self.eps,
+            false,
+        )
     }
 }
 
@@ -149,7 +156,9 @@ impl RmsNorm {
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let kind = x.kind();
         let h = x.to_kind(Kind::Float);
-        let var = h.pow_tensor_scalar(2).mean_dim(Some([-1i64].as_slice()), true, Kind::Float);
+        let var = h
+            .pow_tensor_scalar(2)
+            .mean_dim(Some([-1i64].as_slice()), true, Kind::Float);
         let h = &h * (var + self.eps).rsqrt();
         &self.weight * h.to_kind(kind)
     }
@@ -209,7 +218,10 @@ pub fn eager_attention(q: &Tensor, k: &Tensor, v: &Tensor, mask: &Tensor) -> Res
     let (b, l, h, d) = q.size4().map_err(|e| invalid("attention", e.to_string()))?;
     let (_, s, kvh, _) = k.size4().map_err(|e| invalid("attention", e.to_string()))?;
     if h % kvh != 0 {
-        return Err(invalid("attention", format!("{h} heads over {kvh} KV heads")));
+        return Err(invalid(
+            "attention",
+            format!("{h} heads over {kvh} KV heads"),
+        ));
     }
     let groups = h / kvh;
     let expand = |t: &Tensor| {

@@ -84,7 +84,10 @@ pub struct SmolVla {
 fn size(t: &Tensor, op: &'static str, dims: usize) -> Result<Vec<i64>> {
     let s = t.size();
     if s.len() != dims {
-        return Err(invalid(op, format!("expected {dims} dimensions, got shape {s:?}")));
+        return Err(invalid(
+            op,
+            format!("expected {dims} dimensions, got shape {s:?}"),
+        ));
     }
     Ok(s)
 }
@@ -98,7 +101,9 @@ impl SmolVla {
         let t = &cfg.vlm.text_config;
         let eps = t.rms_norm_eps;
         let text_layers = (0..cfg.vlm_layers())
-            .map(|i| DecoderLayer::new(&p, &format!("{VLM}.text_model.layers.{i}"), eps, t.head_dim))
+            .map(|i| {
+                DecoderLayer::new(&p, &format!("{VLM}.text_model.layers.{i}"), eps, t.head_dim)
+            })
             .collect::<Result<_>>()?;
         let expert_layers = (0..cfg.expert_layers())
             .map(|i| DecoderLayer::new(&p, &format!("{EXPERT}.layers.{i}"), eps, t.head_dim))
@@ -154,15 +159,29 @@ impl SmolVla {
             let e = self.embed_image(&img.to_device(dev))?;
             let (n, w) = (e.size()[1], e.size()[2]);
             embs.push(&e * (w as f64).sqrt());
-            pads.push(mask.to_device(dev).to_kind(Kind::Bool).unsqueeze(1).expand([b, n], false));
+            pads.push(
+                mask.to_device(dev)
+                    .to_kind(Kind::Bool)
+                    .unsqueeze(1)
+                    .expand([b, n], false),
+            );
             atts.push(Tensor::zeros([b, n], (Kind::Bool, dev)));
         }
-        let lang = Tensor::embedding(&self.embed_tokens, &inp.lang_tokens.to_device(dev), -1, false, false);
+        let lang = Tensor::embedding(
+            &self.embed_tokens,
+            &inp.lang_tokens.to_device(dev),
+            -1,
+            false,
+            false,
+        );
         let w = lang.size()[2];
         embs.push(lang * (w as f64).sqrt());
         pads.push(inp.lang_masks.to_device(dev).to_kind(Kind::Bool));
         atts.push(Tensor::zeros([b, l], (Kind::Bool, dev)));
-        let state = self.state_proj.forward(&inp.state.to_device(dev)).unsqueeze(1);
+        let state = self
+            .state_proj
+            .forward(&inp.state.to_device(dev))
+            .unsqueeze(1);
         embs.push(state.to_kind(self.embed_tokens.kind()));
         pads.push(Tensor::ones([b, 1], (Kind::Bool, dev)));
         atts.push(Tensor::ones([b, 1], (Kind::Bool, dev)));
@@ -216,7 +235,10 @@ impl SmolVla {
         let (b, c, w) = (a.size()[0], a.size()[1], a.size()[2]);
         let te = self.time_embedding(t, w).to_kind(a.kind());
         let te = te.unsqueeze(1).expand([b, c, w], false);
-        let h = self.action_time_mlp_in.forward(&Tensor::cat(&[a, te], 2)).silu();
+        let h = self
+            .action_time_mlp_in
+            .forward(&Tensor::cat(&[a, te], 2))
+            .silu();
         self.action_time_mlp_out.forward(&h)
     }
 
@@ -239,7 +261,11 @@ impl SmolVla {
         expect_shape(
             "velocity x",
             x,
-            &[b, self.cfg.chunk_size as i64, self.cfg.max_action_dim as i64],
+            &[
+                b,
+                self.cfg.chunk_size as i64,
+                self.cfg.max_action_dim as i64,
+            ],
         )?;
         expect_shape("velocity t", t, &[b])?;
         let p = cache.pad_masks.size()[1];
@@ -249,7 +275,10 @@ impl SmolVla {
         // Suffix tokens see every valid prefix token and the chunk causally.
         let causal = Tensor::ones([c, c], (Kind::Bool, dev)).tril(0);
         let prefix_mask = cache.pad_masks.unsqueeze(1).expand([b, c, p], false);
-        let full = Tensor::cat(&[prefix_mask.shallow_clone(), causal.expand([b, c, c], false)], 2);
+        let full = Tensor::cat(
+            &[prefix_mask.shallow_clone(), causal.expand([b, c, c], false)],
+            2,
+        );
         let head_dim = self.cfg.vlm.text_config.head_dim as i64;
         let steps = Tensor::arange(c, (Kind::Int64, dev)).unsqueeze(0);
         let (cos_s, sin_s) = rope_tables(&(cache.offsets.unsqueeze(1) + &steps), head_dim);

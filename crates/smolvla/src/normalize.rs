@@ -47,8 +47,11 @@ impl Normalizer {
             file: file.display().to_string(),
             source,
         })?;
-        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(&file, e.to_string()))?;
-        let steps = v["steps"].as_array().ok_or_else(|| err(&file, "no steps list"))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| err(&file, e.to_string()))?;
+        let steps = v["steps"]
+            .as_array()
+            .ok_or_else(|| err(&file, "no steps list"))?;
         let step = steps
             .iter()
             .find(|s| s["registry_name"] == registry)
@@ -83,7 +86,10 @@ impl Normalizer {
         })?;
         let (named, _) = policy::weights::deserialize(&bytes, &sfile.display().to_string())
             .map_err(|e| err(&sfile, e.to_string()))?;
-        let stats = named.into_iter().map(|(n, t)| (n, t.to_kind(Kind::Float))).collect();
+        let stats = named
+            .into_iter()
+            .map(|(n, t)| (n, t.to_kind(Kind::Float)))
+            .collect();
         Ok(Normalizer {
             eps,
             modes,
@@ -114,7 +120,9 @@ impl Normalizer {
     pub fn apply(&self, key: &str, x: &Tensor, inverse: bool) -> Result<Tensor> {
         let mode = self.mode(key);
         // LeRobot skips features without statistics.
-        if mode == NormMode::Identity || !self.stats.keys().any(|k| k.starts_with(&format!("{key}."))) {
+        if mode == NormMode::Identity
+            || !self.stats.keys().any(|k| k.starts_with(&format!("{key}.")))
+        {
             return Ok(x.shallow_clone());
         }
         let x = x.to_kind(Kind::Float);

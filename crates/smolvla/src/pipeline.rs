@@ -43,7 +43,8 @@ pub struct Processors {
 impl Processors {
     pub fn from_dir(dir: &Path) -> Result<Processors> {
         let (cfg, io) = read_config(dir)?;
-        let normalizer = Normalizer::from_pipeline(dir, "policy_preprocessor.json", "normalizer_processor")?;
+        let normalizer =
+            Normalizer::from_pipeline(dir, "policy_preprocessor.json", "normalizer_processor")?;
         let unnormalizer =
             Normalizer::from_pipeline(dir, "policy_postprocessor.json", "unnormalizer_processor")?;
         let tokenizer = if dir.join("tokenizer.json").exists() {
@@ -66,7 +67,11 @@ impl Processors {
             .io
             .cameras
             .iter()
-            .map(|c| raw.images.get(c).map(|(i, m)| (i.shallow_clone(), m.as_ref().map(|m| m.shallow_clone()))))
+            .map(|c| {
+                raw.images
+                    .get(c)
+                    .map(|(i, m)| (i.shallow_clone(), m.as_ref().map(|m| m.shallow_clone())))
+            })
             .collect();
         let (images, image_masks) = prepare_images(&self.cfg, &present)?;
         let state = raw
@@ -77,7 +82,10 @@ impl Processors {
         if state.size().last() != Some(&sd) {
             return Err(invalid(
                 "prepare",
-                format!("observation.state has shape {:?}, the policy's state width is {sd}", state.size()),
+                format!(
+                    "observation.state has shape {:?}, the policy's state width is {sd}",
+                    state.size()
+                ),
             ));
         }
         let state = self.normalizer.apply("observation.state", state, false)?;
@@ -85,13 +93,24 @@ impl Processors {
         let (lang_tokens, lang_masks) = match (&raw.tokens, &raw.tasks) {
             (Some((t, m)), _) => (t.to_kind(Kind::Int64), m.to_kind(Kind::Bool)),
             (None, Some(tasks)) => {
-                let tok = self
-                    .tokenizer
-                    .as_ref()
-                    .ok_or_else(|| invalid("prepare", "instructions given but the directory has no tokenizer.json"))?;
-                tok.encode(tasks, self.cfg.tokenizer_max_length, self.cfg.pad_language_to == "max_length")?
+                let tok = self.tokenizer.as_ref().ok_or_else(|| {
+                    invalid(
+                        "prepare",
+                        "instructions given but the directory has no tokenizer.json",
+                    )
+                })?;
+                tok.encode(
+                    tasks,
+                    self.cfg.tokenizer_max_length,
+                    self.cfg.pad_language_to == "max_length",
+                )?
             }
-            (None, None) => return Err(invalid("prepare", "neither instructions nor token ids given")),
+            (None, None) => {
+                return Err(invalid(
+                    "prepare",
+                    "neither instructions nor token ids given",
+                ))
+            }
         };
         Ok(PrefixInputs {
             images,
@@ -123,6 +142,10 @@ impl Loaded {
         vs.set_kind(kind); // no variables yet: sets the kind they are created in
         let model = SmolVla::new(&vs.root(), &processors.cfg, Init::Zeros)?;
         load_weights(&vs, &processors.cfg, &dir.join("model.safetensors"))?;
-        Ok(Loaded { vs, model, processors })
+        Ok(Loaded {
+            vs,
+            model,
+            processors,
+        })
     }
 }

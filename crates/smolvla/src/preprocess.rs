@@ -12,7 +12,10 @@ use crate::error::{invalid, Result};
 pub fn resize_with_pad(img: &Tensor, height: i64, width: i64, pad_value: f64) -> Result<Tensor> {
     let s = img.size();
     if s.len() != 4 {
-        return Err(invalid("resize_with_pad", format!("(b,c,h,w) expected, got {s:?}")));
+        return Err(invalid(
+            "resize_with_pad",
+            format!("(b,c,h,w) expected, got {s:?}"),
+        ));
     }
     let (h, w) = (s[2], s[3]);
     if h == height && w == width {
@@ -47,7 +50,10 @@ pub fn prepare_images(
         });
     }
     let Some(first) = images.first().map(|t| t.shallow_clone()) else {
-        return Err(invalid("prepare_images", "all image features are missing; at least one expected"));
+        return Err(invalid(
+            "prepare_images",
+            "all image features are missing; at least one expected",
+        ));
     };
     let missing = present.iter().filter(|p| p.is_none()).count();
     for _ in 0..missing.min(cfg.empty_cameras) {

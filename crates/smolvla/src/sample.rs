@@ -47,15 +47,21 @@ pub fn raw_inputs(
         _ => return Err(invalid("inputs", "lang_tokens and lang_masks go together")),
     };
     if raw.tokens.is_none() {
-        let tasks = meta
-            .get("tasks")
-            .ok_or_else(|| invalid("inputs", "neither lang_tokens/lang_masks nor a `tasks` metadata entry"))?;
-        raw.tasks = Some(
-            serde_json::from_str(tasks)
-                .map_err(|e| invalid("inputs", format!("metadata `tasks` is not a JSON list of strings: {e}")))?,
-        );
+        let tasks = meta.get("tasks").ok_or_else(|| {
+            invalid(
+                "inputs",
+                "neither lang_tokens/lang_masks nor a `tasks` metadata entry",
+            )
+        })?;
+        raw.tasks = Some(serde_json::from_str(tasks).map_err(|e| {
+            invalid(
+                "inputs",
+                format!("metadata `tasks` is not a JSON list of strings: {e}"),
+            )
+        })?);
     }
-    let noise = get("noise").ok_or_else(|| invalid("inputs", "no tensor `noise` (the initial noise)"))?;
+    let noise =
+        get("noise").ok_or_else(|| invalid("inputs", "no tensor `noise` (the initial noise)"))?;
     Ok((raw, noise.to_kind(Kind::Float)))
 }
 
@@ -83,8 +89,14 @@ pub fn run(
         let pre = m.embed_prefix(&inp)?;
         let cache = m.encode_embedded(&pre)?;
         out.push(("prefix.embs".into(), pre.embs.shallow_clone()));
-        out.push(("prefix.pad_masks".into(), pre.pad_masks.to_kind(Kind::Uint8)));
-        out.push(("prefix.att_masks".into(), pre.att_masks.to_kind(Kind::Uint8)));
+        out.push((
+            "prefix.pad_masks".into(),
+            pre.pad_masks.to_kind(Kind::Uint8),
+        ));
+        out.push((
+            "prefix.att_masks".into(),
+            pre.att_masks.to_kind(Kind::Uint8),
+        ));
         out.push(("prefix.pooled".into(), cache.pooled.shallow_clone()));
         for (i, (k, v)) in cache.keys.iter().zip(&cache.values).enumerate() {
             out.push((format!("cache.{i}.k"), k.shallow_clone()));
@@ -105,6 +117,16 @@ pub fn run(
     out.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(out
         .into_iter()
-        .map(|(n, t)| (n, t.to_kind(if t.is_floating_point() { Kind::Float } else { t.kind() }).contiguous()))
+        .map(|(n, t)| {
+            (
+                n,
+                t.to_kind(if t.is_floating_point() {
+                    Kind::Float
+                } else {
+                    t.kind()
+                })
+                .contiguous(),
+            )
+        })
         .collect())
 }

@@ -154,11 +154,26 @@ pub fn tensor_specs(cfg: &SmolVlaConfig) -> Vec<TensorSpec> {
     for i in 0..v.num_hidden_layers {
         let l = format!("{vm}.encoder.layers.{i}");
         for p in ["k_proj", "v_proj", "q_proj", "out_proj"] {
-            b.linear(&format!("{l}.self_attn.{p}"), v.hidden_size, v.hidden_size, true);
+            b.linear(
+                &format!("{l}.self_attn.{p}"),
+                v.hidden_size,
+                v.hidden_size,
+                true,
+            );
         }
         b.layer_norm(&format!("{l}.layer_norm1"), v.hidden_size);
-        b.linear(&format!("{l}.mlp.fc1"), v.hidden_size, v.intermediate_size, true);
-        b.linear(&format!("{l}.mlp.fc2"), v.intermediate_size, v.hidden_size, true);
+        b.linear(
+            &format!("{l}.mlp.fc1"),
+            v.hidden_size,
+            v.intermediate_size,
+            true,
+        );
+        b.linear(
+            &format!("{l}.mlp.fc2"),
+            v.intermediate_size,
+            v.hidden_size,
+            true,
+        );
         b.layer_norm(&format!("{l}.layer_norm2"), v.hidden_size);
     }
     b.layer_norm(&format!("{vm}.post_layernorm"), v.hidden_size);
@@ -186,7 +201,15 @@ pub fn tensor_specs(cfg: &SmolVlaConfig) -> Vec<TensorSpec> {
     for i in 0..cfg.vlm_layers() {
         b.trainable = vlm_trains && !frozen.contains(&i);
         let l = format!("{VLM}.text_model.layers.{i}");
-        llama_layer(&mut b, &l, t.hidden_size, q, t.hidden_size, kv, t.intermediate_size);
+        llama_layer(
+            &mut b,
+            &l,
+            t.hidden_size,
+            q,
+            t.hidden_size,
+            kv,
+            t.intermediate_size,
+        );
     }
     b.trainable = false;
     b.rms_norm(&format!("{VLM}.text_model.norm"), t.hidden_size);
@@ -200,7 +223,15 @@ pub fn tensor_specs(cfg: &SmolVlaConfig) -> Vec<TensorSpec> {
     for i in 0..cfg.expert_layers() {
         // Cross-attention layers read the VLM's K/V (width kv), so their k/v take kv inputs.
         let kv_in = if cfg.is_self_attn(i) { eh } else { kv };
-        llama_layer(&mut b, &format!("{EXPERT}.layers.{i}"), eh, q, kv_in, kv, ei);
+        llama_layer(
+            &mut b,
+            &format!("{EXPERT}.layers.{i}"),
+            eh,
+            q,
+            kv_in,
+            kv,
+            ei,
+        );
     }
     b.rms_norm(&format!("{EXPERT}.norm"), eh);
 
@@ -293,7 +324,11 @@ mod tests {
         assert_eq!(group(&specs, Group::LmHead).params, 47_308_800);
         assert_eq!(group(&specs, Group::Expert).params, 98_245_840);
         assert_eq!(group(&specs, Group::Projections).params, 1_635_152);
-        let trainable: i64 = specs.iter().filter(|s| s.trainable).map(|s| s.numel()).sum();
+        let trainable: i64 = specs
+            .iter()
+            .filter(|s| s.trainable)
+            .map(|s| s.numel())
+            .sum();
         assert_eq!(trainable, 99_880_992);
         // The paper's frozen side (VLM body) is everything else: 350,165,184.
         assert_eq!(total - trainable, 350_165_184);

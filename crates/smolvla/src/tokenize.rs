@@ -47,10 +47,18 @@ impl LangTokenizer {
             Err(_) => None,
         }
         .or_else(|| tok.get_padding().map(|p| p.pad_token.clone()))
-        .ok_or_else(|| err(&cfg_file, "no pad_token (tokenizer_config.json or tokenizer.json padding)"))?;
-        let pad_id = tok
-            .token_to_id(&pad_token)
-            .ok_or_else(|| err(&file, format!("pad token {pad_token:?} is not in the vocabulary")))?;
+        .ok_or_else(|| {
+            err(
+                &cfg_file,
+                "no pad_token (tokenizer_config.json or tokenizer.json padding)",
+            )
+        })?;
+        let pad_id = tok.token_to_id(&pad_token).ok_or_else(|| {
+            err(
+                &file,
+                format!("pad token {pad_token:?} is not in the vocabulary"),
+            )
+        })?;
         Ok(LangTokenizer {
             tok,
             pad_id,
@@ -59,10 +67,21 @@ impl LangTokenizer {
     }
 
     /// Token ids `[B, L]` (int64) and attention mask `[B, L]` (bool).
-    pub fn encode(&self, tasks: &[String], max_len: usize, pad_to_max: bool) -> Result<(Tensor, Tensor)> {
+    pub fn encode(
+        &self,
+        tasks: &[String],
+        max_len: usize,
+        pad_to_max: bool,
+    ) -> Result<(Tensor, Tensor)> {
         let texts: Vec<String> = tasks
             .iter()
-            .map(|t| if t.ends_with('\n') { t.clone() } else { format!("{t}\n") })
+            .map(|t| {
+                if t.ends_with('\n') {
+                    t.clone()
+                } else {
+                    format!("{t}\n")
+                }
+            })
             .collect();
         let mut tok = self.tok.clone();
         let tok = tok
@@ -85,13 +104,18 @@ impl LangTokenizer {
                 pad_token: self.pad_token.clone(),
                 ..Default::default()
             }));
-        let enc = tok.encode_batch(texts, true).map_err(|e| SmolVlaError::Invalid {
-            op: "tokenize",
-            reason: e.to_string(),
-        })?;
+        let enc = tok
+            .encode_batch(texts, true)
+            .map_err(|e| SmolVlaError::Invalid {
+                op: "tokenize",
+                reason: e.to_string(),
+            })?;
         let b = enc.len() as i64;
         let l = enc.first().map_or(0, |e| e.get_ids().len()) as i64;
-        let ids: Vec<i64> = enc.iter().flat_map(|e| e.get_ids().iter().map(|&i| i as i64)).collect();
+        let ids: Vec<i64> = enc
+            .iter()
+            .flat_map(|e| e.get_ids().iter().map(|&i| i as i64))
+            .collect();
         let mask: Vec<i64> = enc
             .iter()
             .flat_map(|e| e.get_attention_mask().iter().map(|&m| m as i64))

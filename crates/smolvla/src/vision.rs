@@ -83,14 +83,18 @@ impl Vision {
             let a = self.attention(l, &l.ln1.forward(&h))?;
             h = r + a;
             let r = h.shallow_clone();
-            let m = l.fc2.forward(&l.fc1.forward(&l.ln2.forward(&h)).gelu("tanh"));
+            let m = l
+                .fc2
+                .forward(&l.fc1.forward(&l.ln2.forward(&h)).gelu("tanh"));
             h = r + m;
         }
         Ok(self.post.forward(&h))
     }
 
     fn attention(&self, l: &EncoderLayer, x: &Tensor) -> Result<Tensor> {
-        let (b, n, w) = x.size3().map_err(|e| invalid("vision attention", e.to_string()))?;
+        let (b, n, w) = x
+            .size3()
+            .map_err(|e| invalid("vision attention", e.to_string()))?;
         let heads = self.cfg.num_attention_heads as i64;
         let d = w / heads;
         let split = |t: Tensor| t.view([b, n, heads, d]).transpose(1, 2);
@@ -115,7 +119,9 @@ impl Vision {
 
 /// Idefics3's pixel shuffle (`scale_factor` r): `[B, N, D]` → `[B, N/r², D·r²]`.
 pub fn pixel_shuffle(x: &Tensor, r: i64) -> Result<Tensor> {
-    let (b, seq, d) = x.size3().map_err(|e| invalid("pixel shuffle", e.to_string()))?;
+    let (b, seq, d) = x
+        .size3()
+        .map_err(|e| invalid("pixel shuffle", e.to_string()))?;
     let side = (seq as f64).sqrt() as i64;
     if side * side != seq || side % r != 0 {
         return Err(invalid(
@@ -141,7 +147,11 @@ pub struct Connector {
 impl Connector {
     pub fn new(p: &Params, cfg: &SmolVlaConfig) -> Result<Connector> {
         Ok(Connector {
-            proj: Linear::new(p, &format!("{VLM}.connector.modality_projection.proj"), false)?,
+            proj: Linear::new(
+                p,
+                &format!("{VLM}.connector.modality_projection.proj"),
+                false,
+            )?,
             scale: cfg.vlm.scale_factor as i64,
         })
     }

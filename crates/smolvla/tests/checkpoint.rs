@@ -65,7 +65,10 @@ fn load_names_missing_unexpected_and_misshaped_tensors() {
     let bent = "model.state_proj.weight";
     rewrite_weights(&dir, |n| {
         n.retain(|(k, _)| k != gone);
-        n.push(("model.extra.weight".into(), Tensor::zeros([2], (Kind::Float, Device::Cpu))));
+        n.push((
+            "model.extra.weight".into(),
+            Tensor::zeros([2], (Kind::Float, Device::Cpu)),
+        ));
         for (k, t) in n.iter_mut() {
             if k == bent {
                 *t = Tensor::zeros([3, 3], (Kind::Float, Device::Cpu));
@@ -75,8 +78,14 @@ fn load_names_missing_unexpected_and_misshaped_tensors() {
     let e = load_error(&dir);
     assert!(e.contains(&format!("missing tensor {gone}")), "{e}");
     assert!(e.contains("unexpected tensor model.extra.weight"), "{e}");
-    assert!(e.contains(&format!("tensor {bent} has shape [3, 3]")), "{e}");
-    assert!(e.contains("model.safetensors"), "the error names the file: {e}");
+    assert!(
+        e.contains(&format!("tensor {bent} has shape [3, 3]")),
+        "{e}"
+    );
+    assert!(
+        e.contains("model.safetensors"),
+        "the error names the file: {e}"
+    );
 }
 
 #[test]
@@ -86,15 +95,28 @@ fn config_errors_name_the_file_and_field() {
     copy_dir(&fixture_dir().join("lerobot"), &dir);
     let text = std::fs::read_to_string(dir.join("config.json")).unwrap();
     // An unsupported attention mode is refused, naming the file and the field.
-    std::fs::write(dir.join("config.json"), text.replace("\"cross_attn\"", "\"self_attn\"")).unwrap();
+    std::fs::write(
+        dir.join("config.json"),
+        text.replace("\"cross_attn\"", "\"self_attn\""),
+    )
+    .unwrap();
     let e = read_config(&dir).unwrap_err().to_string();
-    assert!(e.contains("config.json") && e.contains("attention_mode"), "{e}");
+    assert!(
+        e.contains("config.json") && e.contains("attention_mode"),
+        "{e}"
+    );
     // A backbone other than SmolVLM2-500M needs its sizes written out.
-    let other = text.replace("HuggingFaceTB/SmolVLM2-500M-Video-Instruct", "someone/other-vlm");
+    let other = text.replace(
+        "HuggingFaceTB/SmolVLM2-500M-Video-Instruct",
+        "someone/other-vlm",
+    );
     std::fs::write(dir.join("config.json"), other).unwrap();
     std::fs::remove_file(dir.join("vlm_config.json")).unwrap();
     let e = read_config(&dir).unwrap_err().to_string();
-    assert!(e.contains("vlm_config.json") && e.contains("someone/other-vlm"), "{e}");
+    assert!(
+        e.contains("vlm_config.json") && e.contains("someone/other-vlm"),
+        "{e}"
+    );
 }
 
 /// Saves the fixture's model the way flowgate writes SmolVLA checkpoints and checks the result
@@ -111,7 +133,10 @@ fn saved_directory_keeps_lerobots_names() {
 
     let again = build(&out);
     let f = Fixture::load(&fixture_dir());
-    let x = again.model.sample_actions(&f.inputs(), &f.get("noise")).unwrap();
+    let x = again
+        .model
+        .sample_actions(&f.inputs(), &f.get("noise"))
+        .unwrap();
     close("reloaded chunk", &x.actions(), &f.get("actions"), 0.0);
 
     let py = oracle_python().expect(
@@ -143,7 +168,10 @@ print(len(a), "tensors equal by LeRobot name")
                 .arg(&out)
                 .status()
                 .unwrap();
-            assert!(status.success(), "LeRobot could not load the saved directory");
+            assert!(
+                status.success(),
+                "LeRobot could not load the saved directory"
+            );
         }
         None => eprintln!(
             "\n*** SKIPPED the LeRobot from_pretrained check: .venv-lerobot is absent \

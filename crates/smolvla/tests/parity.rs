@@ -18,10 +18,16 @@ const TOL: f64 = 1e-5;
 
 fn raw_obs(f: &Fixture) -> RawObs {
     let mut images = HashMap::new();
-    images.insert("observation.images.top".to_string(), (f.get("image.top"), None));
+    images.insert(
+        "observation.images.top".to_string(),
+        (f.get("image.top"), None),
+    );
     images.insert(
         "observation.images.wrist".to_string(),
-        (f.get("image.wrist"), Some(f.get("image_mask.wrist").to_kind(Kind::Bool))),
+        (
+            f.get("image.wrist"),
+            Some(f.get("image_mask.wrist").to_kind(Kind::Bool)),
+        ),
     );
     RawObs {
         images,
@@ -48,23 +54,55 @@ fn check_all(dir: &Path) {
         assert!(inp.image_masks[i].equal(&want), "image mask {i}");
     }
     assert!(inp.lang_tokens.equal(&f.get("in.lang_tokens")), "token ids");
-    assert!(inp.lang_masks.equal(&f.get("in.lang_masks").to_kind(Kind::Bool)), "token mask");
+    assert!(
+        inp.lang_masks
+            .equal(&f.get("in.lang_masks").to_kind(Kind::Bool)),
+        "token mask"
+    );
     close("state", &inp.state, &f.get("in.state"), TOL);
 
     // The model on LeRobot's own preprocessed inputs.
     let inp = f.inputs();
     let img0 = inp.images[0].shallow_clone();
-    close("vision", &m.vision.forward(&img0).unwrap(), &f.get("vision.0"), TOL);
-    close("connector", &m.embed_image(&img0).unwrap(), &f.get("connector.0"), TOL);
+    close(
+        "vision",
+        &m.vision.forward(&img0).unwrap(),
+        &f.get("vision.0"),
+        TOL,
+    );
+    close(
+        "connector",
+        &m.embed_image(&img0).unwrap(),
+        &f.get("connector.0"),
+        TOL,
+    );
     let pre = m.embed_prefix(&inp).unwrap();
     close("prefix embeddings", &pre.embs, &f.get("prefix.embs"), TOL);
-    assert!(pre.pad_masks.equal(&f.get("prefix.pad_masks").to_kind(Kind::Bool)), "pad masks");
-    assert!(pre.att_masks.equal(&f.get("prefix.att_masks").to_kind(Kind::Bool)), "att masks");
+    assert!(
+        pre.pad_masks
+            .equal(&f.get("prefix.pad_masks").to_kind(Kind::Bool)),
+        "pad masks"
+    );
+    assert!(
+        pre.att_masks
+            .equal(&f.get("prefix.att_masks").to_kind(Kind::Bool)),
+        "att masks"
+    );
     let cache = m.encode_embedded(&pre).unwrap();
     let last = cache.keys.len() - 1;
     for i in [0, last] {
-        close(&format!("layer {i} K"), &cache.keys[i], &f.get(&format!("cache.{i}.k")), TOL);
-        close(&format!("layer {i} V"), &cache.values[i], &f.get(&format!("cache.{i}.v")), TOL);
+        close(
+            &format!("layer {i} K"),
+            &cache.keys[i],
+            &f.get(&format!("cache.{i}.k")),
+            TOL,
+        );
+        close(
+            &format!("layer {i} V"),
+            &cache.values[i],
+            &f.get(&format!("cache.{i}.v")),
+            TOL,
+        );
     }
     // Pooled prefix = LeRobot's final-norm prefix output averaged over valid tokens.
     let valid = pre.pad_masks.to_kind(Kind::Float).unsqueeze(-1);
@@ -79,16 +117,28 @@ fn check_all(dir: &Path) {
     let chunk = m.sample_actions(&inp, &f.get("noise")).unwrap().actions();
     close("sample_actions", &chunk, &f.get("actions"), TOL);
     let raw = procs.unnormalize_actions(&chunk).unwrap();
-    close("unnormalised actions", &raw, &f.get("actions.unnormalized"), TOL);
+    close(
+        "unnormalised actions",
+        &raw,
+        &f.get("actions.unnormalized"),
+        TOL,
+    );
 
     // v at a given (x_t, t), against LeRobot's cached and cache-less paths.
-    let v = m.velocity(&f.get("vel.x_t"), &f.get("vel.t"), &cache).unwrap();
+    let v = m
+        .velocity(&f.get("vel.x_t"), &f.get("vel.t"), &cache)
+        .unwrap();
     close("v (cache)", &v.v, &f.get("vel.v_cache"), TOL);
     close("v (no cache)", &v.v, &f.get("vel.v_nocache"), TOL);
 
     // The flow-matching loss.
     let losses = m
-        .bc_losses(&inp, &f.get("bc.actions"), &f.get("bc.noise"), &f.get("bc.time"))
+        .bc_losses(
+            &inp,
+            &f.get("bc.actions"),
+            &f.get("bc.noise"),
+            &f.get("bc.time"),
+        )
         .unwrap();
     close("bc losses", &losses, &f.get("bc.losses"), TOL);
 }
@@ -111,8 +161,16 @@ fn the_fixture_exercises_padding_truncation_and_masks() {
     let m2 = make_att_2d_masks(&pad, &att);
     let p = pad.size()[1];
     let m2 = m2.to_kind(Kind::Int64);
-    assert_eq!(m2.int64_value(&[0, 0, p - 1]), 0, "an image token must not see the state token");
-    assert_eq!(m2.int64_value(&[0, p - 1, 0]), 1, "the state token sees the image tokens");
+    assert_eq!(
+        m2.int64_value(&[0, 0, p - 1]),
+        0,
+        "an image token must not see the state token"
+    );
+    assert_eq!(
+        m2.int64_value(&[0, p - 1, 0]),
+        1,
+        "the state token sees the image tokens"
+    );
     // Velocities are O(1), so 1e-5 is a real bound.
     let v = f.get("traj.v").abs().max().double_value(&[]);
     assert!(v > 0.5, "max |v| = {v}");
@@ -174,6 +232,11 @@ fn velocity_is_causal_over_the_chunk() {
     let c = x.size()[1];
     let _ = x2.narrow(1, c - 1, 1).fill_(3.0);
     let v1 = b.model.velocity(&x2, &t, &cache).unwrap().v;
-    close("earlier tokens", &v1.narrow(1, 0, c - 1), &v0.narrow(1, 0, c - 1), 1e-7);
+    close(
+        "earlier tokens",
+        &v1.narrow(1, 0, c - 1),
+        &v0.narrow(1, 0, c - 1),
+        1e-7,
+    );
     assert!(common::max_abs(&v1, &v0) > 1e-3);
 }

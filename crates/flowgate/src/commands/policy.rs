@@ -103,7 +103,9 @@ fn literal(raw: &str) -> toml::Value {
 
 fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, toml::Value)>) {
     match v {
-        toml::Value::Table(t) => t.iter().for_each(|(k, v)| flatten(&format!("{prefix}{k}."), v, out)),
+        toml::Value::Table(t) => t
+            .iter()
+            .for_each(|(k, v)| flatten(&format!("{prefix}{k}."), v, out)),
         other => out.push((prefix.trim_end_matches('.').to_string(), other.clone())),
     }
 }
@@ -113,12 +115,17 @@ fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, toml::Value)>) 
 fn split_keys(a: &ConfigArgs) -> Result<(PolicyKeys, ConfigArgs, Option<String>)> {
     let mut keys = PolicyKeys::default();
     let mut take = |key: &str, v: toml::Value| -> Result<bool> {
-        let s = || v.as_str().map(String::from).unwrap_or_else(|| v.to_string());
+        let s = || {
+            v.as_str()
+                .map(String::from)
+                .unwrap_or_else(|| v.to_string())
+        };
         match key {
             "policy.kind" => keys.kind = Some(s()),
             "policy.checkpoint" => keys.checkpoint = Some(PathBuf::from(s())),
             k if k.starts_with("policy.smolvla.") => {
-                keys.smolvla.push((k["policy.smolvla.".len()..].to_string(), v));
+                keys.smolvla
+                    .push((k["policy.smolvla.".len()..].to_string(), v));
             }
             _ => return Ok(false),
         }
@@ -127,13 +134,18 @@ fn split_keys(a: &ConfigArgs) -> Result<(PolicyKeys, ConfigArgs, Option<String>)
     let mut text = None;
     if let Some(p) = &a.config {
         let raw = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        let mut t: toml::Table = toml::from_str(&raw).with_context(|| format!("parsing {}", p.display()))?;
+        let mut t: toml::Table =
+            toml::from_str(&raw).with_context(|| format!("parsing {}", p.display()))?;
         if let Some(toml::Value::Table(pol)) = t.get_mut("policy") {
             let mut flat = Vec::new();
             flatten("policy.", &toml::Value::Table(pol.clone()), &mut flat);
             for (k, v) in flat {
                 if take(&k, v)? {
-                    let top = k["policy.".len()..].split('.').next().unwrap_or("").to_string();
+                    let top = k["policy.".len()..]
+                        .split('.')
+                        .next()
+                        .unwrap_or("")
+                        .to_string();
                     pol.remove(&top);
                 }
             }
@@ -142,12 +154,21 @@ fn split_keys(a: &ConfigArgs) -> Result<(PolicyKeys, ConfigArgs, Option<String>)
     }
     let mut rest = Vec::new();
     for s in &a.set {
-        let (k, v) = s.split_once('=').with_context(|| format!("--set {s}: must look like key=value"))?;
+        let (k, v) = s
+            .split_once('=')
+            .with_context(|| format!("--set {s}: must look like key=value"))?;
         if !take(k.trim(), literal(v))? {
             rest.push(s.clone());
         }
     }
-    Ok((keys, ConfigArgs { config: None, set: rest }, text))
+    Ok((
+        keys,
+        ConfigArgs {
+            config: None,
+            set: rest,
+        },
+        text,
+    ))
 }
 
 /// A SmolVLA configuration from a preset, a LeRobot directory and `policy.smolvla.*` fields.
@@ -184,7 +205,8 @@ fn smolvla_config(keys: &PolicyKeys) -> Result<SmolVlaConfig> {
     }
     let mut out: SmolVlaConfig =
         serde_json::from_value(fields).context("policy.smolvla: a field has the wrong type")?;
-    out.vlm = serde_json::from_value(vlm).context("policy.smolvla.vlm: a field has the wrong type")?;
+    out.vlm =
+        serde_json::from_value(vlm).context("policy.smolvla.vlm: a field has the wrong type")?;
     out.validate()?;
     Ok(out)
 }
@@ -205,7 +227,12 @@ fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
     let vs = VarStore::new(Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let nh = policy::NoiseHeadConfig::default();
-    let _value = policy::heads::ValueHead::new(vs.root() / "value", cfg.expert_hidden(), value_hidden, &mut rng);
+    let _value = policy::heads::ValueHead::new(
+        vs.root() / "value",
+        cfg.expert_hidden(),
+        value_hidden,
+        &mut rng,
+    );
     let _noise = policy::heads::NoiseHead::new(
         vs.root() / "noise",
         cfg.num_steps,
@@ -213,10 +240,14 @@ fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
         &nh,
         &mut rng,
     );
-    groups.extend(rows_by_prefix(&vs, &["value", "noise"]).into_iter().map(|mut r| {
-        r.group = format!("heads.{}", r.group);
-        r
-    }));
+    groups.extend(
+        rows_by_prefix(&vs, &["value", "noise"])
+            .into_iter()
+            .map(|mut r| {
+                r.group = format!("heads.{}", r.group);
+                r
+            }),
+    );
     finish("smolvla".into(), groups)
 }
 
@@ -254,17 +285,34 @@ fn finish(kind: String, groups: Vec<Row>) -> Info {
         trainable: groups.iter().map(|r| r.trainable).sum(),
         frozen: groups.iter().map(|r| r.frozen).sum(),
     };
-    Info { kind, groups, total }
+    Info {
+        kind,
+        groups,
+        total,
+    }
 }
 
 fn info(a: InfoArgs) -> Result<()> {
     let (keys, rest, text) = split_keys(&a.config)?;
     let cfg = train::Config::resolve(
-        text.as_deref().map(|t| (a.config.config.as_ref().map_or("config", |p| p.to_str().unwrap_or("config")), t)),
+        text.as_deref().map(|t| {
+            (
+                a.config
+                    .config
+                    .as_ref()
+                    .map_or("config", |p| p.to_str().unwrap_or("config")),
+                t,
+            )
+        }),
         &rest.set,
     )?;
     let kind = keys.kind.clone().unwrap_or_else(|| {
-        if keys.checkpoint.is_some() || !keys.smolvla.is_empty() { "smolvla" } else { "mlp" }.into()
+        if keys.checkpoint.is_some() || !keys.smolvla.is_empty() {
+            "smolvla"
+        } else {
+            "mlp"
+        }
+        .into()
     });
     let out = match kind.as_str() {
         "smolvla" => smolvla_info(&smolvla_config(&keys)?, &cfg.policy.value_hidden),
@@ -287,7 +335,10 @@ fn info(a: InfoArgs) -> Result<()> {
         return Ok(());
     }
     println!("policy: {}", out.kind);
-    println!("{:<22} {:>7} {:>13} {:>13} {:>13}", "group", "tensors", "params", "trainable", "frozen");
+    println!(
+        "{:<22} {:>7} {:>13} {:>13} {:>13}",
+        "group", "tensors", "params", "trainable", "frozen"
+    );
     for r in out.groups.iter().chain(std::iter::once(&out.total)) {
         println!(
             "{:<22} {:>7} {:>13} {:>13} {:>13}",
@@ -305,10 +356,12 @@ fn sample(a: SampleArgs) -> Result<()> {
         other => bail!("--precision {other}: must be fp32 or bf16"),
     };
     let loaded = smolvla::pipeline::Loaded::from_dir(&a.checkpoint, Device::Cpu, kind)?;
-    let bytes = std::fs::read(&a.inputs).with_context(|| format!("reading {}", a.inputs.display()))?;
+    let bytes =
+        std::fs::read(&a.inputs).with_context(|| format!("reading {}", a.inputs.display()))?;
     let (named, meta) = policy::weights::deserialize(&bytes, &a.inputs.display().to_string())?;
     let t: HashMap<String, Tensor> = named.into_iter().collect();
-    let out = smolvla::sample::run(&loaded, &t, &meta).with_context(|| format!("{}", a.inputs.display()))?;
+    let out = smolvla::sample::run(&loaded, &t, &meta)
+        .with_context(|| format!("{}", a.inputs.display()))?;
     write(&a.out, &out)?;
     println!("wrote {} ({} tensors)", a.out.display(), out.len());
     if let Some(c) = &a.compare {
@@ -334,11 +387,21 @@ fn compare(out: &[(String, Tensor)], file: &Path, tol: f64) -> Result<()> {
     let mut n = 0;
     println!("{:<24} {:>12}", "tensor", "max abs diff");
     for (name, t) in out {
-        let Some(r) = reference.get(name) else { continue };
+        let Some(r) = reference.get(name) else {
+            continue;
+        };
         if r.size() != t.size() {
-            bail!("{name}: shape {:?} here, {:?} in {}", t.size(), r.size(), file.display());
+            bail!(
+                "{name}: shape {:?} here, {:?} in {}",
+                t.size(),
+                r.size(),
+                file.display()
+            );
         }
-        let d = (t.to_kind(Kind::Double) - r.to_kind(Kind::Double)).abs().max().double_value(&[]);
+        let d = (t.to_kind(Kind::Double) - r.to_kind(Kind::Double))
+            .abs()
+            .max()
+            .double_value(&[]);
         println!("{name:<24} {d:>12.3e}");
         worst = worst.max(d);
         n += 1;
