@@ -134,50 +134,7 @@ pub fn tensor_specs(cfg: &SmolVlaConfig) -> Vec<TensorSpec> {
         group: Group::Vision,
         trainable: vlm_trains && !cfg.freeze_vision_encoder,
     };
-    let vm = format!("{VLM}.vision_model");
-    let patches = (v.image_size / v.patch_size).pow(2);
-    b.push(
-        format!("{vm}.embeddings.patch_embedding.weight"),
-        &[v.hidden_size, 3, v.patch_size, v.patch_size],
-        InitKind::Weight,
-    );
-    b.push(
-        format!("{vm}.embeddings.patch_embedding.bias"),
-        &[v.hidden_size],
-        InitKind::Bias,
-    );
-    b.push(
-        format!("{vm}.embeddings.position_embedding.weight"),
-        &[patches, v.hidden_size],
-        InitKind::Weight,
-    );
-    for i in 0..v.num_hidden_layers {
-        let l = format!("{vm}.encoder.layers.{i}");
-        for p in ["k_proj", "v_proj", "q_proj", "out_proj"] {
-            b.linear(
-                &format!("{l}.self_attn.{p}"),
-                v.hidden_size,
-                v.hidden_size,
-                true,
-            );
-        }
-        b.layer_norm(&format!("{l}.layer_norm1"), v.hidden_size);
-        b.linear(
-            &format!("{l}.mlp.fc1"),
-            v.hidden_size,
-            v.intermediate_size,
-            true,
-        );
-        b.linear(
-            &format!("{l}.mlp.fc2"),
-            v.intermediate_size,
-            v.hidden_size,
-            true,
-        );
-        b.layer_norm(&format!("{l}.layer_norm2"), v.hidden_size);
-    }
-    b.layer_norm(&format!("{vm}.post_layernorm"), v.hidden_size);
-
+    vision_specs(&mut b, v);
     b.group = Group::Connector;
     b.trainable = vlm_trains;
     let shuffled = v.hidden_size * cfg.vlm.scale_factor * cfg.vlm.scale_factor;
@@ -244,6 +201,53 @@ pub fn tensor_specs(cfg: &SmolVlaConfig) -> Vec<TensorSpec> {
     b.linear("model.action_time_mlp_in", 2 * eh, eh, true);
     b.linear("model.action_time_mlp_out", eh, eh, true);
     b.out
+}
+
+/// SigLIP's tensors (transformers' SmolVLM vision transformer).
+fn vision_specs(b: &mut Builder, v: &crate::config::VisionConfig) {
+    let vm = format!("{VLM}.vision_model");
+    let patches = (v.image_size / v.patch_size).pow(2);
+    b.push(
+        format!("{vm}.embeddings.patch_embedding.weight"),
+        &[v.hidden_size, 3, v.patch_size, v.patch_size],
+        InitKind::Weight,
+    );
+    b.push(
+        format!("{vm}.embeddings.patch_embedding.bias"),
+        &[v.hidden_size],
+        InitKind::Bias,
+    );
+    b.push(
+        format!("{vm}.embeddings.position_embedding.weight"),
+        &[patches, v.hidden_size],
+        InitKind::Weight,
+    );
+    for i in 0..v.num_hidden_layers {
+        let l = format!("{vm}.encoder.layers.{i}");
+        for p in ["k_proj", "v_proj", "q_proj", "out_proj"] {
+            b.linear(
+                &format!("{l}.self_attn.{p}"),
+                v.hidden_size,
+                v.hidden_size,
+                true,
+            );
+        }
+        b.layer_norm(&format!("{l}.layer_norm1"), v.hidden_size);
+        b.linear(
+            &format!("{l}.mlp.fc1"),
+            v.hidden_size,
+            v.intermediate_size,
+            true,
+        );
+        b.linear(
+            &format!("{l}.mlp.fc2"),
+            v.intermediate_size,
+            v.hidden_size,
+            true,
+        );
+        b.layer_norm(&format!("{l}.layer_norm2"), v.hidden_size);
+    }
+    b.layer_norm(&format!("{vm}.post_layernorm"), v.hidden_size);
 }
 
 /// One Llama decoder layer: q/k/v/o without bias, SwiGLU, two RMSNorms. `kv_in` is the input
