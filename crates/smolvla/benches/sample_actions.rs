@@ -114,16 +114,16 @@ fn rust_update(l: &Loaded, inp: &PrefixInputs, noise: &Tensor) -> Tensor {
     let k = m.cfg.num_steps;
     let b = noise.size()[0];
     let mut x = noise.shallow_clone();
-    let mut total = Tensor::zeros([], (Kind::Float, Device::Cpu));
+    let mut losses = Vec::new();
     let mut last = None;
     for i in 0..k {
         let t = Tensor::full([b], step_time(i, k), (Kind::Float, Device::Cpu));
         let v = m.velocity(&x, &t, &cache).expect("velocity").v;
-        total = total + v.square().mean(Kind::Float);
+        losses.push(v.square().mean(Kind::Float));
         x = (&x - v.detach() / k as f64).detach();
         last = Some(v.detach());
     }
-    total.backward();
+    Tensor::stack(&losses, 0).sum(Kind::Float).backward();
     last.expect("steps")
 }
 

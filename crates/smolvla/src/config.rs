@@ -232,18 +232,20 @@ impl SmolVlaConfig {
     /// Whether text layer `i` is a self-attention layer of the expert (the others cross-attend
     /// onto the VLM's cached K/V).
     pub fn is_self_attn(&self, i: usize) -> bool {
-        self.self_attn_every_n_layers > 0 && i % self.self_attn_every_n_layers as usize == 0
+        self.self_attn_every_n_layers > 0
+            && i.is_multiple_of(self.self_attn_every_n_layers as usize)
     }
 
     /// The expert layer paired with text layer `i`, if any (LeRobot's `get_model_layers`).
     pub fn expert_index(&self, i: usize) -> Option<usize> {
-        let every = self.vlm_layers() / self.expert_layers();
-        if every > 0 && i > 0 && i % every != 0 {
-            None
-        } else if every > 0 {
-            Some(i / every)
-        } else {
-            Some(i)
+        match self
+            .vlm_layers()
+            .checked_div(self.expert_layers())
+            .unwrap_or(0)
+        {
+            0 => Some(i),
+            every if i > 0 && !i.is_multiple_of(every) => None,
+            every => Some(i / every),
         }
     }
 
@@ -315,21 +317,21 @@ impl SmolVlaConfig {
                 return Err(bad(field, n, "must be positive"));
             }
         }
-        if t.num_attention_heads % t.num_key_value_heads != 0 {
+        if !t.num_attention_heads.is_multiple_of(t.num_key_value_heads) {
             return Err(bad(
                 "text_config.num_key_value_heads",
                 t.num_key_value_heads,
                 "must divide num_attention_heads",
             ));
         }
-        if t.head_dim % 2 != 0 {
+        if !t.head_dim.is_multiple_of(2) {
             return Err(bad(
                 "text_config.head_dim",
                 t.head_dim,
                 "must be even (RoPE)",
             ));
         }
-        if v.hidden_size % v.num_attention_heads != 0 {
+        if !v.hidden_size.is_multiple_of(v.num_attention_heads) {
             return Err(bad(
                 "vision_config.hidden_size",
                 v.hidden_size,
@@ -344,7 +346,7 @@ impl SmolVlaConfig {
             ));
         }
         let side = v.image_size / v.patch_size;
-        if side * v.patch_size != v.image_size || side % self.vlm.scale_factor != 0 {
+        if side * v.patch_size != v.image_size || !side.is_multiple_of(self.vlm.scale_factor) {
             return Err(bad(
                 "vision_config.image_size",
                 v.image_size,
@@ -358,7 +360,7 @@ impl SmolVlaConfig {
                 "must equal the vision tower's image_size",
             ));
         }
-        if self.expert_hidden() % 2 != 0 || self.expert_hidden() == 0 {
+        if !self.expert_hidden().is_multiple_of(2) || self.expert_hidden() == 0 {
             return Err(bad(
                 "expert_width_multiplier",
                 self.expert_width_multiplier,
@@ -366,7 +368,14 @@ impl SmolVlaConfig {
             ));
         }
         let (nv, ne) = (self.vlm_layers(), self.expert_layers());
-        if ne > nv || nv % ne != 0 {
+        if nv == 0 {
+            return Err(bad(
+                "text_config.num_hidden_layers",
+                self.vlm.text_config.num_hidden_layers,
+                "must be positive",
+            ));
+        }
+        if ne > nv || !nv.is_multiple_of(ne) {
             return Err(bad(
                 "num_expert_layers",
                 self.num_expert_layers,
