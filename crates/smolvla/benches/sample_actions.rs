@@ -6,8 +6,8 @@
 //!
 //! Needs `.venv-lerobot` (scripts/setup-lerobot.sh). The full-size random-weight LeRobot
 //! directory (1.8 GB) is made once under target/smolvla-bench/ by make_fixture.py.
-//! Environment: SMOLVLA_BENCH_THREADS (1), SMOLVLA_BENCH_REPS (3), SMOLVLA_BENCH_UPDATE (1 = also
-//! the update), SMOLVLA_BENCH_DIR.
+//! Environment: SMOLVLA_BENCH_THREADS (1), SMOLVLA_BENCH_REPS (3), SMOLVLA_BENCH_SAMPLE and
+//! SMOLVLA_BENCH_UPDATE (1 = run those cases, the default), SMOLVLA_BENCH_DIR.
 //!
 //! Run: `cargo bench -p smolvla --bench sample_actions`
 
@@ -204,16 +204,14 @@ fn main() {
     );
     let tmp = std::env::temp_dir().join(format!("smolvla-bench-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).expect("tmp");
-    let cases: Vec<(&str, Kind, i64, &str)> = {
-        let mut c = vec![
-            ("sample_actions fp32", Kind::Float, 1, "sample"),
-            ("sample_actions bf16", Kind::BFloat16, 1, "sample"),
-        ];
-        if env("SMOLVLA_BENCH_UPDATE", 1) == 1 {
-            c.push(("update×14 fp32", Kind::Float, 14, "update"));
-        }
-        c
-    };
+    let mut cases: Vec<(&str, Kind, i64, &str)> = Vec::new();
+    if env("SMOLVLA_BENCH_SAMPLE", 1) == 1 {
+        cases.push(("sample_actions fp32", Kind::Float, 1, "sample"));
+        cases.push(("sample_actions bf16", Kind::BFloat16, 1, "sample"));
+    }
+    if env("SMOLVLA_BENCH_UPDATE", 1) == 1 {
+        cases.push(("update×14 fp32", Kind::Float, 14, "update"));
+    }
     for (name, kind, b, mode) in cases {
         let l = Loaded::from_dir(&lr, Device::Cpu, kind).expect("load");
         let x = inputs(b, l.processors.cfg.vlm.text_config.vocab_size as i64, 7);
