@@ -14,6 +14,9 @@
 //! Because the pooled rate is an episode-weighted mean of the window's rates, pooled implies
 //! ever, as do last and sustained; pooled and sustained, and last and sustained, imply nothing
 //! about each other (the paper's two cases).
+//!
+//! The seed-level counts and Fisher tests count only runs that reached the target iteration
+//! ([`crate::target`]); the others keep their per-run readings and are listed with the reason.
 
 use std::collections::BTreeMap;
 
@@ -25,17 +28,24 @@ use crate::scan::ScanKind;
 use crate::stats::{fisher_min_attainable, fisher_two_sided, wilson, Wilson, Z95};
 use crate::table::{iter_or_none, iters, names_or_none, num, Table};
 use crate::tare::{below_exact, Tares};
+use crate::target::{ShortRun, Target};
 
 /// Options of the collapse instruments.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct CollapseOptions {
     /// Scans in the pooled window (paper: 5).
     pub window: usize,
+    /// The iteration a run must reach to enter the seed-level counts; `None` resolves it from
+    /// the inputs ([`crate::target::resolve`]).
+    pub target: Option<Target>,
 }
 
 impl Default for CollapseOptions {
     fn default() -> Self {
-        CollapseOptions { window: 5 }
+        CollapseOptions {
+            window: 5,
+            target: None,
+        }
     }
 }
 
@@ -177,6 +187,11 @@ pub struct CollapseReport {
     pub window_size: usize,
     pub runs: Vec<RunCollapse>,
     pub not_measured: Vec<NotMeasured>,
+    /// The iteration a run had to reach to enter the seed-level counts (`None`: no run has a
+    /// series).
+    pub target: Option<Target>,
+    /// Runs with a series that stop before the target: in `runs`, not in `arms` or `pairs`.
+    pub short_runs: Vec<ShortRun>,
     pub arms: Vec<ArmSeeds>,
     pub pairs: Vec<ArmPair>,
     pub excluded: Vec<Excluded>,
@@ -346,7 +361,12 @@ pub fn collapse(ds: &Dataset, opts: &CollapseOptions) -> Result<CollapseReport> 
             Err(n) => not_measured.push(n),
         }
     }
-    let arms = arm_seeds(&runs);
+    let (target, short_runs) = reached(ds, &runs, opts.target.as_ref())?;
+    let counted: Vec<&RunCollapse> = runs
+        .iter()
+        .filter(|r| !short_runs.iter().any(|x| x.run == r.run))
+        .collect();
+    let arms = arm_seeds(&counted);
     let mut pairs = Vec::new();
     for i in 0..arms.len() {
         for j in i + 1..arms.len() {
@@ -373,6 +393,8 @@ pub fn collapse(ds: &Dataset, opts: &CollapseOptions) -> Result<CollapseReport> 
         window_size: opts.window,
         runs,
         not_measured,
+        target,
+        short_runs,
         arms,
         pairs,
         excluded: ds.excluded(),
@@ -380,9 +402,31 @@ pub fn collapse(ds: &Dataset, opts: &CollapseOptions) -> Result<CollapseReport> 
     })
 }
 
-fn arm_seeds(runs: &[RunCollapse]) -> Vec<ArmSeeds> {
+/// The target of `runs` and the runs that stop before it.
+pub(crate) fn reached(
+    ds: &Dataset,
+    runs: &[RunCollapse],
+    given: Option<&Target>,
+) -> Result<(Option<Target>, Vec<ShortRun>)> {
+    let measured: Vec<(&str, u64)> = runs
+        .iter()
+        .map(|r| (r.run.as_str(), r.last_iteration))
+        .collect();
+    let target = crate::target::resolve(ds, given, &measured)?;
+    let short = match &target {
+        None => Vec::new(),
+        Some(t) => runs
+            .iter()
+            .filter(|r| r.last_iteration < t.iteration)
+            .map(|r| ShortRun::new(&r.run, &r.arm, r.seed, r.last_iteration, t))
+            .collect(),
+    };
+    Ok((target, short))
+}
+
+fn arm_seeds(runs: &[&RunCollapse]) -> Vec<ArmSeeds> {
     let mut by_arm: BTreeMap<&str, Vec<&RunCollapse>> = BTreeMap::new();
-    for r in runs {
+    for &r in runs {
         by_arm.entry(&r.arm).or_default().push(r);
     }
     by_arm
@@ -516,6 +560,7 @@ impl CollapseReport {
             }
             out.push_str(&t.render());
         }
+        out.push_str(&target_text(self.target.as_ref(), &self.short_runs));
         if !self.arms.is_empty() {
             out.push_str("\nSeed level (seeds with ≥1 pooled-collapsed task)\n");
             let mut t = Table::new(&["arm", "collapsed", "seeds", "runs"]);
@@ -559,6 +604,28 @@ impl CollapseReport {
         ));
         out
     }
+}
+
+/// The target iteration and the runs the seed-level counts leave out.
+pub(crate) fn target_text(target: Option<&Target>, short: &[ShortRun]) -> String {
+    let Some(t) = target else {
+        return String::new();
+    };
+    let mut out = format!(
+        "\nTarget iteration {} ({}): seed-level counts include only runs whose last complete \
+         scan is at or past it\n",
+        t.iteration, t.source
+    );
+    if short.is_empty() {
+        out.push_str("  every run with a series reached it\n");
+    }
+    for r in short {
+        out.push_str(&format!(
+            "  not counted: {} (arm {}, seed {}): {}\n",
+            r.run, r.arm, r.seed, r.reason
+        ));
+    }
+    out
 }
 
 /// The shared tail of every report: what was not measured, excluded or skipped.

@@ -74,6 +74,9 @@ pub enum Error {
     Domain { op: &'static str, reason: String },
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },
+    /// A return-valued instrument that cannot read a family (a task and the runs made on it).
+    #[error("family {family}: {reason}")]
+    Returns { family: String, reason: String },
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -16,11 +16,13 @@ pub mod input;
 pub mod plot;
 pub mod report;
 pub mod rescoring;
+pub mod returns;
 pub mod scan;
 pub mod screen;
 pub mod stats;
 pub mod survival;
 pub mod table;
 pub mod tare;
+pub mod target;
 
 pub use error::{Error, Result};

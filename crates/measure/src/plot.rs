@@ -14,6 +14,9 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+/// A pixel position (plotters' backend coordinate).
+type BackendCoord = (i32, i32);
+
 use crate::error::{Error, Result};
 
 static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
@@ -63,6 +66,66 @@ pub enum Shape {
     Step,
 }
 
+/// The stroke pattern of a line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Dash {
+    #[default]
+    Solid,
+    Dashed,
+    Dotted,
+    LongDash,
+    DenseDash,
+}
+
+impl Dash {
+    /// Dash length and gap in pixels; `None` for a solid line.
+    fn pattern(self) -> Option<(i32, i32)> {
+        match self {
+            Dash::Solid => None,
+            Dash::Dashed => Some((8, 5)),
+            Dash::Dotted => Some((2, 4)),
+            Dash::LongDash => Some((16, 6)),
+            Dash::DenseDash => Some((4, 2)),
+        }
+    }
+}
+
+/// The shape drawn at each point of a series.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Marker {
+    #[default]
+    Circle,
+    Triangle,
+    Square,
+    Diamond,
+    Cross,
+    Plus,
+}
+
+/// Stroke patterns in the order seeds of one arm take them: solid, dashed, dotted, then more.
+pub const DASHES: [Dash; 5] = [
+    Dash::Solid,
+    Dash::Dashed,
+    Dash::Dotted,
+    Dash::LongDash,
+    Dash::DenseDash,
+];
+/// Marker shapes in the order seeds of one arm take them. Its length is prime to
+/// [`DASHES`]'s, so the first 30 seeds of an arm all differ in (dash, marker).
+pub const MARKERS: [Marker; 6] = [
+    Marker::Circle,
+    Marker::Triangle,
+    Marker::Square,
+    Marker::Diamond,
+    Marker::Cross,
+    Marker::Plus,
+];
+
+/// The line style and marker of the `k`-th seed (from 0) of an arm, whose colour it shares.
+pub fn seed_style(k: usize) -> (Dash, Marker) {
+    (DASHES[k % DASHES.len()], MARKERS[k % MARKERS.len()])
+}
+
 /// One drawn series.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Series {
@@ -74,9 +137,23 @@ pub struct Series {
     pub color: Option<Rgb>,
     /// Line width in pixels (0 means 2).
     pub width: u32,
-    pub dashed: bool,
-    /// Draw a dot at each point.
+    pub dash: Dash,
+    /// Draw `marker` at each point (and in the legend key).
     pub markers: bool,
+    pub marker: Marker,
+}
+
+impl Series {
+    /// The same series in the `k`-th seed style of its arm ([`seed_style`]), markers on.
+    pub fn seed_styled(self, k: usize) -> Series {
+        let (dash, marker) = seed_style(k);
+        Series {
+            dash,
+            marker,
+            markers: true,
+            ..self
+        }
+    }
 }
 
 impl Series {
@@ -325,6 +402,69 @@ fn legend_corner(p: &Panel, (x0, x1): (f64, f64), (y0, y1): (f64, f64)) -> Serie
         .clone()
 }
 
+/// The outline of a marker around (0, 0) in pixels, as one filled polygon (so every shape is
+/// one element type): a 12-gon for the circle, and the cross and plus as 12-vertex outlines.
+fn marker_vertices(shape: Marker) -> Vec<BackendCoord> {
+    let r = 4i32;
+    match shape {
+        Marker::Circle => (0..12)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::PI / 6.0;
+                ((4.5 * a.cos()).round() as i32, (4.5 * a.sin()).round() as i32)
+            })
+            .collect(),
+        Marker::Triangle => vec![(0, -r - 1), (r + 1, r), (-r - 1, r)],
+        Marker::Square => vec![(-r, -r), (r, -r), (r, r), (-r, r)],
+        Marker::Diamond => vec![(0, -r - 1), (r + 1, 0), (0, r + 1), (-r - 1, 0)],
+        Marker::Plus => vec![
+            (-1, -r - 1),
+            (1, -r - 1),
+            (1, -1),
+            (r + 1, -1),
+            (r + 1, 1),
+            (1, 1),
+            (1, r + 1),
+            (-1, r + 1),
+            (-1, 1),
+            (-r - 1, 1),
+            (-r - 1, -1),
+            (-1, -1),
+        ],
+        Marker::Cross => vec![
+            (-r, -r + 2),
+            (-r + 2, -r),
+            (0, -2),
+            (r - 2, -r),
+            (r, -r + 2),
+            (2, 0),
+            (r, r - 2),
+            (r - 2, r),
+            (0, 2),
+            (-r + 2, r),
+            (-r, r - 2),
+            (-2, 0),
+        ],
+    }
+}
+
+/// The four strokes of a 24-pixel legend key in a dash pattern (a pattern with fewer repeats
+/// its first stroke, so every key is one element type).
+fn key_strokes(dash: Dash) -> [Vec<BackendCoord>; 4] {
+    let mut v: Vec<Vec<BackendCoord>> = match dash.pattern() {
+        None => vec![vec![(0, 0), (24, 0)]],
+        Some((on, off)) => (0..)
+            .map(|i| i * (on + off))
+            .take_while(|&x0| x0 < 24)
+            .map(|x0| vec![(x0, 0), ((x0 + on).min(24), 0)])
+            .collect(),
+    };
+    v.truncate(4);
+    while v.len() < 4 {
+        v.push(v[0].clone());
+    }
+    [v[0].clone(), v[1].clone(), v[2].clone(), v[3].clone()]
+}
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     p: &Panel,
@@ -424,33 +564,45 @@ where
         let style = c.stroke_width(width);
         let runs = drawable_runs(&pts, p.log_y, &mut dropped);
         for (k, run) in runs.iter().enumerate() {
-            let labelled = k == 0 && s.label.is_some();
-            if s.dashed {
-                let anno = chart
-                    .draw_series(DashedLineSeries::new(run.clone(), 8, 5, style))
-                    .map_err(|e| e.to_string())?;
-                if labelled {
-                    anno.label(s.label.clone().unwrap_or_default())
-                        .legend(move |(x, y)| {
-                            // Two short segments, so the key reads as dashed.
-                            EmptyElement::at((x, y))
-                                + PathElement::new(vec![(0, 0), (7, 0)], style)
-                                + PathElement::new(vec![(12, 0), (19, 0)], style)
-                        });
-                }
-            } else {
-                let anno = chart
+            let anno = match s.dash.pattern() {
+                Some((on, off)) => chart
+                    .draw_series(DashedLineSeries::new(run.clone(), on, off, style))
+                    .map_err(|e| e.to_string())?,
+                None => chart
                     .draw_series(LineSeries::new(run.clone(), style))
-                    .map_err(|e| e.to_string())?;
-                if labelled {
-                    anno.label(s.label.clone().unwrap_or_default())
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+                    .map_err(|e| e.to_string())?,
+            };
+            if k == 0 {
+                if let Some(l) = &s.label {
+                    // The key: the stroke pattern, with the marker in the middle (an empty
+                    // polygon, which draws nothing, when the series has none).
+                    let [a, b, d, e] = key_strokes(s.dash);
+                    let mark: Vec<BackendCoord> = match s.markers {
+                        true => marker_vertices(s.marker)
+                            .into_iter()
+                            .map(|(u, v)| (u + 12, v))
+                            .collect(),
+                        false => Vec::new(),
+                    };
+                    anno.label(l.clone()).legend(move |(x, y)| {
+                        EmptyElement::at((x, y))
+                            + PathElement::new(a.clone(), style)
+                            + PathElement::new(b.clone(), style)
+                            + PathElement::new(d.clone(), style)
+                            + PathElement::new(e.clone(), style)
+                            + Polygon::new(mark.clone(), c.filled())
+                    });
+                    has_legend = true;
                 }
             }
-            has_legend |= labelled;
-            if s.markers {
+        }
+        if s.markers {
+            // On the data points, not on the corners a step function adds.
+            for run in drawable_runs(&s.points, p.log_y, &mut 0) {
                 chart
-                    .draw_series(run.iter().map(|&q| Circle::new(q, 3, c.filled())))
+                    .draw_series(run.into_iter().map(|q| {
+                        EmptyElement::at(q) + Polygon::new(marker_vertices(s.marker), c.filled())
+                    }))
                     .map_err(|e| e.to_string())?;
             }
         }

@@ -72,8 +72,14 @@ pub struct EpisodeOutcome {
     /// Episode index within its task (its identity together with the task and scan seed).
     pub episode: u64,
     pub success: bool,
-    /// Environment steps until success or the time limit.
+    /// Environment steps until the episode ended (success, the env's own termination or the
+    /// time limit): the episode's length.
     pub steps: usize,
+    /// Sum of the episode's rewards (its undiscounted return), in f64. The built-in suite's
+    /// sparse reward makes it 1 on success and 0 otherwise. Absent in records written before
+    /// returns were recorded; the return instruments refuse such records, naming them.
+    #[serde(rename = "return", default, skip_serializing_if = "Option::is_none")]
+    pub episode_return: Option<f64>,
     /// True when the episode could not be completed (e.g. a simulator worker died); never a success.
     #[serde(default)]
     pub failed: bool,

@@ -8,6 +8,10 @@
 //!   max(population SD of F's seeds, largest within-evaluation SD).
 //!
 //! The largest within-evaluation SD is taken over every row of the family.
+//!
+//! The rows come from a RETURNS.csv (one row per run) or from the families of scan records and
+//! interchange CSVs with returns ([`crate::returns`]): one row per run that reached the target
+//! iteration, its final return and the within-evaluation SD of its last scan.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -16,8 +20,10 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::input::csv::{cell, CsvTable};
+use crate::returns::ReturnReport;
 use crate::stats::{population_sd, sample_sd};
 use crate::table::Table;
+use crate::target::{ShortRun, Target};
 
 /// The columns of RETURNS.csv.
 pub const COLUMNS: [&str; 5] = ["family", "arm", "seed", "final_return", "eval_sd"];
@@ -30,6 +36,26 @@ pub struct ReturnRow {
     pub seed: u64,
     pub final_return: f64,
     pub eval_sd: f64,
+}
+
+/// Whether `path` is a RETURNS.csv: a `.csv` file whose header names `final_return` (an
+/// interchange CSV never does).
+pub fn is_returns_table(path: &Path) -> bool {
+    use std::io::BufRead;
+    if path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase) != Some("csv".into())
+    {
+        return false;
+    }
+    let Ok(f) = std::fs::File::open(path) else {
+        return false;
+    };
+    let mut first = String::new();
+    if std::io::BufReader::new(f).read_line(&mut first).is_err() {
+        return false;
+    }
+    first
+        .split(',')
+        .any(|c| c.trim().trim_start_matches('\u{feff}') == "final_return")
 }
 
 /// Read RETURNS.csv; errors name the row and column.
@@ -112,6 +138,53 @@ pub struct ArmScreen {
 pub struct ScreenReport {
     pub fixed_arm: String,
     pub arms: Vec<ArmScreen>,
+    /// The target iteration the runs had to reach (`None` for a RETURNS.csv, one row per run).
+    pub target: Option<Target>,
+    /// Runs left out because they stop before the target.
+    pub not_counted: Vec<ShortRun>,
+}
+
+/// The screening rows of a return report: one per run that reached the target, with its final
+/// return and the within-evaluation SD of its last scan.
+pub fn rows_of(r: &ReturnReport) -> Result<Vec<ReturnRow>> {
+    let mut out = Vec::new();
+    let mut seen: BTreeMap<(&str, &str, u64), &str> = BTreeMap::new();
+    for f in &r.families {
+        for run in f.runs.iter().filter(|x| x.reached_target) {
+            if let Some(other) = seen.insert((&f.name, &run.arm, run.seed), &run.run) {
+                return Err(Error::Returns {
+                    family: f.name.clone(),
+                    reason: format!(
+                        "runs {other} and {} are both arm {} seed {}; the screening counts one                          run per seed (give ablations their own arm label)",
+                        run.run, run.arm, run.seed
+                    ),
+                });
+            }
+            let eval_sd = run.final_sd.ok_or_else(|| Error::Returns {
+                family: f.name.clone(),
+                reason: format!(
+                    "run {} iteration {}: no within-evaluation SD (a CSV needs a `return_sd`                      column for the screening)",
+                    run.run, run.last_iteration
+                ),
+            })?;
+            out.push(ReturnRow {
+                family: f.name.clone(),
+                arm: run.arm.clone(),
+                seed: run.seed,
+                final_return: run.final_return,
+                eval_sd,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Screen the families of a return report (runs that reached the target only).
+pub fn screen_families(r: &ReturnReport, fixed_arm: &str) -> Result<ScreenReport> {
+    let mut s = screen(&rows_of(r)?, fixed_arm)?;
+    s.target = r.target.clone();
+    s.not_counted = r.short_runs.clone();
+    Ok(s)
 }
 
 /// Screen every non-fixed arm of every family.
@@ -207,6 +280,8 @@ pub fn screen(rows: &[ReturnRow], fixed_arm: &str) -> Result<ScreenReport> {
     Ok(ScreenReport {
         fixed_arm: fixed_arm.to_string(),
         arms,
+        target: None,
+        not_counted: Vec::new(),
     })
 }
 
@@ -292,6 +367,10 @@ impl ScreenReport {
             ]);
         }
         out.push_str(&t.render());
+        out.push_str(&crate::collapse::target_text(
+            self.target.as_ref(),
+            &self.not_counted,
+        ));
         out
     }
 }

@@ -21,6 +21,16 @@ use crate::plot::{Figure, Panel, Series, PALETTE};
 use crate::stats::{KaplanMeier, Observation};
 use crate::table::Table;
 
+/// Horizontal offset between the curves of two seeds of one arm, as a fraction of the last
+/// iteration, and the vertical one, in survival units: a few pixels at the figure's size.
+const OFFSET_X: f64 = 0.006;
+const OFFSET_Y: f64 = 0.008;
+
+/// What the figure's caption says about the offsets.
+pub const OFFSET_NOTE: &str = "Within an arm's panel the seeds' curves are drawn offset from one \
+     another by 0.6% of the iteration axis and 0.008 in survival, so that identical steps do not \
+     hide each other; the tables give the exact values.";
+
 /// One task-seed pair.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Pair {
@@ -181,45 +191,82 @@ impl SurvivalReport {
         out
     }
 
-    /// Two panels: one curve per run (coloured by arm) and one per arm.
+    /// One small panel per arm with a curve per run, then one panel of the per-arm curves;
+    /// arms in alphabetical order.
     pub fn figure(&self) -> Figure {
-        let arms: Vec<&str> = self.per_arm.iter().map(|c| c.arm.as_str()).collect();
-        let color =
-            |arm: &str| PALETTE[arms.iter().position(|a| *a == arm).unwrap_or(0) % PALETTE.len()];
-        // Runs of one arm share its colour and differ in dash and markers.
-        let panel = |title: &str, curves: &[Curve], width: u32| {
-            let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
-            Panel {
-                title: title.into(),
-                x_label: "outer iteration".into(),
-                y_label: "fraction of tasks not collapsed".into(),
-                y_range: Some((0.0, 1.05)),
-                series: curves
-                    .iter()
-                    .map(|c| {
-                        let k = seen.entry(&c.arm).or_insert(0);
-                        *k += 1;
-                        Series {
-                            color: Some(color(&c.arm)),
-                            width,
-                            dashed: (*k).is_multiple_of(2),
-                            markers: *k > 2,
-                            ..Series::step(c.label.clone(), c.points())
-                        }
-                    })
-                    .collect(),
-                legend: true,
-                ..Panel::default()
-            }
+        self.figure_ordered(&[])
+    }
+
+    /// As [`SurvivalReport::figure`], arms in `order` (arms not named follow alphabetically),
+    /// each in the colour its position gives it, so the figure agrees with the report's others.
+    /// Runs of one arm share its colour and differ in line style and marker; their curves are
+    /// offset by a few pixels ([`OFFSET_NOTE`]) so that identical steps stay visible.
+    pub fn figure_ordered(&self, order: &[String]) -> Figure {
+        let key = |a: &str| {
+            (
+                order.iter().position(|o| o == a).unwrap_or(usize::MAX),
+                a.to_string(),
+            )
         };
+        let mut arms: Vec<&Curve> = self.per_arm.iter().collect();
+        arms.sort_by_key(|c| key(&c.arm));
+        let color = |arm: &str| {
+            PALETTE[arms.iter().position(|c| c.arm == arm).unwrap_or(0) % PALETTE.len()]
+        };
+        let x_max = self
+            .per_run
+            .iter()
+            .flat_map(|c| c.points())
+            .map(|p| p.0)
+            .fold(0.0f64, f64::max)
+            .max(1.0);
+        let x_range = Some((-0.04 * x_max, 1.04 * x_max));
+        let panel = |title: String, series: Vec<Series>| Panel {
+            title,
+            x_label: "outer iteration".into(),
+            y_label: "fraction of tasks not collapsed".into(),
+            x_range,
+            y_range: Some((0.0, 1.08)),
+            series,
+            legend: true,
+            ..Panel::default()
+        };
+        let mut panels = Vec::new();
+        for a in &arms {
+            let runs: Vec<&Curve> = self.per_run.iter().filter(|c| c.arm == a.arm).collect();
+            let n = runs.len();
+            let series = runs
+                .iter()
+                .enumerate()
+                .map(|(j, c)| {
+                    // Centred offsets: j − (n − 1)/2 steps of OFFSET_X of the span and OFFSET_Y.
+                    let f = j as f64 - (n as f64 - 1.0) / 2.0;
+                    let (dx, dy) = (f * OFFSET_X * x_max, f * OFFSET_Y);
+                    let pts = c.points().iter().map(|&(x, y)| (x + dx, y + dy)).collect();
+                    Series {
+                        color: Some(color(&c.arm)),
+                        ..Series::step(c.label.clone(), pts).seed_styled(j)
+                    }
+                })
+                .collect();
+            panels.push(panel(format!("Arm {}: per seed", a.arm), series));
+        }
+        let pooled = arms
+            .iter()
+            .map(|c| Series {
+                color: Some(color(&c.arm)),
+                width: 3,
+                ..Series::step(c.label.clone(), c.points())
+            })
+            .collect();
+        panels.push(panel("Per arm (pooled task-seed pairs)".into(), pooled));
+        let cols = panels.len().clamp(1, 3);
+        let rows = panels.len().div_ceil(cols);
         Figure {
-            width: 1400,
-            height: 560,
-            cols: 2,
-            panels: vec![
-                panel("Per run", &self.per_run, 2),
-                panel("Per arm (pooled task-seed pairs)", &self.per_arm, 3),
-            ],
+            width: 520 * cols as u32,
+            height: 420 * rows as u32,
+            cols,
+            panels,
         }
     }
 

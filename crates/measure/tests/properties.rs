@@ -27,6 +27,7 @@ fn scan(iteration: u64, kind: ScanKind, counts: &[u64]) -> Scan {
                 successes: k,
                 episodes: 30,
                 failed: 0,
+                returns: None,
             })
             .collect(),
         incomplete: Vec::new(),
@@ -75,7 +76,13 @@ proptest! {
     #[test]
     fn definition_implications_hold(runs in runs_strategy(), window in 1usize..7) {
         let ds = dataset(&runs);
-        let rep = collapse(&ds, &CollapseOptions { window }).unwrap();
+        let rep = collapse(
+            &ds,
+            &CollapseOptions {
+                window,
+                ..CollapseOptions::default()
+            },
+        ).unwrap();
         for r in &rep.runs {
             let d = &r.definitions;
             prop_assert!(d.ever.count >= d.sustained.count);

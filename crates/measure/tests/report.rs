@@ -104,6 +104,7 @@ fn report(labels: &[(&str, &str)]) -> (String, String, tempfile::TempDir) {
             .collect::<BTreeMap<_, _>>(),
         arm_order: vec!["F".into(), "F0.15".into(), "K".into()],
         notes: vec!["campaign file: test".into()],
+        target: None,
     };
     let (doc, _) = build(&ds, &opts, &out).unwrap();
     doc.write(&out).unwrap();

@@ -125,10 +125,19 @@ fn episode_noise(noise_seed: u64, task: usize, episode: u64) -> ChaCha8Rng {
     rng::stream(noise_seed, "scan-noise", (task as u64) << 32 | episode)
 }
 
+/// The episode a lane is running: its index, noise stream, steps so far and return so far.
+struct Running {
+    episode: u64,
+    rng: ChaCha8Rng,
+    steps: usize,
+    /// Sum of rewards so far, accumulated in f64 in step order (so the same per machine).
+    ret: f64,
+}
+
 /// One lane: a slot of a worker's env, bound to a task, running one episode at a time.
 struct Lane {
     task: usize,
-    episode: Option<(u64, ChaCha8Rng, usize)>,
+    episode: Option<Running>,
 }
 
 /// Restores the intra-op thread count when dropped.
@@ -284,7 +293,12 @@ fn run_worker(
                     seed: req.protocol.scan_seed,
                 },
             )?;
-            lane.episode = Some((e, episode_noise(req.protocol.noise_seed, lane.task, e), 0));
+            lane.episode = Some(Running {
+                episode: e,
+                rng: episode_noise(req.protocol.noise_seed, lane.task, e),
+                steps: 0,
+                ret: 0.0,
+            });
         } else {
             lane.episode = None;
         }
@@ -311,7 +325,7 @@ fn run_worker(
         for &l in &active {
             env.observe(l, &mut obs)?;
             obs_rows.extend_from_slice(&obs);
-            let (_, rng, _) = lanes[l].episode.as_mut().expect("active");
+            let rng = &mut lanes[l].episode.as_mut().expect("active").rng;
             noise.extend(rng::normals(rng, per_noise));
             if c.logprob == LogProbMode::Single {
                 steps.push(rng.random_range(0..k as i64));
@@ -358,18 +372,20 @@ fn run_worker(
             for (i, &(j, l)) in running.iter().enumerate() {
                 let o = outs[i];
                 let lane = &mut lanes[l];
-                let (e, _, n_steps) = lane.episode.as_mut().expect("running");
-                *n_steps += 1;
+                let run = lane.episode.as_mut().expect("running");
+                run.steps += 1;
+                run.ret += o.reward as f64;
                 if o.done() {
                     env.observe(l, &mut obs)?;
                     let outcome = EpisodeOutcome {
-                        episode: *e,
+                        episode: run.episode,
                         success: o.terminated && !o.failed,
-                        steps: *n_steps,
+                        steps: run.steps,
+                        episode_return: Some(run.ret),
                         failed: o.failed,
                         final_obs_digest: digest(&obs),
                     };
-                    results.lock().expect("lock")[lane.task][*e as usize] = Some(outcome);
+                    results.lock().expect("lock")[lane.task][run.episode as usize] = Some(outcome);
                     bar.inc(1);
                     claim(lane, &mut env, l)?;
                 } else {

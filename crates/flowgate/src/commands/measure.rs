@@ -5,8 +5,8 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use anyhow::Context;
-use clap::{Args, Subcommand};
+use anyhow::{bail, Context};
+use clap::{Args, Subcommand, ValueEnum};
 use measure::input::{load, Dataset, LoadOptions};
 use serde::Serialize;
 
@@ -22,7 +22,8 @@ pub enum MeasureCommand {
     Survival(SurvivalArgs),
     /// Rescoring SD of repeat scans of one checkpoint against one scan's Wilson half-width
     Rescoring(InputArgs),
-    /// Seed-level screening of return-valued results: owner rule and strict rule
+    /// Seed-level screening of return-valued results (run directories, interchange CSV with
+    /// returns, or a RETURNS.csv): owner rule and strict rule
     Screen(ScreenArgs),
     /// Applied noise per run and per task from log.jsonl, tare groups, Spearman of tare vs σ
     Allocation(AllocationArgs),
@@ -98,6 +99,15 @@ pub struct InputArgs {
     pub json: bool,
 }
 
+/// What a collapse is read on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CollapseBy {
+    /// Success rate against half of each task's own tare: the four definitions
+    Success,
+    /// Episode return against half of each family's common tare: Ever and the owner table
+    Return,
+}
+
 #[derive(Debug, Args)]
 pub struct CollapseArgs {
     #[command(flatten)]
@@ -105,6 +115,13 @@ pub struct CollapseArgs {
     /// Complete canonical scans in the pooled window
     #[arg(long, default_value_t = 5)]
     pub window: usize,
+    /// A run enters the seed-level counts only if its last complete scan is at or past this
+    /// iteration (default: the runs' configured run.iterations, else the furthest series)
+    #[arg(long, value_name = "N")]
+    pub target_iteration: Option<u64>,
+    /// Read collapse on success rates or on episode returns
+    #[arg(long, value_enum, default_value_t = CollapseBy::Success)]
+    pub by: CollapseBy,
 }
 
 #[derive(Debug, Args)]
@@ -118,13 +135,17 @@ pub struct SurvivalArgs {
 
 #[derive(Debug, Args)]
 pub struct ScreenArgs {
-    /// CSV with columns family,arm,seed,final_return,eval_sd
-    pub returns: PathBuf,
+    /// Run directories, directories of runs, scan .json files or interchange .csv files with
+    /// returns; or one RETURNS.csv with columns family,arm,seed,final_return,eval_sd
+    #[command(flatten)]
+    pub input: InputArgs,
     /// The fixed-noise reference arm
     #[arg(long, default_value = "F")]
     pub fixed_arm: String,
-    #[arg(long)]
-    pub json: bool,
+    /// Only runs whose last complete scan is at or past this iteration are screened (default:
+    /// the runs' configured run.iterations, else the furthest series)
+    #[arg(long, value_name = "N")]
+    pub target_iteration: Option<u64>,
 }
 
 #[derive(Debug, Args)]
@@ -162,6 +183,40 @@ fn dataset(a: &InputArgs) -> anyhow::Result<Dataset> {
     let labels = crate::commands::report::labels(&ds);
     measure::report::relabel(&mut ds, &labels);
     Ok(ds)
+}
+
+fn given_target(n: Option<u64>) -> Option<measure::target::Target> {
+    n.map(|n| measure::target::Target::given(n, "--target-iteration"))
+}
+
+/// A RETURNS.csv (one row per run) is screened as it is; any other inputs are read as scans and
+/// screened family by family on the runs that reached the target.
+fn screen(a: &ScreenArgs) -> anyhow::Result<measure::screen::ScreenReport> {
+    use measure::screen::{is_returns_table, read_returns, screen, screen_families};
+    let tables: Vec<&PathBuf> = a
+        .input
+        .inputs
+        .iter()
+        .filter(|p| is_returns_table(p))
+        .collect();
+    if let Some(t) = tables.first() {
+        if a.input.inputs.len() > 1 {
+            bail!(
+                "{} is a RETURNS.csv (one row per run); screen it alone, not together with other                  inputs",
+                t.display()
+            );
+        }
+        if a.target_iteration.is_some() || a.input.episodes_per_task.is_some() {
+            bail!(
+                "{}: a RETURNS.csv holds final returns only; --target-iteration and                  --episodes-per-task apply to scans",
+                t.display()
+            );
+        }
+        return Ok(screen(&read_returns(t)?, &a.fixed_arm)?);
+    }
+    let ds = dataset(&a.input)?;
+    let fams = measure::returns::return_collapse(&ds, given_target(a.target_iteration).as_ref())?;
+    Ok(screen_families(&fams, &a.fixed_arm)?)
 }
 
 #[derive(Serialize)]
@@ -247,11 +302,23 @@ pub fn run(cmd: MeasureCommand) -> anyhow::Result<()> {
         MeasureCommand::Stats(c) => stats(c),
         MeasureCommand::Collapse(a) => {
             let ds = dataset(&a.input)?;
-            let r = measure::collapse::collapse(
-                &ds,
-                &measure::collapse::CollapseOptions { window: a.window },
-            )?;
-            emit(a.input.json, &r, || r.to_text())
+            let target = given_target(a.target_iteration);
+            match a.by {
+                CollapseBy::Success => {
+                    let r = measure::collapse::collapse(
+                        &ds,
+                        &measure::collapse::CollapseOptions {
+                            window: a.window,
+                            target,
+                        },
+                    )?;
+                    emit(a.input.json, &r, || r.to_text())
+                }
+                CollapseBy::Return => {
+                    let r = measure::returns::return_collapse(&ds, target.as_ref())?;
+                    emit(a.input.json, &r, || r.to_text())
+                }
+            }
         }
         MeasureCommand::Survival(a) => {
             let ds = dataset(&a.input)?;
@@ -268,9 +335,8 @@ pub fn run(cmd: MeasureCommand) -> anyhow::Result<()> {
             emit(a.json, &r, || r.to_text())
         }
         MeasureCommand::Screen(a) => {
-            let rows = measure::screen::read_returns(&a.returns)?;
-            let r = measure::screen::screen(&rows, &a.fixed_arm)?;
-            emit(a.json, &r, || r.to_text())
+            let r = screen(&a)?;
+            emit(a.input.json, &r, || r.to_text())
         }
         MeasureCommand::Allocation(a) => {
             let ds = dataset(&a.input)?;

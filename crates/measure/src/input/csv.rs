@@ -1,12 +1,15 @@
 //! The interchange CSV: one row per (run, scan, task).
 //!
 //! ```text
-//! run,arm,seed,iteration,task,successes,episodes,kind,instrument[,scan]
+//! run,arm,seed,iteration,task,successes,episodes,kind,instrument[,scan][,return,return_sd][,weights]
 //! ```
 //! `kind` is `canonical`, `repeat` or `tare`. The optional `scan` column labels scans that would
 //! otherwise share run, iteration, kind and instrument (several repeat scans of one checkpoint);
 //! without it, the k-th row of a task within such a group belongs to the k-th scan of the group.
-//! Other columns are ignored. Errors name the file, the data row (1 = first row under the
+//! The optional `return` and `return_sd` columns carry the mean and population SD of the
+//! episode returns of that task in that scan ([`super::returns`]); the optional `weights`
+//! column names the scored weights (e.g. their sha256), which at iteration 0 identifies a run's
+//! base checkpoint. Other columns are ignored. Errors name the file, the data row (1 = first row under the
 //! header), the line and the column.
 
 use std::collections::BTreeMap;
@@ -28,6 +31,9 @@ pub const COLUMNS: [&str; 9] = [
     "kind",
     "instrument",
 ];
+
+/// Optional columns of the interchange CSV, in the order of `CsvTable::optional`.
+pub const OPTIONAL: [&str; 4] = ["scan", "return", "return_sd", "weights"];
 
 /// A located CSV reader shared with the RETURNS.csv reader of [`crate::screen`].
 pub(crate) struct CsvTable {
@@ -168,6 +174,24 @@ impl Cell<'_> {
     }
 }
 
+/// The cell of an optional column, when the header has it.
+pub(crate) fn optional_cell<'a>(
+    t: &'a CsvTable,
+    row: usize,
+    line: u64,
+    rec: &'a ::csv::StringRecord,
+    col: usize,
+    name: &'a str,
+) -> Option<Cell<'a>> {
+    t.optional[col].map(|i| Cell {
+        table: t,
+        row,
+        line,
+        column: name,
+        text: rec.get(i).unwrap_or(""),
+    })
+}
+
 pub(crate) fn cell<'a>(
     t: &'a CsvTable,
     row: usize,
@@ -196,7 +220,7 @@ fn parse_kind(c: &Cell) -> Result<ScanKind> {
 
 /// Load an interchange CSV into scans.
 pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
-    let t = CsvTable::read(path, &COLUMNS, &["scan"])?;
+    let t = CsvTable::read(path, &COLUMNS, &OPTIONAL)?;
     let scan_col = t.optional[0];
     // (run, iteration, kind, instrument, scan label) → scan under construction.
     type Key = (String, u64, ScanKind, String, String);
@@ -205,6 +229,8 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
         seed: u64,
         rows: Vec<usize>,
         tasks: Vec<TaskCount>,
+        /// The `weights` cell of the scan's first row that has one, and that row.
+        weights: Option<(String, usize)>,
     }
     let mut scans: BTreeMap<Key, Building> = BTreeMap::new();
     let mut order: Vec<Key> = Vec::new();
@@ -266,6 +292,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
                 seed,
                 rows: Vec::new(),
                 tasks: Vec::new(),
+                weights: None,
             }
         });
         if b.tasks.iter().any(|x| x.name == task) {
@@ -276,6 +303,9 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
                 key.4
             )));
         }
+        let opt = |i: usize| optional_cell(&t, row, line, rec, i, OPTIONAL[i]);
+        let returns = super::returns::of_cells(opt(1), opt(2))?;
+        scan_weights(&mut b.weights, opt(3), row)?;
         b.rows.push(row);
         b.tasks.push(TaskCount {
             index: None,
@@ -283,6 +313,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
             successes,
             episodes,
             failed: 0,
+            returns,
         });
     }
     let mut out = Vec::new();
@@ -307,13 +338,31 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
                 source,
                 protocol_episodes: None,
                 noise_seed: None,
-                weights_sha256: None,
+                weights_sha256: b.weights.map(|w| w.0),
                 tasks: b.tasks,
                 incomplete: Vec::new(),
             },
         });
     }
     Ok(out)
+}
+
+/// The rows of one scan name one set of weights (an empty cell names none).
+fn scan_weights(acc: &mut Option<(String, usize)>, c: Option<Cell>, row: usize) -> Result<()> {
+    let Some(c) = c.filter(|c| !c.text.is_empty()) else {
+        return Ok(());
+    };
+    match acc {
+        None => *acc = Some((c.text.to_string(), row)),
+        Some((w, first)) if w != c.text => {
+            return Err(c.fail(format!(
+                "{:?}, but row {first} of the same scan names weights {w:?}",
+                c.text
+            )))
+        }
+        Some(_) => {}
+    }
+    Ok(())
 }
 
 /// "row 4" or "rows 4–10" (or a list when the rows are not contiguous).

@@ -135,17 +135,24 @@ fn validate(path: &Path, rec: &ScanRecord) -> Result<()> {
     Ok(())
 }
 
-/// Convert a validated record into the model.
-fn to_loaded(path: &Path, rec: ScanRecord, dir: Option<PathBuf>) -> Loaded {
+/// Convert a validated record into the model; `returns[i]` are task `i`'s episode returns.
+fn to_loaded(
+    path: &Path,
+    rec: ScanRecord,
+    dir: Option<PathBuf>,
+    returns: Vec<Option<super::Returns>>,
+) -> Loaded {
     let tasks = rec
         .tasks
         .iter()
-        .map(|t| TaskCount {
+        .zip(returns)
+        .map(|(t, returns)| TaskCount {
             index: Some(t.task),
             name: t.name.clone(),
             successes: t.successes as u64,
             episodes: t.episodes as u64,
             failed: t.outcomes.iter().filter(|o| o.failed).count() as u64,
+            returns,
         })
         .collect();
     Loaded {
@@ -170,7 +177,13 @@ fn to_loaded(path: &Path, rec: ScanRecord, dir: Option<PathBuf>) -> Loaded {
 /// Load one scan record file.
 pub(crate) fn load_scan_file(path: &Path, dir: Option<PathBuf>) -> Result<Loaded> {
     let rec = read_scan_record(path)?;
-    Ok(to_loaded(path, rec, dir))
+    let returns = rec
+        .tasks
+        .iter()
+        .enumerate()
+        .map(|(i, t)| super::returns::of_outcomes(path, i, t))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(to_loaded(path, rec, dir, returns))
 }
 
 /// Load every `scans/*.json` of a run directory. Returns the scans not already read through

@@ -15,6 +15,7 @@
 pub mod complete;
 pub mod csv;
 pub mod json;
+pub mod returns;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,6 +24,7 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::scan::ScanKind;
+pub use returns::Returns;
 
 /// Counts of one task in one scan.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -34,6 +36,8 @@ pub struct TaskCount {
     pub episodes: u64,
     /// Episodes that could not be completed (a worker died); they make the scan incomplete.
     pub failed: u64,
+    /// Mean and SD of the episodes' returns, where the source records them.
+    pub returns: Option<Returns>,
 }
 
 /// One scan of one set of weights.

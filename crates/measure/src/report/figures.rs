@@ -108,22 +108,19 @@ pub(super) fn curves_section(
         .flat_map(|(_, c)| c.points.iter().map(|p| p.0))
         .fold(0.0f64, f64::max);
     let x_range = Some((0.0, (x_max * 1.06).max(1.0)));
-    // Seeds of one arm share its colour and differ in dash and markers.
-    let style = |k: usize| (k % 2 == 1, k >= 2);
     let mut all = success_panel("Canonical success, every arm and seed".into(), x_range);
     let mut per_arm: BTreeMap<String, Panel> = BTreeMap::new();
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     let mut tare_lines: Vec<f64> = Vec::new();
     for (r, cv) in &curves {
+        // Seeds of one arm share its colour and differ in line style and marker.
         let k = seen.entry(r.arm.clone()).or_insert(0);
-        let (dashed, markers) = style(*k);
-        *k += 1;
         let line = Series {
             color: Some(color(&r.arm)),
-            dashed,
-            markers,
             ..Series::line(format!("{} s{}", r.arm, r.seed), cv.points.clone())
-        };
+        }
+        .seed_styled(*k);
+        *k += 1;
         all.series.push(line.clone());
         if !tare_lines.iter().any(|t| (t - cv.tare).abs() < 1e-12) {
             tare_lines.push(cv.tare);
@@ -227,11 +224,16 @@ pub(super) fn survival_section(
         s.para("No run has a series: no curve.");
         return Ok(s);
     }
-    r.save_png(&out.join("survival.png"))?;
+    r.figure_ordered(&opts.arm_order)
+        .save_png(&out.join("survival.png"))?;
     s.figure(
         "survival.png",
-        "Fraction of tasks not collapsed by outer iteration (point-wise definition), per run and \
-         per arm.",
+        format!(
+            "Fraction of tasks not collapsed by outer iteration (point-wise definition): one \
+             panel per arm with a curve per seed (its own line style and marker), then the \
+             pooled curve of every arm. {}",
+            crate::survival::OFFSET_NOTE
+        ),
     );
     let mut arms: Vec<_> = r.per_arm.iter().collect();
     arms.sort_by_key(|c| arm_key(&opts.arm_order, &c.arm));
@@ -368,14 +370,16 @@ pub(super) fn allocation_section(
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     for r in &runs {
         let k = seen.entry(r.arm.clone()).or_insert(0);
-        let (dashed, markers) = (*k % 2 == 1, true);
+        let seed = *k;
         *k += 1;
         let label = format!("{} s{}", r.arm, r.seed);
         if let Some(p) = ds.run(&r.run).and_then(|x| x.log_path()) {
+            // One point per logged iteration: the line style tells seeds apart, markers would
+            // only crowd it.
             over_time.series.push(Series {
                 color: Some(color(&r.arm)),
-                dashed,
-                ..Series::line(label.clone(), sigma_series(&p)?)
+                markers: false,
+                ..Series::line(label.clone(), sigma_series(&p)?).seed_styled(seed)
             });
         }
         let mut pts: Vec<(f64, f64)> = r
@@ -386,9 +390,7 @@ pub(super) fn allocation_section(
         pts.sort_by(|a, b| a.partial_cmp(b).unwrap_or(std::cmp::Ordering::Equal));
         by_tare.series.push(Series {
             color: Some(color(&r.arm)),
-            dashed,
-            markers,
-            ..Series::line(label, pts)
+            ..Series::line(label, pts).seed_styled(seed)
         });
     }
     Figure {

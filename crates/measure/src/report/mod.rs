@@ -39,6 +39,9 @@ pub struct ReportOptions {
     pub arm_order: Vec<String>,
     /// Lines about where the runs came from (campaign file, wall time), shown first.
     pub notes: Vec<String>,
+    /// The iteration a run must reach to enter the seed-level counts (a campaign's
+    /// `iterations`); `None` resolves it from the runs' configurations ([`crate::target`]).
+    pub target: Option<crate::target::Target>,
 }
 
 impl Default for ReportOptions {
@@ -49,6 +52,7 @@ impl Default for ReportOptions {
             labels: BTreeMap::new(),
             arm_order: Vec::new(),
             notes: Vec::new(),
+            target: None,
         }
     }
 }
@@ -119,6 +123,7 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         &ds,
         &CollapseOptions {
             window: opts.window,
+            target: opts.target.clone(),
         },
     )?;
     // Survival reads the same collapse readings rather than computing them again.
@@ -472,6 +477,26 @@ fn seed_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
         })
         .collect();
     s.table(&["arm", "collapsed seeds", "seeds", "runs"], rows);
+    if let Some(t) = &c.target {
+        s.para(format!(
+            "Target iteration {} ({}): a run counts only if its last complete scan is at or past              it.{}",
+            t.iteration,
+            t.source,
+            if c.short_runs.is_empty() {
+                " Every run with a series reached it."
+            } else {
+                " Not counted:"
+            }
+        ));
+        if !c.short_runs.is_empty() {
+            s.list(
+                c.short_runs
+                    .iter()
+                    .map(|r| format!("`{}` (arm {}, seed {}): {}", r.run, r.arm, r.seed, r.reason))
+                    .collect(),
+            );
+        }
+    }
     let notes: Vec<String> = arms.iter().flat_map(|a| a.notes.clone()).collect();
     if !notes.is_empty() {
         s.list(notes);

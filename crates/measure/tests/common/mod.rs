@@ -65,6 +65,7 @@ pub fn record(
                         episode: e as u64,
                         success: e < k,
                         steps: 10,
+                        episode_return: Some(if e < k { 1.0 } else { 0.0 }),
                         failed: false,
                         final_obs_digest: String::new(),
                     })
