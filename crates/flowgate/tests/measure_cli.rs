@@ -361,3 +361,158 @@ fn allocation_from_run_directory() {
     assert!((f(&r["spearman"]) + 1.0).abs() < 1e-12);
     assert!((f(&r["per_task"][0]["mean_sigma"]) - 0.4).abs() < 1e-12);
 }
+
+#[test]
+fn target_iteration_leaves_a_run_that_stopped_early_out_of_the_seed_level_test() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = collapse_csv(dir.path());
+    // A third K seed that stopped after its scan at 100, with t0 collapsed.
+    let mut s = String::from(HEADER);
+    for it in (20..=100).step_by(20) {
+        s.push_str(&format!("k_s1337,K,1337,{it},t0,2,30,canonical,campaign\n"));
+        s.push_str(&format!("k_s1337,K,1337,{it},t4,12,30,canonical,campaign\n"));
+    }
+    let short = write(dir.path(), "short.csv", &s);
+    let args = [csv.to_str().unwrap(), short.to_str().unwrap()];
+    let v = json(&["collapse", args[0], args[1]]);
+    assert_eq!(v["target"]["iteration"], 200);
+    let s = &v["short_runs"].as_array().unwrap();
+    assert_eq!(s.len(), 1);
+    assert_eq!(s[0]["run"], "k_s1337");
+    // K counts its one seed that reached 200, not the collapsed one that did not.
+    let pair = &v["pairs"][0];
+    assert_eq!((pair["b_collapsed"].as_u64(), pair["b_seeds"].as_u64()), (Some(0), Some(1)));
+    let (rc, out, _) = flowgate(&["collapse", args[0], args[1]]);
+    assert_eq!(rc, 0);
+    assert!(
+        out.contains("not counted: k_s1337 (arm K, seed 1337): last complete scan at iteration 100, before the target iteration 200"),
+        "{out}"
+    );
+    // Asked for 100, it counts: K is 1/2.
+    let v = json(&["collapse", args[0], args[1], "--target-iteration", "100"]);
+    assert!(v["short_runs"].as_array().unwrap().is_empty());
+    assert_eq!(v["target"]["source"], "--target-iteration");
+    assert_eq!(
+        (v["pairs"][0]["b_collapsed"].as_u64(), v["pairs"][0]["b_seeds"].as_u64()),
+        (Some(1), Some(2))
+    );
+}
+
+/// The paper's Kitchen-complete family as an interchange CSV with returns: every run from one
+/// base checkpoint (iteration-0 return 2.0), scanned at 20 and 40.
+fn kitchen_rows() -> Vec<(String, &'static str, u64, Vec<(u64, f64, f64)>)> {
+    let finals = [
+        ("F", [1.00, 1.98, 3.38], [0.30, 0.80, 0.50]),
+        ("R", [2.00, 2.50, 3.00], [0.40, 0.60, 0.20]),
+        ("K", [3.40, 3.50, 3.78], [0.70, 0.10, 0.50]),
+    ];
+    let mut out = Vec::new();
+    for (arm, rets, sds) in finals {
+        for (i, seed) in [42u64, 43, 44].into_iter().enumerate() {
+            let first = if arm == "F" && seed == 42 { 0.5 } else { 2.0 };
+            out.push((
+                format!("{arm}_s{seed}"),
+                arm,
+                seed,
+                vec![(0, 2.0, 0.5), (20, first, 0.1), (40, rets[i], sds[i])],
+            ));
+        }
+    }
+    out
+}
+
+fn check_kitchen(v: &Value) {
+    let k = v["arms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|a| a["arm"] == "K")
+        .unwrap()
+        .clone();
+    assert!((f(&k["mean"]) - 3.56).abs() < 1e-9, "{k}");
+    assert!((f(&k["difference"]) - 1.44).abs() < 1e-9);
+    assert!((f(&k["owner"]["ruler"]) - 1.20).abs() < 5e-3);
+    assert_eq!(k["owner"]["separates"], true);
+    assert_eq!(k["direction"], "up");
+    assert!((f(&k["strict"]["margin"]) - 0.18).abs() < 1e-9);
+    assert!((f(&k["strict"]["ruler"]) - 0.98).abs() < 5e-3);
+    assert_eq!(k["strict"]["separates"], false);
+}
+
+#[test]
+fn return_collapse_and_screening_from_an_interchange_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = String::from(
+        "run,arm,seed,iteration,task,successes,episodes,kind,instrument,return,return_sd,weights\n",
+    );
+    for (run, arm, seed, evals) in kitchen_rows() {
+        for (it, m, sd) in evals {
+            let (kind, w) = if it == 0 { ("tare", "base") } else { ("canonical", "") };
+            s.push_str(&format!(
+                "{run},{arm},{seed},{it},kitchen-complete,0,10,{kind},lab,{m},{sd},{w}\n"
+            ));
+        }
+    }
+    let p = write(dir.path(), "kitchen.csv", &s);
+    let v = json(&["collapse", p.to_str().unwrap(), "--by", "return"]);
+    let fam = &v["families"][0];
+    assert_eq!(fam["name"], "kitchen-complete");
+    assert!((f(&fam["common_tare"]) - 2.0).abs() < 1e-12);
+    assert!((f(&fam["level"]) - 1.0).abs() < 1e-12);
+    let f42 = fam["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["run"] == "F_s42")
+        .unwrap();
+    assert_eq!((f42["below"].as_u64(), f42["ever"].as_bool()), (Some(1), Some(true)));
+    check_kitchen(&json(&["screen", p.to_str().unwrap()]));
+    let (rc, out, _) = flowgate(&["screen", p.to_str().unwrap()]);
+    assert_eq!(rc, 0);
+    assert!(out.contains("+1.44") && out.contains("yes up"), "{out}");
+    // Different base checkpoints are refused, naming the family and the weights.
+    let bad = s.replacen("0,tare,lab,2,0.5,base", "0,tare,lab,2,0.5,other", 1);
+    let q = write(dir.path(), "mixed.csv", &bad);
+    let (rc, _, err) = flowgate(&["collapse", q.to_str().unwrap(), "--by", "return"]);
+    assert_eq!(rc, 1);
+    assert!(
+        err.contains("family kitchen-complete") && err.contains("weights other: F_s42"),
+        "{err}"
+    );
+}
+
+#[test]
+fn screening_reads_run_directories() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    for (run, arm, seed, evals) in kitchen_rows() {
+        let scans = runs.join(&run).join("scans");
+        std::fs::create_dir_all(&scans).unwrap();
+        for (it, m, sd) in evals {
+            // Two episodes at m ± sd: mean m, population SD sd.
+            let v = serde_json::json!({
+                "format": "flowgate.scan/1", "kind": if it == 0 { "tare" } else { "canonical" },
+                "run": run, "arm": arm, "seed": seed, "iteration": it, "suite": "kitchen",
+                "protocol": {"episodes_per_task": 2, "horizon": 280, "sigma_eval": 0.25, "scan_seed": 1, "noise_seed": 1},
+                "instrument": {"id": "lab", "host": "h", "device": "cpu", "cpu": "c", "threads": 1,
+                               "block_rows": 8, "intra_op_threads": 1, "build": "b", "precision": "fp32"},
+                "weights_sha256": if it == 0 { "base".to_string() } else { format!("{run}-{it}") },
+                "tasks": [{"task": 0, "name": "kitchen-complete", "instruction": "", "successes": 0,
+                           "episodes": 2, "outcomes": [
+                    {"episode": 0, "success": false, "steps": 280, "return": m - sd},
+                    {"episode": 1, "success": false, "steps": 280, "return": m + sd}]}]
+            });
+            std::fs::write(scans.join(format!("iter_{it:06}.json")), v.to_string()).unwrap();
+        }
+    }
+    check_kitchen(&json(&["screen", runs.to_str().unwrap()]));
+    // A RETURNS.csv goes with nothing else.
+    let t = write(
+        dir.path(),
+        "RETURNS.csv",
+        "family,arm,seed,final_return,eval_sd\nk,F,1,1.0,0.1\n",
+    );
+    let (rc, _, err) = flowgate(&["screen", t.to_str().unwrap(), runs.to_str().unwrap()]);
+    assert_eq!(rc, 1);
+    assert!(err.contains("screen it alone"), "{err}");
+}

@@ -250,6 +250,11 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         title: format!("flowgate campaign `{}`", plan.file.name),
         arm_order: plan.file.arms.iter().map(|a| a.name.clone()).collect(),
         notes,
+        // Seed-level counts include only runs that reached the campaign's iterations.
+        target: Some(measure::target::Target::given(
+            plan.file.iterations,
+            "the campaign's iterations",
+        )),
         ..ReportOptions::default()
     };
     let mut inputs = vec![plan.runs_dir()];

@@ -28,6 +28,10 @@ pub struct ReportArgs {
     /// Episodes per task a complete scan must have (default: each scan's protocol)
     #[arg(long)]
     pub episodes_per_task: Option<usize>,
+    /// A run enters the seed-level tests only if its last complete scan is at or past this
+    /// iteration (default: the runs' configured run.iterations)
+    #[arg(long, value_name = "N")]
+    pub target_iteration: Option<u64>,
 }
 
 /// The report's files, for the caller to print.
@@ -307,6 +311,9 @@ pub fn report(a: ReportArgs) -> Result<()> {
     let opts = ReportOptions {
         title: a.title.unwrap_or_else(|| "flowgate report".into()),
         window: a.window,
+        target: a
+            .target_iteration
+            .map(|n| measure::target::Target::given(n, "--target-iteration")),
         ..ReportOptions::default()
     };
     let w = write_report(
