@@ -407,12 +407,22 @@ fn legend_corner(p: &Panel, (x0, x1): (f64, f64), (y0, y1): (f64, f64)) -> Serie
 fn marker_vertices(shape: Marker) -> Vec<BackendCoord> {
     let r = 4i32;
     match shape {
-        Marker::Circle => (0..12)
-            .map(|i| {
-                let a = i as f64 * std::f64::consts::PI / 6.0;
-                ((4.5 * a.cos()).round() as i32, (4.5 * a.sin()).round() as i32)
-            })
-            .collect(),
+        // Integer vertices, so that no floating-point rounding can move a pixel between
+        // machines.
+        Marker::Circle => vec![
+            (5, 0),
+            (4, 2),
+            (2, 4),
+            (0, 5),
+            (-2, 4),
+            (-4, 2),
+            (-5, 0),
+            (-4, -2),
+            (-2, -4),
+            (0, -5),
+            (2, -4),
+            (4, -2),
+        ],
         Marker::Triangle => vec![(0, -r - 1), (r + 1, r), (-r - 1, r)],
         Marker::Square => vec![(-r, -r), (r, -r), (r, r), (-r, r)],
         Marker::Diamond => vec![(0, -r - 1), (r + 1, 0), (0, r + 1), (-r - 1, 0)],
@@ -740,6 +750,75 @@ mod tests {
         // Only the target is left behind.
         let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
         assert_eq!(names.len(), 1);
+    }
+
+    #[test]
+    fn seeds_of_an_arm_differ_in_dash_and_marker() {
+        let styles: Vec<(Dash, Marker)> = (0..30).map(seed_style).collect();
+        for i in 0..styles.len() {
+            for j in i + 1..styles.len() {
+                assert_ne!(styles[i], styles[j], "seeds {i} and {j}");
+            }
+        }
+        // Solid, dashed, dotted first, each with its own marker.
+        assert_eq!(
+            &styles[..3],
+            &[
+                (Dash::Solid, Marker::Circle),
+                (Dash::Dashed, Marker::Triangle),
+                (Dash::Dotted, Marker::Square)
+            ]
+        );
+    }
+
+    #[test]
+    fn legend_keys_follow_the_stroke_pattern() {
+        let solid = vec![(0, 0), (24, 0)];
+        assert_eq!(key_strokes(Dash::Solid), [solid.clone(), solid.clone(), solid.clone(), solid]);
+        // 8 on, 5 off: strokes at 0–8 and 13–21, then the first again.
+        let k = key_strokes(Dash::Dashed);
+        assert_eq!(k[0], vec![(0, 0), (8, 0)]);
+        assert_eq!(k[1], vec![(13, 0), (21, 0)]);
+        assert_eq!(k[2], k[0]);
+        // 2 on, 4 off: four dots.
+        let k = key_strokes(Dash::Dotted);
+        assert_eq!(k[3], vec![(18, 0), (20, 0)]);
+        for m in MARKERS {
+            let v = marker_vertices(m);
+            assert!(v.len() >= 3 && v.iter().all(|&(x, y)| x.abs() <= 5 && y.abs() <= 5));
+        }
+    }
+
+    #[test]
+    fn the_same_figure_renders_to_the_same_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let series: Vec<Series> = (0..7)
+            .map(|k| {
+                Series {
+                    color: Some(PALETTE[0]),
+                    ..Series::step(
+                        format!("s{k}"),
+                        vec![(0.0, 1.0), (20.0 + k as f64, 0.8), (40.0, 0.5)],
+                    )
+                }
+                .seed_styled(k)
+            })
+            .collect();
+        let fig = Figure {
+            width: 500,
+            height: 400,
+            cols: 1,
+            panels: vec![Panel {
+                title: "seeds".into(),
+                series,
+                legend: true,
+                ..Panel::default()
+            }],
+        };
+        let (a, b) = (dir.path().join("a.png"), dir.path().join("b.png"));
+        fig.save_png(&a).unwrap();
+        fig.save_png(&b).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     }
 
     #[test]

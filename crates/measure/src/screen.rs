@@ -155,7 +155,8 @@ pub fn rows_of(r: &ReturnReport) -> Result<Vec<ReturnRow>> {
                 return Err(Error::Returns {
                     family: f.name.clone(),
                     reason: format!(
-                        "runs {other} and {} are both arm {} seed {}; the screening counts one                          run per seed (give ablations their own arm label)",
+                        "runs {other} and {} are both arm {} seed {}; the screening counts one \
+                         run per seed (give ablations their own arm label)",
                         run.run, run.arm, run.seed
                     ),
                 });

@@ -8,6 +8,7 @@ use measure::allocation::{allocation, read_log, AllocationOptions};
 use measure::input::{load, LoadOptions};
 use measure::rescoring::rescoring;
 use measure::scan::ScanKind;
+use measure::plot::{Dash, Marker, PALETTE};
 use measure::screen::{read_returns, screen};
 use measure::survival::survival;
 
@@ -196,6 +197,66 @@ fn survival_hand_derived() {
     s.save_png(&png).unwrap();
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
     assert!(s.to_text().contains("Per arm"));
+}
+
+#[test]
+fn survival_figure_gives_every_seed_its_own_style_and_keeps_identical_steps_apart() {
+    let dir = tempfile::tempdir().unwrap();
+    let names = ["a", "b"];
+    // Three K seeds and two F seeds with the same trajectory: identical steps.
+    let mut inputs = Vec::new();
+    for (run, arm, seed) in [
+        ("k1", "K", 1),
+        ("k2", "K", 2),
+        ("k3", "K", 3),
+        ("f1", "F", 1),
+        ("f2", "F", 2),
+    ] {
+        inputs.push(common::run_dir(
+            dir.path(),
+            run,
+            arm,
+            seed,
+            &names,
+            Some(&[20, 20]),
+            &[vec![5, 20], vec![20, 20]],
+        ));
+    }
+    let ds = load(&inputs, &LoadOptions::default()).unwrap();
+    let s = survival(&ds).unwrap();
+    // The report's arm order: K first.
+    let fig = s.figure_ordered(&["K".into(), "F".into()]);
+    let titles: Vec<&str> = fig.panels.iter().map(|p| p.title.as_str()).collect();
+    assert_eq!(
+        titles,
+        ["Arm K: per seed", "Arm F: per seed", "Per arm (pooled task-seed pairs)"]
+    );
+    let k = &fig.panels[0].series;
+    assert_eq!(k.len(), 3);
+    let styles: Vec<_> = k.iter().map(|x| (x.dash, x.marker, x.markers)).collect();
+    assert_eq!(
+        styles,
+        [
+            (Dash::Solid, Marker::Circle, true),
+            (Dash::Dashed, Marker::Triangle, true),
+            (Dash::Dotted, Marker::Square, true)
+        ]
+    );
+    // One colour per arm, the same in its panel and in the pooled one.
+    assert!(k.iter().all(|x| x.color == Some(PALETTE[0])));
+    assert!(fig.panels[1].series.iter().all(|x| x.color == Some(PALETTE[1])));
+    assert_eq!(fig.panels[2].series[0].color, Some(PALETTE[0]));
+    // The same curve three times, drawn apart: centred offsets in x and y.
+    let first: Vec<(f64, f64)> = k.iter().map(|x| x.points[1]).collect();
+    let truth = s.per_run[0].points()[1];
+    assert!(first[0].0 < first[1].0 && first[1].0 < first[2].0);
+    assert!(first[0].1 < first[1].1 && first[1].1 < first[2].1);
+    assert_eq!(first[1], truth);
+    assert!((first[2].1 - first[1].1 - 0.008).abs() < 1e-12);
+    // The pooled curves are drawn where they are.
+    assert_eq!(fig.panels[2].series[0].points, s.per_arm.iter().find(|c| c.arm == "K").unwrap().points());
+    let png = dir.path().join("survival.png");
+    fig.save_png(&png).unwrap();
 }
 
 fn log_line(it: u64, mean: f64, per: &[f64]) -> String {

@@ -202,7 +202,8 @@ fn screen(a: &ScreenArgs) -> anyhow::Result<measure::screen::ScreenReport> {
     if let Some(t) = tables.first() {
         if a.input.inputs.len() > 1 {
             bail!(
-                "{} is a RETURNS.csv (one row per run); screen it alone, not together with other                  inputs",
+                "{} is a RETURNS.csv (one row per run); screen it alone, not together with other \
+                 inputs",
                 t.display()
             );
         }

@@ -479,7 +479,8 @@ fn seed_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
     s.table(&["arm", "collapsed seeds", "seeds", "runs"], rows);
     if let Some(t) = &c.target {
         s.para(format!(
-            "Target iteration {} ({}): a run counts only if its last complete scan is at or past              it.{}",
+            "Target iteration {} ({}): a run counts only if its last complete scan is at or \
+             past it.{}",
             t.iteration,
             t.source,
             if c.short_runs.is_empty() {
