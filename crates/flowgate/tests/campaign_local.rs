@@ -69,6 +69,11 @@ fn campaign_runs_resumes_and_redoes_nothing_finished() {
     // The ablation is its own arm in the seed-level test, and the report names no absolute path.
     assert!(md.contains("| F vs F0.15 | "), "{md}");
     assert!(md.contains("| F0.15 | 1 | F0.15_s1 | 4 | 2,4 |"), "{md}");
+    // Seed-level tests count runs that reached the campaign's iterations.
+    assert!(
+        md.contains("Target iteration 4 (the campaign's iterations)") && md.contains("Every run with a series reached it."),
+        "{md}"
+    );
     assert!(
         !md.contains(&root.display().to_string()),
         "absolute path in report"

@@ -176,10 +176,11 @@ fn each_episode_records_the_sum_of_its_rewards_and_its_length() {
             Some(f) => assert_eq!(&outcomes, f, "envs={envs}"),
         }
     }
-    // Task 1, episode 4: 7 steps of 0.75 = 5.25 (exact in binary).
+    // Task 0, episode 3: 6 steps of 0.25 + 3 · 0.125 = 0.625, a return of 3.75 (exact in
+    // binary).
     let f = first.unwrap();
-    assert_eq!(f[1][4].episode_return, Some(5.25));
-    assert_eq!(f[1][4].steps, 7);
+    assert_eq!(f[0][3].episode_return, Some(3.75));
+    assert_eq!(f[0][3].steps, 6);
 }
 
 #[test]
