@@ -71,7 +71,8 @@ fn campaign_runs_resumes_and_redoes_nothing_finished() {
     assert!(md.contains("| F0.15 | 1 | F0.15_s1 | 4 | 2,4 |"), "{md}");
     // Seed-level tests count runs that reached the campaign's iterations.
     assert!(
-        md.contains("Target iteration 4 (the campaign's iterations)") && md.contains("Every run with a series reached it."),
+        md.contains("Target iteration 4 (the campaign's iterations)")
+            && md.contains("Every run with a series reached it."),
         "{md}"
     );
     assert!(

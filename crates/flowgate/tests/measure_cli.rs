@@ -370,7 +370,9 @@ fn target_iteration_leaves_a_run_that_stopped_early_out_of_the_seed_level_test()
     let mut s = String::from(HEADER);
     for it in (20..=100).step_by(20) {
         s.push_str(&format!("k_s1337,K,1337,{it},t0,2,30,canonical,campaign\n"));
-        s.push_str(&format!("k_s1337,K,1337,{it},t4,12,30,canonical,campaign\n"));
+        s.push_str(&format!(
+            "k_s1337,K,1337,{it},t4,12,30,canonical,campaign\n"
+        ));
     }
     let short = write(dir.path(), "short.csv", &s);
     let args = [csv.to_str().unwrap(), short.to_str().unwrap()];
@@ -381,7 +383,10 @@ fn target_iteration_leaves_a_run_that_stopped_early_out_of_the_seed_level_test()
     assert_eq!(s[0]["run"], "k_s1337");
     // K counts its one seed that reached 200, not the collapsed one that did not.
     let pair = &v["pairs"][0];
-    assert_eq!((pair["b_collapsed"].as_u64(), pair["b_seeds"].as_u64()), (Some(0), Some(1)));
+    assert_eq!(
+        (pair["b_collapsed"].as_u64(), pair["b_seeds"].as_u64()),
+        (Some(0), Some(1))
+    );
     let (rc, out, _) = flowgate(&["collapse", args[0], args[1]]);
     assert_eq!(rc, 0);
     assert!(
@@ -393,14 +398,20 @@ fn target_iteration_leaves_a_run_that_stopped_early_out_of_the_seed_level_test()
     assert!(v["short_runs"].as_array().unwrap().is_empty());
     assert_eq!(v["target"]["source"], "--target-iteration");
     assert_eq!(
-        (v["pairs"][0]["b_collapsed"].as_u64(), v["pairs"][0]["b_seeds"].as_u64()),
+        (
+            v["pairs"][0]["b_collapsed"].as_u64(),
+            v["pairs"][0]["b_seeds"].as_u64()
+        ),
         (Some(1), Some(2))
     );
 }
 
 /// The paper's Kitchen-complete family as an interchange CSV with returns: every run from one
 /// base checkpoint (iteration-0 return 2.0), scanned at 20 and 40.
-fn kitchen_rows() -> Vec<(String, &'static str, u64, Vec<(u64, f64, f64)>)> {
+/// (run, arm, seed, [(iteration, mean return, within-evaluation SD)]).
+type KitchenRun = (String, &'static str, u64, Vec<(u64, f64, f64)>);
+
+fn kitchen_rows() -> Vec<KitchenRun> {
     let finals = [
         ("F", [1.00, 1.98, 3.38], [0.30, 0.80, 0.50]),
         ("R", [2.00, 2.50, 3.00], [0.40, 0.60, 0.20]),
@@ -447,7 +458,11 @@ fn return_collapse_and_screening_from_an_interchange_csv() {
     );
     for (run, arm, seed, evals) in kitchen_rows() {
         for (it, m, sd) in evals {
-            let (kind, w) = if it == 0 { ("tare", "base") } else { ("canonical", "") };
+            let (kind, w) = if it == 0 {
+                ("tare", "base")
+            } else {
+                ("canonical", "")
+            };
             s.push_str(&format!(
                 "{run},{arm},{seed},{it},kitchen-complete,0,10,{kind},lab,{m},{sd},{w}\n"
             ));
@@ -465,7 +480,10 @@ fn return_collapse_and_screening_from_an_interchange_csv() {
         .iter()
         .find(|r| r["run"] == "F_s42")
         .unwrap();
-    assert_eq!((f42["below"].as_u64(), f42["ever"].as_bool()), (Some(1), Some(true)));
+    assert_eq!(
+        (f42["below"].as_u64(), f42["ever"].as_bool()),
+        (Some(1), Some(true))
+    );
     check_kitchen(&json(&["screen", p.to_str().unwrap()]));
     let (rc, out, _) = flowgate(&["screen", p.to_str().unwrap()]);
     assert_eq!(rc, 0);

@@ -774,7 +774,10 @@ mod tests {
     #[test]
     fn legend_keys_follow_the_stroke_pattern() {
         let solid = vec![(0, 0), (24, 0)];
-        assert_eq!(key_strokes(Dash::Solid), [solid.clone(), solid.clone(), solid.clone(), solid]);
+        assert_eq!(
+            key_strokes(Dash::Solid),
+            [solid.clone(), solid.clone(), solid.clone(), solid]
+        );
         // 8 on, 5 off: strokes at 0–8 and 13–21, then the first again.
         let k = key_strokes(Dash::Dashed);
         assert_eq!(k[0], vec![(0, 0), (8, 0)]);

@@ -122,7 +122,9 @@ fn run_family(ds: &Dataset, tares: &Tares, run: &Run, s: &[&Scan], task: &str) -
         .run(&tu.tare.run)
         .and_then(|r| r.scans.iter().find(|x| x.source == tu.tare.source))
         .expect("a tare is a scan of the dataset");
-    let tare_run = ds.run(&tu.tare.run).expect("a tare's run is in the dataset");
+    let tare_run = ds
+        .run(&tu.tare.run)
+        .expect("a tare's run is in the dataset");
     let tare = returns_of(tare_run, tare_scan, task)?;
     let mut evaluations = Vec::new();
     for sc in s {

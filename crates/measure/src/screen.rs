@@ -42,7 +42,11 @@ pub struct ReturnRow {
 /// interchange CSV never does).
 pub fn is_returns_table(path: &Path) -> bool {
     use std::io::BufRead;
-    if path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase) != Some("csv".into())
+    if path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        != Some("csv".into())
     {
         return false;
     }

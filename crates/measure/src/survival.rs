@@ -27,9 +27,9 @@ const OFFSET_X: f64 = 0.006;
 const OFFSET_Y: f64 = 0.008;
 
 /// What the figure's caption says about the offsets.
-pub const OFFSET_NOTE: &str = "Within an arm's panel the seeds' curves are drawn offset from one \
-     another by 0.6% of the iteration axis and 0.008 in survival, so that identical steps do not \
-     hide each other; the tables give the exact values.";
+pub const OFFSET_NOTE: &str = "Within a panel the curves (an arm's seeds, or the arms) are drawn \
+     offset from one another by 0.6% of the iteration axis and 0.008 in survival, so that \
+     identical steps do not hide each other; the tables give the exact values.";
 
 /// One task-seed pair.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -231,32 +231,32 @@ impl SurvivalReport {
             legend: true,
             ..Panel::default()
         };
+        // Curve j of n drawn j − (n − 1)/2 steps of OFFSET_X of the span and OFFSET_Y away.
+        let offset = |c: &Curve, j: usize, n: usize| -> Vec<(f64, f64)> {
+            let f = j as f64 - (n as f64 - 1.0) / 2.0;
+            let (dx, dy) = (f * OFFSET_X * x_max, f * OFFSET_Y);
+            c.points().iter().map(|&(x, y)| (x + dx, y + dy)).collect()
+        };
         let mut panels = Vec::new();
         for a in &arms {
             let runs: Vec<&Curve> = self.per_run.iter().filter(|c| c.arm == a.arm).collect();
-            let n = runs.len();
             let series = runs
                 .iter()
                 .enumerate()
-                .map(|(j, c)| {
-                    // Centred offsets: j − (n − 1)/2 steps of OFFSET_X of the span and OFFSET_Y.
-                    let f = j as f64 - (n as f64 - 1.0) / 2.0;
-                    let (dx, dy) = (f * OFFSET_X * x_max, f * OFFSET_Y);
-                    let pts = c.points().iter().map(|&(x, y)| (x + dx, y + dy)).collect();
-                    Series {
-                        color: Some(color(&c.arm)),
-                        ..Series::step(c.label.clone(), pts).seed_styled(j)
-                    }
+                .map(|(j, c)| Series {
+                    color: Some(color(&c.arm)),
+                    ..Series::step(c.label.clone(), offset(c, j, runs.len())).seed_styled(j)
                 })
                 .collect();
             panels.push(panel(format!("Arm {}: per seed", a.arm), series));
         }
         let pooled = arms
             .iter()
-            .map(|c| Series {
+            .enumerate()
+            .map(|(j, c)| Series {
                 color: Some(color(&c.arm)),
                 width: 3,
-                ..Series::step(c.label.clone(), c.points())
+                ..Series::step(c.label.clone(), offset(c, j, arms.len()))
             })
             .collect();
         panels.push(panel("Per arm (pooled task-seed pairs)".into(), pooled));

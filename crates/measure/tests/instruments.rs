@@ -6,9 +6,9 @@ use std::path::Path;
 
 use measure::allocation::{allocation, read_log, AllocationOptions};
 use measure::input::{load, LoadOptions};
+use measure::plot::{Dash, Marker, PALETTE};
 use measure::rescoring::rescoring;
 use measure::scan::ScanKind;
-use measure::plot::{Dash, Marker, PALETTE};
 use measure::screen::{read_returns, screen};
 use measure::survival::survival;
 
@@ -229,7 +229,11 @@ fn survival_figure_gives_every_seed_its_own_style_and_keeps_identical_steps_apar
     let titles: Vec<&str> = fig.panels.iter().map(|p| p.title.as_str()).collect();
     assert_eq!(
         titles,
-        ["Arm K: per seed", "Arm F: per seed", "Per arm (pooled task-seed pairs)"]
+        [
+            "Arm K: per seed",
+            "Arm F: per seed",
+            "Per arm (pooled task-seed pairs)"
+        ]
     );
     let k = &fig.panels[0].series;
     assert_eq!(k.len(), 3);
@@ -244,7 +248,10 @@ fn survival_figure_gives_every_seed_its_own_style_and_keeps_identical_steps_apar
     );
     // One colour per arm, the same in its panel and in the pooled one.
     assert!(k.iter().all(|x| x.color == Some(PALETTE[0])));
-    assert!(fig.panels[1].series.iter().all(|x| x.color == Some(PALETTE[1])));
+    assert!(fig.panels[1]
+        .series
+        .iter()
+        .all(|x| x.color == Some(PALETTE[1])));
     assert_eq!(fig.panels[2].series[0].color, Some(PALETTE[0]));
     // The same curve three times, drawn apart: centred offsets in x and y.
     let first: Vec<(f64, f64)> = k.iter().map(|x| x.points[1]).collect();
@@ -253,8 +260,12 @@ fn survival_figure_gives_every_seed_its_own_style_and_keeps_identical_steps_apar
     assert!(first[0].1 < first[1].1 && first[1].1 < first[2].1);
     assert_eq!(first[1], truth);
     assert!((first[2].1 - first[1].1 - 0.008).abs() < 1e-12);
-    // The pooled curves are drawn where they are.
-    assert_eq!(fig.panels[2].series[0].points, s.per_arm.iter().find(|c| c.arm == "K").unwrap().points());
+    // The pooled curves of the two arms, identical here, are drawn apart too.
+    let pooled = &fig.panels[2].series;
+    let k_true = s.per_arm.iter().find(|c| c.arm == "K").unwrap().points();
+    assert_eq!(pooled[0].points.len(), k_true.len());
+    assert!((pooled[1].points[1].1 - pooled[0].points[1].1 - 0.008).abs() < 1e-12);
+    assert!((pooled[0].points[1].1 + 0.004 - k_true[1].1).abs() < 1e-12);
     let png = dir.path().join("survival.png");
     fig.save_png(&png).unwrap();
 }

@@ -141,7 +141,13 @@ fn a_run_short_of_the_target_is_left_out_of_the_screening_and_named() {
     assert_eq!(r.short_runs.len(), 1);
     assert_eq!(r.short_runs[0].run, "K_s45");
     let f = &r.families[0];
-    assert!(!f.runs.iter().find(|x| x.run == "K_s45").unwrap().reached_target);
+    assert!(
+        !f.runs
+            .iter()
+            .find(|x| x.run == "K_s45")
+            .unwrap()
+            .reached_target
+    );
     // Its iteration-0 return still enters the common tare (every run of the family does).
     assert_eq!(f.runs.len(), 10);
     let s = screen_families(&r, "F").unwrap();
@@ -168,7 +174,7 @@ fn runs_from_different_base_checkpoints_are_refused() {
         &root.join("R_s43"),
         &record("R_s43", "R", 43, 0, 2.0, 0.5, "sha-other"),
     );
-    let ds = load(&[root.clone()], &LoadOptions::default()).unwrap();
+    let ds = load(std::slice::from_ref(&root), &LoadOptions::default()).unwrap();
     let e = return_collapse(&ds, None).unwrap_err().to_string();
     assert!(
         e.contains("family kitchen-complete")
@@ -206,7 +212,11 @@ fn one_shared_tare_is_one_base_even_without_a_weights_record() {
     let ds = load(&[root], &LoadOptions::default()).unwrap();
     let r = return_collapse(&ds, None).unwrap();
     let f = &r.families[0];
-    assert!(f.base.starts_with("the one tare scan run pretrained"), "{}", f.base);
+    assert!(
+        f.base.starts_with("the one tare scan run pretrained"),
+        "{}",
+        f.base
+    );
     assert!(close(f.common_tare, 2.5, 1e-12));
     assert_eq!(r.not_measured[0].run, "pretrained");
 }
@@ -220,7 +230,7 @@ fn scans_without_returns_are_refused_naming_the_scan() {
         o.episode_return = None;
     }
     let p = common::write_record(&root.join("K_s44"), &old);
-    let ds = load(&[root.clone()], &LoadOptions::default()).unwrap();
+    let ds = load(std::slice::from_ref(&root), &LoadOptions::default()).unwrap();
     let e = return_collapse(&ds, None).unwrap_err().to_string();
     assert!(
         e.contains("run K_s44 iteration 40")
@@ -292,9 +302,7 @@ fn csv_error(body: &str) -> String {
         ),
     )
     .unwrap();
-    load(&[p], &LoadOptions::default())
-        .unwrap_err()
-        .to_string()
+    load(&[p], &LoadOptions::default()).unwrap_err().to_string()
 }
 
 #[test]
@@ -310,7 +318,10 @@ fn bad_return_cells_name_the_row_and_column() {
         "{e}"
     );
     let e = csv_error("a,F,1,0,t,1,2,tare,lab,NaN,0.5,w\n");
-    assert!(e.contains("column `return`: NaN is not a finite number"), "{e}");
+    assert!(
+        e.contains("column `return`: NaN is not a finite number"),
+        "{e}"
+    );
     let e = csv_error("a,F,1,0,t,1,2,tare,lab,1,0.5,w\na,F,1,0,u,1,2,tare,lab,1,0.5,v\n");
     assert!(
         e.contains("row 2 (line 3), column `weights`")

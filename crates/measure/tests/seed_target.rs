@@ -93,7 +93,8 @@ fn a_run_that_stopped_early_is_named_and_left_out_of_the_seed_level_counts() {
     let text = r.to_text();
     assert!(
         text.contains("Target iteration 100 (the runs' configured run.iterations)")
-            && text.contains("not counted: K_s3 (arm K, seed 3): last complete scan at iteration 60"),
+            && text
+                .contains("not counted: K_s3 (arm K, seed 3): last complete scan at iteration 60"),
         "{text}"
     );
     let json = serde_json::to_value(&r).unwrap();
@@ -118,10 +119,15 @@ fn the_given_target_wins_and_a_target_everyone_reached_excludes_no_one() {
     assert_eq!((k.collapsed, k.runs.len()), (1, 3));
     assert!(r.to_text().contains("every run with a series reached it"));
     // A target past every run excludes them all from the counts (and names each).
-    let r = read(&[runs], Some(Target::given(120, "the campaign's iterations")));
+    let r = read(
+        &[runs],
+        Some(Target::given(120, "the campaign's iterations")),
+    );
     assert_eq!(r.short_runs.len(), 6);
     assert!(r.arms.is_empty() && r.pairs.is_empty());
-    assert!(r.short_runs[0].reason.contains("(the campaign's iterations)"));
+    assert!(r.short_runs[0]
+        .reason
+        .contains("(the campaign's iterations)"));
 }
 
 #[test]
@@ -140,10 +146,14 @@ fn configured_iterations_that_differ_take_the_largest_and_say_so() {
     let dir = tempfile::tempdir().unwrap();
     let runs = campaign(dir.path(), true);
     config(&runs.join("K_s3"), 60);
-    let r = read(&[runs.clone()], None);
+    let r = read(std::slice::from_ref(&runs), None);
     let t = r.target.unwrap();
     assert_eq!(t.iteration, 100);
-    assert!(t.source.contains("K_s3 60") && t.source.contains("F_s1 100"), "{}", t.source);
+    assert!(
+        t.source.contains("K_s3 60") && t.source.contains("F_s1 100"),
+        "{}",
+        t.source
+    );
     // A malformed config.json is an error naming the file.
     std::fs::write(runs.join("F_s1").join("config.json"), "{").unwrap();
     let ds = load(&[runs], &LoadOptions::default()).unwrap();

@@ -166,7 +166,13 @@ fn each_episode_records_the_sum_of_its_rewards_and_its_length() {
                 let step = Dense::reward(t.task, o.episode) as f32 as f64;
                 let want: f64 = (0..len).map(|_| step).sum();
                 assert_eq!(o.steps, len, "task {} episode {}", t.task, o.episode);
-                assert_eq!(o.episode_return, Some(want), "task {} episode {}", t.task, o.episode);
+                assert_eq!(
+                    o.episode_return,
+                    Some(want),
+                    "task {} episode {}",
+                    t.task,
+                    o.episode
+                );
                 assert!(!o.success);
             }
         }
@@ -196,7 +202,13 @@ fn builtin_sparse_reward_gives_return_one_on_success() {
     for t in &r.tasks {
         for o in &t.outcomes {
             let want = if o.success { 1.0 } else { 0.0 };
-            assert_eq!(o.episode_return, Some(want), "{} episode {}", t.name, o.episode);
+            assert_eq!(
+                o.episode_return,
+                Some(want),
+                "{} episode {}",
+                t.name,
+                o.episode
+            );
         }
     }
     // The record carries the returns through JSON under the key `return`.
