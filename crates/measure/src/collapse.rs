@@ -15,8 +15,9 @@
 //! ever, as do last and sustained; pooled and sustained, and last and sustained, imply nothing
 //! about each other (the paper's two cases).
 //!
-//! The seed-level counts and Fisher tests count only runs that reached the target iteration
-//! ([`crate::target`]); the others keep their per-run readings and are listed with the reason.
+//! The seed-level counts and Fisher tests ([`crate::seeds`]) count only runs that reached the
+//! target iteration ([`crate::target`]); the others keep their per-run readings and are listed
+//! with the reason.
 
 use std::collections::BTreeMap;
 
@@ -25,8 +26,9 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::input::{Dataset, Excluded, Run, Scan};
 use crate::scan::ScanKind;
-use crate::stats::{fisher_min_attainable, fisher_two_sided, wilson, Wilson, Z95};
-use crate::table::{iter_or_none, iters, names_or_none, num, Table};
+pub use crate::seeds::{ArmPair, ArmSeeds};
+use crate::stats::{wilson, Wilson, Z95};
+use crate::table::{iter_or_none, iters, names_or_none, Table};
 use crate::tare::{below_exact, Tares};
 use crate::target::{ShortRun, Target};
 
@@ -155,31 +157,6 @@ pub struct RunCollapse {
 pub struct NotMeasured {
     pub run: String,
     pub reason: String,
-}
-
-/// The seeds of one arm at the seed level.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ArmSeeds {
-    pub arm: String,
-    pub runs: Vec<String>,
-    pub seeds: Vec<u64>,
-    /// Runs with at least one pooled-collapsed task.
-    pub collapsed: usize,
-    pub notes: Vec<String>,
-}
-
-/// Seed-level Fisher test of two arms on the pooled definition.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ArmPair {
-    pub a: String,
-    pub b: String,
-    pub a_collapsed: usize,
-    pub a_seeds: usize,
-    pub b_collapsed: usize,
-    pub b_seeds: usize,
-    pub p: f64,
-    /// Smallest p any outcome could give with these seed counts.
-    pub min_attainable: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -361,99 +338,18 @@ pub fn collapse(ds: &Dataset, opts: &CollapseOptions) -> Result<CollapseReport> 
             Err(n) => not_measured.push(n),
         }
     }
-    let (target, short_runs) = reached(ds, &runs, opts.target.as_ref())?;
-    let counted: Vec<&RunCollapse> = runs
-        .iter()
-        .filter(|r| !short_runs.iter().any(|x| x.run == r.run))
-        .collect();
-    let arms = arm_seeds(&counted);
-    let mut pairs = Vec::new();
-    for i in 0..arms.len() {
-        for j in i + 1..arms.len() {
-            let (a, b) = (&arms[i], &arms[j]);
-            let (na, nb) = (a.runs.len(), b.runs.len());
-            pairs.push(ArmPair {
-                a: a.arm.clone(),
-                b: b.arm.clone(),
-                a_collapsed: a.collapsed,
-                a_seeds: na,
-                b_collapsed: b.collapsed,
-                b_seeds: nb,
-                p: fisher_two_sided(
-                    a.collapsed as u64,
-                    (na - a.collapsed) as u64,
-                    b.collapsed as u64,
-                    (nb - b.collapsed) as u64,
-                ),
-                min_attainable: fisher_min_attainable(na as u64, nb as u64),
-            });
-        }
-    }
+    let seeds = crate::seeds::seed_level(ds, &runs, opts.target.as_ref())?;
     Ok(CollapseReport {
         window_size: opts.window,
         runs,
         not_measured,
-        target,
-        short_runs,
-        arms,
-        pairs,
+        target: seeds.target,
+        short_runs: seeds.short_runs,
+        arms: seeds.arms,
+        pairs: seeds.pairs,
         excluded: ds.excluded(),
         skipped: ds.skipped.clone(),
     })
-}
-
-/// The target of `runs` and the runs that stop before it.
-pub(crate) fn reached(
-    ds: &Dataset,
-    runs: &[RunCollapse],
-    given: Option<&Target>,
-) -> Result<(Option<Target>, Vec<ShortRun>)> {
-    let measured: Vec<(&str, u64)> = runs
-        .iter()
-        .map(|r| (r.run.as_str(), r.last_iteration))
-        .collect();
-    let target = crate::target::resolve(ds, given, &measured)?;
-    let short = match &target {
-        None => Vec::new(),
-        Some(t) => runs
-            .iter()
-            .filter(|r| r.last_iteration < t.iteration)
-            .map(|r| ShortRun::new(&r.run, &r.arm, r.seed, r.last_iteration, t))
-            .collect(),
-    };
-    Ok((target, short))
-}
-
-fn arm_seeds(runs: &[&RunCollapse]) -> Vec<ArmSeeds> {
-    let mut by_arm: BTreeMap<&str, Vec<&RunCollapse>> = BTreeMap::new();
-    for &r in runs {
-        by_arm.entry(&r.arm).or_default().push(r);
-    }
-    by_arm
-        .into_iter()
-        .map(|(arm, rs)| {
-            let mut notes = Vec::new();
-            let mut by_seed: BTreeMap<u64, Vec<&str>> = BTreeMap::new();
-            for r in &rs {
-                by_seed.entry(r.seed).or_default().push(&r.run);
-            }
-            for (seed, names) in by_seed.iter().filter(|(_, n)| n.len() > 1) {
-                notes.push(format!(
-                    "{} runs share seed {seed} ({}); each run is counted as one seed — give \
-                     ablations their own arm label if they are not replicates",
-                    names.len(),
-                    names.join(", ")
-                ));
-            }
-            ArmSeeds {
-                arm: arm.to_string(),
-                runs: rs.iter().map(|r| r.run.clone()).collect(),
-                seeds: rs.iter().map(|r| r.seed).collect(),
-                collapsed: rs.iter().filter(|r| r.definitions.pooled.count > 0).count(),
-                notes,
-            }
-        })
-        .collect()
 }
 
 fn frac(d: &Definition, total: usize) -> String {
@@ -560,43 +456,12 @@ impl CollapseReport {
             }
             out.push_str(&t.render());
         }
-        out.push_str(&target_text(self.target.as_ref(), &self.short_runs));
-        if !self.arms.is_empty() {
-            out.push_str("\nSeed level (seeds with ≥1 pooled-collapsed task)\n");
-            let mut t = Table::new(&["arm", "collapsed", "seeds", "runs"]);
-            for a in &self.arms {
-                t.row(vec![
-                    a.arm.clone(),
-                    format!("{}/{}", a.collapsed, a.runs.len()),
-                    a.seeds
-                        .iter()
-                        .map(|s| s.to_string())
-                        .collect::<Vec<_>>()
-                        .join(","),
-                    a.runs.join(","),
-                ]);
-            }
-            out.push_str(&t.render());
-            for a in &self.arms {
-                for n in &a.notes {
-                    out.push_str(&format!("note: arm {}: {n}\n", a.arm));
-                }
-            }
-        }
-        if !self.pairs.is_empty() {
-            out.push_str("\nFisher exact, two-sided, pooled definition\n");
-            let mut t = Table::new(&["arms", "a", "b", "p", "smallest attainable p"]);
-            for p in &self.pairs {
-                t.row(vec![
-                    format!("{} vs {}", p.a, p.b),
-                    format!("{}/{}", p.a_collapsed, p.a_seeds),
-                    format!("{}/{}", p.b_collapsed, p.b_seeds),
-                    num(Some(p.p), 3),
-                    num(Some(p.min_attainable), 3),
-                ]);
-            }
-            out.push_str(&t.render());
-        }
+        out.push_str(&crate::seeds::seed_text(
+            self.target.as_ref(),
+            &self.short_runs,
+            &self.arms,
+            &self.pairs,
+        ));
         out.push_str(&notes_text(
             &self.not_measured,
             &self.excluded,
@@ -604,28 +469,6 @@ impl CollapseReport {
         ));
         out
     }
-}
-
-/// The target iteration and the runs the seed-level counts leave out.
-pub(crate) fn target_text(target: Option<&Target>, short: &[ShortRun]) -> String {
-    let Some(t) = target else {
-        return String::new();
-    };
-    let mut out = format!(
-        "\nTarget iteration {} ({}): seed-level counts include only runs whose last complete \
-         scan is at or past it\n",
-        t.iteration, t.source
-    );
-    if short.is_empty() {
-        out.push_str("  every run with a series reached it\n");
-    }
-    for r in short {
-        out.push_str(&format!(
-            "  not counted: {} (arm {}, seed {}): {}\n",
-            r.run, r.arm, r.seed, r.reason
-        ));
-    }
-    out
 }
 
 /// The shared tail of every report: what was not measured, excluded or skipped.

@@ -19,6 +19,7 @@ pub mod rescoring;
 pub mod returns;
 pub mod scan;
 pub mod screen;
+pub mod seeds;
 pub mod stats;
 pub mod survival;
 pub mod table;

@@ -353,7 +353,7 @@ impl ReturnReport {
             }
             out.push_str(&t.render());
         }
-        out.push_str(&crate::collapse::target_text(
+        out.push_str(&crate::seeds::target_text(
             self.target.as_ref(),
             &self.short_runs,
         ));

@@ -372,7 +372,7 @@ impl ScreenReport {
             ]);
         }
         out.push_str(&t.render());
-        out.push_str(&crate::collapse::target_text(
+        out.push_str(&crate::seeds::target_text(
             self.target.as_ref(),
             &self.not_counted,
         ));

@@ -57,9 +57,10 @@ pub fn wilson_at_rate(rate: f64, n: u64, z: f64) -> Result<Wilson> {
     let denom = 1.0 + z2 / nf;
     let centre = (rate + z2 / (2.0 * nf)) / denom;
     let spread = z / denom * (rate * (1.0 - rate) / nf + z2 / (4.0 * nf * nf)).sqrt();
-    // Clamp rounding at the ends: at k = 0 the lower bound is 0 exactly, not −1e-17.
-    let lo = (centre - spread).max(0.0);
-    let hi = (centre + spread).min(1.0);
+    // Clamp rounding at the ends: at k = 0 the lower bound is 0 exactly, not −1e-17, and the
+    // interval always holds the rate (at k = n the upper bound rounds to 1 − 2e-16 otherwise).
+    let lo = (centre - spread).max(0.0).min(rate);
+    let hi = (centre + spread).min(1.0).max(rate);
     Ok(Wilson {
         rate,
         lo,
@@ -73,6 +74,14 @@ pub fn wilson_at_rate(rate: f64, n: u64, z: f64) -> Result<Wilson> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn upper_bound_below_the_rate_at_k_equal_n() {
+        // 1153/1153: the formula's upper bound rounds to 0.9999999999999998 < 1.
+        let w = wilson(1153, 1153, Z95).unwrap();
+        assert_eq!((w.rate, w.hi), (1.0, 1.0));
+        assert!(w.lo < 1.0 && w.lo > 0.99);
+    }
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
         (a - b).abs() <= tol
