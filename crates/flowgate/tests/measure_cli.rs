@@ -225,20 +225,7 @@ fn kitchen_complete_screening() {
          kitchen-complete,R,42,2.00,0.40\nkitchen-complete,R,43,2.50,0.60\nkitchen-complete,R,44,3.00,0.20\n\
          kitchen-complete,K,42,3.40,0.70\nkitchen-complete,K,43,3.50,0.10\nkitchen-complete,K,44,3.78,0.50\n",
     );
-    let v = json(&["screen", p.to_str().unwrap()]);
-    let k = v["arms"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|a| a["arm"] == "K")
-        .unwrap()
-        .clone();
-    assert!((f(&k["difference"]) - 1.44).abs() < 1e-9);
-    assert!((f(&k["owner"]["ruler"]) - 1.20).abs() < 5e-3);
-    assert_eq!(k["owner"]["separates"], true);
-    assert!((f(&k["strict"]["margin"]) - 0.18).abs() < 1e-9);
-    assert!((f(&k["strict"]["ruler"]) - 0.98).abs() < 5e-3);
-    assert_eq!(k["strict"]["separates"], false);
+    check_kitchen(&json(&["screen", p.to_str().unwrap()]));
     let (rc, out, _) = flowgate(&["screen", p.to_str().unwrap()]);
     assert_eq!(rc, 0);
     assert!(out.contains("+1.44") && out.contains("yes up"), "{out}");

@@ -183,12 +183,10 @@ pub(crate) fn optional_cell<'a>(
     col: usize,
     name: &'a str,
 ) -> Option<Cell<'a>> {
-    t.optional[col].map(|i| Cell {
-        table: t,
-        row,
-        line,
-        column: name,
+    let i = t.optional[col]?;
+    Some(Cell {
         text: rec.get(i).unwrap_or(""),
+        ..cell(t, row, line, rec, 0, name)
     })
 }
 
