@@ -9,6 +9,7 @@
 
 pub mod doc;
 mod figures;
+mod seeds;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -39,6 +40,9 @@ pub struct ReportOptions {
     pub arm_order: Vec<String>,
     /// Lines about where the runs came from (campaign file, wall time), shown first.
     pub notes: Vec<String>,
+    /// The iteration a run must reach to enter the seed-level counts (a campaign's
+    /// `iterations`); `None` resolves it from the runs' configurations ([`crate::target`]).
+    pub target: Option<crate::target::Target>,
 }
 
 impl Default for ReportOptions {
@@ -49,6 +53,7 @@ impl Default for ReportOptions {
             labels: BTreeMap::new(),
             arm_order: Vec::new(),
             notes: Vec::new(),
+            target: None,
         }
     }
 }
@@ -119,6 +124,7 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         &ds,
         &CollapseOptions {
             window: opts.window,
+            target: opts.target.clone(),
         },
     )?;
     // Survival reads the same collapse readings rather than computing them again.
@@ -168,7 +174,8 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         .push(pool_section(&computed.collapse, opts, sd_ruler));
     doc.sections
         .push(definitions_section(&computed.collapse, opts));
-    doc.sections.push(seed_section(&computed.collapse, opts));
+    doc.sections
+        .push(seeds::seed_section(&computed.collapse, opts));
     doc.sections.push(figures::curves_section(
         &ds,
         &tares,
@@ -442,64 +449,6 @@ fn definitions_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
             ],
             rows,
         );
-    }
-    s
-}
-
-fn seed_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
-    let mut s = Section::new("Seed-level tests");
-    s.para(
-        "Per arm, the seeds with at least one pooled-collapsed task; per pair of arms, the \
-         two-sided Fisher exact test on (seeds with ≥ 1 pooled-collapsed task, seeds without) and \
-         the smallest p those seed counts can reach. The task-seed pairs of one seed share one \
-         training trajectory; the independent unit is the seed.",
-    );
-    let mut arms: Vec<_> = c.arms.iter().collect();
-    arms.sort_by_key(|a| arm_key(&opts.arm_order, &a.arm));
-    let rows = arms
-        .iter()
-        .map(|a| {
-            vec![
-                a.arm.clone(),
-                frac(a.collapsed, a.runs.len()),
-                a.seeds
-                    .iter()
-                    .map(u64::to_string)
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                a.runs.join(", "),
-            ]
-        })
-        .collect();
-    s.table(&["arm", "collapsed seeds", "seeds", "runs"], rows);
-    let notes: Vec<String> = arms.iter().flat_map(|a| a.notes.clone()).collect();
-    if !notes.is_empty() {
-        s.list(notes);
-    }
-    let mut pairs: Vec<_> = c.pairs.iter().collect();
-    pairs.sort_by_key(|p| {
-        (
-            arm_key(&opts.arm_order, &p.a),
-            arm_key(&opts.arm_order, &p.b),
-        )
-    });
-    let rows: Vec<Vec<String>> = pairs
-        .iter()
-        .map(|p| {
-            vec![
-                format!("{} vs {}", p.a, p.b),
-                frac(p.a_collapsed, p.a_seeds),
-                frac(p.b_collapsed, p.b_seeds),
-                format!("{:.3}", p.p),
-                format!("{:.3}", p.min_attainable),
-            ]
-        })
-        .collect();
-    if rows.is_empty() {
-        s.para("Fisher exact: fewer than two arms with a series, no pair to test.");
-    } else {
-        s.para("Fisher exact, two-sided, pooled definition:")
-            .table(&["arms", "a", "b", "p", "smallest attainable p"], rows);
     }
     s
 }
