@@ -1,6 +1,8 @@
 include!("../../build-support/torch_rpath.rs");
+include!("../../build-support/mujoco_rpath.rs");
 fn main() {
     emit_torch_rpath();
+    emit_mujoco_rpath();
     // The code version recorded in configs, checkpoints and instruments.
     let git = std::process::Command::new("git")
         .args(["describe", "--always", "--dirty", "--abbrev=12"])

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod bridge;
 pub mod builtin;
+pub mod mujoco;
 
 pub use bridge::{BridgeConfig, BridgeEnv, BridgeSuite};
 pub use builtin::{BuiltinConfig, BuiltinSuite};
@@ -53,8 +54,11 @@ pub struct EpisodeId {
 /// What one environment step returned for one slot.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepOut {
-    /// Sparse reward: 1 on the step the episode succeeds, else 0.
-    pub reward: f32,
+    /// The step's reward: sparse suites (built-in, Meta-World) give 1 on the step the episode
+    /// succeeds, else 0; dense suites (the MuJoCo locomotion envs, gym envs) their own reward.
+    /// f64, because dense rewards and the returns summed from them are f64 in the reference
+    /// envs (gymnasium); a trainer that keeps f32 tensors converts where it stores them.
+    pub reward: f64,
     /// The episode ended because it succeeded (the predicate held `success_hold` steps).
     pub terminated: bool,
     /// The episode ended at the time limit (never set together with `terminated`).

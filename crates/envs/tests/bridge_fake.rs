@@ -338,7 +338,7 @@ fn sparse_reward_on_the_step_the_hold_completes_else_truncation_at_the_horizon()
     let mut env = s.make_env(&[0]).unwrap();
     env.reset(0, ep(0, 0)).unwrap();
     env.step(&[0], &[0.25], &mut out[..1]).unwrap();
-    assert!((out[0].reward - (x0 + 0.25)).abs() < 1e-6);
+    assert!((out[0].reward - f64::from(x0 + 0.25)).abs() < 1e-6);
 }
 
 #[test]

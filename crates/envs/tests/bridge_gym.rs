@@ -58,7 +58,7 @@ fn pendulum_reward_and_action_scaling_follow_the_env_formula() {
             let u = 2.0 * a[j] as f64;
             let r = -(theta * theta + 0.1 * w * w + 0.001 * u * u);
             assert!(
-                (out[j].reward as f64 - r).abs() < 1e-4 * (1.0 + r.abs()),
+                (out[j].reward - r).abs() < 1e-4 * (1.0 + r.abs()),
                 "step {t} slot {j}: reward {} vs formula {r}",
                 out[j].reward
             );
@@ -89,10 +89,10 @@ fn same_identity_gives_the_same_episode_in_any_slot_and_env() {
     let x0 = obs(a.as_ref(), 0)[0];
     let out = step(a.as_mut(), &[0], &[0.25]);
     assert!((obs(a.as_ref(), 0)[0] - (x0 + 0.5)).abs() < 1e-6);
-    assert!((out[0].reward - (x0 + 0.5)).abs() < 1e-6);
+    assert!((out[0].reward - f64::from(x0 + 0.5)).abs() < 1e-6);
     // Out-of-range actions are clipped to the space.
     let out = step(a.as_mut(), &[0], &[3.0]);
-    assert!((out[0].reward - (x0 + 2.5)).abs() < 1e-5);
+    assert!((out[0].reward - f64::from(x0 + 2.5)).abs() < 1e-5);
 }
 
 #[test]

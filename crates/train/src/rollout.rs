@@ -344,7 +344,7 @@ impl Collector {
                     self.tracks[s]
                         .actions
                         .extend_from_slice(&acts[j * ad..(j + 1) * ad]);
-                    reward[s] += outs[j].reward;
+                    reward[s] += outs[j].reward as f32;
                     if outs[j].done() {
                         ended[s] = Some(outs[j]);
                     } else {

@@ -154,7 +154,7 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
                 .map(|x| x.clamp(-1.0, 1.0))
                 .collect();
             reference.env.step(&[s], &a, &mut out).unwrap();
-            raw[s] += out[0].reward;
+            raw[s] += out[0].reward as f32;
             if out[0].done() {
                 ended[s] = Some(out[0]);
                 break;

@@ -549,8 +549,9 @@ impl BridgeEnv {
         s.done = terminated || truncated;
         StepOut {
             reward: match mode {
-                RewardMode::Sparse => f32::from(u8::from(terminated)),
-                RewardMode::Env => env_reward,
+                RewardMode::Sparse => f64::from(u8::from(terminated)),
+                // The protocol carries rewards as f32.
+                RewardMode::Env => f64::from(env_reward),
             },
             terminated,
             truncated,
