@@ -27,7 +27,7 @@ pub mod task;
 use std::collections::BTreeSet;
 use std::sync::{Arc, Mutex, Once};
 
-use mujoco_rs::prelude::{set_log_handler, MjData, MjLogMessage, MjModel};
+use mujoco_rs::prelude::{set_log_handler, MjData, MjLogMessage, MjModel, MjtLogLevel};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -54,7 +54,7 @@ pub struct MujocoConfig {
 
 /// MuJoCo's default handler prints warnings and appends them to `MUJOCO_LOG.TXT` in the
 /// current directory (Humanoid's model warns on every load that `settotalmass` is deprecated);
-/// ours prints each distinct message once to stderr and writes no file. Installed before the
+/// ours prints each distinct warning or error once to stderr and writes no file. Installed before the
 /// first model is loaded, which is the first use of MuJoCo in the process.
 fn route_mujoco_log() {
     static ONCE: Once = Once::new();
@@ -64,6 +64,10 @@ fn route_mujoco_log() {
 }
 
 fn log_once(m: &MjLogMessage) {
+    // Debug and info messages (compile timings) are not for the user.
+    if (m.level() as i32) < MjtLogLevel::mjLOG_WARNING as i32 {
+        return;
+    }
     static SEEN: Mutex<BTreeSet<String>> = Mutex::new(BTreeSet::new());
     let text = match m.body() {
         Some(b) if !b.is_empty() => format!("MuJoCo: {}: {b}", m.subject()),
