@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Installs the CPU-only libtorch 2.13.0 (from the PyPI torch wheel) into a project-local venv.
+# Installs the CPU-only libtorch 2.13.0 (from the PyPI torch wheel) into a project-local venv, and
+# MuJoCo 3.17.0 with gymnasium's locomotion models (scripts/setup-mujoco.sh, .venv-mujoco), which
+# the `envs` crate links and embeds: the workspace builds only after both.
 # Idempotent: a second run checks the version and returns. `FLOWGATE_CUDA=1` installs the full
 # wheel with its CUDA libraries instead (for `--features cuda` builds on GPU machines).
 set -euo pipefail
@@ -29,3 +31,4 @@ rel=${site#"$PWD/.venv/"}
 ln -sfn "$rel" .venv/site
 ln -sfn "site/torch" .venv/libtorch
 echo "libtorch $TORCH_VERSION ready at .venv/libtorch"
+./scripts/setup-mujoco.sh

@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Installs what the tests need and runs the whole test suite:
-# - libtorch (scripts/setup.sh) and the Python oracles the statistics and file formats are checked
+# - libtorch and MuJoCo (scripts/setup.sh; .venv-mujoco's gymnasium is the locomotion parity
+#   oracle) and the Python oracles the statistics and file formats are checked
 #   against (scipy, lifelines, numpy, safetensors) in .venv;
-# - Meta-World for the worker-bridge tests (scripts/setup-metaworld.sh, in .venv-metaworld);
+# - Meta-World for the worker-bridge tests (scripts/setup-metaworld.sh, in .venv-metaworld), and
+#   Franka Kitchen + robosuite for the Kitchen/Can bridge tests (scripts/setup-robotics.sh, in
+#   .venv-robotics);
 # - Debian's slurm-wlm + munge (a real single-node Slurm, started by scripts/ci-slurm.sh) for the
 #   Slurm executor test, and chromium for the report.html check (needs root for apt-get).
 set -euo pipefail
@@ -10,6 +13,7 @@ cd "$(dirname "$0")/.."
 ./scripts/setup.sh
 .venv/bin/pip install -q scipy==1.17.1 lifelines==0.30.3 numpy safetensors
 ./scripts/setup-metaworld.sh
+./scripts/setup-robotics.sh
 missing=()
 command -v slurmctld >/dev/null || missing+=(slurm-wlm)
 command -v munged >/dev/null || missing+=(munge)
@@ -26,4 +30,6 @@ fi
 bash scripts/ci-slurm.sh
 export FLOWGATE_PYTHON="$PWD/.venv/bin/python"
 export FLOWGATE_METAWORLD_PYTHON="$PWD/.venv-metaworld/bin/python"
+export FLOWGATE_MUJOCO_PYTHON="$PWD/.venv-mujoco/bin/python"
+export FLOWGATE_ROBOTICS_PYTHON="$PWD/.venv-robotics/bin/python"
 cargo test --workspace --locked "$@"

@@ -226,11 +226,164 @@ class MetaWorldSlot:
         self.env.close()
 
 
+# D4RL's kitchen observation layout (adept_envs, `goal_concat`): robot qpos (9), object qpos
+# (21), then the goal in the same 30 coordinates, zero except at the tasks' own entries.
+KITCHEN_OBS_DIM = 60
+
+
+class KitchenSlot:
+    """gymnasium-robotics' FrankaKitchen-v1 as D4RL's kitchen-*-v0 (what ReinFlow fine-tunes on).
+
+    `tasks` is the comma-separated subtask list (D4RL: complete and partial are microwave,
+    kettle, light switch, slide cabinet; mixed swaps the slide cabinet for the bottom burner).
+    The reward is the env's own: the number of subtasks completed on this step; the episode
+    succeeds (and the env terminates) once every subtask has been completed. The observation is
+    D4RL's 60 floats built from the env's: its noisy robot and object joint positions, then the
+    goal vector. Resets seed the env (its observation noise) with the episode's seed; the
+    initial state itself is fixed.
+    """
+
+    has_expert = False
+
+    def __init__(self, tasks, horizon):
+        import gymnasium
+        import gymnasium_robotics
+        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
+            OBS_ELEMENT_GOALS,
+            OBS_ELEMENT_INDICES,
+        )
+
+        np = np_mod()
+        gymnasium.register_envs(gymnasium_robotics)
+        self.tasks = tasks.split(",")
+        for t in self.tasks:
+            if t not in OBS_ELEMENT_GOALS:
+                raise WorkerError(f"kitchen: unknown subtask {t!r} (known: {sorted(OBS_ELEMENT_GOALS)})")
+        self.env = gymnasium.make(
+            "FrankaKitchen-v1",
+            tasks_to_complete=list(self.tasks),
+            max_episode_steps=max(int(horizon), 1) + 1,
+        )
+        self.goal = np.zeros(30)
+        for t in self.tasks:
+            self.goal[OBS_ELEMENT_INDICES[t]] = OBS_ELEMENT_GOALS[t]
+        self.name = "FrankaKitchen-v1[" + tasks + "]"
+        self.act = Box(self.env.action_space, self.name)
+        self.obs_dim = KITCHEN_OBS_DIM
+        self.max_episode_steps = None
+        self.obs = None
+
+    def flat(self, obs):
+        np = np_mod()
+        o = np.asarray(obs["observation"], dtype=np.float64)
+        return np.concatenate((o[:9], o[18:39], self.goal))
+
+    def reset(self, seed, variation):
+        if variation != NO_VARIATION:
+            raise WorkerError(f"{self.name}: the kitchen has no goal variations")
+        obs, _ = self.env.reset(seed=seed)
+        self.obs = obs
+        return self.flat(obs)
+
+    def step(self, a):
+        obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a))
+        self.obs = obs
+        flags = 0
+        if len(info.get("episode_task_completions", [])) == len(self.tasks):
+            flags |= FLAG_SUCCESS
+        if terminated:
+            flags |= FLAG_TERMINATED
+        return float(reward), flags, self.flat(obs)
+
+    def expert(self):
+        raise WorkerError(f"{self.name}: no scripted expert")
+
+    def close(self):
+        self.env.close()
+
+
+# robomimic's low-dimensional observation of its robosuite tasks (`low_dim_keys`), in order.
+ROBOMIMIC_STATE_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object-state")
+
+
+class RobosuiteSlot:
+    """A robosuite task with robomimic's settings (its `env_meta` for the Can dataset).
+
+    Panda, OSC_POSE deltas in [-1, 1] (robosuite 1.5's BASIC composite controller of the Panda:
+    the same OSC_POSE gains and limits as robomimic's env_meta), 20 Hz, sparse reward, object
+    state observed, no shaping. The observation is robomimic's low-dim vector: end-effector
+    position and quaternion, gripper joint positions and the object state (23 floats for Can).
+    Success is the env's `_check_success()`. Resets are soft (the model is not reloaded); the
+    env's generator (object placement) is reseeded in place with the episode's seed, so the
+    initial state is a pure function of it.
+    """
+
+    has_expert = False
+
+    def __init__(self, env_name, horizon):
+        import robosuite
+        from robosuite.controllers import load_composite_controller_config
+
+        self.env = robosuite.make(
+            env_name,
+            robots="Panda",
+            controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            use_object_obs=True,
+            reward_shaping=False,
+            control_freq=20,
+            ignore_done=True,
+            hard_reset=False,
+            horizon=max(int(horizon), 1) + 1,
+        )
+        self.name = env_name
+        lo, hi = self.env.action_spec
+        import gymnasium
+
+        self.act = Box(gymnasium.spaces.Box(lo, hi, dtype=np_mod().float64), env_name)
+        self.obs_dim = int(self.flat(self.env.reset()).size)
+        self.max_episode_steps = None
+        self.obs = None
+
+    def flat(self, obs):
+        np = np_mod()
+        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1) for k in ROBOMIMIC_STATE_KEYS])
+
+    def reset(self, seed, variation):
+        if variation != NO_VARIATION:
+            raise WorkerError(f"{self.name}: robosuite tasks have no goal variations")
+        np = np_mod()
+        # Placement samplers hold this very generator: reseed it in place.
+        self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        obs = self.env.reset()
+        self.obs = obs
+        return self.flat(obs)
+
+    def step(self, a):
+        obs, reward, _done, _info = self.env.step(self.act.to_env(a))
+        self.obs = obs
+        flags = FLAG_SUCCESS if self.env._check_success() else 0
+        return float(reward), flags, self.flat(obs)
+
+    def expert(self):
+        raise WorkerError(f"{self.name}: no scripted expert")
+
+    def close(self):
+        self.env.close()
+
+
 def versions(kind):
     import importlib.metadata as md
 
     out = {"python": sys.version.split()[0]}
-    for pkg in ["numpy", "gymnasium"] + (["metaworld", "mujoco"] if kind == "metaworld" else []):
+    extra = {
+        "metaworld": ["metaworld", "mujoco"],
+        "kitchen": ["gymnasium-robotics", "mujoco"],
+        "robosuite": ["robosuite", "mujoco"],
+    }.get(kind, [])
+    for pkg in ["numpy", "gymnasium"] + extra:
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
@@ -278,8 +431,17 @@ class Worker:
             make = lambda t: MetaWorldSlot(h["tasks"][t], t, h["horizon"], h["variation_seed"])
         elif kind == "gym":
             make = lambda t: GymSlot(h["tasks"][t], h["env_kwargs"], h["horizon"])
+        elif kind in ("kitchen", "robosuite"):
+            pkg, script = {
+                "kitchen": ("gymnasium_robotics", "kitchen"),
+                "robosuite": ("robosuite", "robomimic-can"),
+            }[kind]
+            need(pkg, f"create its venv with scripts/setup-robotics.sh (for the {script} suites), "
+                 "or point suite.bridge.python at a Python that has it")
+            cls = KitchenSlot if kind == "kitchen" else RobosuiteSlot
+            make = lambda t: cls(h["tasks"][t], h["horizon"])
         else:
-            raise WorkerError(f"unknown worker kind {kind!r} (metaworld or gym)")
+            raise WorkerError(f"unknown worker kind {kind!r} (metaworld, gym, kitchen or robosuite)")
         # A probe (no slots) builds one env per task to report the shapes.
         if h["slots"]:
             self.slots = [make(t) for t in h["slots"]]
@@ -295,7 +457,7 @@ class Worker:
             if s is None:
                 tasks.append(None)
                 continue
-            obs_dim = s.obs_dim if isinstance(s, MetaWorldSlot) else s.flat.dim
+            obs_dim = s.flat.dim if isinstance(s, GymSlot) else s.obs_dim
             tasks.append(
                 {
                     "name": name,

@@ -5,6 +5,10 @@
 //! these two traits, so the built-in suite, MuJoCo tasks and Python gymnasium workers are
 //! interchangeable.
 //!
+//! Suites: [`builtin`] (the default tabletop suite), [`mujoco`] (gymnasium's locomotion envs on
+//! MuJoCo's C library, in process), [`bridge`] (Python simulators in worker processes:
+//! Meta-World, Franka Kitchen, robomimic Can, any gymnasium env).
+//!
 //! Episode identity (SPEC §5): `reset(slot, EpisodeId { task, index, seed })` puts the slot in
 //! the initial state that is a pure function of (suite, task, index, seed) — never of the number
 //! of slots, the thread count or when other episodes ended. No libtorch here.
@@ -322,9 +326,15 @@ impl StepCheck {
 }
 
 /// The suites that need no external files or processes, with their default configs (what
-/// `flowgate suite list` shows).
+/// `flowgate suite list` shows): the built-in suite and the MuJoCo locomotion suites.
 pub fn embedded_suites() -> Vec<Box<dyn Suite>> {
-    vec![Box::new(BuiltinSuite::default())]
+    let mut all: Vec<Box<dyn Suite>> = vec![Box::new(BuiltinSuite::default())];
+    // The models are embedded and SHA-pinned at build time and compiled by the tests, so a
+    // failure here is a broken build, not an input error.
+    for s in mujoco::MujocoSuite::all().expect("the embedded MuJoCo models compile") {
+        all.push(Box::new(s));
+    }
+    all
 }
 
 /// Deterministic 64-bit mixing of an episode identity into a generator seed (SplitMix64

@@ -15,13 +15,16 @@ use policy::PolicyConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SuiteConfig {
-    /// `builtin` (the embedded default), `metaworld-mt10`, or `gym:<EnvId>`.
+    /// `builtin` (the embedded default), `mujoco:<EnvId>` (Hopper-v5, Walker2d-v5,
+    /// HalfCheetah-v5, Ant-v5, Humanoid-v5, in process), `metaworld-mt10`, or `gym:<EnvId>`.
     pub name: String,
     /// Options of the built-in suite.
     pub builtin: envs::builtin::BuiltinConfig,
     /// Options of the Python worker bridge (`metaworld-mt10`, `gym:<EnvId>`): interpreter,
     /// workers, horizon, hold, timeouts, restart limit (defaults in `envs::BridgeConfig`).
     pub bridge: envs::BridgeConfig,
+    /// Options of the in-process MuJoCo locomotion suites (`mujoco:<EnvId>`): the horizon.
+    pub mujoco: envs::mujoco::MujocoConfig,
 }
 
 impl Default for SuiteConfig {
@@ -30,6 +33,7 @@ impl Default for SuiteConfig {
             name: "builtin".into(),
             builtin: envs::builtin::BuiltinConfig::default(),
             bridge: envs::BridgeConfig::default(),
+            mujoco: envs::mujoco::MujocoConfig::default(),
         }
     }
 }

@@ -14,6 +14,30 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
         "metaworld-mt10" => Ok(Box::new(envs::BridgeSuite::metaworld_mt10(
             cfg.bridge.clone(),
         )?)),
+        "robomimic-can" => Ok(Box::new(envs::BridgeSuite::robomimic_can(
+            cfg.bridge.clone(),
+        )?)),
+        other if other.starts_with("kitchen-") => {
+            match envs::BridgeSuite::kitchen(other, cfg.bridge.clone()) {
+                Some(s) => Ok(Box::new(s?)),
+                None => Err(TrainError::config(
+                    "suite.name",
+                    format!(
+                        "unknown kitchen suite {other:?} (known: kitchen-complete, \
+                         kitchen-partial, kitchen-mixed)"
+                    ),
+                )),
+            }
+        }
+        other if other.starts_with(envs::mujoco::PREFIX) => {
+            match envs::mujoco::MujocoSuite::by_name(other, &cfg.mujoco) {
+                Some(s) => Ok(Box::new(s?)),
+                None => Err(TrainError::config(
+                    "suite.name",
+                    format!("unknown MuJoCo suite {other:?} (known: {})", mujoco_names()),
+                )),
+            }
+        }
         other if other.starts_with("gym:") => {
             let ids: Vec<String> = other["gym:".len()..]
                 .split(',')
@@ -24,8 +48,19 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
         other => Err(TrainError::config(
             "suite.name",
             format!(
-                "unknown suite {other:?} (known: builtin, metaworld-mt10, gym:<EnvId>[,<EnvId>…])"
+                "unknown suite {other:?} (known: builtin, metaworld-mt10, kitchen-complete, \
+                 kitchen-partial, kitchen-mixed, robomimic-can, {}, gym:<EnvId>[,<EnvId>…])",
+                mujoco_names()
             ),
         )),
     }
+}
+
+/// The MuJoCo locomotion suites' names, comma-separated.
+fn mujoco_names() -> String {
+    envs::mujoco::Locomotion::ALL
+        .iter()
+        .map(|t| format!("{}{}", envs::mujoco::PREFIX, t.id()))
+        .collect::<Vec<_>>()
+        .join(", ")
 }

@@ -22,6 +22,7 @@
 pub mod link;
 pub mod metaworld;
 pub mod protocol;
+pub mod robotics;
 pub mod script;
 
 mod env;
@@ -145,15 +146,22 @@ impl BridgeConfig {
 
     /// The interpreter the workers run under (see [`BridgeConfig::python`]).
     pub fn resolve_python(&self) -> PathBuf {
+        self.resolve_python_in("FLOWGATE_BRIDGE_PYTHON", ".venv-metaworld")
+    }
+
+    /// Like [`BridgeConfig::resolve_python`] with another variable and venv: `python` if set,
+    /// else `$var`, else `<venv>/bin/python` in the current directory or a parent, else
+    /// `python3` (the Kitchen and Can suites: `FLOWGATE_ROBOTICS_PYTHON`, `.venv-robotics`).
+    pub fn resolve_python_in(&self, var: &str, venv: &str) -> PathBuf {
         if !self.python.is_empty() {
             return PathBuf::from(&self.python);
         }
-        if let Some(p) = std::env::var_os("FLOWGATE_BRIDGE_PYTHON").filter(|p| !p.is_empty()) {
+        if let Some(p) = std::env::var_os(var).filter(|p| !p.is_empty()) {
             return PathBuf::from(p);
         }
         if let Ok(cwd) = std::env::current_dir() {
             for dir in cwd.ancestors() {
-                let p = dir.join(".venv-metaworld/bin/python");
+                let p = dir.join(venv).join("bin/python");
                 if p.exists() {
                     return p;
                 }
@@ -253,6 +261,25 @@ impl BridgeSuite {
         BridgeSuite::new(def, cfg, Arc::new(launcher))
     }
 
+    /// A Franka Kitchen suite (`kitchen-complete`, `kitchen-partial`, `kitchen-mixed`);
+    /// `None` for another name. Starts no process until [`Suite::make`].
+    pub fn kitchen(name: &str, cfg: BridgeConfig) -> Option<Result<Self, EnvError>> {
+        let def = robotics::kitchen_def(name, &cfg)?;
+        Some(Self::robotics(def, cfg))
+    }
+
+    /// robomimic's Can in state mode (`robomimic-can`); starts no process until [`Suite::make`].
+    pub fn robomimic_can(cfg: BridgeConfig) -> Result<Self, EnvError> {
+        let def = robotics::can_def(&cfg);
+        Self::robotics(def, cfg)
+    }
+
+    fn robotics(def: SuiteDef, cfg: BridgeConfig) -> Result<Self, EnvError> {
+        let python = cfg.resolve_python_in(ROBOTICS_PYTHON_VAR, ROBOTICS_VENV);
+        let launcher = python_launcher(&python)?;
+        BridgeSuite::new(def, cfg, Arc::new(launcher))
+    }
+
     /// Gymnasium envs `ids` (one task each) as suite `gym:<ids joined by ','>`. Starts one
     /// probe worker to read the envs' shapes and time limits.
     pub fn gym(ids: &[String], cfg: BridgeConfig) -> Result<Self, EnvError> {
@@ -300,6 +327,10 @@ fn variation_of(def: &SuiteDef, cfg: &BridgeConfig, episode: EpisodeId) -> Optio
         .then(|| (episode_seed(&def.spec.name, episode, 1) % cfg.variations as u64) as u32)
 }
 
+/// The variable and venv that name the Kitchen and Can suites' interpreter by default.
+pub const ROBOTICS_PYTHON_VAR: &str = "FLOWGATE_ROBOTICS_PYTHON";
+pub const ROBOTICS_VENV: &str = ".venv-robotics";
+
 /// A suite that needs something outside the binary, as `flowgate suite list` shows it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct OptionalSuite {
@@ -311,23 +342,46 @@ pub struct OptionalSuite {
     pub python_found: bool,
 }
 
-/// The optional suites with a fixed spec (Meta-World MT10); starts no process.
+/// The optional suites with a fixed spec (Meta-World MT10, Franka Kitchen, robomimic Can);
+/// starts no process.
 pub fn optional_suites() -> Vec<OptionalSuite> {
     let cfg = BridgeConfig::default();
-    let python = cfg.resolve_python();
-    let found = if python.components().count() > 1 {
-        python.exists()
-    } else {
-        // A bare name (python3): look it up on PATH.
-        std::env::var_os("PATH")
-            .is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(&python).exists()))
+    let found = |python: &Path| {
+        if python.components().count() > 1 {
+            python.exists()
+        } else {
+            // A bare name (python3): look it up on PATH.
+            std::env::var_os("PATH")
+                .is_some_and(|p| std::env::split_paths(&p).any(|d| d.join(python).exists()))
+        }
     };
-    vec![OptionalSuite {
-        spec: metaworld::mt10_def(&cfg).spec,
-        requires: "a Python with metaworld==3.1.1 (scripts/setup-metaworld.sh creates \
-                   .venv-metaworld; or set suite.bridge.python)"
-            .into(),
+    let entry = |spec: SuiteSpec, requires: &str, python: PathBuf| OptionalSuite {
+        spec,
+        requires: requires.into(),
+        python_found: found(&python),
         python: python.display().to_string(),
-        python_found: found,
-    }]
+    };
+    let robotics_python = cfg.resolve_python_in(ROBOTICS_PYTHON_VAR, ROBOTICS_VENV);
+    let mut all = vec![entry(
+        metaworld::mt10_def(&cfg).spec,
+        "a Python with metaworld==3.1.1 (scripts/setup-metaworld.sh creates .venv-metaworld; \
+         or set suite.bridge.python)",
+        cfg.resolve_python(),
+    )];
+    for (name, _, _) in robotics::KITCHEN {
+        let def = robotics::kitchen_def(name, &cfg).expect("a listed kitchen suite");
+        all.push(entry(
+            def.spec,
+            "a Python with gymnasium-robotics==1.4.2 and mujoco==3.3.0 (scripts/setup-robotics.sh \
+             creates .venv-robotics; or set suite.bridge.python)",
+            robotics_python.clone(),
+        ));
+    }
+    all.push(entry(
+        robotics::can_def(&cfg).spec,
+        "a Python with robosuite==1.5.2 and mujoco==3.3.0 (scripts/setup-robotics.sh creates \
+         .venv-robotics; or set suite.bridge.python)",
+        robotics_python,
+    ));
+    all
 }

@@ -53,8 +53,7 @@ pub struct MujocoConfig {
 }
 
 /// MuJoCo's default handler prints warnings and appends them to `MUJOCO_LOG.TXT` in the
-/// current directory (Humanoid's model warns on every load that `settotalmass` is deprecated);
-/// ours prints each distinct warning or error once to stderr and writes no file. Installed before the
+/// current directory; ours prints each distinct warning or error once to stderr and writes no file. Installed before the
 /// first model is loaded, which is the first use of MuJoCo in the process.
 fn route_mujoco_log() {
     static ONCE: Once = Once::new();
@@ -64,8 +63,12 @@ fn route_mujoco_log() {
 }
 
 fn log_once(m: &MjLogMessage) {
-    // Debug and info messages (compile timings) are not for the user.
-    if (m.level() as i32) < MjtLogLevel::mjLOG_WARNING as i32 {
+    // Debug and info messages (compile timings) are not for the user, and neither is the
+    // deprecation notice of the pinned humanoid.xml (gymnasium's own, on every load).
+    if (m.level() as i32) < MjtLogLevel::mjLOG_WARNING as i32
+        || m.subject()
+            .starts_with("compiler attribute 'settotalmass' is deprecated")
+    {
         return;
     }
     static SEEN: Mutex<BTreeSet<String>> = Mutex::new(BTreeSet::new());

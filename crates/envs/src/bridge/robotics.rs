@@ -1,0 +1,111 @@
+//! Franka Kitchen and robomimic's Can through the bridge, as ReinFlow fine-tunes on them.
+//!
+//! **Kitchen** (`kitchen-complete`, `kitchen-partial`, `kitchen-mixed`; PyPI
+//! `gymnasium-robotics==1.4.2` on `mujoco==3.3.0`): gymnasium-robotics' `FrankaKitchen-v1` with
+//! the subtasks of D4RL's `kitchen-*-v0`, which ReinFlow's configs name. complete and partial
+//! share one env (microwave, kettle, light switch, slide cabinet: D4RL's two differ only in
+//! their datasets); mixed has microwave, kettle, bottom burner, light switch. Observation: D4RL's
+//! 60 floats (robot joint positions 9, object joint positions 21, the goal in the same 30
+//! coordinates); action: 9 joint-velocity targets in [-1, 1]; the reward is the env's, the
+//! number of subtasks completed on the step (an episode's return counts them, 4 at most);
+//! success — every subtask done — ends the episode. Horizon 280 (D4RL's and ReinFlow's).
+//!
+//! **Can** (`robomimic-can`; PyPI `robosuite==1.5.2`): robosuite's `PickPlaceCan` with
+//! robomimic's settings (Panda, OSC_POSE deltas, 20 Hz, sparse reward, object observed); the
+//! state observation is robomimic's low-dim vector (end-effector position 3 and quaternion 4,
+//! gripper joints 2, object state 14: 23 floats), the action 7 floats in [-1, 1]; success is
+//! the env's `_check_success()`, the reward sparse. Horizon 300 (ReinFlow's). Image
+//! observations (robomimic's camera frames) are not carried yet.
+//!
+//! Resets seed the env with the episode's seed (Kitchen: its observation noise, the initial
+//! state is fixed; Can: the object placement), so an episode is a pure function of its
+//! identity. There are no scripted experts.
+
+use super::{BridgeConfig, RewardMode, SuiteDef};
+use crate::{SuiteSpec, TaskSpec};
+
+pub const KITCHEN_OBS_DIM: usize = 60;
+pub const KITCHEN_ACT_DIM: usize = 9;
+/// D4RL's and ReinFlow's episode length for the kitchen.
+pub const KITCHEN_HORIZON: usize = 280;
+pub const CAN_OBS_DIM: usize = 23;
+pub const CAN_ACT_DIM: usize = 7;
+/// ReinFlow's (and DPPO's) `max_episode_steps` for robomimic Can.
+pub const CAN_HORIZON: usize = 300;
+
+/// (suite name, subtasks, instruction) of each kitchen suite.
+pub const KITCHEN: [(&str, &str, &str); 3] = [
+    (
+        "kitchen-complete",
+        "microwave,kettle,light switch,slide cabinet",
+        "open the microwave, move the kettle, turn on the light and slide the cabinet open",
+    ),
+    (
+        "kitchen-partial",
+        "microwave,kettle,light switch,slide cabinet",
+        "open the microwave, move the kettle, turn on the light and slide the cabinet open",
+    ),
+    (
+        "kitchen-mixed",
+        "microwave,kettle,bottom burner,light switch",
+        "open the microwave, move the kettle, turn on the bottom burner and the light",
+    ),
+];
+
+pub const CAN_SUITE: &str = "robomimic-can";
+
+fn resolved(cfg: &BridgeConfig, horizon: usize) -> (usize, usize) {
+    let h = if cfg.horizon == 0 {
+        horizon
+    } else {
+        cfg.horizon
+    };
+    (h, cfg.success_hold.max(1))
+}
+
+/// A kitchen suite's definition (`name` one of [`KITCHEN`]'s); `None` for another name.
+pub fn kitchen_def(name: &str, cfg: &BridgeConfig) -> Option<SuiteDef> {
+    let &(name, tasks, instruction) = KITCHEN.iter().find(|k| k.0 == name)?;
+    let (horizon, hold) = resolved(cfg, KITCHEN_HORIZON);
+    Some(SuiteDef {
+        spec: SuiteSpec {
+            name: name.into(),
+            obs_dim: KITCHEN_OBS_DIM,
+            act_dim: KITCHEN_ACT_DIM,
+            horizon,
+            success_hold: hold,
+            tasks: vec![TaskSpec {
+                name: name.trim_start_matches("kitchen-").into(),
+                instruction: instruction.into(),
+            }],
+        },
+        kind: "kitchen".into(),
+        worker_tasks: vec![tasks.into()],
+        reward: RewardMode::Env,
+        has_expert: false,
+        uses_variations: false,
+    })
+}
+
+/// robomimic Can in state mode.
+pub fn can_def(cfg: &BridgeConfig) -> SuiteDef {
+    let (horizon, hold) = resolved(cfg, CAN_HORIZON);
+    SuiteDef {
+        spec: SuiteSpec {
+            name: CAN_SUITE.into(),
+            obs_dim: CAN_OBS_DIM,
+            act_dim: CAN_ACT_DIM,
+            horizon,
+            success_hold: hold,
+            tasks: vec![TaskSpec {
+                name: "can".into(),
+                instruction: "pick up the can and place it in its bin".into(),
+            }],
+        },
+        kind: "robosuite".into(),
+        worker_tasks: vec!["PickPlaceCan".into()],
+        reward: RewardMode::Sparse,
+        has_expert: false,
+        uses_variations: false,
+    }
+}

@@ -1,0 +1,155 @@
+//! Franka Kitchen (gymnasium-robotics) and robomimic's Can (robosuite) through the real worker:
+//! the fixed specs, D4RL's kitchen observation layout, episodes as pure functions of their
+//! identity (the same identity in another slot gives the same bits, also after replaying the
+//! same actions), and sparse rewards under random actions.
+//!
+//! Needs `.venv-robotics` (scripts/setup-robotics.sh) or `FLOWGATE_ROBOTICS_PYTHON`; fails,
+//! never skips, when it is missing.
+
+mod common;
+
+use std::path::PathBuf;
+
+use common::{obs, step};
+
+use envs::bridge::robotics::{CAN_SUITE, KITCHEN};
+use envs::bridge::{BridgeConfig, BridgeSuite};
+use envs::{EpisodeId, Suite};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn python() -> String {
+    let p = std::env::var_os("FLOWGATE_ROBOTICS_PYTHON")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-robotics/bin/python")
+        });
+    assert!(
+        p.exists(),
+        "the Kitchen/Can bridge tests need the robotics venv's Python at {} (run \
+         scripts/setup-robotics.sh or set FLOWGATE_ROBOTICS_PYTHON)",
+        p.display()
+    );
+    p.display().to_string()
+}
+
+fn cfg() -> BridgeConfig {
+    BridgeConfig {
+        python: python(),
+        workers: 1,
+        start_timeout_s: 600.0,
+        step_timeout_s: 120.0,
+        ..BridgeConfig::default()
+    }
+}
+
+fn ep(index: u64) -> EpisodeId {
+    EpisodeId {
+        task: 0,
+        index,
+        seed: 2,
+    }
+}
+
+#[test]
+fn specs_are_fixed_and_need_no_process() {
+    let none = BridgeConfig {
+        python: "/nonexistent/python".into(),
+        ..BridgeConfig::default()
+    };
+    for (name, _, _) in KITCHEN {
+        let s = BridgeSuite::kitchen(name, none.clone()).unwrap().unwrap();
+        let spec = s.spec();
+        assert_eq!(spec.name, name);
+        assert_eq!(
+            (spec.obs_dim, spec.act_dim, spec.horizon, spec.success_hold),
+            (60, 9, 280, 1)
+        );
+        assert_eq!(spec.tasks.len(), 1);
+    }
+    assert!(BridgeSuite::kitchen("kitchen-bogus", none.clone()).is_none());
+    let s = BridgeSuite::robomimic_can(none).unwrap();
+    let spec = s.spec();
+    assert_eq!(spec.name, CAN_SUITE);
+    assert_eq!(
+        (spec.obs_dim, spec.act_dim, spec.horizon, spec.success_hold),
+        (23, 7, 300, 1)
+    );
+}
+
+/// Resets slots 0 and 1 to the same identity and slot 2 to another, steps all three with
+/// random actions (slot 1 and 0 with the same), and checks the identity properties.
+fn identity_and_replay(suite: &BridgeSuite, steps: usize) -> Vec<Vec<f32>> {
+    let d = suite.spec().act_dim;
+    let mut env = suite.make(&[0, 0, 0]).unwrap();
+    env.reset(0, ep(5)).unwrap();
+    env.reset(1, ep(5)).unwrap();
+    env.reset(2, ep(6)).unwrap();
+    let first = obs(env.as_ref(), 0);
+    assert_eq!(first, obs(env.as_ref(), 1));
+    assert_ne!(first, obs(env.as_ref(), 2));
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut seen = vec![first];
+    for t in 0..steps {
+        let a: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f32> = (0..d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let all: Vec<f32> = a.iter().chain(&a).chain(&b).copied().collect();
+        let out = step(env.as_mut(), &[0, 1, 2], &all);
+        assert_eq!(out[0], out[1], "step {t}");
+        assert!(
+            out.iter().all(|o| !o.done() && o.reward == 0.0),
+            "step {t}: {out:?}"
+        );
+        let o = obs(env.as_ref(), 0);
+        assert_eq!(o, obs(env.as_ref(), 1), "step {t}");
+        seen.push(o);
+    }
+    // A new reset to the same identity starts the same episode again.
+    env.reset(2, ep(5)).unwrap();
+    assert_eq!(obs(env.as_ref(), 2), seen[0]);
+    seen
+}
+
+#[test]
+fn kitchen_complete_has_d4rls_observation_and_pure_episodes() {
+    let suite = BridgeSuite::kitchen("kitchen-complete", cfg())
+        .unwrap()
+        .unwrap();
+    let seen = identity_and_replay(&suite, 5);
+    // The goal block (entries 30..60): microwave -0.75 at qpos 22, the light switch at 17-18,
+    // the slide cabinet at 19, the kettle at 23-29; everything else 0.
+    let goal = &seen[0][30..];
+    let mut want = [0.0f32; 30];
+    want[17] = -0.69;
+    want[18] = -0.05;
+    want[19] = 0.37;
+    want[22] = -0.75;
+    want[23..30].copy_from_slice(&[-0.23, 0.75, 1.62, 0.99, 0.0, 0.0, -0.06]);
+    assert_eq!(goal, want);
+    // The robot starts near its rest pose; the state moves under random actions.
+    assert_ne!(seen[0][..9], seen[5][..9]);
+}
+
+#[test]
+fn kitchen_mixed_has_the_bottom_burner_instead_of_the_slide_cabinet() {
+    let suite = BridgeSuite::kitchen("kitchen-mixed", cfg())
+        .unwrap()
+        .unwrap();
+    let mut env = suite.make(&[0]).unwrap();
+    env.reset(0, ep(0)).unwrap();
+    let o = obs(env.as_ref(), 0);
+    assert_eq!((o[30 + 11], o[30 + 12]), (-0.88, -0.01));
+    assert_eq!(o[30 + 19], 0.0);
+}
+
+#[test]
+fn can_has_robomimics_state_and_pure_episodes() {
+    let suite = BridgeSuite::robomimic_can(cfg()).unwrap();
+    let seen = identity_and_replay(&suite, 5);
+    // Quaternions are unit length: the end effector's (3..7) and the can's (12..16).
+    for q in [&seen[0][3..7], &seen[0][12..16]] {
+        let n: f32 = q.iter().map(|x| x * x).sum();
+        assert!((n - 1.0).abs() < 1e-4, "{q:?}");
+    }
+}
