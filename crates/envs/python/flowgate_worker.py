@@ -302,8 +302,10 @@ class KitchenSlot:
         self.env.close()
 
 
-# robomimic's low-dimensional observation of its robosuite tasks (`low_dim_keys`), in order.
-ROBOMIMIC_STATE_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object-state")
+# robomimic's low-dimensional observation of its robosuite tasks (`low_dim_keys`), in order; its
+# `object` key is robosuite 1.4's object-state, whose order robosuite 1.5 changed: built here.
+ROBOMIMIC_ROBOT_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+ROBOMIMIC_OBJECT_KEYS = ("{o}_pos", "{o}_quat", "{o}_to_robot0_eef_pos", "{o}_to_robot0_eef_quat")
 
 
 class RobosuiteSlot:
@@ -320,10 +322,12 @@ class RobosuiteSlot:
 
     has_expert = False
 
-    def __init__(self, env_name, horizon):
+    def __init__(self, task, horizon):
         import robosuite
         from robosuite.controllers import load_composite_controller_config
 
+        env_name, _, obj = task.partition(":")
+        self.keys = ROBOMIMIC_ROBOT_KEYS + tuple(k.format(o=obj) for k in ROBOMIMIC_OBJECT_KEYS)
         self.env = robosuite.make(
             env_name,
             robots="Panda",
@@ -343,13 +347,21 @@ class RobosuiteSlot:
         import gymnasium
 
         self.act = Box(gymnasium.spaces.Box(lo, hi, dtype=np_mod().float64), env_name)
-        self.obs_dim = int(self.flat(self.env.reset()).size)
+        self.obs_dim = int(self.flat(self.fresh(self.env.reset())).size)
         self.max_episode_steps = None
         self.obs = None
 
     def flat(self, obs):
         np = np_mod()
-        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1) for k in ROBOMIMIC_STATE_KEYS])
+        missing = [k for k in self.keys if k not in obs]
+        if missing:
+            raise WorkerError(f"{self.name}: the env observes no {missing}")
+        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1) for k in self.keys])
+
+    def fresh(self, obs):
+        # Right after a reset the object-to-gripper poses read 0 (they use the gripper pose of
+        # the previous update); one forced update fills them in from the current state.
+        return self.env._get_observations(force_update=True)
 
     def reset(self, seed, variation):
         if variation != NO_VARIATION:
@@ -357,7 +369,7 @@ class RobosuiteSlot:
         np = np_mod()
         # Placement samplers hold this very generator: reseed it in place.
         self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
-        obs = self.env.reset()
+        obs = self.fresh(self.env.reset())
         self.obs = obs
         return self.flat(obs)
 

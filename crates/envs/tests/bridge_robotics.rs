@@ -147,9 +147,18 @@ fn kitchen_mixed_has_the_bottom_burner_instead_of_the_slide_cabinet() {
 fn can_has_robomimics_state_and_pure_episodes() {
     let suite = BridgeSuite::robomimic_can(cfg()).unwrap();
     let seen = identity_and_replay(&suite, 5);
-    // Quaternions are unit length: the end effector's (3..7) and the can's (12..16).
-    for q in [&seen[0][3..7], &seen[0][12..16]] {
+    // Quaternions are unit length: the end effector's (3..7), the can's (12..16) and the
+    // can's relative to the end effector (19..23), filled in from the first observation on.
+    for q in [&seen[0][3..7], &seen[0][12..16], &seen[0][19..23]] {
         let n: f32 = q.iter().map(|x| x * x).sum();
         assert!((n - 1.0).abs() < 1e-4, "{q:?}");
     }
+    // The relative position is in the gripper's frame: as long as the can-to-gripper distance.
+    let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    let world: Vec<f32> = (0..3).map(|k| seen[0][9 + k] - seen[0][k]).collect();
+    assert!(
+        (norm(&seen[0][16..19]) - norm(&world)).abs() < 1e-3,
+        "{:?}",
+        &seen[0]
+    );
 }

@@ -13,7 +13,8 @@
 //! **Can** (`robomimic-can`; PyPI `robosuite==1.5.2`): robosuite's `PickPlaceCan` with
 //! robomimic's settings (Panda, OSC_POSE deltas, 20 Hz, sparse reward, object observed); the
 //! state observation is robomimic's low-dim vector (end-effector position 3 and quaternion 4,
-//! gripper joints 2, object state 14: 23 floats), the action 7 floats in [-1, 1]; success is
+//! gripper joints 2, then the can's position, quaternion and both relative to the end effector:
+//! 23 floats, in robomimic's order), the action 7 floats in [-1, 1]; success is
 //! the env's `_check_success()`, the reward sparse. Horizon 300 (ReinFlow's). Image
 //! observations (robomimic's camera frames) are not carried yet.
 //!
@@ -103,7 +104,8 @@ pub fn can_def(cfg: &BridgeConfig) -> SuiteDef {
             }],
         },
         kind: "robosuite".into(),
-        worker_tasks: vec!["PickPlaceCan".into()],
+        // robosuite env, then the object whose state is observed.
+        worker_tasks: vec!["PickPlaceCan:Can".into()],
         reward: RewardMode::Sparse,
         has_expert: false,
         uses_variations: false,

@@ -150,6 +150,37 @@ mod tests {
             "{}",
             lines[11]
         );
-        assert!(lines[12].starts_with("gym:<EnvId>"));
+        assert_eq!(
+            lines[12],
+            "kitchen-complete: 1 tasks, obs 60, act 9, horizon 280, success hold 1"
+        );
+        assert!(lines[14].starts_with("  needs a Python with gymnasium-robotics==1.4.2"));
+        assert_eq!(
+            lines[21],
+            "robomimic-can: 1 tasks, obs 23, act 7, horizon 300, success hold 1"
+        );
+        assert!(lines[23].starts_with("  needs a Python with robosuite==1.5.2"));
+        assert!(lines[24].starts_with("gym:<EnvId>"));
+    }
+
+    #[test]
+    fn text_lists_the_mujoco_locomotion_suites() {
+        let specs: Vec<SuiteSpec> = envs::embedded_suites()
+            .iter()
+            .map(|s| s.spec().clone())
+            .collect();
+        let text = list_text(&specs);
+        for line in [
+            "mujoco:Hopper-v5: 1 tasks, obs 11, act 3, horizon 1000, success hold 1",
+            "mujoco:Walker2d-v5: 1 tasks, obs 17, act 6, horizon 1000, success hold 1",
+            "mujoco:HalfCheetah-v5: 1 tasks, obs 17, act 6, horizon 1000, success hold 1",
+            "mujoco:Ant-v5: 1 tasks, obs 105, act 8, horizon 1000, success hold 1",
+            "mujoco:Humanoid-v5: 1 tasks, obs 348, act 17, horizon 1000, success hold 1",
+        ] {
+            assert!(
+                text.lines().any(|l| l == line),
+                "missing {line:?} in\n{text}"
+            );
+        }
     }
 }
