@@ -353,8 +353,9 @@ mod tests {
         // Below 8: left to right.
         let a = [1e16, 1.0, -1e16];
         assert_eq!(np_sum(&a), (1e16 + 1.0) - 1e16);
-        // 8 accumulators: element 8 joins element 0 before the tree, so 1.0 survives.
-        let mut b = vec![0.0; 9];
+        // 8 accumulators: element 8 joins element 0 before the tree, so 1.0 survives (a left
+        // to right sum loses it).
+        let mut b = vec![0.0; 16];
         b[0] = 1e16;
         b[8] = -1e16;
         b[1] = 1.0;
