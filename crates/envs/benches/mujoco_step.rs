@@ -12,6 +12,9 @@
 //! Needs `.venv-mujoco` (scripts/setup-mujoco.sh) or `FLOWGATE_MUJOCO_PYTHON`.
 //! `cargo bench -p envs --bench mujoco_step` (`-- Hopper-v5` for one env).
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -21,21 +24,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 const ROUNDS: usize = 3;
-
-fn python() -> PathBuf {
-    let p = std::env::var_os("FLOWGATE_MUJOCO_PYTHON")
-        .filter(|p| !p.is_empty())
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-mujoco/bin/python")
-        });
-    assert!(
-        p.exists(),
-        "the bench needs {} (run scripts/setup-mujoco.sh)",
-        p.display()
-    );
-    p
-}
 
 /// Our env over the actions `acts` ([steps][act_dim]); returns steps/s and the controls it
 /// applied (f64, row-major).
@@ -83,7 +71,7 @@ fn gymnasium(id: &str, ctrls: &[f64], steps: usize) -> (f64, f64) {
     let bytes: Vec<u8> = ctrls.iter().flat_map(|a| a.to_le_bytes()).collect();
     std::fs::write(&path, bytes).expect("write controls");
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/gym_mujoco_bench.py");
-    let out = std::process::Command::new(python())
+    let out = std::process::Command::new(common::mujoco_python())
         .arg(script)
         .args([id, &path.display().to_string(), &steps.to_string()])
         .env("OMP_NUM_THREADS", "1")

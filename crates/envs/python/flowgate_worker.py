@@ -116,6 +116,7 @@ class GymSlot:
         self.name = env_id
         self.act = Box(self.env.action_space, env_id)
         self.flat = Flat(self.env.observation_space, env_id)
+        self.obs_dim = self.flat.dim
         spec = getattr(self.env, "spec", None)
         self.max_episode_steps = getattr(spec, "max_episode_steps", None)
         self.obs = None
@@ -133,13 +134,16 @@ class GymSlot:
         obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a))
         self.obs = obs
         flags = 0
-        if bool(info.get("success", False)):
+        if self.succeeded(info):
             flags |= FLAG_SUCCESS
         if terminated:
             flags |= FLAG_TERMINATED
         if truncated:
             flags |= FLAG_TRUNCATED
         return float(reward), flags, self.flat(obs)
+
+    def succeeded(self, info):
+        return bool(info.get("success", False))
 
     def expert(self):
         raise WorkerError(f"{self.name}: gymnasium envs have no scripted expert")
@@ -231,7 +235,7 @@ class MetaWorldSlot:
 KITCHEN_OBS_DIM = 60
 
 
-class KitchenSlot:
+class KitchenSlot(GymSlot):
     """gymnasium-robotics' FrankaKitchen-v1 as D4RL's kitchen-*-v0 (what ReinFlow fine-tunes on).
 
     `tasks` is the comma-separated subtask list (D4RL: complete and partial are microwave,
@@ -242,8 +246,6 @@ class KitchenSlot:
     goal vector. Resets seed the env (its observation noise) with the episode's seed; the
     initial state itself is fixed.
     """
-
-    has_expert = False
 
     def __init__(self, tasks, horizon):
         import gymnasium
@@ -259,47 +261,22 @@ class KitchenSlot:
         for t in self.tasks:
             if t not in OBS_ELEMENT_GOALS:
                 raise WorkerError(f"kitchen: unknown subtask {t!r} (known: {sorted(OBS_ELEMENT_GOALS)})")
-        self.env = gymnasium.make(
-            "FrankaKitchen-v1",
-            tasks_to_complete=list(self.tasks),
-            max_episode_steps=max(int(horizon), 1) + 1,
-        )
+        super().__init__("FrankaKitchen-v1", {"tasks_to_complete": list(self.tasks)}, horizon)
+        self.name = "FrankaKitchen-v1[" + tasks + "]"
         self.goal = np.zeros(30)
         for t in self.tasks:
             self.goal[OBS_ELEMENT_INDICES[t]] = OBS_ELEMENT_GOALS[t]
-        self.name = "FrankaKitchen-v1[" + tasks + "]"
-        self.act = Box(self.env.action_space, self.name)
+        self.flat = self.d4rl_obs
         self.obs_dim = KITCHEN_OBS_DIM
         self.max_episode_steps = None
-        self.obs = None
 
-    def flat(self, obs):
+    def d4rl_obs(self, obs):
         np = np_mod()
         o = np.asarray(obs["observation"], dtype=np.float64)
         return np.concatenate((o[:9], o[18:39], self.goal))
 
-    def reset(self, seed, variation):
-        if variation != NO_VARIATION:
-            raise WorkerError(f"{self.name}: the kitchen has no goal variations")
-        obs, _ = self.env.reset(seed=seed)
-        self.obs = obs
-        return self.flat(obs)
-
-    def step(self, a):
-        obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a))
-        self.obs = obs
-        flags = 0
-        if len(info.get("episode_task_completions", [])) == len(self.tasks):
-            flags |= FLAG_SUCCESS
-        if terminated:
-            flags |= FLAG_TERMINATED
-        return float(reward), flags, self.flat(obs)
-
-    def expert(self):
-        raise WorkerError(f"{self.name}: no scripted expert")
-
-    def close(self):
-        self.env.close()
+    def succeeded(self, info):
+        return len(info.get("episode_task_completions", [])) == len(self.tasks)
 
 
 # robomimic's low-dimensional observation of its robosuite tasks (`low_dim_keys`), in order; its
@@ -469,7 +446,7 @@ class Worker:
             if s is None:
                 tasks.append(None)
                 continue
-            obs_dim = s.flat.dim if isinstance(s, GymSlot) else s.obs_dim
+            obs_dim = s.obs_dim
             tasks.append(
                 {
                     "name": name,

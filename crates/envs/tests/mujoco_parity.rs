@@ -10,6 +10,8 @@
 //! Needs `.venv-mujoco` (scripts/setup-mujoco.sh, which the build needs anyway) or
 //! `FLOWGATE_MUJOCO_PYTHON`; it fails, never skips, when the interpreter is missing.
 
+mod common;
+
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -23,22 +25,6 @@ use serde_json::json;
 
 const STEPS: usize = 1000;
 const TOL: f64 = 1e-9;
-
-fn python() -> PathBuf {
-    let p = std::env::var_os("FLOWGATE_MUJOCO_PYTHON")
-        .filter(|p| !p.is_empty())
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-mujoco/bin/python")
-        });
-    assert!(
-        p.exists(),
-        "the MuJoCo parity test needs gymnasium's Python at {} (run scripts/setup-mujoco.sh or \
-         set FLOWGATE_MUJOCO_PYTHON)",
-        p.display()
-    );
-    p
-}
 
 /// What our env did in one episode.
 struct Episode {
@@ -134,7 +120,7 @@ fn oracle(runs: &[(Locomotion, Vec<Episode>)]) -> Reply {
     });
     let script =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/gym_mujoco_oracle.py");
-    let mut child = Command::new(python())
+    let mut child = Command::new(common::mujoco_python())
         .arg(&script)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())

@@ -24,6 +24,25 @@ pub fn python() -> PathBuf {
     p
 }
 
+/// `$FLOWGATE_MUJOCO_PYTHON`, else `<workspace>/.venv-mujoco/bin/python` (gymnasium's MuJoCo
+/// envs, the locomotion oracle); panics with the fix when it is missing (never skips).
+#[allow(dead_code)]
+pub fn mujoco_python() -> PathBuf {
+    let p = std::env::var_os("FLOWGATE_MUJOCO_PYTHON")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-mujoco/bin/python")
+        });
+    assert!(
+        p.exists(),
+        "gymnasium's MuJoCo envs are needed at {} (run scripts/setup-mujoco.sh or set \
+         FLOWGATE_MUJOCO_PYTHON)",
+        p.display()
+    );
+    p
+}
+
 /// The folder of the tests' own gymnasium envs (`flowgate_test_envs.py`).
 #[allow(dead_code)]
 pub fn test_envs_dir() -> String {
@@ -45,6 +64,7 @@ pub fn signal(pid: u32, sig: &str) {
 }
 
 /// The current observation of `slot`.
+#[allow(dead_code)]
 pub fn obs(env: &dyn VecEnv, slot: usize) -> Vec<f32> {
     let mut o = vec![0.0; env.spec().obs_dim];
     env.observe(slot, &mut o).unwrap();
