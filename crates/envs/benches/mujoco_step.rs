@@ -74,6 +74,8 @@ fn gymnasium(id: &str, ctrls: &[f64], steps: usize) -> (f64, f64) {
     let out = std::process::Command::new(common::mujoco_python())
         .arg(script)
         .args([id, &path.display().to_string(), &steps.to_string()])
+        // MuJoCo's Python bindings append warnings to MUJOCO_LOG.TXT in the working directory.
+        .current_dir(dir.path())
         .env("OMP_NUM_THREADS", "1")
         .output()
         .expect("run the gymnasium baseline");

@@ -120,8 +120,11 @@ fn oracle(runs: &[(Locomotion, Vec<Episode>)]) -> Reply {
     });
     let script =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/python/gym_mujoco_oracle.py");
+    // MuJoCo's Python bindings append warnings to MUJOCO_LOG.TXT in the working directory.
+    let scratch = tempfile::tempdir().expect("tempdir");
     let mut child = Command::new(common::mujoco_python())
         .arg(&script)
+        .current_dir(scratch.path())
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
