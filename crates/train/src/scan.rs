@@ -374,7 +374,7 @@ fn run_worker(
                 let lane = &mut lanes[l];
                 let run = lane.episode.as_mut().expect("running");
                 run.steps += 1;
-                run.ret += o.reward as f64;
+                run.ret += o.reward;
                 if o.done() {
                     env.observe(l, &mut obs)?;
                     let outcome = EpisodeOutcome {

@@ -152,7 +152,7 @@ impl VecEnv for DenseEnv {
             *t += 1;
             let end = *t >= Dense::length(id.index);
             out[j] = StepOut {
-                reward: Dense::reward(id.task, id.index) as f32,
+                reward: Dense::reward(id.task, id.index),
                 truncated: end,
                 env_terminal: end && *t < HORIZON,
                 ..StepOut::default()
@@ -206,8 +206,8 @@ fn each_episode_records_the_sum_of_its_rewards_and_its_length() {
         for t in &r.tasks {
             for o in &t.outcomes {
                 let len = Dense::length(o.episode);
-                // The f32 reward of each step, summed in f64 in step order.
-                let step = Dense::reward(t.task, o.episode) as f32 as f64;
+                // The reward of each step, summed in f64 in step order.
+                let step = Dense::reward(t.task, o.episode);
                 let want: f64 = (0..len).map(|_| step).sum();
                 assert_eq!(o.steps, len, "task {} episode {}", t.task, o.episode);
                 assert_eq!(
