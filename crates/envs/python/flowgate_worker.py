@@ -116,6 +116,7 @@ class GymSlot:
         self.name = env_id
         self.act = Box(self.env.action_space, env_id)
         self.flat = Flat(self.env.observation_space, env_id)
+        self.obs_dim = self.flat.dim
         spec = getattr(self.env, "spec", None)
         self.max_episode_steps = getattr(spec, "max_episode_steps", None)
         self.obs = None
@@ -133,13 +134,16 @@ class GymSlot:
         obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a))
         self.obs = obs
         flags = 0
-        if bool(info.get("success", False)):
+        if self.succeeded(info):
             flags |= FLAG_SUCCESS
         if terminated:
             flags |= FLAG_TERMINATED
         if truncated:
             flags |= FLAG_TRUNCATED
         return float(reward), flags, self.flat(obs)
+
+    def succeeded(self, info):
+        return bool(info.get("success", False))
 
     def expert(self):
         raise WorkerError(f"{self.name}: gymnasium envs have no scripted expert")
@@ -226,11 +230,149 @@ class MetaWorldSlot:
         self.env.close()
 
 
+# D4RL's kitchen observation layout (adept_envs, `goal_concat`): robot qpos (9), object qpos
+# (21), then the goal in the same 30 coordinates, zero except at the tasks' own entries.
+KITCHEN_OBS_DIM = 60
+
+
+class KitchenSlot(GymSlot):
+    """gymnasium-robotics' FrankaKitchen-v1 as D4RL's kitchen-*-v0 (what ReinFlow fine-tunes on).
+
+    `tasks` is the comma-separated subtask list (D4RL: complete and partial are microwave,
+    kettle, light switch, slide cabinet; mixed swaps the slide cabinet for the bottom burner).
+    The reward is the env's own: the number of subtasks completed on this step; the episode
+    succeeds (and the env terminates) once every subtask has been completed. The observation is
+    D4RL's 60 floats built from the env's: its noisy robot and object joint positions, then the
+    goal vector. Resets seed the env (its observation noise) with the episode's seed; the
+    initial state itself is fixed.
+    """
+
+    def __init__(self, tasks, horizon):
+        import gymnasium
+        import gymnasium_robotics
+        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
+            OBS_ELEMENT_GOALS,
+            OBS_ELEMENT_INDICES,
+        )
+
+        np = np_mod()
+        gymnasium.register_envs(gymnasium_robotics)
+        self.tasks = tasks.split(",")
+        for t in self.tasks:
+            if t not in OBS_ELEMENT_GOALS:
+                raise WorkerError(f"kitchen: unknown subtask {t!r} (known: {sorted(OBS_ELEMENT_GOALS)})")
+        super().__init__("FrankaKitchen-v1", {"tasks_to_complete": list(self.tasks)}, horizon)
+        self.name = "FrankaKitchen-v1[" + tasks + "]"
+        self.goal = np.zeros(30)
+        for t in self.tasks:
+            self.goal[OBS_ELEMENT_INDICES[t]] = OBS_ELEMENT_GOALS[t]
+        self.flat = self.d4rl_obs
+        self.obs_dim = KITCHEN_OBS_DIM
+        self.max_episode_steps = None
+
+    def d4rl_obs(self, obs):
+        np = np_mod()
+        o = np.asarray(obs["observation"], dtype=np.float64)
+        return np.concatenate((o[:9], o[18:39], self.goal))
+
+    def succeeded(self, info):
+        return len(info.get("episode_task_completions", [])) == len(self.tasks)
+
+
+# robomimic's low-dimensional observation of its robosuite tasks (`low_dim_keys`), in order; its
+# `object` key is robosuite 1.4's object-state, whose order robosuite 1.5 changed: built here.
+ROBOMIMIC_ROBOT_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
+ROBOMIMIC_OBJECT_KEYS = ("{o}_pos", "{o}_quat", "{o}_to_robot0_eef_pos", "{o}_to_robot0_eef_quat")
+
+
+class RobosuiteSlot:
+    """A robosuite task with robomimic's settings (its `env_meta` for the Can dataset).
+
+    Panda, OSC_POSE deltas in [-1, 1] (robosuite 1.5's BASIC composite controller of the Panda:
+    the same OSC_POSE gains and limits as robomimic's env_meta), 20 Hz, sparse reward, object
+    state observed, no shaping. The observation is robomimic's low-dim vector: end-effector
+    position and quaternion, gripper joint positions and the object state (23 floats for Can).
+    Success is the env's `_check_success()`. Resets are soft (the model is not reloaded); the
+    env's generator (object placement) is reseeded in place with the episode's seed, so the
+    initial state is a pure function of it.
+    """
+
+    has_expert = False
+
+    def __init__(self, task, horizon):
+        import robosuite
+        from robosuite.controllers import load_composite_controller_config
+
+        env_name, _, obj = task.partition(":")
+        self.keys = ROBOMIMIC_ROBOT_KEYS + tuple(k.format(o=obj) for k in ROBOMIMIC_OBJECT_KEYS)
+        self.env = robosuite.make(
+            env_name,
+            robots="Panda",
+            controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            use_object_obs=True,
+            reward_shaping=False,
+            control_freq=20,
+            ignore_done=True,
+            hard_reset=False,
+            horizon=max(int(horizon), 1) + 1,
+        )
+        self.name = env_name
+        lo, hi = self.env.action_spec
+        import gymnasium
+
+        self.act = Box(gymnasium.spaces.Box(lo, hi, dtype=np_mod().float64), env_name)
+        self.obs_dim = int(self.flat(self.fresh(self.env.reset())).size)
+        self.max_episode_steps = None
+        self.obs = None
+
+    def flat(self, obs):
+        np = np_mod()
+        missing = [k for k in self.keys if k not in obs]
+        if missing:
+            raise WorkerError(f"{self.name}: the env observes no {missing}")
+        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1) for k in self.keys])
+
+    def fresh(self, obs):
+        # Right after a reset the object-to-gripper poses read 0 (they use the gripper pose of
+        # the previous update); one forced update fills them in from the current state.
+        return self.env._get_observations(force_update=True)
+
+    def reset(self, seed, variation):
+        if variation != NO_VARIATION:
+            raise WorkerError(f"{self.name}: robosuite tasks have no goal variations")
+        np = np_mod()
+        # Placement samplers hold this very generator: reseed it in place.
+        self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        obs = self.fresh(self.env.reset())
+        self.obs = obs
+        return self.flat(obs)
+
+    def step(self, a):
+        obs, reward, _done, _info = self.env.step(self.act.to_env(a))
+        self.obs = obs
+        flags = FLAG_SUCCESS if self.env._check_success() else 0
+        return float(reward), flags, self.flat(obs)
+
+    def expert(self):
+        raise WorkerError(f"{self.name}: no scripted expert")
+
+    def close(self):
+        self.env.close()
+
+
 def versions(kind):
     import importlib.metadata as md
 
     out = {"python": sys.version.split()[0]}
-    for pkg in ["numpy", "gymnasium"] + (["metaworld", "mujoco"] if kind == "metaworld" else []):
+    extra = {
+        "metaworld": ["metaworld", "mujoco"],
+        "kitchen": ["gymnasium-robotics", "mujoco"],
+        "robosuite": ["robosuite", "mujoco"],
+    }.get(kind, [])
+    for pkg in ["numpy", "gymnasium"] + extra:
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
@@ -278,8 +420,17 @@ class Worker:
             make = lambda t: MetaWorldSlot(h["tasks"][t], t, h["horizon"], h["variation_seed"])
         elif kind == "gym":
             make = lambda t: GymSlot(h["tasks"][t], h["env_kwargs"], h["horizon"])
+        elif kind in ("kitchen", "robosuite"):
+            pkg, script = {
+                "kitchen": ("gymnasium_robotics", "kitchen"),
+                "robosuite": ("robosuite", "robomimic-can"),
+            }[kind]
+            need(pkg, f"create its venv with scripts/setup-robotics.sh (for the {script} suites), "
+                 "or point suite.bridge.python at a Python that has it")
+            cls = KitchenSlot if kind == "kitchen" else RobosuiteSlot
+            make = lambda t: cls(h["tasks"][t], h["horizon"])
         else:
-            raise WorkerError(f"unknown worker kind {kind!r} (metaworld or gym)")
+            raise WorkerError(f"unknown worker kind {kind!r} (metaworld, gym, kitchen or robosuite)")
         # A probe (no slots) builds one env per task to report the shapes.
         if h["slots"]:
             self.slots = [make(t) for t in h["slots"]]
@@ -295,7 +446,7 @@ class Worker:
             if s is None:
                 tasks.append(None)
                 continue
-            obs_dim = s.obs_dim if isinstance(s, MetaWorldSlot) else s.flat.dim
+            obs_dim = s.obs_dim
             tasks.append(
                 {
                     "name": name,
