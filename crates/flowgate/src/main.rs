@@ -26,6 +26,9 @@ enum Command {
     Measure(commands::measure::MeasureCommand),
     /// Demonstrations → behaviour cloning → checkpoint → tare scan
     Pretrain(commands::run::PretrainArgs),
+    /// A PPO teacher on an in-process env and the dataset it rolls out (offline data for pretrain)
+    #[command(subcommand)]
+    Teacher(commands::teacher::TeacherCommand),
     /// Score a checkpoint with a canonical or repeat scan
     Eval(commands::run::EvalArgs),
     /// PPO fine-tuning from a pretrained checkpoint (or --resume a run)
@@ -47,6 +50,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Suite(c) => commands::suite::run(c),
         Command::Measure(c) => commands::measure::run(c),
         Command::Pretrain(a) => commands::run::pretrain(a),
+        Command::Teacher(c) => commands::teacher::run(c),
         Command::Eval(a) => commands::run::eval(a),
         Command::Train(a) => commands::run::train(a),
         Command::Ckpt(c) => commands::ckpt::run(c),

@@ -105,6 +105,7 @@ fn report(labels: &[(&str, &str)]) -> (String, String, tempfile::TempDir) {
         arm_order: vec!["F".into(), "F0.15".into(), "K".into()],
         notes: vec!["campaign file: test".into()],
         target: None,
+        returns: false,
     };
     let (doc, _) = build(&ds, &opts, &out).unwrap();
     doc.write(&out).unwrap();

@@ -40,6 +40,43 @@ impl Default for NoiseHeadConfig {
     }
 }
 
+/// Which flow the velocity field is (the policy classes of ReinFlow's re-run).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FlowKind {
+    /// Rectified flow (ReinFlow's ReFlow): `v(x_t, t, o)`, trained by flow matching.
+    #[default]
+    Reflow,
+    /// A shortcut model (Frans et al. 2024, ReinFlow's ShortCut): `v(x_t, t, d, o)` conditioned
+    /// on the step size `d`, trained by flow matching at `d = 0` plus self-consistency at
+    /// dyadic `d` (see [`crate::shortcut`]).
+    Shortcut,
+}
+
+/// Settings of the ShortCut flow (`flow = "shortcut"`; ReinFlow's `pre_shortcut_mlp`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShortcutConfig {
+    /// Fraction of each batch trained for self-consistency (ReinFlow: 0.25); the rest is
+    /// flow matching at `d = 0`.
+    pub self_consistency_k: f64,
+    /// Dyadic step sizes trained for self-consistency: `d = 1, 1/2, …, 1/2^(levels−1)`
+    /// (5: down to 1/16, the finest power of two within ReinFlow's 20 pretraining steps).
+    pub levels: usize,
+    /// Width of the joint (t, d) embedding (ReinFlow's `td_emb_dim`: 16).
+    pub td_dim: usize,
+}
+
+impl Default for ShortcutConfig {
+    fn default() -> Self {
+        ShortcutConfig {
+            self_consistency_k: 0.25,
+            levels: 5,
+            td_dim: 16,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyConfig {
@@ -72,6 +109,10 @@ pub struct PolicyConfig {
     pub noise: NoiseHeadConfig,
     /// Which steps the log-density covers.
     pub logprob: LogProbMode,
+    /// `reflow` (default) or `shortcut`.
+    pub flow: FlowKind,
+    /// Settings of the ShortCut flow.
+    pub shortcut: ShortcutConfig,
     /// Rows per policy forward whenever log-densities are computed: the fixed numeric geometry
     /// that makes rollout, update and scans agree bit for bit (libtorch's results can depend on
     /// the batch shape).
@@ -96,6 +137,8 @@ impl Default for PolicyConfig {
             value_hidden: vec![512, 128],
             noise: NoiseHeadConfig::default(),
             logprob: LogProbMode::Joint,
+            flow: FlowKind::Reflow,
+            shortcut: ShortcutConfig::default(),
             block_rows: 16,
         }
     }
@@ -155,6 +198,20 @@ impl PolicyConfig {
                 format!("{:?}", self.value_hidden),
                 "needs positive widths",
             ));
+        }
+        let sc = &self.shortcut;
+        if !(0.0..=1.0).contains(&sc.self_consistency_k) {
+            return Err(bad(
+                "shortcut.self_consistency_k",
+                sc.self_consistency_k,
+                "must be in [0, 1]",
+            ));
+        }
+        if sc.levels == 0 || sc.levels > 16 {
+            return Err(bad("shortcut.levels", sc.levels, "must be in 1..=16"));
+        }
+        if sc.td_dim == 0 {
+            return Err(bad("shortcut.td_dim", sc.td_dim, "must be positive"));
         }
         let n = &self.noise;
         if !(n.sigma_min > 0.0 && n.sigma_min < n.sigma_max && n.sigma_max.is_finite()) {

@@ -16,6 +16,12 @@ pub trait VelocityNet: Send + std::fmt::Debug {
     fn forward(&self, x: &Tensor, t: &Tensor, prefix: &Tensor) -> (Tensor, Tensor);
     /// Length F of the feature vector.
     fn feature_dim(&self) -> usize;
+    /// The velocity for a step of size `d` (`[B]`; 0 = the instantaneous velocity). A field
+    /// conditioned on the step size (ShortCut) reads it; the others ignore it.
+    fn forward_step(&self, x: &Tensor, t: &Tensor, d: &Tensor, prefix: &Tensor) -> (Tensor, Tensor) {
+        let _ = d;
+        self.forward(x, t, prefix)
+    }
 }
 
 /// Sinusoidal embedding of `t ∈ [0, 1]` with periods spaced geometrically from 4e-3 to 4

@@ -9,13 +9,14 @@
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Kind, Tensor};
 
-use crate::config::{LogProbMode, PolicyConfig};
+use crate::config::{FlowKind, LogProbMode, PolicyConfig};
 use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::{NoiseHead, ValueHead};
 use crate::instr::InstructionEncoder;
 use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
 use crate::sde::{gaussian_logp, ode_step, sde_transition, Grid};
+use crate::shortcut::{self, ShortcutVelocity};
 
 /// Where the per-row, per-step noise level comes from.
 pub enum Sigma<'a> {
@@ -91,6 +92,15 @@ struct BlockOut {
     features: Tensor,
 }
 
+/// Mean over the unpadded chunk steps (`mask` `[B, C]`) of the squared error averaged over
+/// the action width.
+fn masked_mse(v: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
+    let per_step = (v - target)
+        .square()
+        .mean_dim([2i64].as_slice(), false, Kind::Float);
+    (per_step * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
+}
+
 /// Pads `t` along dim 0 to `rows` by repeating its last row.
 fn pad_rows(t: &Tensor, rows: i64) -> Tensor {
     let n = t.size()[0];
@@ -132,7 +142,10 @@ impl FlowPolicy {
             true,
             rng,
         );
-        let net = MlpVelocity::new(root, cfg, rng);
+        let net: Box<dyn VelocityNet> = match cfg.flow {
+            FlowKind::Reflow => Box::new(MlpVelocity::new(root, cfg, rng)),
+            FlowKind::Shortcut => Box::new(ShortcutVelocity::new(root, cfg, rng)),
+        };
         let value = ValueHead::new(root / "value", net.feature_dim(), &cfg.value_hidden, rng);
         let noise = NoiseHead::new(
             root / "noise",
@@ -147,7 +160,7 @@ impl FlowPolicy {
             obs_mean,
             obs_std,
             obs_enc,
-            net: Box::new(net),
+            net,
             value,
             noise,
             grid: Grid::new(cfg.denoise_steps),
@@ -450,21 +463,75 @@ impl FlowPolicy {
         t: &Tensor,
         eps: &Tensor,
     ) -> Result<Tensor> {
-        let b = self.check_inputs("bc_loss", obs, instr)?;
-        let shape = [b, self.cfg.chunk as i64, self.cfg.pad_dim as i64];
-        expect_shape("bc_loss actions", actions, &shape)?;
-        expect_shape("bc_loss eps", eps, &shape)?;
-        expect_shape("bc_loss mask", mask, &[b, self.cfg.chunk as i64])?;
-        expect_shape("bc_loss t", t, &[b])?;
+        if self.cfg.flow == FlowKind::Shortcut {
+            return Err(PolicyError::Invalid {
+                op: "bc_loss",
+                reason: "a ShortCut policy trains by shortcut_loss (it needs the \
+                         self-consistency draws)"
+                    .into(),
+            });
+        }
+        self.check_bc_inputs("bc_loss", obs, instr, actions, mask, t, eps)?;
         let tb = t.view([-1, 1, 1]);
         let x_t = eps * &tb + actions * (1.0 - &tb);
         let u = eps - actions;
         let prefix = self.prefix(obs, instr);
         let (v, _) = self.net.forward(&x_t, t, &prefix);
-        let per_step = (v - u)
-            .square()
-            .mean_dim([2i64].as_slice(), false, Kind::Float);
-        Ok((per_step * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0))
+        Ok(masked_mse(&v, &u, mask))
+    }
+
+    /// The ShortCut flow's loss (see [`crate::shortcut`]): flow matching at `d = 0` on the rows
+    /// past `draws.rows`, self-consistency at the drawn `(t, d)` on the first `draws.rows`;
+    /// mean squared error over the unpadded chunk steps as in [`FlowPolicy::bc_loss`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn shortcut_loss(
+        &self,
+        obs: &Tensor,
+        instr: &Tensor,
+        actions: &Tensor,
+        mask: &Tensor,
+        t: &Tensor,
+        eps: &Tensor,
+        draws: &shortcut::Draws,
+    ) -> Result<Tensor> {
+        if self.cfg.flow != FlowKind::Shortcut {
+            return Err(PolicyError::Invalid {
+                op: "shortcut_loss",
+                reason: "the policy is not a ShortCut flow (policy.flow = reflow)".into(),
+            });
+        }
+        let b = self.check_bc_inputs("shortcut_loss", obs, instr, actions, mask, t, eps)?;
+        if draws.rows > b {
+            return Err(PolicyError::Invalid {
+                op: "shortcut_loss",
+                reason: format!("{} self-consistency rows in a batch of {b}", draws.rows),
+            });
+        }
+        let prefix = self.prefix(obs, instr);
+        let (x_t, t_all, d_all, target) =
+            shortcut::targets(self.net.as_ref(), &prefix, actions, eps, t, draws);
+        let (v, _) = self.net.forward_step(&x_t, &t_all, &d_all, &prefix);
+        Ok(masked_mse(&v, &target, mask))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn check_bc_inputs(
+        &self,
+        op: &'static str,
+        obs: &Tensor,
+        instr: &Tensor,
+        actions: &Tensor,
+        mask: &Tensor,
+        t: &Tensor,
+        eps: &Tensor,
+    ) -> Result<i64> {
+        let b = self.check_inputs(op, obs, instr)?;
+        let shape = [b, self.cfg.chunk as i64, self.cfg.pad_dim as i64];
+        expect_shape(op, actions, &shape)?;
+        expect_shape(op, eps, &shape)?;
+        expect_shape(op, mask, &[b, self.cfg.chunk as i64])?;
+        expect_shape(op, t, &[b])?;
+        Ok(b)
     }
 
     /// Trainable parameter count of the learned noise head (arm R).

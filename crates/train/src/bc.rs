@@ -2,9 +2,12 @@
 //!
 //! Loss: flow matching with `t ~ Beta(α, β)` scaled into [0.001, 1] (SmolVLA), `x_t = t·ε +
 //! (1−t)·a`, target `u = ε − a`, over chunks of the expert's next C actions (padded steps masked).
+//! A ShortCut policy (`policy.flow = "shortcut"`) adds self-consistency rows
+//! (`policy::shortcut`).
 
 use indicatif::{ProgressBar, ProgressStyle};
 use policy::optim::{AdamW, AdamWConfig, Precision};
+use policy::FlowKind;
 use rand::seq::SliceRandom;
 use rand_distr::{Beta, Distribution};
 use serde::Serialize;
@@ -142,6 +145,9 @@ pub fn train(
     let mut order: Vec<i64> = (0..data.rows as i64).collect();
     let mut shuffle = rng::stream(seed, "bc-shuffle", 0);
     let mut draws = rng::stream(seed, "bc-noise", 0);
+    // The ShortCut flow's self-consistency draws, a stream of their own so that a ReFlow run's
+    // draws are what they were before the ShortCut option existed.
+    let mut sc_draws = rng::stream(seed, "bc-shortcut", 0);
     let bar = if progress {
         ProgressBar::new(cfg.epochs as u64)
     } else {
@@ -173,7 +179,15 @@ pub fn train(
             let t = Tensor::from_slice(&t);
             let eps = rng::normal_tensor(&mut draws, &[b, shape[0], shape[1]]);
             opt.zero_grad();
-            let loss = model.policy.bc_loss(&obs, &instr, &act, &mask, &t, &eps)?;
+            let loss = match pc.flow {
+                FlowKind::Reflow => model.policy.bc_loss(&obs, &instr, &act, &mask, &t, &eps)?,
+                FlowKind::Shortcut => {
+                    let d = policy::shortcut::draw(&mut sc_draws, b, &pc.shortcut);
+                    model
+                        .policy
+                        .shortcut_loss(&obs, &instr, &act, &mask, &t, &eps, &d)?
+                }
+            };
             let l = loss.double_value(&[]);
             if !l.is_finite() {
                 return Err(TrainError::Run {

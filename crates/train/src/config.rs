@@ -59,6 +59,9 @@ pub struct BcConfig {
     /// Beta(α, β) of the flow-matching time, scaled into [0.001, 1] as in SmolVLA.
     pub time_beta_alpha: f64,
     pub time_beta_beta: f64,
+    /// A dataset file to clone instead of the scripted experts' demonstrations (flowgate's
+    /// safetensors or a D4RL-style `.npz`, docs/datasets.md); empty = the experts.
+    pub dataset: String,
 }
 
 impl Default for BcConfig {
@@ -74,6 +77,7 @@ impl Default for BcConfig {
             weight_decay: 1e-4,
             time_beta_alpha: 1.5,
             time_beta_beta: 1.0,
+            dataset: String::new(),
         }
     }
 }
@@ -262,6 +266,8 @@ pub struct Config {
     pub ppo: PpoConfig,
     pub arm: ArmConfig,
     pub run: RunConfig,
+    /// The PPO teacher of `flowgate teacher train|rollout` (offline data for pretraining).
+    pub teacher: crate::teacher::TeacherConfig,
 }
 
 impl Default for Config {
@@ -278,6 +284,7 @@ impl Default for Config {
             ppo: PpoConfig::default(),
             arm: ArmConfig::default(),
             run: RunConfig::default(),
+            teacher: crate::teacher::TeacherConfig::default(),
         }
     }
 }
@@ -505,6 +512,7 @@ impl Config {
             .validate()
             .map_err(|(k, reason)| TrainError::config(format!("suite.bridge.{k}"), reason))?;
         nonzero("run.scan_every", self.run.scan_every)?;
+        self.teacher.validate()?;
         let mut pc = self.policy.clone();
         // The suite fills these in; validate the rest with placeholders.
         if pc.obs_dim == 0 {

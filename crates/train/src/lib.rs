@@ -2,6 +2,7 @@
 pub mod bc;
 pub mod campaign;
 pub mod config;
+pub mod dataset;
 pub mod demos;
 pub mod error;
 pub mod model;
@@ -12,6 +13,7 @@ pub mod rollout;
 pub mod rundir;
 pub mod scan;
 pub mod suites;
+pub mod teacher;
 pub mod trainer;
 
 pub use config::Config;

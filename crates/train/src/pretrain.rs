@@ -1,4 +1,5 @@
-//! `flowgate pretrain`: demonstrations → behaviour cloning → checkpoint → tare scan.
+//! `flowgate pretrain`: demonstrations (the suite's scripted experts, or a dataset file with
+//! `bc.dataset`) → behaviour cloning → checkpoint → tare scan.
 //!
 //! The output directory is itself a run directory (iteration 0 only): `config.json`,
 //! `ckpt/iter_000000/`, and `scans/iter_000000.json`, the tare every fine-tuning run from these
@@ -101,21 +102,26 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
     let pc = resolved_policy(cfg, &spec)?;
-    let budgets = demo_budgets(cfg, suite.as_ref())?;
-    if progress {
-        eprintln!(
-            "pretrain: collecting {} demonstrations on {} ({} tasks)",
-            budgets.iter().sum::<usize>(),
-            spec.name,
-            spec.tasks.len()
-        );
-    }
-    let demos = demos::collect(
-        suite.as_ref(),
-        &budgets,
-        cfg.bc.expert_noise,
-        cfg.bc.demo_seed,
-    )?;
+    let (demos, source) = if cfg.bc.dataset.is_empty() {
+        let budgets = demo_budgets(cfg, suite.as_ref())?;
+        if progress {
+            eprintln!(
+                "pretrain: collecting {} demonstrations on {} ({} tasks)",
+                budgets.iter().sum::<usize>(),
+                spec.name,
+                spec.tasks.len()
+            );
+        }
+        let d = demos::collect(
+            suite.as_ref(),
+            &budgets,
+            cfg.bc.expert_noise,
+            cfg.bc.demo_seed,
+        )?;
+        (d, json!("scripted experts"))
+    } else {
+        crate::dataset::demos_from_file(Path::new(&cfg.bc.dataset), &spec, progress)?
+    };
     let mut model = PolicyModel::new(&pc, Precision::Fp32, cfg.seed)?;
     let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
     if progress {
@@ -142,7 +148,7 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
             "kind": "pretrain",
             "code_version": code_version(),
             "config": resolved.to_json(),
-            "demos": { "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
+            "demos": { "source": source, "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
             "bc": report,
         }),
     )?;

@@ -49,13 +49,20 @@ pub struct PretrainArgs {
     /// Output directory (a run directory holding iteration 0).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// Behaviour-clone this dataset file (flowgate's safetensors or a D4RL-style .npz,
+    /// docs/datasets.md) instead of the scripted experts (= `--set bc.dataset=FILE`).
+    #[arg(long, value_name = "FILE")]
+    pub dataset: Option<PathBuf>,
     /// No progress bars.
     #[arg(long)]
     pub quiet: bool,
 }
 
 pub fn pretrain(a: PretrainArgs) -> Result<()> {
-    let cfg = a.config.resolve()?;
+    let mut cfg = a.config.resolve()?;
+    if let Some(d) = &a.dataset {
+        cfg.bc.dataset = d.display().to_string();
+    }
     let out = train::pretrain::pretrain(&cfg, &a.out, !a.quiet)?;
     println!(
         "pretrained {} in {:.1} s (bc {:.1} s, {} samples, final loss {:.4}); demos = kept/tried",
@@ -77,6 +84,9 @@ pub fn pretrain(a: PretrainArgs) -> Result<()> {
         let demos = format!("{}/{}", out.demos_kept[t.task], out.demos_attempted[t.task]);
         let tare = rate_text(t);
         println!("{:<w$}  {demos:>9}  {tare:>13}  {}", t.name, t.instruction);
+        if let Some(r) = crate::commands::teacher::mean_return(t) {
+            println!("{:<w$}  tare mean return {r:.2}", "");
+        }
     }
     println!(
         "mean tare {:.3} over {} tasks; scan written to {}",

@@ -9,6 +9,7 @@
 
 pub mod doc;
 mod figures;
+pub mod returns;
 mod seeds;
 
 use std::collections::BTreeMap;
@@ -43,6 +44,9 @@ pub struct ReportOptions {
     /// The iteration a run must reach to enter the seed-level counts (a campaign's
     /// `iterations`); `None` resolves it from the runs' configurations ([`crate::target`]).
     pub target: Option<crate::target::Target>,
+    /// Add the return-families section (curves, owner table, screening) for benchmarks scored
+    /// by episode return ([`returns`]).
+    pub returns: bool,
 }
 
 impl Default for ReportOptions {
@@ -54,6 +58,7 @@ impl Default for ReportOptions {
             arm_order: Vec::new(),
             notes: Vec::new(),
             target: None,
+            returns: false,
         }
     }
 }
@@ -170,6 +175,9 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
     let tares = Tares::collect(&ds);
     doc.sections
         .push(runs_section(&ds, &tares, &computed.collapse, opts)?);
+    if opts.returns {
+        doc.sections.push(returns::section(&ds, opts, out_dir)?);
+    }
     doc.sections
         .push(pool_section(&computed.collapse, opts, sd_ruler));
     doc.sections
