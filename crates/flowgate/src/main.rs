@@ -37,6 +37,8 @@ enum Command {
     Campaign(commands::campaign::CampaignArgs),
     /// The campaign report: tables and figures of the paper from run directories
     Report(commands::report::ReportArgs),
+    /// Time the PPO update, the sampler and an iteration beside a PyTorch reference
+    Bench(commands::bench::BenchArgs),
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -49,6 +51,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Ckpt(c) => commands::ckpt::run(c),
         Command::Campaign(a) => commands::campaign::run(a),
         Command::Report(a) => commands::report::report(a),
+        Command::Bench(a) => commands::bench::run(a),
     }
 }
 

@@ -65,6 +65,20 @@ impl Activation {
             Activation::Relu => x.relu(),
         }
     }
+
+    /// [`Activation::apply`] on a tensor the caller gives up: in place when no gradient will
+    /// need its input (no allocation in the sampler's loop), out of place otherwise.
+    pub fn apply_owned(self, mut x: Tensor) -> Tensor {
+        if x.requires_grad() {
+            return self.apply(&x);
+        }
+        let _ = match self {
+            Activation::Silu => x.silu_(),
+            Activation::Tanh => x.tanh_(),
+            Activation::Relu => x.relu_(),
+        };
+        x
+    }
 }
 
 /// A multilayer perceptron `l0 … l{n-1}` with the activation between layers (none after the

@@ -1,5 +1,10 @@
 //! The velocity field `v(x_t, t, o)`, behind a trait so that a transformer action expert can
 //! replace the MLP without touching the sampler.
+//!
+//! The sampler and the update evaluate it at the K grid times of one chain, so the trait splits
+//! off what does not depend on `x_t` ([`VelocityNet::condition`], once per batch) from the
+//! per-step pass ([`VelocityNet::forward_conditioned`]), which takes any number of rows: one
+//! step of B chains while sampling, all K steps of B stored chains (B·K rows) when replaying.
 
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Kind, Tensor};
@@ -7,47 +12,98 @@ use tch::{nn, Kind, Tensor};
 use crate::config::PolicyConfig;
 use crate::layers::{Activation, Linear, Mlp};
 
+/// What the K denoising steps of a batch share, computed once: a per-row part (from the
+/// prefix) and a per-step part (from the step's time), whose sum conditions each step.
+#[derive(Debug)]
+pub struct Conditioning {
+    /// `[B, W]`
+    pub per_row: Tensor,
+    /// `[K, W]`
+    pub per_step: Tensor,
+}
+
+impl Conditioning {
+    /// `[K, B, W]`: step-major, so that step i's rows are one contiguous `[B, W]` slice.
+    pub fn step_major(&self) -> Tensor {
+        self.per_row.unsqueeze(0) + self.per_step.unsqueeze(1)
+    }
+    /// `[B·K, W]`: row-major (row b's K steps are consecutive), the layout of a stored chain.
+    pub fn row_major(&self) -> Tensor {
+        let (b, w) = (self.per_row.size()[0], self.per_row.size()[1]);
+        let k = self.per_step.size()[0];
+        (self.per_row.unsqueeze(1) + self.per_step.unsqueeze(0)).view([b * k, w])
+    }
+}
+
 /// A velocity network over action chunks.
 pub trait VelocityNet: Send + std::fmt::Debug {
     /// `x`: `[B, C, D]`, `t`: `[B]`, `prefix`: `[B, P]` (all f32) → (velocity `[B, C, D]`,
     /// features `[B, F]`), both f32. The features are the hidden vector at the input of the
     /// velocity output projection, averaged over chunk positions where the network has them:
-    /// the vector the value heads and the controller read (SPEC §2).
+    /// the vector the value heads and the controller read (paper §3.2).
     fn forward(&self, x: &Tensor, t: &Tensor, prefix: &Tensor) -> (Tensor, Tensor);
+    /// The loop-invariant work of the steps at `times` for `prefix` `[B, P]` (f32).
+    fn condition(&self, prefix: &Tensor, times: &[f64]) -> Conditioning;
+    /// `x` `[N, C, D]` (f32) with its rows' conditioning `[N, W]` (from [`Conditioning`]) →
+    /// (velocity `[N, C, D]` f32, features `[N, F]` in the parameters' kind). Equal to
+    /// [`VelocityNet::forward`] up to rounding.
+    fn forward_conditioned(&self, x: &Tensor, cond: &Tensor) -> (Tensor, Tensor);
     /// Length F of the feature vector.
     fn feature_dim(&self) -> usize;
 }
 
 /// Sinusoidal embedding of `t ∈ [0, 1]` with periods spaced geometrically from 4e-3 to 4
-/// (SmolVLA's choice), `[B] → [B, 2·freqs]`.
+/// (SmolVLA's choice), `[B] → [B, 2·freqs]`. The angular frequencies are computed once.
+#[derive(Debug)]
+pub struct TimeEmbedding {
+    scales: Tensor,
+}
+
+impl TimeEmbedding {
+    pub fn new(freqs: usize) -> Self {
+        let (min_p, max_p) = (4e-3f64, 4.0f64);
+        let scales: Vec<f32> = (0..freqs)
+            .map(|i| {
+                let frac = if freqs > 1 {
+                    i as f64 / (freqs - 1) as f64
+                } else {
+                    0.0
+                };
+                let period = min_p * (max_p / min_p).powf(frac);
+                (2.0 * std::f64::consts::PI / period) as f32
+            })
+            .collect();
+        TimeEmbedding {
+            scales: Tensor::from_slice(&scales).unsqueeze(0),
+        }
+    }
+
+    pub fn forward(&self, t: &Tensor) -> Tensor {
+        let arg = t.to_kind(Kind::Float).unsqueeze(1) * self.scales.to_device(t.device());
+        Tensor::cat(&[arg.sin(), arg.cos()], 1)
+    }
+}
+
+/// [`TimeEmbedding`] as a function, for callers without a network at hand.
 pub fn time_embedding(t: &Tensor, freqs: usize) -> Tensor {
-    let (min_p, max_p) = (4e-3f64, 4.0f64);
-    let scales: Vec<f32> = (0..freqs)
-        .map(|i| {
-            let frac = if freqs > 1 {
-                i as f64 / (freqs - 1) as f64
-            } else {
-                0.0
-            };
-            let period = min_p * (max_p / min_p).powf(frac);
-            (2.0 * std::f64::consts::PI / period) as f32
-        })
-        .collect();
-    let scales = Tensor::from_slice(&scales).to_device(t.device());
-    let arg = t.to_kind(Kind::Float).unsqueeze(1) * scales.unsqueeze(0);
-    Tensor::cat(&[arg.sin(), arg.cos()], 1)
+    TimeEmbedding::new(freqs).forward(t)
 }
 
 /// An MLP velocity field: `[x flattened ; time embedding ; prefix]` → SiLU trunk → output
 /// projection. Its single hidden vector already pools the whole chunk (there are no positions
 /// to average), so it is the feature vector as is.
+///
+/// The first trunk layer is linear in the concatenation, so `W·[x; e(t); p] + b` splits into
+/// `W_x·x + (W_e·e(t) + W_p·p + b)`: the bracket is the [`Conditioning`] (about a fifth of the
+/// FLOPs of K steps), and only `W_x·x` is computed per step.
 #[derive(Debug)]
 pub struct MlpVelocity {
     pub trunk: Mlp,
     pub head: Linear,
+    time: TimeEmbedding,
     chunk: i64,
     pad: i64,
-    freqs: usize,
+    freqs: i64,
     hidden: usize,
     kind: Kind,
 }
@@ -64,12 +120,29 @@ impl MlpVelocity {
         MlpVelocity {
             trunk,
             head,
+            time: TimeEmbedding::new(cfg.time_freqs),
             chunk: chunk as i64,
             pad: pad as i64,
-            freqs: cfg.time_freqs,
+            freqs: cfg.time_freqs as i64,
             hidden: cfg.hidden,
             kind: root.kind(),
         }
+    }
+
+    /// Columns `[start, start + len)` of the first trunk layer's weight, `[W, len]`.
+    fn first_cols(&self, start: i64, len: i64) -> Tensor {
+        self.trunk.layers[0].weight.narrow(1, start, len)
+    }
+
+    /// The trunk after its first layer's pre-activation `h0`, and the output projection.
+    fn rest(&self, h0: Tensor) -> (Tensor, Tensor) {
+        let act = self.trunk.act;
+        let mut h = act.apply_owned(h0);
+        for l in &self.trunk.layers[1..] {
+            h = act.apply_owned(l.forward(&h));
+        }
+        let v = self.head.forward(&h).to_kind(Kind::Float);
+        (v, h)
     }
 }
 
@@ -79,7 +152,7 @@ impl VelocityNet for MlpVelocity {
         let input = Tensor::cat(
             &[
                 x.reshape([b, -1]),
-                time_embedding(t, self.freqs),
+                self.time.forward(t),
                 prefix.shallow_clone(),
             ],
             1,
@@ -91,6 +164,31 @@ impl VelocityNet for MlpVelocity {
             .to_kind(Kind::Float)
             .reshape([b, self.chunk, self.pad]);
         (v, h.to_kind(Kind::Float))
+    }
+
+    fn condition(&self, prefix: &Tensor, times: &[f64]) -> Conditioning {
+        let cd = self.chunk * self.pad;
+        let e = 2 * self.freqs;
+        let p = prefix.size()[1];
+        let l0 = &self.trunk.layers[0];
+        let per_row = prefix
+            .to_kind(self.kind)
+            .linear(&self.first_cols(cd + e, p), Some(&l0.bias));
+        let t = Tensor::from_slice(times).to_device(prefix.device());
+        let per_step = self
+            .time
+            .forward(&t)
+            .to_kind(self.kind)
+            .matmul(&self.first_cols(cd, e).tr());
+        Conditioning { per_row, per_step }
+    }
+
+    fn forward_conditioned(&self, x: &Tensor, cond: &Tensor) -> (Tensor, Tensor) {
+        let n = x.size()[0];
+        let xw = self.first_cols(0, self.chunk * self.pad).tr();
+        let h0 = cond.addmm(&x.reshape([n, -1]).to_kind(self.kind), &xw);
+        let (v, h) = self.rest(h0);
+        (v.view([n, self.chunk, self.pad]), h)
     }
 
     fn feature_dim(&self) -> usize {

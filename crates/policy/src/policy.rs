@@ -15,7 +15,7 @@ use crate::heads::{NoiseHead, ValueHead};
 use crate::instr::InstructionEncoder;
 use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
-use crate::sde::{gaussian_logp, ode_step, sde_transition, Grid};
+use crate::sde::{coefficients, gaussian_logp, ode_step, Grid};
 
 /// Where the per-row, per-step noise level comes from.
 pub enum Sigma<'a> {
@@ -81,6 +81,28 @@ enum ChainInput<'a> {
     Draw(&'a Tensor),
     /// Replay this stored chain `[b, K+1, C, D]`.
     Replay(&'a Tensor),
+}
+
+impl ChainInput<'_> {
+    fn rows(&self) -> &Tensor {
+        match self {
+            ChainInput::Draw(t) | ChainInput::Replay(t) => t,
+        }
+    }
+    fn with<'b>(&self, t: &'b Tensor) -> ChainInput<'b> {
+        match self {
+            ChainInput::Draw(_) => ChainInput::Draw(t),
+            ChainInput::Replay(_) => ChainInput::Replay(t),
+        }
+    }
+}
+
+/// Which denoising steps are stochastic.
+enum Mask {
+    /// All K (`joint` mode).
+    All,
+    /// `[B, K]`, 1 at each row's stochastic step (`single` mode).
+    Steps(Tensor),
 }
 
 struct BlockOut {
@@ -223,12 +245,12 @@ impl FlowPolicy {
         Ok(b)
     }
 
-    /// The `[B, K]` stochastic-step mask: all ones in `joint` mode, one-hot of `stoch_step` in
-    /// `single` mode.
-    fn step_mask(&self, op: &'static str, b: i64, stoch_step: Option<&Tensor>) -> Result<Tensor> {
+    /// The stochastic steps: all of them in `joint` mode, the one-hot `[B, K]` mask of
+    /// `stoch_step` in `single` mode.
+    fn step_mask(&self, op: &'static str, b: i64, stoch_step: Option<&Tensor>) -> Result<Mask> {
         let k = self.cfg.denoise_steps as i64;
         match (self.cfg.logprob, stoch_step) {
-            (LogProbMode::Joint, _) => Ok(Tensor::ones([b, k], (Kind::Float, tch::Device::Cpu))),
+            (LogProbMode::Joint, _) => Ok(Mask::All),
             (LogProbMode::Single, Some(idx)) => {
                 expect_shape(op, idx, &[b])?;
                 let idx = idx.to_kind(Kind::Int64);
@@ -239,7 +261,7 @@ impl FlowPolicy {
                         reason: format!("stochastic step {lo}..{hi} outside 0..{k}"),
                     });
                 }
-                Ok(idx.one_hot(k).to_kind(Kind::Float))
+                Ok(Mask::Steps(idx.one_hot(k).to_kind(Kind::Float)))
             }
             (LogProbMode::Single, None) => Err(PolicyError::Invalid {
                 op,
@@ -248,66 +270,89 @@ impl FlowPolicy {
         }
     }
 
-    /// One block of rows through the K transitions.
+    /// σ `[B, K]` at each step (zero at deterministic steps): the rows' own level (arms F/K) or
+    /// the learned noise head's (arm R, with gradient).
+    fn step_sigma(&self, prefix: &Tensor, sigma_rows: Option<&Tensor>, mask: &Mask) -> Tensor {
+        let k = self.cfg.denoise_steps as i64;
+        let sigma = match sigma_rows {
+            Some(s) => s
+                .to_kind(Kind::Float)
+                .unsqueeze(1)
+                .expand([prefix.size()[0], k], false),
+            None => self.noise.forward(prefix),
+        };
+        match mask {
+            Mask::All => sigma.contiguous(),
+            Mask::Steps(m) => sigma * m,
+        }
+    }
+
+    /// Log-densities `[B, K]` of the steps `x_{i+1}` (`next`, `[B, K, C, D]`) under their means
+    /// `[B, K, C, D]` and stds `[B, K]`, over the executed slice; deterministic steps count 0.
+    fn step_logprob(&self, next: &Tensor, mean: &Tensor, std: &Tensor, mask: &Mask) -> Tensor {
+        let (h, d) = (self.cfg.exec_steps as i64, self.cfg.act_dim as i64);
+        let std4 = |s: &Tensor| s.unsqueeze(-1).unsqueeze(-1);
+        match mask {
+            Mask::All => gaussian_logp(next, mean, &std4(std), h, d),
+            Mask::Steps(m) => {
+                // Deterministic steps (σ = 0) carry no density: evaluate them at std 1 and mask.
+                let std = std.where_self(&m.gt(0.0), &std.ones_like());
+                gaussian_logp(next, mean, &std4(&std), h, d) * m
+            }
+        }
+    }
+
+    /// One block of rows through the K transitions one after the other (the sampler's
+    /// geometry). The loop-invariant work — prefix, σ, the steps' coefficients and the velocity
+    /// net's conditioning — is done before the loop; each step is the per-step net pass and the
+    /// affine transition.
     fn run_block(
         &self,
         obs: &Tensor,
         instr: &Tensor,
         sigma_rows: Option<&Tensor>,
-        mask: &Tensor,
+        mask: &Mask,
         input: ChainInput,
     ) -> BlockOut {
-        let c = &self.cfg;
-        let b = obs.size()[0];
-        let (h, d) = (c.exec_steps as i64, c.act_dim as i64);
-        let k = c.denoise_steps;
+        let k = self.cfg.denoise_steps as i64;
+        let times = self.grid.times();
         let prefix = self.prefix(obs, instr);
-        let sigma = match sigma_rows {
-            Some(s) => {
-                s.to_kind(Kind::Float)
-                    .unsqueeze(1)
-                    .expand([b, k as i64], false)
-                    * mask
-            }
-            None => self.noise.forward(&prefix) * mask,
-        };
-        let delta = self.grid.delta();
-        let mut states = Vec::with_capacity(k + 1);
-        let mut logps = Vec::with_capacity(k);
-        let mut x = match &input {
-            ChainInput::Draw(noise) => noise.select(1, 0),
-            ChainInput::Replay(chain) => chain.select(1, 0),
-        };
-        let mut features = None;
+        let sigma = self.step_sigma(&prefix, sigma_rows, mask);
+        let co = coefficients(&times, self.grid.delta(), &sigma);
+        // Step-major `[K, B, 1, 1]` so that step i's coefficients are one contiguous slice.
+        let steps = |c: &Tensor| c.tr().contiguous().unsqueeze(-1).unsqueeze(-1);
+        let (alpha, beta, std) = (steps(&co.alpha), steps(&co.beta), steps(&co.std));
+        let cond = self.net.condition(&prefix, &times).step_major();
+        let rows = input.rows();
+        let mut states = Vec::with_capacity(k as usize + 1);
+        let mut means = Vec::with_capacity(k as usize);
+        let mut x = rows.select(1, 0);
+        let mut feats = None;
         for i in 0..k {
-            let t = self.grid.t(i);
-            let tt = Tensor::full([b], t, (Kind::Float, tch::Device::Cpu));
-            let (v, feats) = self.net.forward(&x, &tt, &prefix);
-            let s_i = sigma.select(1, i as i64);
-            let tr = sde_transition(&x, &v, t, delta, &s_i);
-            let m_i = mask.select(1, i as i64);
-            let x_next = match &input {
-                ChainInput::Draw(noise) => &tr.mean + &tr.std * noise.select(1, i as i64 + 1),
-                ChainInput::Replay(chain) => chain.select(1, i as i64 + 1),
+            let (v, h) = self.net.forward_conditioned(&x, &cond.select(0, i));
+            // mean = α·x + β·v (the Flow-SDE step, sde::coefficients)
+            let mean = (v * beta.select(0, i)).addcmul(&x, &alpha.select(0, i));
+            let next = match &input {
+                ChainInput::Draw(noise) => mean.addcmul(&std.select(0, i), &noise.select(1, i + 1)),
+                ChainInput::Replay(chain) => chain.select(1, i + 1),
             };
-            // Deterministic steps (σ = 0) carry no density: evaluate them at std 1 and mask.
-            let on = m_i.view([-1, 1, 1]).gt(0.0);
-            let std = tr.std.where_self(&on, &tr.std.ones_like());
-            logps.push(gaussian_logp(&x_next, &tr.mean, &std, h, d) * &m_i);
+            means.push(mean);
             states.push(x);
+            x = next;
             if i + 1 == k {
-                features = Some(feats);
+                feats = Some(h);
             }
-            x = x_next;
         }
         states.push(x);
-        let features = features.expect("K ≥ 2");
-        let value = self.value.forward(&features);
+        let chain = Tensor::stack(&states, 1);
+        let mean = Tensor::stack(&means, 1);
+        let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, mask);
+        let features = feats.expect("K ≥ 2").to_kind(Kind::Float);
         BlockOut {
-            chain: Tensor::stack(&states, 1),
-            step_logprob: Tensor::stack(&logps, 1),
+            value: self.value.forward(&features),
+            chain,
+            step_logprob,
             sigma,
-            value,
             features,
         }
     }
@@ -318,12 +363,12 @@ impl FlowPolicy {
         obs: &Tensor,
         instr: &Tensor,
         sigma: &Sigma,
-        mask: &Tensor,
+        mask: &Mask,
         input: ChainInput,
     ) -> BlockOut {
         let r = self.cfg.block_rows as i64;
         let b = obs.size()[0];
-        let mut outs = Vec::new();
+        let mut outs = Vec::with_capacity(b.div_ceil(r) as usize);
         let mut start = 0;
         while start < b {
             let len = r.min(b - start);
@@ -332,16 +377,13 @@ impl FlowPolicy {
                 Sigma::PerRow(s) => Some(sl(s)),
                 Sigma::Learned => None,
             };
-            let inp = match &input {
-                ChainInput::Draw(n) => sl(n),
-                ChainInput::Replay(c) => sl(c),
+            let rows = sl(input.rows());
+            let m = match mask {
+                Mask::All => Mask::All,
+                Mask::Steps(m) => Mask::Steps(sl(m)),
             };
-            let ci = match &input {
-                ChainInput::Draw(_) => ChainInput::Draw(&inp),
-                ChainInput::Replay(_) => ChainInput::Replay(&inp),
-            };
-            let o = self.run_block(&sl(obs), &sl(instr), s_rows.as_ref(), &sl(mask), ci);
-            let cut = |t: Tensor| t.narrow(0, 0, len);
+            let o = self.run_block(&sl(obs), &sl(instr), s_rows.as_ref(), &m, input.with(&rows));
+            let cut = |t: Tensor| if len == r { t } else { t.narrow(0, 0, len) };
             outs.push(BlockOut {
                 chain: cut(o.chain),
                 step_logprob: cut(o.step_logprob),
@@ -350,6 +392,9 @@ impl FlowPolicy {
                 features: cut(o.features),
             });
             start += len;
+        }
+        if outs.len() == 1 {
+            return outs.pop().expect("one block");
         }
         let cat = |f: &dyn Fn(&BlockOut) -> &Tensor| {
             Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0)
@@ -363,9 +408,31 @@ impl FlowPolicy {
         }
     }
 
+    /// Checks the inputs shared by `sample` and the replays (`ops`: the op, then the names of
+    /// its chain and σ inputs in errors); returns the rows and the mask.
+    fn check_chain_inputs(
+        &self,
+        ops: [&'static str; 3],
+        obs: &Tensor,
+        instr: &Tensor,
+        chain: &Tensor,
+        sigma: &Sigma,
+        stoch_step: Option<&Tensor>,
+    ) -> Result<(i64, Mask)> {
+        let [op, chain_op, sigma_op] = ops;
+        let b = self.check_inputs(op, obs, instr)?;
+        expect_shape(chain_op, chain, &self.chunk_shape(b))?;
+        if let Sigma::PerRow(s) = sigma {
+            expect_shape(sigma_op, s, &[b])?;
+        }
+        Ok((b, self.step_mask(op, b, stoch_step)?))
+    }
+
     /// Samples action chunks by Flow-SDE integration. `noise` holds standard normals
     /// `[B, K+1, C, D]` drawn by the caller's seeded generator (`noise[:, 0]` starts the chain);
-    /// `stoch_step` (`[B]`, `single` mode only) picks each row's stochastic step.
+    /// `stoch_step` (`[B]`, `single` mode only) picks each row's stochastic step. Rows run in
+    /// blocks of exactly `block_rows`, so a row's numbers do not depend on the others (scans
+    /// are the same whatever the number of environments or threads). No gradient is recorded.
     pub fn sample(
         &self,
         obs: &Tensor,
@@ -374,13 +441,16 @@ impl FlowPolicy {
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample> {
-        let b = self.check_inputs("sample", obs, instr)?;
-        expect_shape("sample noise", noise, &self.chunk_shape(b))?;
-        if let Sigma::PerRow(s) = &sigma {
-            expect_shape("sample sigma", s, &[b])?;
-        }
-        let mask = self.step_mask("sample", b, stoch_step)?;
-        let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Draw(noise));
+        let (_, mask) =
+            self.check_chain_inputs(
+            ["sample", "sample noise", "sample sigma"],
+            obs,
+            instr,
+            noise,
+            &sigma,
+            stoch_step,
+        )?;
+        let o = tch::no_grad(|| self.blocked(obs, instr, &sigma, &mask, ChainInput::Draw(noise)));
         Ok(Sample {
             logprob: o
                 .step_logprob
@@ -393,7 +463,10 @@ impl FlowPolicy {
         })
     }
 
-    /// Replays stored chains under the current weights: log-density, σ, value and features.
+    /// Replays stored chains under the current weights in the update's geometry: all rows and
+    /// all K steps as one `[B·K]`-row pass through the velocity net (the chain is stored, so
+    /// the K evaluations are independent). Equal to [`FlowPolicy::replay_blocked`] up to
+    /// rounding; the caller's batch is the numeric geometry.
     pub fn evaluate(
         &self,
         obs: &Tensor,
@@ -402,12 +475,65 @@ impl FlowPolicy {
         sigma: Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
-        let b = self.check_inputs("evaluate", obs, instr)?;
-        expect_shape("evaluate chain", chain, &self.chunk_shape(b))?;
-        if let Sigma::PerRow(s) = &sigma {
-            expect_shape("evaluate sigma", s, &[b])?;
-        }
-        let mask = self.step_mask("evaluate", b, stoch_step)?;
+        let (b, mask) =
+            self.check_chain_inputs(
+            ["evaluate", "evaluate chain", "evaluate sigma"],
+            obs,
+            instr,
+            chain,
+            &sigma,
+            stoch_step,
+        )?;
+        let c = &self.cfg;
+        let (k, cd) = (c.denoise_steps as i64, (c.chunk * c.pad_dim) as i64);
+        let times = self.grid.times();
+        let prefix = self.prefix(obs, instr);
+        let rows = match &sigma {
+            Sigma::PerRow(s) => Some(*s),
+            Sigma::Learned => None,
+        };
+        let sigma = self.step_sigma(&prefix, rows, &mask);
+        let co = coefficients(&times, self.grid.delta(), &sigma);
+        let cond = self.net.condition(&prefix, &times).row_major();
+        let x = chain.narrow(1, 0, k);
+        let (v, h) = self.net.forward_conditioned(&x.reshape([b * k, c.chunk as i64, -1]), &cond);
+        let col = |t: &Tensor| t.unsqueeze(-1).unsqueeze(-1);
+        // mean = α·x + β·v for all K steps at once (sde::coefficients)
+        let mean = v.view([b, k, c.chunk as i64, -1]) * col(&co.beta) + x * col(&co.alpha);
+        let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, &mask);
+        let features = h
+            .view([b, k, -1])
+            .select(1, k - 1)
+            .to_kind(Kind::Float);
+        debug_assert_eq!(cd, mean.size()[2] * mean.size()[3]);
+        Ok(Evaluation {
+            logprob: step_logprob.sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
+            step_logprob,
+            sigma,
+            value: self.value.forward(&features),
+            features,
+        })
+    }
+
+    /// Replays stored chains in the sampler's geometry (blocks of `block_rows`, the K steps one
+    /// after the other): bit-identical to what [`FlowPolicy::sample`] recorded for them.
+    pub fn replay_blocked(
+        &self,
+        obs: &Tensor,
+        instr: &Tensor,
+        chain: &Tensor,
+        sigma: Sigma,
+        stoch_step: Option<&Tensor>,
+    ) -> Result<Evaluation> {
+        let (_, mask) =
+            self.check_chain_inputs(
+            ["replay_blocked", "replay_blocked chain", "replay_blocked sigma"],
+            obs,
+            instr,
+            chain,
+            &sigma,
+            stoch_step,
+        )?;
         let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Replay(chain));
         Ok(Evaluation {
             logprob: o

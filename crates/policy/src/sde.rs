@@ -1,9 +1,10 @@
-//! The Flow-SDE sampler's arithmetic (paper §3.1, SPEC §2), on plain tensors.
+//! The Flow-SDE sampler's arithmetic (paper §3.1), on plain tensors.
 //!
 //! Convention (LeRobot/openpi): `x_t = t·ε + (1−t)·a`, velocity target `u = ε − a`; `t = 1` is
 //! noise and `t = 0` the action. The grid is `t_i = 1 − i/K`, `i = 0..K−1`, step `Δ = 1/K`.
-//! Both the rollout and the update go through [`sde_transition`] and [`gaussian_logp`], so a
-//! stored chain's log-density is recomputed by the very same operations that produced it.
+//! The sampler and the update's replay both use [`coefficients`] (the step as `α·x + β·v` with
+//! its std) and [`gaussian_logp`]: one formula, whether the K steps run one after the other
+//! (sampling) or all at once (replaying a stored chain).
 
 use tch::{Kind, Tensor};
 
@@ -25,6 +26,10 @@ impl Grid {
     pub fn t(&self, i: usize) -> f64 {
         1.0 - i as f64 / self.steps as f64
     }
+    /// `[t_0, …, t_{K−1}]`.
+    pub fn times(&self) -> Vec<f64> {
+        (0..self.steps).map(|i| self.t(i)).collect()
+    }
 }
 
 /// Deterministic (ODE) Euler step toward the action: `x ← x − Δ·v`.
@@ -40,28 +45,66 @@ pub struct Transition {
     pub std: Tensor,
 }
 
-/// One Flow-SDE step at time `t` with noise level `sigma` (`[B]`, one per row), SPEC §2:
-/// `x̂0 = x − t·v`, `x̂1 = x + (1−t)·v`, `s = σ·sqrt(t/(1−t))` with `t = 1` replaced by `1 − Δ`
-/// in the denominator, `mean = x̂0·(1−(t−Δ)) + x̂1·((t−Δ) − s²Δ/(2t))`, `std = s·sqrt(Δ)`.
-pub fn sde_transition(x: &Tensor, v: &Tensor, t: f64, delta: f64, sigma: &Tensor) -> Transition {
-    let x0_hat = x - v * t; // predicted action
-    let x1_hat = x + v * (1.0 - t); // predicted noise
-    let t_den = if t >= 1.0 { 1.0 - delta } else { t };
-    let s = sigma.to_kind(Kind::Float).view([-1, 1, 1]) * (t / (1.0 - t_den)).sqrt();
-    let t_next = t - delta;
-    let mean = x0_hat * (1.0 - t_next) + x1_hat * (s.square() * (-delta / (2.0 * t)) + t_next);
-    let std = s * delta.sqrt();
-    Transition { mean, std }
+/// The Flow-SDE step written as an affine map of the state and the velocity:
+/// `mean = α·x + β·v`, with `std` (paper §3.1). The coefficients depend only on the grid time,
+/// Δ and σ, so for a whole chain they are computed once, `[B, K]` each, before any velocity.
+pub struct Coefficients {
+    pub alpha: Tensor,
+    pub beta: Tensor,
+    pub std: Tensor,
 }
 
-/// `log N(x; mean, std²)` summed over the executed slice `[:, :h, :d]` of the chunk; `[B]`.
-/// Rows whose `std` is zero (a deterministic step) must be masked by the caller.
+/// `t_den` of the noise scale: `t`, with `t = 1` read as `1 − Δ` (the scale is finite there).
+fn t_den(t: f64, delta: f64) -> f64 {
+    if t >= 1.0 {
+        1.0 - delta
+    } else {
+        t
+    }
+}
+
+/// Coefficients of the K steps of the grid `times` (`t_i`) for σ `[B, K]` (f32):
+/// `x̂0 = x − t·v`, `x̂1 = x + (1−t)·v`, `s = σ·sqrt(t/(1−t_den))`,
+/// `mean = x̂0·(1−(t−Δ)) + x̂1·c` with `c = (t−Δ) − s²Δ/(2t)`, so `α = 1 − (t−Δ) + c` and
+/// `β = (1−t)·c − t·(1−(t−Δ))`; `std = s·sqrt(Δ)`.
+pub fn coefficients(times: &[f64], delta: f64, sigma: &Tensor) -> Coefficients {
+    let col = |f: &dyn Fn(f64) -> f64| {
+        let v: Vec<f32> = times.iter().map(|&t| f(t) as f32).collect();
+        Tensor::from_slice(&v).to_device(sigma.device()).unsqueeze(0)
+    };
+    let scale = col(&|t| (t / (1.0 - t_den(t, delta))).sqrt());
+    let t_next = col(&|t| t - delta);
+    let s2_coef = col(&|t| -delta / (2.0 * t));
+    let s = sigma.to_kind(Kind::Float) * scale;
+    let c = s.square() * s2_coef + &t_next; // (t−Δ) − s²Δ/(2t)
+    let alpha = &c + col(&|t| 1.0 - (t - delta));
+    let beta = &c * col(&|t| 1.0 - t) - col(&|t| t * (1.0 - (t - delta)));
+    let std = s * delta.sqrt();
+    Coefficients { alpha, beta, std }
+}
+
+/// One Flow-SDE step at time `t` with noise level `sigma` (`[B]`, one per row): the affine form
+/// of [`coefficients`] applied to `x` and `v` (`[B, C, D]`).
+pub fn sde_transition(x: &Tensor, v: &Tensor, t: f64, delta: f64, sigma: &Tensor) -> Transition {
+    let co = coefficients(&[t], delta, &sigma.view([-1, 1]));
+    let col = |c: &Tensor| c.view([-1, 1, 1]);
+    let mean = x * col(&co.alpha) + v * col(&co.beta);
+    Transition {
+        mean,
+        std: col(&co.std),
+    }
+}
+
+/// `log N(x; mean, std²)` summed over the executed slice `[.., :h, :d]` of the chunk (the last two
+/// dims): `[B, C, D]` → `[B]`, or `[B, K, C, D]` (a whole chain) → `[B, K]`. `std` broadcasts
+/// (`[B, 1, 1]` or `[B, K, 1, 1]`). Rows whose `std` is zero (a deterministic step) must be
+/// masked by the caller.
 pub fn gaussian_logp(x: &Tensor, mean: &Tensor, std: &Tensor, h: i64, d: i64) -> Tensor {
-    let xs = x.narrow(1, 0, h).narrow(2, 0, d);
-    let ms = mean.narrow(1, 0, h).narrow(2, 0, d);
+    let xs = x.narrow(-2, 0, h).narrow(-1, 0, d);
+    let ms = mean.narrow(-2, 0, h).narrow(-1, 0, d);
     let z = (xs - ms) / std;
     let per = z.square() * -0.5 - std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln();
-    per.sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float)
+    per.sum_dim_intlist([-2i64, -1].as_slice(), false, Kind::Float)
 }
 
 #[cfg(test)]
@@ -141,6 +184,38 @@ mod tests {
         );
         let s1 = 0.25 * 10f64.sqrt();
         assert!((tr1.std.double_value(&[0, 0, 0]) - s1 * 0.1f64.sqrt()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn coefficients_of_a_whole_grid_equal_each_steps_transition() {
+        // σ varies by row and step (arm R): the K-column coefficients give each step's mean/std.
+        tch::manual_seed(3);
+        let g = Grid::new(5);
+        let sigma = Tensor::rand([4, 5], (Kind::Float, Device::Cpu)) * 0.3 + 0.05;
+        let x = Tensor::randn([4, 2, 3], (Kind::Float, Device::Cpu));
+        let v = Tensor::randn([4, 2, 3], (Kind::Float, Device::Cpu));
+        let co = coefficients(&g.times(), g.delta(), &sigma);
+        for i in 0..5 {
+            let tr = sde_transition(&x, &v, g.t(i), g.delta(), &sigma.select(1, i as i64));
+            let col = |c: &Tensor| c.select(1, i as i64).view([-1, 1, 1]);
+            let mean = &x * col(&co.alpha) + &v * col(&co.beta);
+            assert_eq!((mean - &tr.mean).abs().max().double_value(&[]), 0.0);
+            assert_eq!((col(&co.std) - &tr.std).abs().max().double_value(&[]), 0.0);
+        }
+    }
+
+    #[test]
+    fn gaussian_logp_of_a_chain_is_the_per_step_logp() {
+        tch::manual_seed(4);
+        let x = Tensor::randn([3, 4, 5, 2], (Kind::Float, Device::Cpu));
+        let m = Tensor::randn([3, 4, 5, 2], (Kind::Float, Device::Cpu));
+        let std = Tensor::rand([3, 4, 1, 1], (Kind::Float, Device::Cpu)) + 0.1;
+        let all = gaussian_logp(&x, &m, &std, 3, 1);
+        assert_eq!(all.size(), vec![3, 4]);
+        for k in 0..4 {
+            let one = gaussian_logp(&x.select(1, k), &m.select(1, k), &std.select(1, k), 3, 1);
+            assert_eq!((one - all.select(1, k)).abs().max().double_value(&[]), 0.0);
+        }
     }
 
     #[test]

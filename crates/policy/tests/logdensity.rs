@@ -1,6 +1,10 @@
-//! Log-density consistency of the Flow-SDE sampler: what the rollout records is what the update
-//! recomputes, bit for bit, whatever the batch composition.
+//! Log-density consistency of the Flow-SDE sampler: a chain replayed in the sampler's geometry
+//! gives back, bit for bit, what the sampler recorded, whatever the batch composition; the
+//! update's one-pass replay (all K steps as one batch, the first layer's loop-invariant columns
+//! computed once) is the same function up to rounding, value, features and gradients included,
+//! and equal to the textbook step-by-step formulation.
 
+use policy::sde::{gaussian_logp, sde_transition, Grid};
 use policy::{FlowPolicy, LogProbMode, PolicyConfig, Sigma};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -50,23 +54,115 @@ fn bits(t: &Tensor) -> Vec<u32> {
         .collect()
 }
 
+fn max_rel_dev(a: &Tensor, b: &Tensor) -> f64 {
+    let scale = a.abs().max().double_value(&[]).max(1.0);
+    (a - b).abs().max().double_value(&[]) / scale
+}
+
 #[test]
-fn recomputed_logprob_equals_rollout_logprob_bit_for_bit() {
+fn the_sampler_geometry_replay_equals_the_rollout_bit_for_bit() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
-    let s = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
-            .unwrap()
-    });
+    let s = p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .unwrap();
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .replay_blocked(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&e.logprob));
     assert_eq!(bits(&s.value), bits(&e.value));
     assert_eq!(bits(&s.features), bits(&e.features));
-    // The PPO ratio on the first epoch is exactly one.
-    let ratio = (e.logprob - &s.logprob).exp();
-    assert!(ratio.eq(1.0).all().int64_value(&[]) == 1);
+}
+
+#[test]
+fn the_one_pass_replay_is_the_sampler_up_to_rounding() {
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
+    let sigma = Tensor::from_slice(&[0.25f32; 13]);
+    let s = p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .unwrap();
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    for (what, a, b) in [
+        ("logprob", &s.logprob, &e.logprob),
+        ("step_logprob", &s.step_logprob, &e.step_logprob),
+        ("value", &s.value, &e.value),
+        ("features", &s.features, &e.features),
+        ("sigma", &s.sigma, &e.sigma),
+    ] {
+        let d = max_rel_dev(a, b);
+        assert!(d < 1e-5, "{what}: relative deviation {d}");
+    }
+}
+
+/// The textbook formulation: each step through `VelocityNet::forward` on `[x; e(t); prefix]`
+/// and `sde_transition`, summed step by step.
+fn step_by_step_logprob(p: &FlowPolicy, obs: &Tensor, instr: &Tensor, chain: &Tensor, sigma: &Tensor) -> Tensor {
+    let g = Grid::new(p.cfg.denoise_steps);
+    let prefix = p.prefix(obs, instr);
+    let b = obs.size()[0];
+    let mut total = Tensor::zeros([b], (Kind::Float, Device::Cpu));
+    for i in 0..g.steps {
+        let x = chain.select(1, i as i64);
+        let t = Tensor::full([b], g.t(i), (Kind::Float, Device::Cpu));
+        let (v, _) = p.net.forward(&x, &t, &prefix);
+        let tr = sde_transition(&x, &v, g.t(i), g.delta(), sigma);
+        let next = chain.select(1, i as i64 + 1);
+        total += gaussian_logp(&next, &tr.mean, &tr.std, p.cfg.exec_steps as i64, 3);
+    }
+    total
+}
+
+#[test]
+fn both_replays_equal_the_step_by_step_formulation() {
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 10);
+    let sigma = Tensor::from_slice(&[0.2f32, 0.25, 0.3, 0.15, 0.25, 0.1, 0.4, 0.25, 0.2, 0.3]);
+    let s = p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .unwrap();
+    let want = tch::no_grad(|| step_by_step_logprob(&p, &obs, &instr, &s.chain, &sigma));
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    assert!(max_rel_dev(&want, &s.logprob) < 1e-5);
+    assert!(max_rel_dev(&want, &e.logprob) < 1e-5);
+}
+
+#[test]
+fn the_one_pass_replay_has_the_gradient_of_the_step_by_step_formulation() {
+    // The first layer's weight is used through three column slices (x, time, prefix): its
+    // gradient must be the full-matrix one.
+    let (vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 6);
+    let sigma = Tensor::from_slice(&[0.25f32; 6]);
+    let s = p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .unwrap();
+    let vars = vs.variables();
+    let watched: Vec<&Tensor> = ["trunk.l0.weight", "trunk.l0.bias", "trunk.l1.weight", "head.weight", "obs.l0.weight"]
+        .iter()
+        .map(|n| &vars[*n])
+        .collect();
+    let grads = |loss: Tensor| {
+        for w in &watched {
+            let mut g = w.grad();
+            if g.defined() {
+                let _ = g.zero_();
+            }
+        }
+        loss.backward();
+        watched.iter().map(|w| w.grad().copy()).collect::<Vec<_>>()
+    };
+    let a = grads(step_by_step_logprob(&p, &obs, &instr, &s.chain, &sigma).sum(Kind::Float));
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    let b = grads(e.logprob.sum(Kind::Float));
+    for (ga, gb) in a.iter().zip(&b) {
+        assert!(ga.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+        let d = max_rel_dev(ga, gb);
+        assert!(d < 1e-4, "gradient deviation {d}");
+    }
 }
 
 #[test]
@@ -136,9 +232,17 @@ fn single_mode_has_one_stochastic_step_per_row() {
     let applied = s.sigma.gt(0.0).to_kind(Kind::Int64).argmax(1, false);
     assert_eq!(Vec::<i64>::try_from(applied).unwrap(), vec![0, 3, 9, 5, 5]);
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), Some(&step))
+        .replay_blocked(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), Some(&step))
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&e.logprob));
+    let one_pass = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), Some(&step))
+        .unwrap();
+    assert!(max_rel_dev(&s.logprob, &one_pass.logprob) < 1e-5);
+    assert_eq!(
+        Vec::<i64>::try_from(one_pass.step_logprob.ne(0.0).sum_dim_intlist([1i64].as_slice(), false, Kind::Int64)).unwrap(),
+        vec![1; 5]
+    );
     // The missing stochastic step is an error, not a silent default.
     assert!(p
         .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
@@ -148,20 +252,24 @@ fn single_mode_has_one_stochastic_step_per_row() {
 #[test]
 fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 9);
-    let s = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::Learned, &noise, None)
-            .unwrap()
-    });
+    let s = p
+        .sample(&obs, &instr, Sigma::Learned, &noise, None)
+        .unwrap();
     assert_eq!(s.sigma.size(), vec![9, 10]);
     let (lo, hi) = (
         s.sigma.min().double_value(&[]),
         s.sigma.max().double_value(&[]),
     );
     assert!(lo >= 0.10 - 1e-6 && hi <= 0.24 + 1e-6, "{lo} {hi}");
+    let r = p
+        .replay_blocked(&obs, &instr, &s.chain, Sigma::Learned, None)
+        .unwrap();
+    assert_eq!(bits(&s.logprob), bits(&r.logprob));
     let e = p
         .evaluate(&obs, &instr, &s.chain, Sigma::Learned, None)
         .unwrap();
-    assert_eq!(bits(&s.logprob), bits(&e.logprob));
+    assert!(max_rel_dev(&s.logprob, &e.logprob) < 1e-5);
+    assert!(max_rel_dev(&s.sigma, &e.sigma) < 1e-6);
     // The log-density reaches the noise head (it is trained through it) …
     e.logprob.sum(Kind::Float).backward();
     let g = p.noise.mlp.layers[0].weight.grad();

@@ -1,5 +1,6 @@
 //! Behaviour cloning, rollout, PPO, canonical scans, run directories and campaigns.
 pub mod bc;
+pub mod bench;
 pub mod campaign;
 pub mod config;
 pub mod demos;

@@ -101,6 +101,8 @@ pub struct Batch {
     pub learned_sigma: bool,
     /// `[S]` stochastic step (logprob = single), else None.
     pub stoch_step: Option<Tensor>,
+    /// `[S]` the log-density the rollout's sampler recorded (compared with π_old in the
+    /// update's geometry, [`UpdateStats::rollout_logprob_max_dev`]).
     pub old_logprob: Tensor,
     pub old_value: Tensor,
     pub advantages: Tensor,
@@ -125,9 +127,14 @@ pub struct UpdateStats {
     pub samples_per_step: Vec<usize>,
     pub policy_loss: f64,
     pub value_loss: f64,
-    /// Mean and largest |r − 1| of the ratio on the first micro-batch of the first epoch.
+    /// Mean and largest |r − 1| of the ratio on the first micro-batch of the first epoch
+    /// (1 and 0 by construction, see [`update`]).
     pub ratio_first_mean: f64,
     pub ratio_first_max_dev: f64,
+    /// Largest |log π_old − the rollout's log π| over the buffer: the behaviour log-density in
+    /// the update's geometry against the one the sampler recorded, the same weights in another
+    /// numeric geometry (rounding only; 0 would mean the same geometry).
+    pub rollout_logprob_max_dev: f64,
     pub approx_kl_per_epoch: Vec<f64>,
     pub clip_frac_per_epoch: Vec<f64>,
     pub actor_grad_norm: Vec<f64>,
@@ -140,6 +147,13 @@ pub struct UpdateStats {
 
 /// E epochs of PPO, each exactly one optimizer step over the whole batch (gradients accumulated
 /// over micro-batches of `cfg.micro_batch` rows).
+///
+/// The replay runs in the update's own geometry (each micro-batch, all K steps, as one pass of
+/// `FlowPolicy::evaluate`), not in the sampler's 16-row blocks. The behaviour log-density
+/// `log π_old` is therefore taken in that geometry too: epoch 0 runs before any optimizer step,
+/// under the weights that collected the buffer, so its forward *is* π_old, and its log-density,
+/// detached, is the ratio's denominator for every epoch. The ratio at the first epoch is
+/// exactly 1 by construction, with no extra forward.
 pub fn update(
     model: &PolicyModel,
     actor: &mut AdamW,
@@ -165,6 +179,8 @@ pub fn update(
         ..Default::default()
     };
     let mb = cfg.micro_batch as i64;
+    // log π_old per micro-batch, from epoch 0's forward (see above).
+    let mut old_logprob: Vec<Tensor> = Vec::with_capacity(s.div_ceil(mb) as usize);
     'epochs: for epoch in 0..cfg.epochs {
         actor.zero_grad();
         critic.zero_grad();
@@ -188,7 +204,14 @@ pub fn update(
                 sigma,
                 step.as_ref(),
             )?;
-            let log_ratio = &ev.logprob - sl(&batch.old_logprob);
+            let micro = (start / mb) as usize;
+            if epoch == 0 {
+                let old = ev.logprob.detach();
+                let dev = (&old - sl(&batch.old_logprob)).abs().max().double_value(&[]);
+                st.rollout_logprob_max_dev = st.rollout_logprob_max_dev.max(dev);
+                old_logprob.push(old);
+            }
+            let log_ratio = &ev.logprob - &old_logprob[micro];
             let ratio = log_ratio.exp(); // r = π_θ(a|s) / π_old(a|s)
             if epoch == 0 && start == 0 {
                 st.ratio_first_mean = ratio.mean(Kind::Float).double_value(&[]);

@@ -1,5 +1,7 @@
-//! The PPO update on a real (small) policy: the first ratio is exactly 1, every epoch is one
-//! optimizer step over the whole buffer, and a non-finite loss never reaches the weights.
+//! The PPO update on a real (small) policy: the first ratio is exactly 1 in every precision
+//! regime, every epoch is one optimizer step over the whole buffer, the update's numeric
+//! geometry is its own (not the sampler's row blocks), and a non-finite loss never reaches the
+//! weights.
 
 use explore::SigmaPlan;
 use policy::optim::{AdamW, AdamWConfig, Precision};
@@ -11,6 +13,10 @@ use train::rng;
 use train::rollout::sample_rows;
 
 fn small_model() -> PolicyModel {
+    small_model_in(Precision::Fp32)
+}
+
+fn small_model_in(precision: Precision) -> PolicyModel {
     let cfg = policy::PolicyConfig {
         obs_dim: 5,
         act_dim: 2,
@@ -21,7 +27,7 @@ fn small_model() -> PolicyModel {
         block_rows: 8,
         ..Default::default()
     };
-    PolicyModel::new(&cfg, Precision::Fp32, 3).unwrap()
+    PolicyModel::new(&cfg, precision, 3).unwrap()
 }
 
 fn batch(model: &PolicyModel, rows: i64) -> Batch {
@@ -65,13 +71,13 @@ fn optimizers(model: &PolicyModel) -> (AdamW, AdamW) {
         AdamW::new(
             model.params(ACTOR_PREFIXES),
             AdamWConfig::new(1e-4),
-            Precision::Fp32,
+            model.precision,
         )
         .unwrap(),
         AdamW::new(
             model.params(CRITIC_PREFIXES),
             AdamWConfig::new(1e-4),
-            Precision::Fp32,
+            model.precision,
         )
         .unwrap(),
     )
@@ -137,4 +143,56 @@ fn nan_loss_stops_the_update_and_never_reaches_the_weights() {
     assert_eq!(st.optimizer_steps, 0);
     assert_eq!(before, weights(&model));
     assert_eq!(a.steps(), 0);
+}
+
+#[test]
+fn first_ratio_is_exactly_one_in_both_bf16_regimes() {
+    // In bf16 the sampler's 16-row geometry and the update's one-pass geometry round
+    // differently; π_old comes from the update's own epoch-0 forward, so the ratio is still 1.
+    tch::set_num_threads(1);
+    for precision in [Precision::Bf16Inplace, Precision::Fp32Master] {
+        let model = small_model_in(precision);
+        let b = batch(&model, 29);
+        let (mut a, mut c) = optimizers(&model);
+        let cfg = PpoConfig {
+            micro_batch: 12,
+            ..Default::default()
+        };
+        let st = update(&model, &mut a, &mut c, &b, &cfg).unwrap();
+        assert_eq!(st.ratio_first_mean, 1.0, "{precision:?}");
+        assert_eq!(st.ratio_first_max_dev, 0.0, "{precision:?}");
+        assert_eq!(st.approx_kl_per_epoch[0], 0.0, "{precision:?}");
+        assert_eq!(st.optimizer_steps, 4);
+        assert!(st.rollout_logprob_max_dev.is_finite());
+    }
+}
+
+#[test]
+fn the_update_does_not_depend_on_the_samplers_row_blocks() {
+    // Same weights, same buffer, two sampler geometries (block_rows 8 and 5): the update runs
+    // in its own geometry, so the weights after it are bit-identical.
+    tch::set_num_threads(1);
+    let model = small_model();
+    let b = batch(&model, 23);
+    let bytes = model.to_bytes(&[]).unwrap();
+    let after = |rows: usize| {
+        let (mut m, _) = PolicyModel::from_bytes(&bytes, "test", None).unwrap();
+        m.policy.cfg.block_rows = rows;
+        let (mut a, mut c) = optimizers(&m);
+        let cfg = PpoConfig {
+            micro_batch: 10,
+            ..Default::default()
+        };
+        let st = update(&m, &mut a, &mut c, &b, &cfg).unwrap();
+        (weights(&m), st.approx_kl_per_epoch)
+    };
+    let (w8, kl8) = after(8);
+    let (w5, kl5) = after(5);
+    assert_eq!(kl8, kl5);
+    assert!(w8 == w5, "the update moved with the sampler's block_rows");
+    // The rollout's log-density (its 8-row blocks) agrees with the update's one-pass
+    // geometry up to rounding only.
+    let (mut a, mut c) = optimizers(&model);
+    let st = update(&model, &mut a, &mut c, &b, &PpoConfig::default()).unwrap();
+    assert!(st.rollout_logprob_max_dev < 1e-3, "{}", st.rollout_logprob_max_dev);
 }

@@ -1,5 +1,6 @@
 //! One module per group of subcommands.
 
+pub mod bench;
 pub mod campaign;
 pub mod ckpt;
 pub mod measure;

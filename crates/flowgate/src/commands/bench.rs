@@ -1,0 +1,418 @@
+//! `flowgate bench`: flowgate's PPO update, batch-16 sampler and iterations, timed beside a
+//! PyTorch reference of the same computations (`crates/train/benches/torch_reference.py`, run
+//! under `.venv-torch` from `scripts/setup-torch.sh`) in the same invocation: times, ratios,
+//! FLOPs and % of the measured matmul peak, and a parity check that both sides computed the same
+//! numbers (docs/benchmarks.md).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{bail, Context};
+use clap::Args;
+use policy::optim::Precision;
+use serde_json::{json, Value};
+use train::bench::{self, Setup};
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// `paper` (the run defaults: 2336 samples × K = 10, 4 epochs, 512-row micro-batches) or
+    /// `tiny` (seconds; what CI runs)
+    #[arg(long, default_value = "paper")]
+    pub size: String,
+    /// Intra-op thread counts, measured one after the other
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    pub threads: Vec<usize>,
+    /// Precision regimes of the update
+    #[arg(long, value_delimiter = ',', default_value = "fp32,bf16-inplace,fp32-master")]
+    pub precision: Vec<String>,
+    /// Timed repetitions of each phase, on each side (medians are reported)
+    #[arg(long, default_value_t = 3)]
+    pub reps: usize,
+    /// Sampler calls per repetition
+    #[arg(long, default_value_t = 200)]
+    pub sample_calls: usize,
+    /// Real training iterations (rollout on the built-in suite, arm, update) per thread count;
+    /// 0 skips them
+    #[arg(long, default_value_t = 3)]
+    pub train_iterations: u64,
+    /// Python of the reference (default: `.venv-torch/bin/python` here or in a parent
+    /// directory); `none` runs flowgate's side only
+    #[arg(long)]
+    pub python: Option<String>,
+    /// Time the reference in eager mode only (no torch.compile)
+    #[arg(long)]
+    pub no_compile: bool,
+    /// Keep the files handed to the reference (and the training run) in this directory
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+    /// Also write every measured number to this JSON file
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// The reference's interpreter, or why there is none.
+fn reference_python(arg: &Option<String>) -> Result<PathBuf, String> {
+    match arg.as_deref() {
+        Some("none") => Err("--python none".into()),
+        Some(p) => Ok(PathBuf::from(p)),
+        None => std::env::current_dir()
+            .ok()
+            .and_then(|cwd| {
+                cwd.ancestors()
+                    .map(|d| d.join(".venv-torch/bin/python"))
+                    .find(|p| p.exists())
+            })
+            .ok_or_else(|| {
+                "no .venv-torch/bin/python in this directory or a parent (scripts/setup-torch.sh makes it)".into()
+            }),
+    }
+}
+
+fn load() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default()
+}
+
+/// Runs the reference on the files in `dir`; its JSON, or why it failed.
+fn run_reference(python: &Path, dir: &Path) -> anyhow::Result<Value> {
+    let script = dir.join("torch_reference.py");
+    std::fs::write(&script, bench::TORCH_REFERENCE)
+        .with_context(|| format!("writing {}", script.display()))?;
+    let out = Command::new(python)
+        .arg(&script)
+        .arg(dir)
+        .env("TORCHINDUCTOR_CACHE_DIR", dir.join("inductor-cache"))
+        .output()
+        .with_context(|| format!("starting the PyTorch reference with {}", python.display()))?;
+    if !out.status.success() {
+        bail!(
+            "the PyTorch reference ({} {}) failed ({}):\n{}",
+            python.display(),
+            script.display(),
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().unwrap_or_default();
+    serde_json::from_str(line).with_context(|| format!("reading the reference's output {line:?}"))
+}
+
+/// Largest |a − b| and the tolerance `1e-3·(1 + max |a|)` it must stay under.
+fn max_dev(a: &[f64], b: &[f64]) -> (f64, f64) {
+    let dev = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(if a.len() == b.len() { 0.0 } else { f64::INFINITY }, f64::max);
+    let scale = a.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    (dev, 1e-3 * (1.0 + scale))
+}
+
+/// Flowgate's numbers on the starting weights against the reference's: the replay of the first
+/// micro-batch, one sampler call and the update's per-epoch KL. Errors when they differ by more
+/// than rounding: then the two sides did not compute the same thing.
+fn parity(s: &Setup, r: &Value, first_kl: &[f64]) -> anyhow::Result<Vec<String>> {
+    let ours = bench::parity_values(s)?;
+    let p = &r["parity"];
+    let checks = [
+        ("update replay log-density", ours.logprob, floats(&p["first_micro_batch_logprob"])),
+        ("update replay value", ours.value, floats(&p["first_micro_batch_value"])),
+        ("sampler chain", ours.chain, floats(&p["sample_chain"])),
+        ("sampler log-density", ours.sample_logprob, floats(&p["sample_logprob"])),
+    ];
+    let mut lines = Vec::new();
+    for (what, ours, theirs) in checks {
+        let (dev, tol) = max_dev(&ours, &theirs);
+        if dev.is_nan() || dev > tol {
+            bail!("parity: {what} differs from the PyTorch reference by {dev:.3e} (tolerance {tol:.1e}): the reference does not compute what flowgate computes");
+        }
+        lines.push(format!("{what}: max |Δ| {dev:.2e} over {} values", ours.len()));
+    }
+    lines.push(format!(
+        "approx KL per epoch of the fp32 update: flowgate {:?}, torch {:?}",
+        first_kl.iter().map(|x| format!("{x:.5}")).collect::<Vec<_>>(),
+        floats(&p["update"]["approx_kl_per_epoch"])
+            .iter()
+            .map(|x| format!("{x:.5}"))
+            .collect::<Vec<_>>()
+    ));
+    Ok(lines)
+}
+
+struct Row {
+    phase: String,
+    ours: f64,
+    eager: f64,
+    compiled: f64,
+    gflop: f64,
+    peak: f64,
+    unit: (&'static str, f64),
+}
+
+fn print_rows(rows: &[Row]) {
+    println!(
+        "{:<30} {:>11} {:>11} {:>11} {:>10} {:>10} {:>8} {:>8}",
+        "phase", "flowgate", "torch eager", "torch comp.", "eager/fg", "comp./fg", "GFLOP", "fg %peak"
+    );
+    for r in rows {
+        let t = |x: f64| {
+            if x.is_finite() {
+                format!("{:.3} {}", x * r.unit.1, r.unit.0)
+            } else {
+                "—".into()
+            }
+        };
+        let ratio = |x: f64| {
+            if x.is_finite() {
+                format!("{:.2}×", x / r.ours)
+            } else {
+                "—".into()
+            }
+        };
+        let pct = if r.gflop.is_finite() && r.peak > 0.0 {
+            format!("{:.0} %", 100.0 * r.gflop / r.ours / r.peak)
+        } else {
+            "—".into()
+        };
+        let gf = if r.gflop.is_finite() {
+            format!("{:.2}", r.gflop)
+        } else {
+            "—".into()
+        };
+        println!(
+            "{:<30} {:>11} {:>11} {:>11} {:>10} {:>10} {:>8} {:>8}",
+            r.phase,
+            t(r.ours),
+            t(r.eager),
+            t(r.compiled),
+            ratio(r.eager),
+            ratio(r.compiled),
+            gf,
+            pct
+        );
+    }
+}
+
+pub fn run(a: BenchArgs) -> anyhow::Result<()> {
+    let precisions: Vec<Precision> = a
+        .precision
+        .iter()
+        .map(|p| {
+            Precision::parse(p).with_context(|| {
+                format!("--precision: unknown regime {p:?} (fp32, bf16-inplace, fp32-master)")
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    if a.threads.is_empty() || a.threads.contains(&0) {
+        bail!("--threads: needs positive thread counts, got {:?}", a.threads);
+    }
+    if a.reps == 0 || a.sample_calls == 0 {
+        bail!("--reps and --sample-calls must be at least 1");
+    }
+    let python = reference_python(&a.python);
+    if let Err(why) = &python {
+        eprintln!("flowgate bench: NO PYTORCH REFERENCE ({why}); timing flowgate's side only");
+    }
+    let cfg = bench::config(&a.size)?;
+    bench::set_threads(a.threads[0]);
+    let setup = bench::setup(&cfg)?;
+    let scratch = match &a.keep {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+            None
+        }
+        None => Some(tempfile_dir()?),
+    };
+    let root = a.keep.clone().unwrap_or_else(|| scratch.clone().expect("scratch dir"));
+    let b = setup.batch.len() as usize;
+    let pc = &setup.policy;
+    println!(
+        "flowgate bench --size {}: {} samples × K = {}, {} epochs, {}-row micro-batches; sampler batch {}",
+        a.size, b, pc.denoise_steps, cfg.ppo.epochs, cfg.ppo.micro_batch, setup.sample[0].size()[0]
+    );
+    let mut report = json!({ "size": a.size, "samples": b, "runs": [] });
+    for &threads in &a.threads {
+        let r = bench_threads(&a, &setup, &precisions, threads, &python, &root.join(format!("t{threads}")))?;
+        report["runs"].as_array_mut().expect("array").push(r);
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(d) = scratch {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    Ok(())
+}
+
+fn tempfile_dir() -> anyhow::Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("flowgate-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+    Ok(d)
+}
+
+/// One thread count: flowgate, the reference, flowgate again (interleaved), then real training
+/// iterations; prints the table and returns every number.
+fn bench_threads(
+    a: &BenchArgs,
+    s: &Setup,
+    precisions: &[Precision],
+    threads: usize,
+    python: &Result<PathBuf, String>,
+    dir: &Path,
+) -> anyhow::Result<Value> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    bench::set_threads(threads);
+    let load_start = load();
+    let reps = a.reps;
+    let peak32 = bench::matmul_gflops(Precision::Fp32, 1024, 10);
+    let peak16 = bench::matmul_gflops(Precision::Bf16Inplace, 1024, 10);
+    let mut upd: Vec<Vec<f64>> = vec![Vec::new(); precisions.len()];
+    let mut first_kl = Vec::new();
+    let mut round = |upd: &mut Vec<Vec<f64>>| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
+        for (i, &p) in precisions.iter().enumerate() {
+            let (t, st) = bench::time_update(s, p, reps)?;
+            if p == Precision::Fp32 && first_kl.is_empty() {
+                first_kl = st.approx_kl_per_epoch.clone();
+            }
+            upd[i].extend(t);
+        }
+        Ok((
+            bench::time_sample(s, Precision::Fp32, a.sample_calls, reps)?,
+            bench::time_iteration_compute(s, 1)?,
+        ))
+    };
+    let (mut sample, mut iter) = round(&mut upd)?;
+    let modes: Vec<&str> = if a.no_compile { vec!["eager"] } else { vec!["eager", "compiled"] };
+    let reference = match python {
+        Ok(py) => {
+            bench::export(s, dir, threads, reps, precisions, &modes, a.sample_calls)?;
+            eprintln!("flowgate bench: PyTorch reference at {threads} thread(s) ({})", py.display());
+            Some(run_reference(py, dir)?)
+        }
+        Err(_) => None,
+    };
+    let (s2, i2) = round(&mut upd)?;
+    sample.extend(s2);
+    iter.extend(i2);
+    let training = if a.train_iterations > 0 {
+        Some(bench::time_training(s, threads, &dir.join("train"), a.train_iterations)?)
+    } else {
+        None
+    };
+    let load_end = load();
+    let r = reference.as_ref();
+    let tref = |path: &[&str]| -> f64 {
+        let mut v = r.cloned().unwrap_or(Value::Null);
+        for p in path {
+            v = v[*p].clone();
+        }
+        median(&floats(&v))
+    };
+    let pc = &s.policy;
+    let samples = s.batch.len() as usize;
+    let up_flop = bench::update_flops(pc, samples, s.cfg.ppo.epochs, false) / 1e9;
+    let rows_n = s.sample[0].size()[0] as usize;
+    let smp_flop = bench::sample_flops(pc, rows_n, false) / 1e9;
+    let mut rows = Vec::new();
+    for (i, p) in precisions.iter().enumerate() {
+        let peak = if *p == Precision::Fp32 { peak32 } else { peak16 };
+        rows.push(Row {
+            phase: format!("update {}", p.as_str()),
+            ours: median(&upd[i]),
+            eager: tref(&["update", p.as_str(), "eager", "seconds"]),
+            compiled: tref(&["update", p.as_str(), "compiled", "seconds"]),
+            gflop: up_flop,
+            peak,
+            unit: ("s", 1.0),
+        });
+    }
+    rows.push(Row {
+        phase: format!("sample, batch {rows_n}"),
+        ours: median(&sample),
+        eager: tref(&["sample", "eager", "seconds_per_call"]),
+        compiled: tref(&["sample", "compiled", "seconds_per_call"]),
+        gflop: smp_flop,
+        peak: peak32,
+        unit: ("ms", 1e3),
+    });
+    rows.push(Row {
+        phase: format!("iteration compute ({} samples + update)", s.iteration_sample_calls),
+        ours: median(&iter),
+        eager: tref(&["iteration", "eager", "seconds"]),
+        compiled: tref(&["iteration", "compiled", "seconds"]),
+        gflop: up_flop + s.iteration_sample_calls as f64 * smp_flop,
+        peak: peak32,
+        unit: ("s", 1.0),
+    });
+    println!();
+    println!("threads {threads}, load {load_start} at start, {load_end} at end (1/5/15-min averages)");
+    println!(
+        "matmul 1024³: fp32 {peak32:.0} GFLOP/s, bf16 {peak16:.0} GFLOP/s (flowgate); torch {:.0} / {:.0}",
+        r.map(|r| r["matmul_gflops"]["fp32"].as_f64().unwrap_or(f64::NAN)).unwrap_or(f64::NAN),
+        r.map(|r| r["matmul_gflops"]["bf16"].as_f64().unwrap_or(f64::NAN)).unwrap_or(f64::NAN),
+    );
+    print_rows(&rows);
+    if let Some(t) = &training {
+        println!(
+            "training iteration (built-in suite, {} slots, arm F): {:.3} s (rollout {:.3} s, update {:.3} s); canonical scan {:.2} s",
+            s.sample[0].size()[0],
+            median(&t.iteration),
+            median(&t.rollout),
+            median(&t.update),
+            t.scan
+        );
+    }
+    let mut parity_lines = Vec::new();
+    match r {
+        Some(r) => {
+            println!(
+                "FLOPs per update: {up_flop:.2} GFLOP counted here, {:.2} by torch's FlopCounterMode; per sampler call {:.4} / {:.4}",
+                r["flops"]["update"].as_f64().unwrap_or(f64::NAN) / 1e9,
+                smp_flop,
+                r["flops"]["sample"].as_f64().unwrap_or(f64::NAN) / 1e9
+            );
+            parity_lines = parity(s, r, &first_kl)?;
+            for l in &parity_lines {
+                println!("parity: {l}");
+            }
+        }
+        None => println!("PyTorch reference: NOT RUN ({})", python.as_ref().err().map(String::as_str).unwrap_or("")),
+    }
+    Ok(json!({
+        "threads": threads,
+        "load_start": load_start,
+        "load_end": load_end,
+        "matmul_gflops": { "fp32": peak32, "bf16": peak16 },
+        "update_seconds": precisions.iter().zip(&upd).map(|(p, t)| (p.as_str().to_string(), json!(t))).collect::<serde_json::Map<_, _>>(),
+        "sample_seconds_per_call": sample,
+        "iteration_compute_seconds": iter,
+        "update_gflop": up_flop,
+        "sample_gflop": smp_flop,
+        "training": training,
+        "reference": reference,
+        "parity": parity_lines,
+    }))
+}
