@@ -55,7 +55,33 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// libtorch's OpenMP runtime (libgomp) spins at every parallel region's barrier by default. When
+/// other processes hold the cores, a spinning thread keeps its core while the partner it waits
+/// for sits descheduled, and each region costs up to a scheduler time slice: a `threads = 2`
+/// update took 16, 33 and 52 s instead of 5 (issue 14; docs/benchmarks.md measures 10–30×).
+/// libgomp reads its wait policy once, when it is loaded, so the process re-executes itself with
+/// `OMP_WAIT_POLICY=PASSIVE` (waiting threads sleep) unless the caller chose a policy.
+fn passive_openmp() {
+    use std::os::unix::process::CommandExt;
+    if std::env::var_os("OMP_WAIT_POLICY").is_some() || std::env::var_os("GOMP_SPINCOUNT").is_some()
+    {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else {
+        return;
+    };
+    let mut args = std::env::args_os();
+    let arg0 = args.next().unwrap_or_default();
+    let err = std::process::Command::new(exe)
+        .arg0(arg0)
+        .args(args)
+        .env("OMP_WAIT_POLICY", "PASSIVE")
+        .exec();
+    eprintln!("warning: could not re-execute with OMP_WAIT_POLICY=PASSIVE ({err}); continuing");
+}
+
 fn main() {
+    passive_openmp();
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
         eprintln!("error: {e:#}");

@@ -42,8 +42,8 @@ pub trait VelocityNet: Send + std::fmt::Debug {
     /// velocity output projection, averaged over chunk positions where the network has them:
     /// the vector the value heads and the controller read (paper §3.2).
     fn forward(&self, x: &Tensor, t: &Tensor, prefix: &Tensor) -> (Tensor, Tensor);
-    /// The loop-invariant work of the steps at `times` for `prefix` `[B, P]` (f32).
-    fn condition(&self, prefix: &Tensor, times: &[f64]) -> Conditioning;
+    /// The loop-invariant work of the K grid steps (`t_i = 1 − i/K`) for `prefix` `[B, P]` (f32).
+    fn condition(&self, prefix: &Tensor) -> Conditioning;
     /// `x` `[N, C, D]` (f32) with its rows' conditioning `[N, W]` (from [`Conditioning`]) →
     /// (velocity `[N, C, D]` f32, features `[N, F]` in the parameters' kind). Equal to
     /// [`VelocityNet::forward`] up to rounding.
@@ -101,6 +101,8 @@ pub struct MlpVelocity {
     pub trunk: Mlp,
     pub head: Linear,
     time: TimeEmbedding,
+    /// `[K, 2·freqs]`: the time embedding of the K grid times (fixed by the configuration).
+    grid_embedding: Tensor,
     chunk: i64,
     pad: i64,
     freqs: i64,
@@ -117,10 +119,14 @@ impl MlpVelocity {
         widths.extend(std::iter::repeat_n(cfg.hidden as i64, cfg.depth));
         let trunk = Mlp::new(root / "trunk", &widths, Activation::Silu, true, rng);
         let head = Linear::new(root / "head", cfg.hidden as i64, (chunk * pad) as i64, rng);
+        let time = TimeEmbedding::new(cfg.time_freqs);
+        let times = crate::sde::Grid::new(cfg.denoise_steps).times();
+        let grid_embedding = time.forward(&Tensor::from_slice(&times));
         MlpVelocity {
             trunk,
             head,
-            time: TimeEmbedding::new(cfg.time_freqs),
+            time,
+            grid_embedding,
             chunk: chunk as i64,
             pad: pad as i64,
             freqs: cfg.time_freqs as i64,
@@ -166,7 +172,7 @@ impl VelocityNet for MlpVelocity {
         (v, h.to_kind(Kind::Float))
     }
 
-    fn condition(&self, prefix: &Tensor, times: &[f64]) -> Conditioning {
+    fn condition(&self, prefix: &Tensor) -> Conditioning {
         let cd = self.chunk * self.pad;
         let e = 2 * self.freqs;
         let p = prefix.size()[1];
@@ -174,10 +180,9 @@ impl VelocityNet for MlpVelocity {
         let per_row = prefix
             .to_kind(self.kind)
             .linear(&self.first_cols(cd + e, p), Some(&l0.bias));
-        let t = Tensor::from_slice(times).to_device(prefix.device());
         let per_step = self
-            .time
-            .forward(&t)
+            .grid_embedding
+            .to_device(prefix.device())
             .to_kind(self.kind)
             .matmul(&self.first_cols(cd, e).tr());
         Conditioning { per_row, per_step }

@@ -15,7 +15,7 @@ use crate::heads::{NoiseHead, ValueHead};
 use crate::instr::InstructionEncoder;
 use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
-use crate::sde::{coefficients, gaussian_logp, ode_step, Grid};
+use crate::sde::{gaussian_logp, ode_step, Grid, StepTable};
 
 /// Where the per-row, per-step noise level comes from.
 pub enum Sigma<'a> {
@@ -74,6 +74,7 @@ pub struct FlowPolicy {
     pub value: ValueHead,
     pub noise: NoiseHead,
     grid: Grid,
+    steps: StepTable,
 }
 
 enum ChainInput<'a> {
@@ -173,6 +174,7 @@ impl FlowPolicy {
             value,
             noise,
             grid: Grid::new(cfg.denoise_steps),
+            steps: StepTable::of_grid(Grid::new(cfg.denoise_steps)),
         })
     }
 
@@ -315,14 +317,13 @@ impl FlowPolicy {
         input: ChainInput,
     ) -> BlockOut {
         let k = self.cfg.denoise_steps as i64;
-        let times = self.grid.times();
         let prefix = self.prefix(obs, instr);
         let sigma = self.step_sigma(&prefix, sigma_rows, mask);
-        let co = coefficients(&times, self.grid.delta(), &sigma);
+        let co = self.steps.coefficients(&sigma);
         // Step-major `[K, B, 1, 1]` so that step i's coefficients are one contiguous slice.
         let steps = |c: &Tensor| c.tr().contiguous().unsqueeze(-1).unsqueeze(-1);
         let (alpha, beta, std) = (steps(&co.alpha), steps(&co.beta), steps(&co.std));
-        let cond = self.net.condition(&prefix, &times).step_major();
+        let cond = self.net.condition(&prefix).step_major();
         let rows = input.rows();
         let mut states = Vec::with_capacity(k as usize + 1);
         let mut means = Vec::with_capacity(k as usize);
@@ -368,7 +369,7 @@ impl FlowPolicy {
     ) -> BlockOut {
         let r = self.cfg.block_rows as i64;
         let b = obs.size()[0];
-        let mut outs = Vec::with_capacity(b.div_ceil(r) as usize);
+        let mut outs = Vec::with_capacity(((b + r - 1) / r) as usize);
         let mut start = 0;
         while start < b {
             let len = r.min(b - start);
@@ -441,8 +442,7 @@ impl FlowPolicy {
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample> {
-        let (_, mask) =
-            self.check_chain_inputs(
+        let (_, mask) = self.check_chain_inputs(
             ["sample", "sample noise", "sample sigma"],
             obs,
             instr,
@@ -475,8 +475,7 @@ impl FlowPolicy {
         sigma: Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
-        let (b, mask) =
-            self.check_chain_inputs(
+        let (b, mask) = self.check_chain_inputs(
             ["evaluate", "evaluate chain", "evaluate sigma"],
             obs,
             instr,
@@ -486,25 +485,23 @@ impl FlowPolicy {
         )?;
         let c = &self.cfg;
         let (k, cd) = (c.denoise_steps as i64, (c.chunk * c.pad_dim) as i64);
-        let times = self.grid.times();
         let prefix = self.prefix(obs, instr);
         let rows = match &sigma {
             Sigma::PerRow(s) => Some(*s),
             Sigma::Learned => None,
         };
         let sigma = self.step_sigma(&prefix, rows, &mask);
-        let co = coefficients(&times, self.grid.delta(), &sigma);
-        let cond = self.net.condition(&prefix, &times).row_major();
+        let co = self.steps.coefficients(&sigma);
+        let cond = self.net.condition(&prefix).row_major();
         let x = chain.narrow(1, 0, k);
-        let (v, h) = self.net.forward_conditioned(&x.reshape([b * k, c.chunk as i64, -1]), &cond);
+        let (v, h) = self
+            .net
+            .forward_conditioned(&x.reshape([b * k, c.chunk as i64, -1]), &cond);
         let col = |t: &Tensor| t.unsqueeze(-1).unsqueeze(-1);
         // mean = α·x + β·v for all K steps at once (sde::coefficients)
         let mean = v.view([b, k, c.chunk as i64, -1]) * col(&co.beta) + x * col(&co.alpha);
         let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, &mask);
-        let features = h
-            .view([b, k, -1])
-            .select(1, k - 1)
-            .to_kind(Kind::Float);
+        let features = h.view([b, k, -1]).select(1, k - 1).to_kind(Kind::Float);
         debug_assert_eq!(cd, mean.size()[2] * mean.size()[3]);
         Ok(Evaluation {
             logprob: step_logprob.sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
@@ -525,9 +522,12 @@ impl FlowPolicy {
         sigma: Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
-        let (_, mask) =
-            self.check_chain_inputs(
-            ["replay_blocked", "replay_blocked chain", "replay_blocked sigma"],
+        let (_, mask) = self.check_chain_inputs(
+            [
+                "replay_blocked",
+                "replay_blocked chain",
+                "replay_blocked sigma",
+            ],
             obs,
             instr,
             chain,

@@ -2,8 +2,8 @@
 //!
 //! Convention (LeRobot/openpi): `x_t = t·ε + (1−t)·a`, velocity target `u = ε − a`; `t = 1` is
 //! noise and `t = 0` the action. The grid is `t_i = 1 − i/K`, `i = 0..K−1`, step `Δ = 1/K`.
-//! The sampler and the update's replay both use [`coefficients`] (the step as `α·x + β·v` with
-//! its std) and [`gaussian_logp`]: one formula, whether the K steps run one after the other
+//! The sampler and the update's replay both use [`StepTable::coefficients`] (the step as
+//! `α·x + β·v` with its std) and [`gaussian_logp`]: one formula, whether the K steps run one after the other
 //! (sampling) or all at once (replaying a stored chain).
 
 use tch::{Kind, Tensor};
@@ -47,7 +47,8 @@ pub struct Transition {
 
 /// The Flow-SDE step written as an affine map of the state and the velocity:
 /// `mean = α·x + β·v`, with `std` (paper §3.1). The coefficients depend only on the grid time,
-/// Δ and σ, so for a whole chain they are computed once, `[B, K]` each, before any velocity.
+/// Δ and σ, so for a whole chain they are computed once, `[B, K]` each, before any velocity
+/// ([`StepTable::coefficients`]).
 pub struct Coefficients {
     pub alpha: Tensor,
     pub beta: Tensor,
@@ -63,30 +64,63 @@ fn t_den(t: f64, delta: f64) -> f64 {
     }
 }
 
-/// Coefficients of the K steps of the grid `times` (`t_i`) for σ `[B, K]` (f32):
+/// The per-step constants of [`Coefficients`] for a set of times, `[1, K]` f32 each, computed
+/// once per policy (they depend on the grid only):
 /// `x̂0 = x − t·v`, `x̂1 = x + (1−t)·v`, `s = σ·sqrt(t/(1−t_den))`,
-/// `mean = x̂0·(1−(t−Δ)) + x̂1·c` with `c = (t−Δ) − s²Δ/(2t)`, so `α = 1 − (t−Δ) + c` and
+/// `mean = x̂0·(1−(t−Δ)) + x̂1·c` with `c = (t−Δ) − s²Δ/(2t)`, so `α = (1 − (t−Δ)) + c` and
 /// `β = (1−t)·c − t·(1−(t−Δ))`; `std = s·sqrt(Δ)`.
-pub fn coefficients(times: &[f64], delta: f64, sigma: &Tensor) -> Coefficients {
-    let col = |f: &dyn Fn(f64) -> f64| {
-        let v: Vec<f32> = times.iter().map(|&t| f(t) as f32).collect();
-        Tensor::from_slice(&v).to_device(sigma.device()).unsqueeze(0)
-    };
-    let scale = col(&|t| (t / (1.0 - t_den(t, delta))).sqrt());
-    let t_next = col(&|t| t - delta);
-    let s2_coef = col(&|t| -delta / (2.0 * t));
-    let s = sigma.to_kind(Kind::Float) * scale;
-    let c = s.square() * s2_coef + &t_next; // (t−Δ) − s²Δ/(2t)
-    let alpha = &c + col(&|t| 1.0 - (t - delta));
-    let beta = &c * col(&|t| 1.0 - t) - col(&|t| t * (1.0 - (t - delta)));
-    let std = s * delta.sqrt();
-    Coefficients { alpha, beta, std }
+#[derive(Debug)]
+pub struct StepTable {
+    scale: Tensor,
+    s2: Tensor,
+    t_next: Tensor,
+    alpha0: Tensor,
+    one_minus_t: Tensor,
+    beta0: Tensor,
+    sqrt_delta: f64,
+}
+
+impl StepTable {
+    /// The table of the steps at `times` with step `delta`.
+    pub fn new(times: &[f64], delta: f64) -> Self {
+        let col = |f: &dyn Fn(f64) -> f64| {
+            let v: Vec<f32> = times.iter().map(|&t| f(t) as f32).collect();
+            Tensor::from_slice(&v).unsqueeze(0)
+        };
+        StepTable {
+            scale: col(&|t| (t / (1.0 - t_den(t, delta))).sqrt()),
+            s2: col(&|t| -delta / (2.0 * t)),
+            t_next: col(&|t| t - delta),
+            alpha0: col(&|t| 1.0 - (t - delta)),
+            one_minus_t: col(&|t| 1.0 - t),
+            beta0: col(&|t| t * (1.0 - (t - delta))),
+            sqrt_delta: delta.sqrt(),
+        }
+    }
+
+    /// The table of a grid's K steps.
+    pub fn of_grid(g: Grid) -> Self {
+        StepTable::new(&g.times(), g.delta())
+    }
+
+    /// The coefficients for σ `[B, K]` (f32).
+    pub fn coefficients(&self, sigma: &Tensor) -> Coefficients {
+        let s = sigma.to_kind(Kind::Float) * &self.scale;
+        let c = (s.square() * &self.s2).g_add_(&self.t_next); // (t−Δ) − s²Δ/(2t)
+        let alpha = &c + &self.alpha0;
+        let beta = (c * &self.one_minus_t).g_sub_(&self.beta0);
+        Coefficients {
+            alpha,
+            beta,
+            std: s * self.sqrt_delta,
+        }
+    }
 }
 
 /// One Flow-SDE step at time `t` with noise level `sigma` (`[B]`, one per row): the affine form
-/// of [`coefficients`] applied to `x` and `v` (`[B, C, D]`).
+/// of [`StepTable::coefficients`] applied to `x` and `v` (`[B, C, D]`).
 pub fn sde_transition(x: &Tensor, v: &Tensor, t: f64, delta: f64, sigma: &Tensor) -> Transition {
-    let co = coefficients(&[t], delta, &sigma.view([-1, 1]));
+    let co = StepTable::new(&[t], delta).coefficients(&sigma.view([-1, 1]));
     let col = |c: &Tensor| c.view([-1, 1, 1]);
     let mean = x * col(&co.alpha) + v * col(&co.beta);
     Transition {
@@ -194,7 +228,7 @@ mod tests {
         let sigma = Tensor::rand([4, 5], (Kind::Float, Device::Cpu)) * 0.3 + 0.05;
         let x = Tensor::randn([4, 2, 3], (Kind::Float, Device::Cpu));
         let v = Tensor::randn([4, 2, 3], (Kind::Float, Device::Cpu));
-        let co = coefficients(&g.times(), g.delta(), &sigma);
+        let co = StepTable::of_grid(g).coefficients(&sigma);
         for i in 0..5 {
             let tr = sde_transition(&x, &v, g.t(i), g.delta(), &sigma.select(1, i as i64));
             let col = |c: &Tensor| c.select(1, i as i64).view([-1, 1, 1]);

@@ -98,7 +98,13 @@ fn the_one_pass_replay_is_the_sampler_up_to_rounding() {
 
 /// The textbook formulation: each step through `VelocityNet::forward` on `[x; e(t); prefix]`
 /// and `sde_transition`, summed step by step.
-fn step_by_step_logprob(p: &FlowPolicy, obs: &Tensor, instr: &Tensor, chain: &Tensor, sigma: &Tensor) -> Tensor {
+fn step_by_step_logprob(
+    p: &FlowPolicy,
+    obs: &Tensor,
+    instr: &Tensor,
+    chain: &Tensor,
+    sigma: &Tensor,
+) -> Tensor {
     let g = Grid::new(p.cfg.denoise_steps);
     let prefix = p.prefix(obs, instr);
     let b = obs.size()[0];
@@ -139,10 +145,16 @@ fn the_one_pass_replay_has_the_gradient_of_the_step_by_step_formulation() {
         .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
         .unwrap();
     let vars = vs.variables();
-    let watched: Vec<&Tensor> = ["trunk.l0.weight", "trunk.l0.bias", "trunk.l1.weight", "head.weight", "obs.l0.weight"]
-        .iter()
-        .map(|n| &vars[*n])
-        .collect();
+    let watched: Vec<&Tensor> = [
+        "trunk.l0.weight",
+        "trunk.l0.bias",
+        "trunk.l1.weight",
+        "head.weight",
+        "obs.l0.weight",
+    ]
+    .iter()
+    .map(|n| &vars[*n])
+    .collect();
     let grads = |loss: Tensor| {
         for w in &watched {
             let mut g = w.grad();
@@ -240,7 +252,12 @@ fn single_mode_has_one_stochastic_step_per_row() {
         .unwrap();
     assert!(max_rel_dev(&s.logprob, &one_pass.logprob) < 1e-5);
     assert_eq!(
-        Vec::<i64>::try_from(one_pass.step_logprob.ne(0.0).sum_dim_intlist([1i64].as_slice(), false, Kind::Int64)).unwrap(),
+        Vec::<i64>::try_from(one_pass.step_logprob.ne(0.0).sum_dim_intlist(
+            [1i64].as_slice(),
+            false,
+            Kind::Int64
+        ))
+        .unwrap(),
         vec![1; 5]
     );
     // The missing stochastic step is an error, not a silent default.

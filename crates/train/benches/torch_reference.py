@@ -131,7 +131,7 @@ class Policy(torch.nn.Module):
         h = F.silu(torch.addmm(cond, x.reshape(x.shape[0], cd).to(self.kind), w0[:, :cd].t()))
         for i in range(1, pc["depth"]):
             h = F.silu(self.linear(h, f"trunk.l{i}"))
-        return self.linear(h, "head").float(), h
+        return self.linear(h, "head").float().view(x.shape[0], pc["chunk"], pc["pad_dim"]), h
 
     def value(self, features):
         n = len(self.pc["value_hidden"])

@@ -80,7 +80,11 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
     let model = PolicyModel::new(&pc, Precision::Fp32, cfg.seed)?;
     let slots = spec.tasks.len() * cfg.rollout.slots_per_task;
     let words: Vec<String> = (0..slots)
-        .map(|s| spec.tasks[s / cfg.rollout.slots_per_task].instruction.clone())
+        .map(|s| {
+            spec.tasks[s / cfg.rollout.slots_per_task]
+                .instruction
+                .clone()
+        })
         .collect();
     let instr = model.policy.encode_instructions(&words);
     let mut r = rng::stream(cfg.seed, "bench", 0);
@@ -115,8 +119,15 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
     let sample = [
         rng::normal_tensor(&mut r, &[slots as i64, pc.obs_dim as i64]),
         instr,
-        Tensor::full([slots as i64], SIGMA as f64, (Kind::Float, tch::Device::Cpu)),
-        rng::normal_tensor(&mut r, &[slots as i64, k, pc.chunk as i64, pc.pad_dim as i64]),
+        Tensor::full(
+            [slots as i64],
+            SIGMA as f64,
+            (Kind::Float, tch::Device::Cpu),
+        ),
+        rng::normal_tensor(
+            &mut r,
+            &[slots as i64, k, pc.chunk as i64, pc.pad_dim as i64],
+        ),
     ];
     Ok(Setup {
         cfg: cfg.clone(),
@@ -152,7 +163,11 @@ fn seconds(f: &mut dyn FnMut() -> Result<()>) -> Result<f64> {
 
 /// `reps` timed PPO updates (after one untimed) in `precision`, each over the whole buffer, and
 /// the statistics of the first (on the starting weights).
-pub fn time_update(s: &Setup, precision: Precision, reps: usize) -> Result<(Vec<f64>, UpdateStats)> {
+pub fn time_update(
+    s: &Setup,
+    precision: Precision,
+    reps: usize,
+) -> Result<(Vec<f64>, UpdateStats)> {
     let (model, mut actor, mut critic) = trainable(s, precision)?;
     let first = ppo::update(&model, &mut actor, &mut critic, &s.batch, &s.cfg.ppo)?;
     let mut out = Vec::with_capacity(reps);
@@ -250,7 +265,11 @@ fn macs(pc: &PolicyConfig, learned: bool) -> Macs {
         f(n.hidden) * f(n.hidden),
         f(n.hidden),
     ];
-    let noise_all = if learned { k * noise.iter().sum::<f64>() } else { 0.0 };
+    let noise_all = if learned {
+        k * noise.iter().sum::<f64>()
+    } else {
+        0.0
+    };
     let fwd = enc0 + enc1 + cond + k * (x_cols + trunk + head) + v_all + noise_all;
     // Input gradients: not of the data (observation, chain), nor of the detached features.
     let bwd = (enc0 + enc1 + enc1)
@@ -293,9 +312,13 @@ pub fn parity_values(s: &Setup) -> Result<ParityValues> {
     let sl = |t: &Tensor| t.narrow(0, 0, n);
     let sig = sl(&b.sigma_rows);
     let ev = tch::no_grad(|| {
-        model
-            .policy
-            .evaluate(&sl(&b.obs), &sl(&b.instr), &sl(&b.chain), Sigma::PerRow(&sig), None)
+        model.policy.evaluate(
+            &sl(&b.obs),
+            &sl(&b.instr),
+            &sl(&b.chain),
+            Sigma::PerRow(&sig),
+            None,
+        )
     })?;
     let smp = sample_once(&model, s)?;
     Ok(ParityValues {
@@ -308,10 +331,17 @@ pub fn parity_values(s: &Setup) -> Result<ParityValues> {
 
 /// Writes what the PyTorch reference reads into `dir`: the model file, the batch and the
 /// sampler call's inputs (`batch.safetensors`), and `bench.json`.
-pub fn export(s: &Setup, dir: &Path, threads: usize, reps: usize, precisions: &[Precision], modes: &[&str], sample_calls: usize) -> Result<()> {
-    let io = |p: &Path| crate::error::TrainError::io(p);
+pub fn export(
+    s: &Setup,
+    dir: &Path,
+    threads: usize,
+    reps: usize,
+    precisions: &[Precision],
+    modes: &[&str],
+    sample_calls: usize,
+) -> Result<()> {
     let model = dir.join("model.safetensors");
-    std::fs::write(&model, &s.model_bytes).map_err(io(&model))?;
+    std::fs::write(&model, &s.model_bytes).map_err(TrainError::io(&model))?;
     let b = &s.batch;
     let [obs, instr, sigma, noise] = &s.sample;
     let named: Vec<(String, Tensor)> = [
@@ -333,7 +363,7 @@ pub fn export(s: &Setup, dir: &Path, threads: usize, reps: usize, precisions: &[
     .collect();
     let batch = dir.join("batch.safetensors");
     let bytes = policy::weights::serialize(&named, &Default::default())?;
-    std::fs::write(&batch, bytes).map_err(io(&batch))?;
+    std::fs::write(&batch, bytes).map_err(TrainError::io(&batch))?;
     let cfg = json!({
         "threads": threads,
         "reps": reps,
@@ -407,7 +437,8 @@ pub fn time_training(
         let sec = |k: &str| v["seconds"][k].as_f64().unwrap_or(f64::NAN);
         out.rollout.push(sec("rollout"));
         out.update.push(sec("update"));
-        out.iteration.push(sec("rollout") + sec("arm_update") + sec("update"));
+        out.iteration
+            .push(sec("rollout") + sec("arm_update") + sec("update"));
     }
     Ok(out)
 }

@@ -180,7 +180,7 @@ pub fn update(
     };
     let mb = cfg.micro_batch as i64;
     // log π_old per micro-batch, from epoch 0's forward (see above).
-    let mut old_logprob: Vec<Tensor> = Vec::with_capacity(s.div_ceil(mb) as usize);
+    let mut old_logprob: Vec<Tensor> = Vec::with_capacity(((s + mb - 1) / mb) as usize);
     'epochs: for epoch in 0..cfg.epochs {
         actor.zero_grad();
         critic.zero_grad();
@@ -207,7 +207,10 @@ pub fn update(
             let micro = (start / mb) as usize;
             if epoch == 0 {
                 let old = ev.logprob.detach();
-                let dev = (&old - sl(&batch.old_logprob)).abs().max().double_value(&[]);
+                let dev = (&old - sl(&batch.old_logprob))
+                    .abs()
+                    .max()
+                    .double_value(&[]);
                 st.rollout_logprob_max_dev = st.rollout_logprob_max_dev.max(dev);
                 old_logprob.push(old);
             }

@@ -907,6 +907,7 @@ impl Trainer {
             "clip_frac_per_epoch": up.clip_frac_per_epoch,
             "ratio_first": up.ratio_first_mean,
             "ratio_first_max_dev": up.ratio_first_max_dev,
+            "rollout_logprob_max_dev": up.rollout_logprob_max_dev,
             "explained_variance": if ret_var > 0.0 { 1.0 - resid_var / ret_var } else { f64::NAN },
             "actor_grad_norm": up.actor_grad_norm,
             "critic_grad_norm": up.critic_grad_norm,

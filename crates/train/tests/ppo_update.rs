@@ -194,5 +194,9 @@ fn the_update_does_not_depend_on_the_samplers_row_blocks() {
     // geometry up to rounding only.
     let (mut a, mut c) = optimizers(&model);
     let st = update(&model, &mut a, &mut c, &b, &PpoConfig::default()).unwrap();
-    assert!(st.rollout_logprob_max_dev < 1e-3, "{}", st.rollout_logprob_max_dev);
+    assert!(
+        st.rollout_logprob_max_dev < 1e-3,
+        "{}",
+        st.rollout_logprob_max_dev
+    );
 }

@@ -23,7 +23,11 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "1,2")]
     pub threads: Vec<usize>,
     /// Precision regimes of the update
-    #[arg(long, value_delimiter = ',', default_value = "fp32,bf16-inplace,fp32-master")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "fp32,bf16-inplace,fp32-master"
+    )]
     pub precision: Vec<String>,
     /// Timed repetitions of each phase, on each side (medians are reported)
     #[arg(long, default_value_t = 3)]
@@ -121,11 +125,14 @@ fn run_reference(python: &Path, dir: &Path) -> anyhow::Result<Value> {
 
 /// Largest |a − b| and the tolerance `1e-3·(1 + max |a|)` it must stay under.
 fn max_dev(a: &[f64], b: &[f64]) -> (f64, f64) {
-    let dev = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(if a.len() == b.len() { 0.0 } else { f64::INFINITY }, f64::max);
+    let dev = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(
+        if a.len() == b.len() {
+            0.0
+        } else {
+            f64::INFINITY
+        },
+        f64::max,
+    );
     let scale = a.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     (dev, 1e-3 * (1.0 + scale))
 }
@@ -137,10 +144,22 @@ fn parity(s: &Setup, r: &Value, first_kl: &[f64]) -> anyhow::Result<Vec<String>>
     let ours = bench::parity_values(s)?;
     let p = &r["parity"];
     let checks = [
-        ("update replay log-density", ours.logprob, floats(&p["first_micro_batch_logprob"])),
-        ("update replay value", ours.value, floats(&p["first_micro_batch_value"])),
+        (
+            "update replay log-density",
+            ours.logprob,
+            floats(&p["first_micro_batch_logprob"]),
+        ),
+        (
+            "update replay value",
+            ours.value,
+            floats(&p["first_micro_batch_value"]),
+        ),
         ("sampler chain", ours.chain, floats(&p["sample_chain"])),
-        ("sampler log-density", ours.sample_logprob, floats(&p["sample_logprob"])),
+        (
+            "sampler log-density",
+            ours.sample_logprob,
+            floats(&p["sample_logprob"]),
+        ),
     ];
     let mut lines = Vec::new();
     for (what, ours, theirs) in checks {
@@ -148,11 +167,17 @@ fn parity(s: &Setup, r: &Value, first_kl: &[f64]) -> anyhow::Result<Vec<String>>
         if dev.is_nan() || dev > tol {
             bail!("parity: {what} differs from the PyTorch reference by {dev:.3e} (tolerance {tol:.1e}): the reference does not compute what flowgate computes");
         }
-        lines.push(format!("{what}: max |Δ| {dev:.2e} over {} values", ours.len()));
+        lines.push(format!(
+            "{what}: max |Δ| {dev:.2e} over {} values",
+            ours.len()
+        ));
     }
     lines.push(format!(
         "approx KL per epoch of the fp32 update: flowgate {:?}, torch {:?}",
-        first_kl.iter().map(|x| format!("{x:.5}")).collect::<Vec<_>>(),
+        first_kl
+            .iter()
+            .map(|x| format!("{x:.5}"))
+            .collect::<Vec<_>>(),
         floats(&p["update"]["approx_kl_per_epoch"])
             .iter()
             .map(|x| format!("{x:.5}"))
@@ -174,7 +199,14 @@ struct Row {
 fn print_rows(rows: &[Row]) {
     println!(
         "{:<30} {:>11} {:>11} {:>11} {:>10} {:>10} {:>8} {:>8}",
-        "phase", "flowgate", "torch eager", "torch comp.", "eager/fg", "comp./fg", "GFLOP", "fg %peak"
+        "phase",
+        "flowgate",
+        "torch eager",
+        "torch comp.",
+        "eager/fg",
+        "comp./fg",
+        "GFLOP",
+        "fg %peak"
     );
     for r in rows {
         let t = |x: f64| {
@@ -226,7 +258,10 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
         })
         .collect::<anyhow::Result<_>>()?;
     if a.threads.is_empty() || a.threads.contains(&0) {
-        bail!("--threads: needs positive thread counts, got {:?}", a.threads);
+        bail!(
+            "--threads: needs positive thread counts, got {:?}",
+            a.threads
+        );
     }
     if a.reps == 0 || a.sample_calls == 0 {
         bail!("--reps and --sample-calls must be at least 1");
@@ -245,7 +280,10 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
         }
         None => Some(tempfile_dir()?),
     };
-    let root = a.keep.clone().unwrap_or_else(|| scratch.clone().expect("scratch dir"));
+    let root = a
+        .keep
+        .clone()
+        .unwrap_or_else(|| scratch.clone().expect("scratch dir"));
     let b = setup.batch.len() as usize;
     let pc = &setup.policy;
     println!(
@@ -254,7 +292,14 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     );
     let mut report = json!({ "size": a.size, "samples": b, "runs": [] });
     for &threads in &a.threads {
-        let r = bench_threads(&a, &setup, &precisions, threads, &python, &root.join(format!("t{threads}")))?;
+        let r = bench_threads(
+            &a,
+            &setup,
+            &precisions,
+            threads,
+            &python,
+            &root.join(format!("t{threads}")),
+        )?;
         report["runs"].as_array_mut().expect("array").push(r);
     }
     if let Some(p) = &a.json {
@@ -305,11 +350,18 @@ fn bench_threads(
         ))
     };
     let (mut sample, mut iter) = round(&mut upd)?;
-    let modes: Vec<&str> = if a.no_compile { vec!["eager"] } else { vec!["eager", "compiled"] };
+    let modes: Vec<&str> = if a.no_compile {
+        vec!["eager"]
+    } else {
+        vec!["eager", "compiled"]
+    };
     let reference = match python {
         Ok(py) => {
             bench::export(s, dir, threads, reps, precisions, &modes, a.sample_calls)?;
-            eprintln!("flowgate bench: PyTorch reference at {threads} thread(s) ({})", py.display());
+            eprintln!(
+                "flowgate bench: PyTorch reference at {threads} thread(s) ({})",
+                py.display()
+            );
             Some(run_reference(py, dir)?)
         }
         Err(_) => None,
@@ -318,7 +370,12 @@ fn bench_threads(
     sample.extend(s2);
     iter.extend(i2);
     let training = if a.train_iterations > 0 {
-        Some(bench::time_training(s, threads, &dir.join("train"), a.train_iterations)?)
+        Some(bench::time_training(
+            s,
+            threads,
+            &dir.join("train"),
+            a.train_iterations,
+        )?)
     } else {
         None
     };
@@ -338,7 +395,11 @@ fn bench_threads(
     let smp_flop = bench::sample_flops(pc, rows_n, false) / 1e9;
     let mut rows = Vec::new();
     for (i, p) in precisions.iter().enumerate() {
-        let peak = if *p == Precision::Fp32 { peak32 } else { peak16 };
+        let peak = if *p == Precision::Fp32 {
+            peak32
+        } else {
+            peak16
+        };
         rows.push(Row {
             phase: format!("update {}", p.as_str()),
             ours: median(&upd[i]),
@@ -359,7 +420,10 @@ fn bench_threads(
         unit: ("ms", 1e3),
     });
     rows.push(Row {
-        phase: format!("iteration compute ({} samples + update)", s.iteration_sample_calls),
+        phase: format!(
+            "iteration compute ({} samples + update)",
+            s.iteration_sample_calls
+        ),
         ours: median(&iter),
         eager: tref(&["iteration", "eager", "seconds"]),
         compiled: tref(&["iteration", "compiled", "seconds"]),
@@ -368,7 +432,9 @@ fn bench_threads(
         unit: ("s", 1.0),
     });
     println!();
-    println!("threads {threads}, load {load_start} at start, {load_end} at end (1/5/15-min averages)");
+    println!(
+        "threads {threads}, load {load_start} at start, {load_end} at end (1/5/15-min averages)"
+    );
     println!(
         "matmul 1024³: fp32 {peak32:.0} GFLOP/s, bf16 {peak16:.0} GFLOP/s (flowgate); torch {:.0} / {:.0}",
         r.map(|r| r["matmul_gflops"]["fp32"].as_f64().unwrap_or(f64::NAN)).unwrap_or(f64::NAN),
@@ -399,7 +465,10 @@ fn bench_threads(
                 println!("parity: {l}");
             }
         }
-        None => println!("PyTorch reference: NOT RUN ({})", python.as_ref().err().map(String::as_str).unwrap_or("")),
+        None => println!(
+            "PyTorch reference: NOT RUN ({})",
+            python.as_ref().err().map(String::as_str).unwrap_or("")
+        ),
     }
     Ok(json!({
         "threads": threads,

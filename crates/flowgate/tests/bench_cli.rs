@@ -1,0 +1,95 @@
+//! `flowgate bench --size tiny`: every phase runs and prints its row (what CI keeps working); with
+//! the PyTorch reference's venv present (scripts/setup-torch.sh, not installed by CI) the same
+//! invocation also runs the reference, and its numbers must agree with flowgate's (parity).
+
+mod common;
+
+use std::path::PathBuf;
+
+use common::{flowgate, ok, text};
+
+const TINY: &[&str] = &[
+    "bench",
+    "--size",
+    "tiny",
+    "--threads",
+    "1",
+    "--reps",
+    "1",
+    "--sample-calls",
+    "2",
+];
+
+fn torch_python() -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-torch/bin/python");
+    p.exists().then_some(p)
+}
+
+#[test]
+fn tiny_bench_times_every_phase_and_says_when_the_reference_is_absent() {
+    let d = tempfile::tempdir().unwrap();
+    let mut args = TINY.to_vec();
+    args.extend([
+        "--python",
+        "none",
+        "--train-iterations",
+        "1",
+        "--json",
+        "bench.json",
+    ]);
+    let out = ok(&flowgate(d.path(), &args));
+    for row in [
+        "update fp32",
+        "update bf16-inplace",
+        "update fp32-master",
+        "sample, batch 8",
+        "iteration compute",
+        "training iteration",
+        "NO PYTORCH REFERENCE",
+        "PyTorch reference: NOT RUN",
+    ] {
+        assert!(out.contains(row), "missing {row:?} in\n{out}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.path().join("bench.json")).unwrap()).unwrap();
+    let run = &v["runs"][0];
+    assert_eq!(run["threads"], 1);
+    for p in ["fp32", "bf16-inplace", "fp32-master"] {
+        let t = run["update_seconds"][p][0].as_f64().unwrap();
+        assert!(t > 0.0 && t.is_finite(), "{p}: {t}");
+    }
+    assert!(run["training"]["iteration"][0].as_f64().unwrap() > 0.0);
+    assert!(run["update_gflop"].as_f64().unwrap() > 0.0);
+    // A bad flag value is refused by name before any work.
+    let bad = flowgate(
+        d.path(),
+        &["bench", "--precision", "fp16", "--python", "none"],
+    );
+    assert!(!bad.status.success());
+    assert!(text(&bad).contains("--precision"), "{}", text(&bad));
+}
+
+#[test]
+fn tiny_bench_against_the_pytorch_reference_agrees_on_the_numbers() {
+    let Some(py) = torch_python() else {
+        eprintln!(
+            "SKIPPED tiny_bench_against_the_pytorch_reference: no .venv-torch (scripts/setup-torch.sh; \
+             not installed in CI); the flowgate half is tested above"
+        );
+        return;
+    };
+    let d = tempfile::tempdir().unwrap();
+    let mut args = TINY.to_vec();
+    let py = py.display().to_string();
+    args.extend(["--python", &py, "--no-compile", "--train-iterations", "0"]);
+    let out = ok(&flowgate(d.path(), &args));
+    for line in [
+        "parity: update replay log-density",
+        "parity: update replay value",
+        "parity: sampler chain",
+        "parity: sampler log-density",
+        "FLOPs per update",
+    ] {
+        assert!(out.contains(line), "missing {line:?} in\n{out}");
+    }
+}
