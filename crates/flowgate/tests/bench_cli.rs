@@ -70,6 +70,45 @@ fn tiny_bench_times_every_phase_and_says_when_the_reference_is_absent() {
 }
 
 #[test]
+fn threads_2_update_anomaly_flowgate_runs_with_passive_openmp_waiting() {
+    // Issue 14: with libgomp spinning at barriers, a threads=2 update under CPU contention took
+    // 16–52 s instead of 5. The binary re-executes itself with OMP_WAIT_POLICY=PASSIVE unless
+    // the caller chose a policy, which it keeps.
+    let d = tempfile::tempdir().unwrap();
+    let args = [
+        "bench",
+        "--size",
+        "tiny",
+        "--threads",
+        "2",
+        "--reps",
+        "1",
+        "--sample-calls",
+        "1",
+        "--train-iterations",
+        "0",
+        "--precision",
+        "fp32",
+        "--python",
+        "none",
+    ];
+    let run = |policy: Option<&str>| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_flowgate"));
+        c.args(args)
+            .current_dir(d.path())
+            .env_remove("OMP_WAIT_POLICY")
+            .env_remove("GOMP_SPINCOUNT");
+        if let Some(p) = policy {
+            c.env("OMP_WAIT_POLICY", p);
+        }
+        ok(&c.output().unwrap())
+    };
+    let out = run(None);
+    assert!(out.contains("OMP_WAIT_POLICY=PASSIVE"), "{out}");
+    assert!(run(Some("ACTIVE")).contains("OMP_WAIT_POLICY=ACTIVE"));
+}
+
+#[test]
 fn tiny_bench_against_the_pytorch_reference_agrees_on_the_numbers() {
     let Some(py) = torch_python() else {
         eprintln!(

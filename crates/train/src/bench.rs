@@ -281,15 +281,25 @@ fn macs(pc: &PolicyConfig, learned: bool) -> Macs {
     Macs { fwd, bwd }
 }
 
-/// FLOPs (2 per multiply-accumulate) of one PPO update over `samples` rows in `epochs` epochs.
-pub fn update_flops(pc: &PolicyConfig, samples: usize, epochs: usize, learned: bool) -> f64 {
+/// Multiply-accumulates of the time embedding's columns of the first trunk layer, once per
+/// forward (the K grid times are shared by all rows).
+fn time_macs(pc: &PolicyConfig) -> f64 {
+    (pc.denoise_steps * 2 * pc.time_freqs * pc.hidden) as f64
+}
+
+/// FLOPs (2 per multiply-accumulate) of one PPO update over `samples` rows in `epochs` epochs of
+/// `micro_batch`-row passes.
+pub fn update_flops(pc: &PolicyConfig, ppo: &PpoConfig, samples: usize, learned: bool) -> f64 {
     let m = macs(pc, learned);
-    2.0 * (samples * epochs) as f64 * (m.fwd + m.bwd)
+    let passes = samples.div_ceil(ppo.micro_batch.max(1)) as f64;
+    // The time part's weight gradient has the forward's size; its input needs none.
+    let per_pass = 2.0 * time_macs(pc);
+    2.0 * ppo.epochs as f64 * ((samples as f64) * (m.fwd + m.bwd) + passes * per_pass)
 }
 
 /// FLOPs of one sampler call over `rows` rows.
 pub fn sample_flops(pc: &PolicyConfig, rows: usize, learned: bool) -> f64 {
-    2.0 * rows as f64 * macs(pc, learned).fwd
+    2.0 * (rows as f64 * macs(pc, learned).fwd + time_macs(pc))
 }
 
 /// Flowgate's side of the parity check, fp32 on the starting weights: the replay of the first
@@ -441,4 +451,22 @@ pub fn time_training(
             .push(sec("rollout") + sec("arm_update") + sec("update"));
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flop_counts_equal_pytorchs_flop_counter_at_the_paper_geometry() {
+        // torch.utils.flop_counter.FlopCounterMode on benches/torch_reference.py (the same
+        // computation: one-pass replay, hoisted first-layer columns), paper geometry:
+        // 2336 samples, 4 epochs, 512-row micro-batches; one sampler call of 16 rows.
+        let cfg = config("paper").unwrap();
+        let mut pc = cfg.policy.clone();
+        pc.obs_dim = 32;
+        pc.act_dim = 3;
+        assert_eq!(update_flops(&pc, &cfg.ppo, 2336, false), 92_787_539_968.0);
+        assert_eq!(sample_flops(&pc, 16, false), 55_480_320.0);
+    }
 }

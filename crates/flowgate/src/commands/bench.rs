@@ -290,6 +290,11 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
         "flowgate bench --size {}: {} samples × K = {}, {} epochs, {}-row micro-batches; sampler batch {}",
         a.size, b, pc.denoise_steps, cfg.ppo.epochs, cfg.ppo.micro_batch, setup.sample[0].size()[0]
     );
+    // Both sides run under this process's OpenMP wait policy (the reference inherits it).
+    println!(
+        "OpenMP wait policy: OMP_WAIT_POLICY={}",
+        std::env::var("OMP_WAIT_POLICY").unwrap_or_else(|_| "(unset: libgomp spins)".into())
+    );
     let mut report = json!({ "size": a.size, "samples": b, "runs": [] });
     for &threads in &a.threads {
         let r = bench_threads(
@@ -390,7 +395,7 @@ fn bench_threads(
     };
     let pc = &s.policy;
     let samples = s.batch.len() as usize;
-    let up_flop = bench::update_flops(pc, samples, s.cfg.ppo.epochs, false) / 1e9;
+    let up_flop = bench::update_flops(pc, &s.cfg.ppo, samples, false) / 1e9;
     let rows_n = s.sample[0].size()[0] as usize;
     let smp_flop = bench::sample_flops(pc, rows_n, false) / 1e9;
     let mut rows = Vec::new();
