@@ -72,9 +72,10 @@ pub struct PolicyConfig {
     pub noise: NoiseHeadConfig,
     /// Which steps the log-density covers.
     pub logprob: LogProbMode,
-    /// Rows per policy forward whenever log-densities are computed: the fixed numeric geometry
-    /// that makes rollout, update and scans agree bit for bit (libtorch's results can depend on
-    /// the batch shape).
+    /// Rows per sampler block (rollouts and scans): the fixed numeric geometry that makes a row's
+    /// numbers independent of the other rows, so scans do not depend on the number of
+    /// environments or threads (libtorch's results can depend on the batch shape). The update
+    /// replays in a geometry of its own (`FlowPolicy::evaluate`).
     pub block_rows: usize,
 }
 

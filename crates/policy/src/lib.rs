@@ -1,9 +1,9 @@
-//! The flow-matching policy of flowgate (paper §3.1, SPEC §2), over libtorch through `tch`.
+//! The flow-matching policy of flowgate (paper §3.1), over libtorch through `tch`.
 //!
 //! - [`sde`]: the grid, the ODE step and the Flow-SDE Gaussian transition with its log-density.
 //! - [`FlowPolicy`]: instruction-conditioned velocity field ([`net::VelocityNet`], an MLP to
-//!   start), value head on detached features, learned noise head, `sample`/`evaluate` over a fixed
-//!   row-block geometry, and the behaviour-cloning loss.
+//!   start), value head on detached features, learned noise head, `sample` over a fixed row-block
+//!   geometry, `evaluate` replaying stored chains as one pass, and the behaviour-cloning loss.
 //! - [`weights`]: safetensors I/O with stable tensor names.
 //! - [`optim`]: AdamW with saveable state, in the three precision regimes.
 //!
@@ -20,5 +20,10 @@ pub mod sde;
 pub mod weights;
 
 pub use config::{LogProbMode, NoiseHeadConfig, PolicyConfig};
+
+/// The sampler's arithmetic, as part of a scan instrument's name: the same weights give the same
+/// per-episode outcomes only under the same sampler, so this changes whenever its operations do
+/// (`s2`: the hoisted first layer and the affine step form of issue 14).
+pub const SAMPLER_REVISION: &str = "s2";
 pub use error::{PolicyError, Result};
 pub use policy::{Evaluation, FlowPolicy, Sample, Sigma};

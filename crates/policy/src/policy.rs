@@ -484,7 +484,7 @@ impl FlowPolicy {
             stoch_step,
         )?;
         let c = &self.cfg;
-        let (k, cd) = (c.denoise_steps as i64, (c.chunk * c.pad_dim) as i64);
+        let k = c.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
         let rows = match &sigma {
             Sigma::PerRow(s) => Some(*s),
@@ -502,7 +502,6 @@ impl FlowPolicy {
         let mean = v.view([b, k, c.chunk as i64, -1]) * col(&co.beta) + x * col(&co.alpha);
         let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, &mask);
         let features = h.view([b, k, -1]).select(1, k - 1).to_kind(Kind::Float);
-        debug_assert_eq!(cd, mean.size()[2] * mean.size()[3]);
         Ok(Evaluation {
             logprob: step_logprob.sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
             step_logprob,

@@ -42,7 +42,7 @@ pub struct ScanRequest<'a> {
     pub envs: usize,
     /// Worker threads.
     pub threads: usize,
-    /// Instrument name; empty = `cpu-<precision>-b<block_rows>`.
+    /// Instrument name; empty = `cpu-<precision>-b<block_rows>-<policy::SAMPLER_REVISION>`.
     pub instrument: String,
     pub kind: ScanKind,
     pub run: String,
@@ -91,7 +91,11 @@ pub fn instrument(
     threads: usize,
 ) -> Instrument {
     let id = if name.is_empty() {
-        format!("cpu-{}-b{block_rows}", precision.as_str())
+        format!(
+            "cpu-{}-b{block_rows}-{}",
+            precision.as_str(),
+            policy::SAMPLER_REVISION
+        )
     } else {
         name.to_string()
     };

@@ -323,6 +323,91 @@ fn tempfile_dir() -> anyhow::Result<PathBuf> {
     Ok(d)
 }
 
+/// Flowgate's timings at one thread count, over its rounds.
+struct Ours {
+    update: Vec<Vec<f64>>,
+    sample: Vec<f64>,
+    iteration: Vec<f64>,
+    /// Approximate KL per epoch of the first fp32 update (on the starting weights).
+    first_kl: Vec<f64>,
+}
+
+impl Ours {
+    fn round(&mut self, a: &BenchArgs, s: &Setup, precisions: &[Precision]) -> anyhow::Result<()> {
+        for (i, &p) in precisions.iter().enumerate() {
+            let (t, st) = bench::time_update(s, p, a.reps)?;
+            if p == Precision::Fp32 && self.first_kl.is_empty() {
+                self.first_kl = st.approx_kl_per_epoch.clone();
+            }
+            self.update[i].extend(t);
+        }
+        let calls = a.sample_calls;
+        self.sample
+            .extend(bench::time_sample(s, Precision::Fp32, calls, a.reps)?);
+        self.iteration.extend(bench::time_iteration_compute(s, 1)?);
+        Ok(())
+    }
+}
+
+/// The table: flowgate's medians beside the reference's, FLOPs and % of the matmul peak.
+fn table(
+    s: &Setup,
+    precisions: &[Precision],
+    o: &Ours,
+    r: Option<&Value>,
+    peaks: [f64; 2],
+) -> Vec<Row> {
+    let tref = |path: &[&str]| -> f64 {
+        let mut v = r.cloned().unwrap_or(Value::Null);
+        for p in path {
+            v = v[*p].clone();
+        }
+        median(&floats(&v))
+    };
+    let pc = &s.policy;
+    let up_flop = bench::update_flops(pc, &s.cfg.ppo, s.batch.len() as usize, false) / 1e9;
+    let rows_n = s.sample[0].size()[0] as usize;
+    let smp_flop = bench::sample_flops(pc, rows_n, false) / 1e9;
+    let mut rows = Vec::new();
+    for (i, p) in precisions.iter().enumerate() {
+        rows.push(Row {
+            phase: format!("update {}", p.as_str()),
+            ours: median(&o.update[i]),
+            eager: tref(&["update", p.as_str(), "eager", "seconds"]),
+            compiled: tref(&["update", p.as_str(), "compiled", "seconds"]),
+            gflop: up_flop,
+            peak: if *p == Precision::Fp32 {
+                peaks[0]
+            } else {
+                peaks[1]
+            },
+            unit: ("s", 1.0),
+        });
+    }
+    rows.push(Row {
+        phase: format!("sample, batch {rows_n}"),
+        ours: median(&o.sample),
+        eager: tref(&["sample", "eager", "seconds_per_call"]),
+        compiled: tref(&["sample", "compiled", "seconds_per_call"]),
+        gflop: smp_flop,
+        peak: peaks[0],
+        unit: ("ms", 1e3),
+    });
+    rows.push(Row {
+        phase: format!(
+            "iteration compute ({} samples + update)",
+            s.iteration_sample_calls
+        ),
+        ours: median(&o.iteration),
+        eager: tref(&["iteration", "eager", "seconds"]),
+        compiled: tref(&["iteration", "compiled", "seconds"]),
+        gflop: up_flop + s.iteration_sample_calls as f64 * smp_flop,
+        peak: peaks[0],
+        unit: ("s", 1.0),
+    });
+    rows
+}
+
 /// One thread count: flowgate, the reference, flowgate again (interleaved), then real training
 /// iterations; prints the table and returns every number.
 fn bench_threads(
@@ -336,33 +421,25 @@ fn bench_threads(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     bench::set_threads(threads);
     let load_start = load();
-    let reps = a.reps;
-    let peak32 = bench::matmul_gflops(Precision::Fp32, 1024, 10);
-    let peak16 = bench::matmul_gflops(Precision::Bf16Inplace, 1024, 10);
-    let mut upd: Vec<Vec<f64>> = vec![Vec::new(); precisions.len()];
-    let mut first_kl = Vec::new();
-    let mut round = |upd: &mut Vec<Vec<f64>>| -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
-        for (i, &p) in precisions.iter().enumerate() {
-            let (t, st) = bench::time_update(s, p, reps)?;
-            if p == Precision::Fp32 && first_kl.is_empty() {
-                first_kl = st.approx_kl_per_epoch.clone();
-            }
-            upd[i].extend(t);
-        }
-        Ok((
-            bench::time_sample(s, Precision::Fp32, a.sample_calls, reps)?,
-            bench::time_iteration_compute(s, 1)?,
-        ))
+    let peaks = [
+        bench::matmul_gflops(Precision::Fp32, 1024, 10),
+        bench::matmul_gflops(Precision::Bf16Inplace, 1024, 10),
+    ];
+    let mut o = Ours {
+        update: vec![Vec::new(); precisions.len()],
+        sample: Vec::new(),
+        iteration: Vec::new(),
+        first_kl: Vec::new(),
     };
-    let (mut sample, mut iter) = round(&mut upd)?;
-    let modes: Vec<&str> = if a.no_compile {
+    o.round(a, s, precisions)?;
+    let modes = if a.no_compile {
         vec!["eager"]
     } else {
         vec!["eager", "compiled"]
     };
     let reference = match python {
         Ok(py) => {
-            bench::export(s, dir, threads, reps, precisions, &modes, a.sample_calls)?;
+            bench::export(s, dir, threads, a.reps, precisions, &modes, a.sample_calls)?;
             eprintln!(
                 "flowgate bench: PyTorch reference at {threads} thread(s) ({})",
                 py.display()
@@ -371,79 +448,28 @@ fn bench_threads(
         }
         Err(_) => None,
     };
-    let (s2, i2) = round(&mut upd)?;
-    sample.extend(s2);
-    iter.extend(i2);
-    let training = if a.train_iterations > 0 {
-        Some(bench::time_training(
-            s,
-            threads,
-            &dir.join("train"),
-            a.train_iterations,
-        )?)
-    } else {
-        None
+    o.round(a, s, precisions)?;
+    let training = match a.train_iterations {
+        0 => None,
+        n => Some(bench::time_training(s, threads, &dir.join("train"), n)?),
     };
     let load_end = load();
     let r = reference.as_ref();
-    let tref = |path: &[&str]| -> f64 {
-        let mut v = r.cloned().unwrap_or(Value::Null);
-        for p in path {
-            v = v[*p].clone();
-        }
-        median(&floats(&v))
+    let rows = table(s, precisions, &o, r, peaks);
+    let torch_peak = |k: &str| {
+        r.and_then(|r| r["matmul_gflops"][k].as_f64())
+            .unwrap_or(f64::NAN)
     };
-    let pc = &s.policy;
-    let samples = s.batch.len() as usize;
-    let up_flop = bench::update_flops(pc, &s.cfg.ppo, samples, false) / 1e9;
-    let rows_n = s.sample[0].size()[0] as usize;
-    let smp_flop = bench::sample_flops(pc, rows_n, false) / 1e9;
-    let mut rows = Vec::new();
-    for (i, p) in precisions.iter().enumerate() {
-        let peak = if *p == Precision::Fp32 {
-            peak32
-        } else {
-            peak16
-        };
-        rows.push(Row {
-            phase: format!("update {}", p.as_str()),
-            ours: median(&upd[i]),
-            eager: tref(&["update", p.as_str(), "eager", "seconds"]),
-            compiled: tref(&["update", p.as_str(), "compiled", "seconds"]),
-            gflop: up_flop,
-            peak,
-            unit: ("s", 1.0),
-        });
-    }
-    rows.push(Row {
-        phase: format!("sample, batch {rows_n}"),
-        ours: median(&sample),
-        eager: tref(&["sample", "eager", "seconds_per_call"]),
-        compiled: tref(&["sample", "compiled", "seconds_per_call"]),
-        gflop: smp_flop,
-        peak: peak32,
-        unit: ("ms", 1e3),
-    });
-    rows.push(Row {
-        phase: format!(
-            "iteration compute ({} samples + update)",
-            s.iteration_sample_calls
-        ),
-        ours: median(&iter),
-        eager: tref(&["iteration", "eager", "seconds"]),
-        compiled: tref(&["iteration", "compiled", "seconds"]),
-        gflop: up_flop + s.iteration_sample_calls as f64 * smp_flop,
-        peak: peak32,
-        unit: ("s", 1.0),
-    });
     println!();
     println!(
         "threads {threads}, load {load_start} at start, {load_end} at end (1/5/15-min averages)"
     );
     println!(
-        "matmul 1024³: fp32 {peak32:.0} GFLOP/s, bf16 {peak16:.0} GFLOP/s (flowgate); torch {:.0} / {:.0}",
-        r.map(|r| r["matmul_gflops"]["fp32"].as_f64().unwrap_or(f64::NAN)).unwrap_or(f64::NAN),
-        r.map(|r| r["matmul_gflops"]["bf16"].as_f64().unwrap_or(f64::NAN)).unwrap_or(f64::NAN),
+        "matmul 1024³: fp32 {:.0} GFLOP/s, bf16 {:.0} GFLOP/s (flowgate); torch {:.0} / {:.0}",
+        peaks[0],
+        peaks[1],
+        torch_peak("fp32"),
+        torch_peak("bf16")
     );
     print_rows(&rows);
     if let Some(t) = &training {
@@ -456,35 +482,35 @@ fn bench_threads(
             t.scan
         );
     }
-    let mut parity_lines = Vec::new();
-    match r {
+    let parity_lines = match r {
         Some(r) => {
             println!(
-                "FLOPs per update: {up_flop:.2} GFLOP counted here, {:.2} by torch's FlopCounterMode; per sampler call {:.4} / {:.4}",
+                "FLOPs per update: {:.2} GFLOP counted here, {:.2} by torch's FlopCounterMode; per sampler call {:.4} / {:.4}",
+                rows[0].gflop,
                 r["flops"]["update"].as_f64().unwrap_or(f64::NAN) / 1e9,
-                smp_flop,
+                rows[precisions.len()].gflop,
                 r["flops"]["sample"].as_f64().unwrap_or(f64::NAN) / 1e9
             );
-            parity_lines = parity(s, r, &first_kl)?;
-            for l in &parity_lines {
-                println!("parity: {l}");
-            }
+            let lines = parity(s, r, &o.first_kl)?;
+            lines.iter().for_each(|l| println!("parity: {l}"));
+            lines
         }
-        None => println!(
-            "PyTorch reference: NOT RUN ({})",
-            python.as_ref().err().map(String::as_str).unwrap_or("")
-        ),
-    }
+        None => {
+            let why = python.as_ref().err().map(String::as_str).unwrap_or("");
+            println!("PyTorch reference: NOT RUN ({why})");
+            Vec::new()
+        }
+    };
     Ok(json!({
         "threads": threads,
         "load_start": load_start,
         "load_end": load_end,
-        "matmul_gflops": { "fp32": peak32, "bf16": peak16 },
-        "update_seconds": precisions.iter().zip(&upd).map(|(p, t)| (p.as_str().to_string(), json!(t))).collect::<serde_json::Map<_, _>>(),
-        "sample_seconds_per_call": sample,
-        "iteration_compute_seconds": iter,
-        "update_gflop": up_flop,
-        "sample_gflop": smp_flop,
+        "matmul_gflops": { "fp32": peaks[0], "bf16": peaks[1] },
+        "update_seconds": precisions.iter().zip(&o.update).map(|(p, t)| (p.as_str().to_string(), json!(t))).collect::<serde_json::Map<_, _>>(),
+        "sample_seconds_per_call": o.sample,
+        "iteration_compute_seconds": o.iteration,
+        "update_gflop": rows[0].gflop,
+        "sample_gflop": rows[precisions.len()].gflop,
         "training": training,
         "reference": reference,
         "parity": parity_lines,
