@@ -120,7 +120,14 @@ fn tiny_bench_against_the_pytorch_reference_agrees_on_the_numbers() {
     let d = tempfile::tempdir().unwrap();
     let mut args = TINY.to_vec();
     let py = py.display().to_string();
-    args.extend(["--python", &py, "--no-compile", "--train-iterations", "0"]);
+    args.extend([
+        "--python",
+        &py,
+        "--compile",
+        "none",
+        "--train-iterations",
+        "0",
+    ]);
     let out = ok(&flowgate(d.path(), &args));
     for line in [
         "parity: update replay log-density",

@@ -343,9 +343,14 @@ def main():
         "update": stats,
     }
     kinds = {"fp32": torch.float32, "bf16-inplace": torch.bfloat16, "fp32-master": torch.bfloat16}
+    compiled = set(cfg["compiled_phases"])
+
+    def modes(phase):
+        return ["eager", "compiled"] if phase in compiled else ["eager"]
+
     for precision in cfg["precisions"]:
         out["update"][precision] = {}
-        for mode in cfg["modes"]:
+        for mode in modes("update"):
             model = Policy(pc, tensors, kinds[precision])
             ev = torch.compile(model.evaluate, dynamic=False) if mode == "compiled" else model.evaluate
             upd = Update(model, ppo, precision, ev)
@@ -354,7 +359,7 @@ def main():
             first = time.perf_counter() - t0
             ts = timed(lambda: upd.run(batch), reps, warmup=0)
             out["update"][precision][mode] = {"seconds": ts, "first_seconds": first}
-    for mode in cfg["modes"]:
+    for mode in modes("sample"):
         model = Policy(pc, tensors, torch.float32)
         fn = torch.compile(model.sample, dynamic=False) if mode == "compiled" else model.sample
         with torch.no_grad():
@@ -367,6 +372,8 @@ def main():
 
             ts = timed(many, reps)
         out["sample"][mode] = {"seconds_per_call": [t / calls for t in ts]}
+        if mode == "compiled" and "iteration" not in compiled:
+            continue
         # One iteration's policy compute: the rollout's sampler calls, then the update.
         ev = torch.compile(model.evaluate, dynamic=False) if mode == "compiled" else model.evaluate
         upd = Update(model, ppo, "fp32", ev)

@@ -347,7 +347,7 @@ pub fn export(
     threads: usize,
     reps: usize,
     precisions: &[Precision],
-    modes: &[&str],
+    compiled: &[&str],
     sample_calls: usize,
 ) -> Result<()> {
     let model = dir.join("model.safetensors");
@@ -378,7 +378,7 @@ pub fn export(
         "threads": threads,
         "reps": reps,
         "precisions": precisions.iter().map(|p| p.as_str()).collect::<Vec<_>>(),
-        "modes": modes,
+        "compiled_phases": compiled,
         "sample_calls": sample_calls,
         "iteration_sample_calls": s.iteration_sample_calls,
         "learned_sigma": b.learned_sigma,

@@ -43,9 +43,10 @@ pub struct BenchArgs {
     /// directory); `none` runs flowgate's side only
     #[arg(long)]
     pub python: Option<String>,
-    /// Time the reference in eager mode only (no torch.compile)
-    #[arg(long)]
-    pub no_compile: bool,
+    /// Phases the reference also times under torch.compile: `all` (update, sample, iteration),
+    /// `sample` (compiling the update takes minutes on a loaded machine) or `none`
+    #[arg(long, default_value = "all")]
+    pub compile: String,
     /// Keep the files handed to the reference (and the training run) in this directory
     #[arg(long)]
     pub keep: Option<PathBuf>,
@@ -263,6 +264,12 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
             a.threads
         );
     }
+    if !["all", "sample", "none"].contains(&a.compile.as_str()) {
+        bail!(
+            "--compile: unknown value {:?} (all, sample or none)",
+            a.compile
+        );
+    }
     if a.reps == 0 || a.sample_calls == 0 {
         bail!("--reps and --sample-calls must be at least 1");
     }
@@ -432,14 +439,22 @@ fn bench_threads(
         first_kl: Vec::new(),
     };
     o.round(a, s, precisions)?;
-    let modes = if a.no_compile {
-        vec!["eager"]
-    } else {
-        vec!["eager", "compiled"]
+    let compiled: &[&str] = match a.compile.as_str() {
+        "all" => &["update", "sample", "iteration"],
+        "sample" => &["sample"],
+        _ => &[],
     };
     let reference = match python {
         Ok(py) => {
-            bench::export(s, dir, threads, a.reps, precisions, &modes, a.sample_calls)?;
+            bench::export(
+                s,
+                dir,
+                threads,
+                a.reps,
+                precisions,
+                compiled,
+                a.sample_calls,
+            )?;
             eprintln!(
                 "flowgate bench: PyTorch reference at {threads} thread(s) ({})",
                 py.display()
