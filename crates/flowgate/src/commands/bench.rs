@@ -86,7 +86,7 @@ fn median(v: &[f64]) -> f64 {
     }
     s.sort_by(f64::total_cmp);
     let n = s.len();
-    if n % 2 == 1 {
+    if !n.is_multiple_of(2) {
         s[n / 2]
     } else {
         0.5 * (s[n / 2 - 1] + s[n / 2])
