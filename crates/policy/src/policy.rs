@@ -114,6 +114,23 @@ struct BlockOut {
     features: Tensor,
 }
 
+impl BlockOut {
+    /// The chain, and its evaluation (the log-density summed over the steps).
+    fn split(self) -> (Tensor, Evaluation) {
+        let logprob = self
+            .step_logprob
+            .sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
+        let e = Evaluation {
+            logprob,
+            step_logprob: self.step_logprob,
+            sigma: self.sigma,
+            value: self.value,
+            features: self.features,
+        };
+        (self.chain, e)
+    }
+}
+
 /// Pads `t` along dim 0 to `rows` by repeating its last row.
 fn pad_rows(t: &Tensor, rows: i64) -> Tensor {
     let n = t.size()[0];
@@ -331,7 +348,7 @@ impl FlowPolicy {
         let mut feats = None;
         for i in 0..k {
             let (v, h) = self.net.forward_conditioned(&x, &cond.select(0, i));
-            // mean = α·x + β·v (the Flow-SDE step, sde::coefficients)
+            // mean = α·x + β·v (the Flow-SDE step, sde::StepTable)
             let mean = (v * beta.select(0, i)).addcmul(&x, &alpha.select(0, i));
             let next = match &input {
                 ChainInput::Draw(noise) => mean.addcmul(&std.select(0, i), &noise.select(1, i + 1)),
@@ -451,15 +468,14 @@ impl FlowPolicy {
             stoch_step,
         )?;
         let o = tch::no_grad(|| self.blocked(obs, instr, &sigma, &mask, ChainInput::Draw(noise)));
+        let (chain, e) = o.split();
         Ok(Sample {
-            logprob: o
-                .step_logprob
-                .sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
-            chain: o.chain,
-            step_logprob: o.step_logprob,
-            sigma: o.sigma,
-            value: o.value,
-            features: o.features,
+            chain,
+            logprob: e.logprob,
+            step_logprob: e.step_logprob,
+            sigma: e.sigma,
+            value: e.value,
+            features: e.features,
         })
     }
 
@@ -498,7 +514,7 @@ impl FlowPolicy {
             .net
             .forward_conditioned(&x.reshape([b * k, c.chunk as i64, -1]), &cond);
         let col = |t: &Tensor| t.unsqueeze(-1).unsqueeze(-1);
-        // mean = α·x + β·v for all K steps at once (sde::coefficients)
+        // mean = α·x + β·v for all K steps at once (sde::StepTable)
         let mean = v.view([b, k, c.chunk as i64, -1]) * col(&co.beta) + x * col(&co.alpha);
         let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, &mask);
         let features = h.view([b, k, -1]).select(1, k - 1).to_kind(Kind::Float);
@@ -534,15 +550,7 @@ impl FlowPolicy {
             stoch_step,
         )?;
         let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Replay(chain));
-        Ok(Evaluation {
-            logprob: o
-                .step_logprob
-                .sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
-            step_logprob: o.step_logprob,
-            sigma: o.sigma,
-            value: o.value,
-            features: o.features,
-        })
+        Ok(o.split().1)
     }
 
     /// Deterministic (ODE) integration from `x1` (`[B, C, D]`) — offered for completeness; the
