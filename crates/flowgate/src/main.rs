@@ -35,6 +35,9 @@ enum Command {
     Ckpt(commands::ckpt::CkptCommand),
     /// Arms × seeds as independent train processes (local pool or Slurm array), then the report
     Campaign(commands::campaign::CampaignArgs),
+    /// Policy classes: parameter counts by group; run a LeRobot SmolVLA on given inputs
+    #[command(subcommand)]
+    Policy(commands::policy::PolicyCommand),
     /// The campaign report: tables and figures of the paper from run directories
     Report(commands::report::ReportArgs),
     /// Time the PPO update, the sampler and an iteration beside a PyTorch reference
@@ -52,6 +55,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Campaign(a) => commands::campaign::run(a),
         Command::Report(a) => commands::report::report(a),
         Command::Bench(a) => commands::bench::run(a),
+        Command::Policy(c) => commands::policy::run(c),
     }
 }
 

@@ -16,11 +16,14 @@ pub mod input;
 pub mod plot;
 pub mod report;
 pub mod rescoring;
+pub mod returns;
 pub mod scan;
 pub mod screen;
+pub mod seeds;
 pub mod stats;
 pub mod survival;
 pub mod table;
 pub mod tare;
+pub mod target;
 
 pub use error::{Error, Result};
