@@ -18,19 +18,26 @@ use tch::{nn, Kind, Tensor};
 
 use crate::config::{PolicyConfig, ShortcutConfig};
 use crate::layers::{Activation, Linear, Mlp};
-use crate::net::{time_embedding, VelocityNet};
+use crate::net::{Conditioning, TimeEmbedding, VelocityNet};
 
 /// The step-size-conditioned MLP velocity field: `[x flattened ; td ; prefix]` → SiLU trunk →
 /// output projection, where `td` is a small MLP over the sinusoidal embeddings of `t` and `d`
 /// (ReinFlow's `ShortCutFlowMLP.t_emb`). Variables: `trunk.td.*`, `trunk.l*`, `head.*`.
+///
+/// As for [`crate::net::MlpVelocity`], the first trunk layer splits into `W_x·x` per step and a
+/// [`Conditioning`]: `W_p·p + b` per row and `W_td·td(t_i, 1/K)` per grid step (sampling always
+/// conditions on the sampler's own step size `1/K`).
 #[derive(Debug)]
 pub struct ShortcutVelocity {
     pub td: Mlp,
     pub trunk: Mlp,
     pub head: Linear,
+    time: TimeEmbedding,
+    /// `[K, 4·freqs]`: the embeddings of (t_i, 1/K) at the K grid times.
+    grid_input: Tensor,
     chunk: i64,
     pad: i64,
-    freqs: usize,
+    td_dim: i64,
     hidden: usize,
     /// The step size of sampling, `1/K`.
     sample_d: f64,
@@ -53,17 +60,30 @@ impl ShortcutVelocity {
         widths.extend(std::iter::repeat_n(cfg.hidden as i64, cfg.depth));
         let trunk = Mlp::new(root / "trunk", &widths, Activation::Silu, true, rng);
         let head = Linear::new(root / "head", cfg.hidden as i64, (chunk * pad) as i64, rng);
+        let time = TimeEmbedding::new(cfg.time_freqs);
+        let sample_d = 1.0 / cfg.denoise_steps as f64;
+        let times = Tensor::from_slice(&crate::sde::Grid::new(cfg.denoise_steps).times())
+            .to_kind(Kind::Float);
+        let d = times.full_like(sample_d);
+        let grid_input = Tensor::cat(&[time.forward(&times), time.forward(&d)], 1);
         ShortcutVelocity {
             td,
             trunk,
             head,
+            time,
+            grid_input,
             chunk: chunk as i64,
             pad: pad as i64,
-            freqs: cfg.time_freqs,
+            td_dim,
             hidden: cfg.hidden,
-            sample_d: 1.0 / cfg.denoise_steps as f64,
+            sample_d,
             kind: root.kind(),
         }
+    }
+
+    /// Columns `[start, start + len)` of the first trunk layer's weight, `[W, len]`.
+    fn first_cols(&self, start: i64, len: i64) -> Tensor {
+        self.trunk.layers[0].weight.narrow(1, start, len)
     }
 }
 
@@ -75,10 +95,7 @@ impl VelocityNet for ShortcutVelocity {
 
     fn forward_step(&self, x: &Tensor, t: &Tensor, d: &Tensor, prefix: &Tensor) -> (Tensor, Tensor) {
         let b = x.size()[0];
-        let emb = Tensor::cat(
-            &[time_embedding(t, self.freqs), time_embedding(d, self.freqs)],
-            1,
-        );
+        let emb = Tensor::cat(&[self.time.forward(t), self.time.forward(d)], 1);
         let td = self.td.forward(&emb.to_kind(self.kind));
         let input = Tensor::cat(
             &[
@@ -95,6 +112,33 @@ impl VelocityNet for ShortcutVelocity {
             .to_kind(Kind::Float)
             .reshape([b, self.chunk, self.pad]);
         (v, h.to_kind(Kind::Float))
+    }
+
+    fn condition(&self, prefix: &Tensor) -> Conditioning {
+        let cd = self.chunk * self.pad;
+        let p = prefix.size()[1];
+        let l0 = &self.trunk.layers[0];
+        let per_row = prefix
+            .to_kind(self.kind)
+            .linear(&self.first_cols(cd + self.td_dim, p), Some(&l0.bias));
+        let td = self
+            .td
+            .forward(&self.grid_input.to_device(prefix.device()).to_kind(self.kind));
+        let per_step = td.matmul(&self.first_cols(cd, self.td_dim).tr());
+        Conditioning { per_row, per_step }
+    }
+
+    fn forward_conditioned(&self, x: &Tensor, cond: &Tensor) -> (Tensor, Tensor) {
+        let n = x.size()[0];
+        let xw = self.first_cols(0, self.chunk * self.pad).tr();
+        let mut h = cond.addmm(&x.reshape([n, -1]).to_kind(self.kind), &xw);
+        let act = self.trunk.act;
+        h = act.apply_owned(h);
+        for l in &self.trunk.layers[1..] {
+            h = act.apply_owned(l.forward(&h));
+        }
+        let v = self.head.forward(&h).to_kind(Kind::Float);
+        (v.view([n, self.chunk, self.pad]), h)
     }
 
     fn feature_dim(&self) -> usize {
@@ -214,6 +258,15 @@ mod tests {
     struct ConstField;
     impl VelocityNet for ConstField {
         fn forward(&self, x: &Tensor, _t: &Tensor, _p: &Tensor) -> (Tensor, Tensor) {
+            (x.ones_like(), x.ones_like())
+        }
+        fn condition(&self, p: &Tensor) -> Conditioning {
+            Conditioning {
+                per_row: p.shallow_clone(),
+                per_step: p.shallow_clone(),
+            }
+        }
+        fn forward_conditioned(&self, x: &Tensor, _c: &Tensor) -> (Tensor, Tensor) {
             (x.ones_like(), x.ones_like())
         }
         fn feature_dim(&self) -> usize {
