@@ -62,6 +62,20 @@ pub trait Arm: Send {
     fn observe(&mut self, step: StepView) -> Result<SigmaPlan, ArmError>;
     /// Once per outer iteration, after GAE and before the PPO update.
     fn update(&mut self, batch: UpdateView) -> Result<(), ArmError>;
+    /// The mean σ the samples of outer iteration `iteration` were collected with, once that
+    /// iteration's update is done (the learned-noise warm-up takes its constant from it).
+    fn applied_sigma(&mut self, _iteration: u64, _mean: f64) -> Result<(), ArmError> {
+        Ok(())
+    }
+
+    /// Replaces the arm's constant σ (F's fixed σ, K's base σ0); arms without one refuse.
+    fn set_constant(&mut self, _sigma: f64) -> Result<(), ArmError> {
+        Err(ArmError::Other {
+            arm: self.kind(),
+            reason: "this arm has no constant σ to take from a warm-up".into(),
+        })
+    }
+
     /// Diagnostics accumulated since the last call (logged once per iteration), then reset.
     fn take_log(&mut self) -> serde_json::Map<String, serde_json::Value> {
         serde_json::Map::new()
@@ -111,6 +125,11 @@ impl Arm for Fixed {
         Ok(SigmaPlan::PerSlot(vec![self.sigma; self.slots]))
     }
     fn update(&mut self, _batch: UpdateView) -> Result<(), ArmError> {
+        Ok(())
+    }
+
+    fn set_constant(&mut self, sigma: f64) -> Result<(), ArmError> {
+        self.sigma = sigma as f32;
         Ok(())
     }
 }

@@ -437,6 +437,15 @@ impl Arm for Controller {
     }
 
     /// `controller.rnd.target.*`, `controller.rnd.predictor.*`, `controller.ensemble.h<k>.*`.
+    /// The warm-up's constant becomes the base scale σ0 the rule multiplies (Eq. 3).
+    fn set_constant(&mut self, sigma: f64) -> Result<(), ArmError> {
+        if !(sigma.is_finite() && sigma > 0.0) {
+            return Err(other(format!("base scale σ0 must be positive, got {sigma}")));
+        }
+        self.cfg.sigma0 = sigma;
+        Ok(())
+    }
+
     fn model_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::new();
         self.novelty.model_tensors(&mut out);

@@ -5,7 +5,8 @@
 //! - [`Fixed`] (F) and [`Learned`] (R) in [`arm`];
 //! - the uncertainty-gated controller (K), [`Controller`] in [`controller`]. Its rule is alone in
 //!   [`rule`] (Eq. 1–3); its readings come from [`novelty`] (random network distillation),
-//!   [`ensemble`] (the controller's own value heads) and [`stats`] (pooled EMA statistics).
+//!   [`ensemble`] (the controller's own value heads) and [`stats`] (pooled EMA statistics);
+//! - [`WarmUp`] in [`warmup`]: F or K behind a learned-noise warm-up that sets their constant.
 pub mod arm;
 pub mod config;
 pub mod controller;
@@ -14,7 +15,9 @@ pub mod novelty;
 pub mod rule;
 mod saved;
 pub mod stats;
+pub mod warmup;
 
 pub use arm::{Arm, ArmError, Fixed, Learned, SigmaPlan, StepView, UpdateView};
 pub use config::{ControllerConfig, RuleTable};
 pub use controller::{Controller, StepRecord};
+pub use warmup::WarmUp;

@@ -208,9 +208,9 @@ pub fn targets(
         Tensor::zeros([b], (Kind::Float, actions.device()))
     };
     let tb = t_all.view([-1, 1, 1]);
-    let x_t = eps * &tb + actions * (1.0 - &tb);
+    let x_t: Tensor = eps * &tb + actions * (1.0 - &tb);
     // Flow matching: u = ε − a.
-    let mut target = eps - actions;
+    let mut target: Tensor = eps - actions;
     if k > 0 {
         let sc = tch::no_grad(|| {
             let x = x_t.narrow(0, 0, k);

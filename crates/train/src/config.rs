@@ -62,6 +62,10 @@ pub struct BcConfig {
     /// A dataset file to clone instead of the scripted experts' demonstrations (flowgate's
     /// safetensors or a D4RL-style `.npz`, docs/datasets.md); empty = the experts.
     pub dataset: String,
+    /// With no `dataset`: train a PPO teacher (`[teacher]`) into `<out>/teacher/`, roll
+    /// `teacher.rollout_episodes` of it into `<out>/teacher/dataset.safetensors` and clone
+    /// that (what `flowgate teacher train|rollout` do, in one step for a campaign).
+    pub teacher: bool,
 }
 
 impl Default for BcConfig {
@@ -78,6 +82,7 @@ impl Default for BcConfig {
             time_beta_alpha: 1.5,
             time_beta_beta: 1.0,
             dataset: String::new(),
+            teacher: false,
         }
     }
 }
@@ -209,6 +214,17 @@ pub struct ArmConfig {
     pub fixed_sigma: f64,
     /// Settings of arm K.
     pub controller: explore::ControllerConfig,
+    /// Arms F and K only: explore with the learned noise head (as R) for this many first outer
+    /// iterations, then take their constant (F's σ, K's σ0) from the mean σ it applied
+    /// (ReinFlow re-run, `explore::warmup`); 0 = off (the LIBERO campaign), 8 in `reinflow-gym`.
+    pub learned_warmup: u64,
+}
+
+impl ArmConfig {
+    /// Whether outer iteration `it` collects with the learned noise head.
+    pub fn learned_at(&self, it: u64) -> bool {
+        self.kind == "R" || it < self.learned_warmup
+    }
 }
 
 impl Default for ArmConfig {
@@ -217,6 +233,7 @@ impl Default for ArmConfig {
             kind: "F".into(),
             fixed_sigma: 0.25,
             controller: explore::ControllerConfig::default(),
+            learned_warmup: 0,
         }
     }
 }

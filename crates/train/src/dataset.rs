@@ -286,15 +286,12 @@ fn assemble(
     mut cols: BTreeMap<String, Column>,
     meta: BTreeMap<String, String>,
 ) -> Result<Dataset> {
-    let names = || cols.keys().cloned().collect::<Vec<_>>().join(", ");
+    let names = cols.keys().cloned().collect::<Vec<_>>().join(", ");
     let mut take = |name: &str| cols.remove(name);
     let (Some(obs), Some(act)) = (take("observations"), take("actions")) else {
         return Err(bad(
             path,
-            format!(
-                "a dataset needs columns `observations` and `actions` (it has: {})",
-                names()
-            ),
+            format!("a dataset needs columns `observations` and `actions` (it has: {names})"),
         ));
     };
     let matrix = |name: &str, c: &Column| -> Result<(usize, usize)> {

@@ -102,7 +102,23 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
     let pc = resolved_policy(cfg, &spec)?;
-    let (demos, source) = if cfg.bc.dataset.is_empty() {
+    let (demos, source) = if cfg.bc.teacher && cfg.bc.dataset.is_empty() {
+        let dir = out.join("teacher");
+        let t = crate::teacher::train(cfg, &dir, progress)?;
+        if progress {
+            eprintln!(
+                "pretrain: teacher {} its target {:.0} after {} env steps (mean return {:.1})",
+                if t.reached { "reached" } else { "did NOT reach" },
+                t.target_return,
+                t.env_steps,
+                t.eval_mean
+            );
+        }
+        let file = dir.join("dataset.safetensors");
+        let (n, seed) = (cfg.teacher.rollout_episodes, cfg.teacher.rollout_seed);
+        crate::teacher::rollout(&dir, suite.as_ref(), n, seed, &file)?;
+        crate::dataset::demos_from_file(&file, &spec, progress)?
+    } else if cfg.bc.dataset.is_empty() {
         let budgets = demo_budgets(cfg, suite.as_ref())?;
         if progress {
             eprintln!(

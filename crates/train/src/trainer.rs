@@ -43,6 +43,17 @@ type Saved = (HashMap<String, Tensor>, HashMap<String, Tensor>, String);
 
 /// Builds the arm a configuration names.
 pub fn make_arm(cfg: &Config, feature_dim: usize) -> Result<Box<dyn Arm>> {
+    let arm = make_plain_arm(cfg, feature_dim)?;
+    if cfg.arm.learned_warmup == 0 || cfg.arm.kind == "R" {
+        return Ok(arm);
+    }
+    Ok(Box::new(
+        explore::WarmUp::new(arm, cfg.arm.learned_warmup)
+            .map_err(|e| TrainError::config("arm.learned_warmup", e.to_string()))?,
+    ))
+}
+
+fn make_plain_arm(cfg: &Config, feature_dim: usize) -> Result<Box<dyn Arm>> {
     Ok(match cfg.arm.kind.as_str() {
         "F" => Box::new(explore::Fixed::new(cfg.arm.fixed_sigma)),
         "R" => Box::new(explore::Learned),
@@ -838,6 +849,13 @@ impl Trainer {
         let n = self.state.collector.slot_tasks.len();
         let tasks = self.suite.spec().tasks.len();
         let (sigma_mean, per_slot, sigma_hist) = sigma_summary(&applied, per_row, n);
+        self.state
+            .arm
+            .applied_sigma(it, sigma_mean)
+            .map_err(|e| TrainError::Run {
+                op: "arm warm-up",
+                reason: e.to_string(),
+            })?;
         let mut per_task = vec![0f64; tasks];
         let mut per_task_n = vec![0f64; tasks];
         for (slot, &t) in self.state.collector.slot_tasks.iter().enumerate() {
@@ -987,7 +1005,7 @@ impl Trainer {
             instr,
             chain: cat(&|b| &b.chain),
             sigma_rows: cat(&|b| &b.sigma_level).to_kind(Kind::Float),
-            learned_sigma: self.cfg.arm.kind == "R",
+            learned_sigma: self.cfg.arm.learned_at(self.state.iteration),
             stoch_step: single.then(|| cat(&|b| &b.stoch_step)),
             old_logprob: cat(&|b| &b.logprob),
             old_value: cat(&|b| &b.value),

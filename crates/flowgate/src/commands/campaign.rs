@@ -192,60 +192,87 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         (None, Some(name)) => (CampaignFile::preset(name)?, None, format!("preset {name}")),
         (None, None) => bail!("give a campaign FILE or --preset NAME"),
     };
-    let plan = Plan::new(file, dir.as_deref(), a.out.as_deref())?;
+    // A campaign with [[families]] runs as one one-suite campaign per family, sharing the output
+    // root and one report (train::campaign::families).
+    let returns = !file.families.is_empty();
+    let plans = campaign::families::expand(&file)
+        .into_iter()
+        .map(|f| Plan::new(f, dir.as_deref(), a.out.as_deref()))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
     if a.plan {
-        return print_plan(&plan);
+        return plans.iter().try_for_each(print_plan);
     }
+    let plan = &plans[0];
     let bin = std::env::current_exe().context("locating the flowgate executable")?;
     let executor = a
         .executor
         .clone()
         .unwrap_or_else(|| plan.file.executor.kind.clone());
-    let started_unix = record_start(&plan)?;
-    let summary = campaign::run(
-        &plan,
-        &campaign::Options {
-            executor: a.executor.clone(),
-            jobs: a.jobs,
-            bin,
-            show: !a.quiet,
-        },
-    );
-    let summary = match summary {
-        Ok(s) => s,
-        Err(e) => {
-            // Refused before or during its work (a held lock, a config conflict): not a killed run.
-            let _ = append_timing(
-                &plan,
-                serde_json::json!({"event": "aborted", "started_unix": started_unix}),
-            );
-            return Err(e.into());
+    let mut summaries = Vec::new();
+    let mut timings = None;
+    for plan in &plans {
+        let started_unix = record_start(plan)?;
+        let summary = campaign::run(
+            plan,
+            &campaign::Options {
+                executor: a.executor.clone(),
+                jobs: a.jobs,
+                bin: bin.clone(),
+                show: !a.quiet,
+            },
+        );
+        let summary = match summary {
+            Ok(s) => s,
+            Err(e) => {
+                // Refused before or during its work (a held lock, a config conflict): not a
+                // killed run.
+                let _ = append_timing(
+                    plan,
+                    serde_json::json!({"event": "aborted", "started_unix": started_unix}),
+                );
+                return Err(e.into());
+            }
+        };
+        timings = Some(record_time(plan, &summary, &executor, started_unix)?);
+        if let Some(f) = &plan.file.family {
+            println!("family {f}:");
         }
-    };
-    let timings = record_time(&plan, &summary, &executor, started_unix)?;
-    print!("{}", summary.to_text());
-    let labels: BTreeMap<String, String> = plan
-        .runs
+        print!("{}", summary.to_text());
+        summaries.push(summary);
+    }
+    let timings = timings.expect("a campaign has at least one plan");
+    let runs: Vec<&train::campaign::RunPlan> = plans.iter().flat_map(|p| &p.runs).collect();
+    let labels: BTreeMap<String, String> = runs
         .iter()
         .map(|r| (r.name.clone(), r.arm.clone()))
         .collect();
-    let notes = vec![
+    let finished: usize = summaries.iter().map(|s| s.finished.len()).sum();
+    let seconds: f64 = summaries.iter().map(|s| s.seconds).sum();
+    let mut notes = vec![
         format!("campaign `{}` from {origin}", plan.file.name),
         format!(
-            "{} runs ({} finished), {} iterations each, a canonical scan every {}; repeat-scan \
+            "{} runs ({finished} finished), {} iterations each, a canonical scan every {}; repeat-scan \
              noise seeds {:?}",
-            plan.runs.len(),
-            summary.finished.len(),
+            runs.len(),
             plan.file.iterations,
             plan.file.scan_every,
             plan.file.repeats.noise_seeds
         ),
         format!(
-            "{} (this one {:.0} s, {executor} executor; `timings.jsonl` in the output root)",
+            "{} (this one {seconds:.0} s, {executor} executor; `timings.jsonl` in the output root)",
             timings.describe(),
-            summary.seconds
         ),
     ];
+    if returns {
+        notes.push(format!(
+            "families: {}",
+            file.families
+                .iter()
+                .map(|f| format!("{} ({})", f.name, f.suite))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
     let opts = ReportOptions {
         title: format!("flowgate campaign `{}`", plan.file.name),
         arm_order: plan.file.arms.iter().map(|a| a.name.clone()).collect(),
@@ -255,11 +282,14 @@ pub fn run(a: CampaignArgs) -> Result<()> {
             plan.file.iterations,
             "the campaign's iterations",
         )),
+        returns,
         ..ReportOptions::default()
     };
     let mut inputs = vec![plan.runs_dir()];
-    if plan.pretrained.join("scans").is_dir() {
-        inputs.push(plan.pretrained.clone());
+    for p in &plans {
+        if p.pretrained.join("scans").is_dir() {
+            inputs.push(p.pretrained.clone());
+        }
     }
     let report = super::report::write_report(
         &inputs,
@@ -277,16 +307,16 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         ),
         Err(e) => eprintln!("error: the report could not be made: {e:#}"),
     }
-    if !summary.failures.is_empty() {
+    let failures: Vec<&str> = summaries
+        .iter()
+        .flat_map(|s| &s.failures)
+        .map(|f| f.name.as_str())
+        .collect();
+    if !failures.is_empty() {
         bail!(
             "{} of the campaign's jobs failed: {}",
-            summary.failures.len(),
-            summary
-                .failures
-                .iter()
-                .map(|f| f.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            failures.len(),
+            failures.join(", ")
         );
     }
     report.map(|_| ())

@@ -18,6 +18,14 @@ pub const PRESETS: &[(&str, &str)] = &[
         "paper",
         include_str!("../../../../configs/campaigns/paper.toml"),
     ),
+    (
+        "reinflow-gym",
+        include_str!("../../../../configs/campaigns/reinflow-gym.toml"),
+    ),
+    (
+        "reinflow-gym-quick",
+        include_str!("../../../../configs/campaigns/reinflow-gym-quick.toml"),
+    ),
 ];
 
 /// Configuration applied to every run (and to pretraining).
@@ -164,6 +172,14 @@ pub struct CampaignFile {
     pub repeats: RepeatsSection,
     #[serde(default)]
     pub executor: ExecutorSection,
+    /// Several tasks, each run with every arm and seed ([`super::families`]); empty = the one
+    /// suite above.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub families: Vec<super::families::FamilySection>,
+    /// Set by [`super::families::expand`] on the one-family campaign it derives: prefixes the
+    /// run names and names the pretrained directory. Never read from a file.
+    #[serde(skip)]
+    pub family: Option<String>,
 }
 
 /// Keys the campaign sets itself; an override of them would contradict `seeds`, `iterations`
@@ -252,6 +268,7 @@ impl CampaignFile {
         if self.arms.is_empty() {
             return Err(err("arms", "a campaign needs at least one arm".into()));
         }
+        super::families::validate(self, origin)?;
         let mut names: Vec<&str> = Vec::new();
         for (i, a) in self.arms.iter().enumerate() {
             let k = format!("arms[{i}]");

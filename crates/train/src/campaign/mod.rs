@@ -8,6 +8,7 @@
 //! the checkpoint instruments.
 
 pub mod exec;
+pub mod families;
 pub mod file;
 pub mod plan;
 pub mod slurm;

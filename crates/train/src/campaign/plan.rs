@@ -105,14 +105,20 @@ impl Plan {
         };
         let (pretrained, make) = match &file.pretrained.path {
             Some(p) => (absolute(p)?, false),
-            None => (out.join("pretrained"), true),
+            None => match &file.family {
+                Some(f) => (out.join(format!("pretrained-{f}")), true),
+                None => (out.join("pretrained"), true),
+            },
         };
         let mut pretrain_sets = file.base_sets();
         pretrain_sets.extend(file.pretrained.set.iter().cloned());
         resolve(&pretrain_sets, "pretrained")?;
         let mut runs = Vec::new();
         for (arm, seed) in file.arm_seeds() {
-            let name = format!("{}_s{seed}", arm.name);
+            let name = match &file.family {
+                Some(f) => format!("{f}-{}_s{seed}", arm.name),
+                None => format!("{}_s{seed}", arm.name),
+            };
             let mut sets = file.base_sets();
             sets.extend(arm.set.iter().cloned());
             sets.extend([

@@ -1,0 +1,212 @@
+//! The ReinFlow re-run's pipeline on Hopper at a tiny size, end to end through the binary:
+//! `teacher train` → `teacher rollout` → `pretrain --dataset` (ReFlow and ShortCut) →
+//! `train` (arms F, R, K) → `collapse --by return` and `screen` on the run directories.
+
+mod common;
+
+use std::path::Path;
+
+use common::{flowgate, ok, text};
+
+const SUITE: &[&str] = &[
+    "--set",
+    "suite.name=mujoco:Hopper-v5",
+    "--set",
+    "suite.mujoco.horizon=40",
+];
+
+/// A teacher that trains for two iterations of 2 × 64 steps.
+const TEACHER: &[&str] = &[
+    "--set",
+    "teacher.envs=2",
+    "--set",
+    "teacher.steps=64",
+    "--set",
+    "teacher.minibatches=4",
+    "--set",
+    "teacher.epochs=2",
+    "--set",
+    "teacher.max_steps=256",
+    "--set",
+    "teacher.eval_episodes=2",
+    "--set",
+    "teacher.target_return=1e6",
+];
+
+/// ReinFlow's locomotion geometry (chunk 4, all 4 executed, 4 denoising steps), tiny widths.
+const POLICY: &[&str] = &[
+    "--set",
+    "policy.chunk=4",
+    "--set",
+    "policy.exec_steps=4",
+    "--set",
+    "policy.denoise_steps=4",
+    "--set",
+    "policy.hidden=32",
+    "--set",
+    "policy.depth=2",
+    "--set",
+    "policy.prefix_dim=16",
+    "--set",
+    "policy.value_hidden=[16]",
+    "--set",
+    "policy.pad_dim=3",
+    "--set",
+    "bc.epochs=2",
+    "--set",
+    "bc.batch_size=64",
+    "--set",
+    "scan.episodes_per_task=3",
+    "--set",
+    "scan.envs=3",
+    "--set",
+    "scan.threads=1",
+];
+
+fn args<'a>(head: &[&'a str], parts: &[&[&'a str]]) -> Vec<&'a str> {
+    let mut v = head.to_vec();
+    for p in parts {
+        v.extend_from_slice(p);
+    }
+    v
+}
+
+fn teacher(dir: &Path, out: &str) -> String {
+    ok(&flowgate(
+        dir,
+        &args(&["teacher", "train", "--quiet", "--out", out], &[SUITE, TEACHER]),
+    ))
+}
+
+#[test]
+fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
+    let d = tempfile::tempdir().unwrap();
+    let dir = d.path();
+    // Teacher: two iterations, target out of reach, said loudly; the same seed gives the same
+    // bits.
+    let t = teacher(dir, "teacher");
+    assert!(t.contains("did NOT reach its target") && t.contains("256 env steps"), "{t}");
+    teacher(dir, "teacher2");
+    assert_eq!(
+        std::fs::read(dir.join("teacher/teacher.safetensors")).unwrap(),
+        std::fs::read(dir.join("teacher2/teacher.safetensors")).unwrap(),
+        "same seed, same teacher"
+    );
+    let curve: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("teacher/teacher.json")).unwrap()).unwrap();
+    assert_eq!(curve["outcome"]["iterations"], 2);
+    assert_eq!(curve["outcome"]["reached"], false);
+
+    // Dataset: 5 episodes of at most 40 steps.
+    let r = ok(&flowgate(
+        dir,
+        &args(
+            &[
+                "teacher",
+                "rollout",
+                "--teacher",
+                "teacher",
+                "--out",
+                "hopper.safetensors",
+                "--episodes",
+                "5",
+            ],
+            &[SUITE],
+        ),
+    ));
+    assert!(r.contains("5 episodes"), "{r}");
+    let data = train::dataset::Dataset::read(&dir.join("hopper.safetensors")).unwrap();
+    assert_eq!(data.episodes().len(), 5);
+    assert_eq!((data.obs_dim, data.act_dim), (11, 3));
+    assert!(data.len() <= 200 && data.actions.iter().all(|a| a.abs() <= 1.0));
+
+    // Pretraining from the dataset, both policy classes.
+    for (out, flow) in [("pre", "reflow"), ("pre_sc", "shortcut")] {
+        let set = format!("policy.flow={flow}");
+        let p = ok(&flowgate(
+            dir,
+            &args(
+                &[
+                    "pretrain",
+                    "--quiet",
+                    "--dataset",
+                    "hopper.safetensors",
+                    "--out",
+                    out,
+                    "--set",
+                    &set,
+                ],
+                &[SUITE, POLICY],
+            ),
+        ));
+        assert!(p.contains("tare mean return"), "{p}");
+        let cfg: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join(out).join("config.json")).unwrap())
+                .unwrap();
+        assert_eq!(cfg["demos"]["source"]["episodes"], 5, "{cfg}");
+        assert_eq!(cfg["config"]["policy"]["flow"], flow);
+    }
+
+    // Fine-tuning: F at two seeds, R and K at one, two iterations each, a scan at each.
+    for (name, arm, seed) in [
+        ("F_s1", "F", "1"),
+        ("F_s2", "F", "2"),
+        ("R_s1", "R", "1"),
+        ("K_s1", "K", "1"),
+    ] {
+        let arm_set = format!("arm.kind={arm}");
+        let seed_set = format!("seed={seed}");
+        let out = format!("runs/{name}");
+        ok(&flowgate(
+            dir,
+            &args(
+                &[
+                    "train",
+                    "--quiet",
+                    "--pretrained",
+                    "pre",
+                    "--out",
+                    &out,
+                    "--set",
+                    &arm_set,
+                    "--set",
+                    &seed_set,
+                    "--set",
+                    "run.iterations=2",
+                    "--set",
+                    "run.scan_every=1",
+                    "--set",
+                    "rollout.slots_per_task=2",
+                    "--set",
+                    "rollout.steps=4",
+                    "--set",
+                    "rollout.accumulation=1",
+                    "--set",
+                    "ppo.micro_batch=8",
+                ],
+                &[SUITE, POLICY],
+            ),
+        ));
+    }
+
+    // The return instruments on our own run directories.
+    let c = ok(&flowgate(dir, &["collapse", "--by", "return", "runs"]));
+    assert!(c.contains("hopper") && c.contains("common tare"), "{c}");
+    let s = flowgate(dir, &["screen", "runs", "--json"]);
+    let st = text(&s);
+    assert!(s.status.success(), "{st}");
+    let v: serde_json::Value = serde_json::from_slice(&s.stdout).unwrap();
+    let arms: Vec<&str> = v["arms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["arm"].as_str().unwrap())
+        .collect();
+    assert_eq!(arms, ["K", "R"], "{st}");
+    for a in v["arms"].as_array().unwrap() {
+        let f = a["fixed_mean"].as_f64().unwrap();
+        let m = a["mean"].as_f64().unwrap();
+        assert!((a["difference"].as_f64().unwrap() - (m - f)).abs() < 1e-9);
+        assert_eq!(a["seeds"].as_array().unwrap().len(), 1);
+    }
+}
