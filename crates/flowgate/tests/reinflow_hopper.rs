@@ -147,7 +147,8 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
         assert_eq!(cfg["config"]["policy"]["flow"], flow);
     }
 
-    // Fine-tuning: F at two seeds, R and K at one, two iterations each, a scan at each.
+    // Fine-tuning: F at two seeds, R and K at one, two iterations each, a scan at each; F and K
+    // behind a one-iteration learned-noise warm-up (the preset's is 8).
     for (name, arm, seed) in [
         ("F_s1", "F", "1"),
         ("F_s2", "F", "2"),
@@ -155,6 +156,7 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
         ("K_s1", "K", "1"),
     ] {
         let arm_set = format!("arm.kind={arm}");
+        let warm = format!("arm.learned_warmup={}", u8::from(arm != "R"));
         let seed_set = format!("seed={seed}");
         let out = format!("runs/{name}");
         ok(&flowgate(
@@ -171,6 +173,8 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
                     &arm_set,
                     "--set",
                     &seed_set,
+                    "--set",
+                    &warm,
                     "--set",
                     "run.iterations=2",
                     "--set",
@@ -189,9 +193,19 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
         ));
     }
 
+    // The warm-up: F's iteration 0 explores with the learned head; its mean σ becomes the
+    // constant iteration 1 explores with.
+    let log = std::fs::read_to_string(dir.join("runs/F_s1/log.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> =
+        log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let c0 = lines[0]["arm"]["warmup_constant"].as_f64().unwrap();
+    assert!((c0 - lines[0]["sigma_mean"].as_f64().unwrap()).abs() < 1e-12, "{log}");
+    assert!((lines[1]["sigma_mean"].as_f64().unwrap() - c0).abs() < 1e-6, "{log}");
+    assert!((c0 - 0.25).abs() > 1e-3, "the constant is measured, not arm.fixed_sigma");
+
     // The return instruments on our own run directories.
     let c = ok(&flowgate(dir, &["collapse", "--by", "return", "runs"]));
-    assert!(c.contains("hopper") && c.contains("common tare"), "{c}");
+    assert!(c.contains("Hopper-v5") && c.contains("common tare"), "{c}");
     let s = flowgate(dir, &["screen", "runs", "--json"]);
     let st = text(&s);
     assert!(s.status.success(), "{st}");
