@@ -5,14 +5,19 @@
 //! and equal to the textbook step-by-step formulation.
 
 use policy::sde::{gaussian_logp, sde_transition, Grid};
-use policy::{FlowPolicy, LogProbMode, PolicyConfig, Sigma};
+use policy::{FlowKind, FlowPolicy, LogProbMode, PolicyConfig, Sigma};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use tch::{nn, Device, Kind, Tensor};
 
 fn cfg(mode: LogProbMode) -> PolicyConfig {
+    cfg_of(mode, FlowKind::Reflow)
+}
+
+fn cfg_of(mode: LogProbMode, flow: FlowKind) -> PolicyConfig {
     PolicyConfig {
+        flow,
         obs_dim: 6,
         act_dim: 3,
         hidden: 64,
@@ -31,10 +36,16 @@ fn normals(rng: &mut ChaCha8Rng, shape: &[i64]) -> Tensor {
     Tensor::from_slice(&v).view(shape)
 }
 
-fn setup(mode: LogProbMode, b: i64) -> (nn::VarStore, FlowPolicy, Tensor, Tensor, Tensor) {
+type Setup = (nn::VarStore, FlowPolicy, Tensor, Tensor, Tensor);
+
+fn setup(mode: LogProbMode, b: i64) -> Setup {
+    setup_of(mode, b, FlowKind::Reflow)
+}
+
+fn setup_of(mode: LogProbMode, b: i64, flow: FlowKind) -> Setup {
     tch::set_num_threads(1);
     let vs = nn::VarStore::new(Device::Cpu);
-    let c = cfg(mode);
+    let c = cfg_of(mode, flow);
     let p = FlowPolicy::new(&vs.root(), &c, &mut ChaCha8Rng::seed_from_u64(7)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let obs = normals(&mut rng, &[b, 6]);
@@ -122,7 +133,37 @@ fn step_by_step_logprob(
 
 #[test]
 fn both_replays_equal_the_step_by_step_formulation() {
-    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 10);
+    both_replays_equal_the_step_by_step_formulation_for(FlowKind::Reflow);
+}
+
+/// The ShortCut flow samples with its velocity conditioned on the step size 1/K
+/// (`VelocityNet::forward` of `ShortcutVelocity`): the same three identities hold — the sampler
+/// geometry's replay is bit-exact, the update's one-pass replay is the sampler up to rounding
+/// (PPO's first ratio is 1), and both equal the step-by-step formulation.
+#[test]
+fn shortcut_flow_log_densities_replay_like_the_reflow_ones() {
+    let (_vs, p, obs, instr, noise) = setup_of(LogProbMode::Joint, 13, FlowKind::Shortcut);
+    let sigma = Tensor::from_slice(&[0.25f32; 13]);
+    let s = p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .unwrap();
+    let blocked = p
+        .replay_blocked(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    assert_eq!(bits(&s.logprob), bits(&blocked.logprob));
+    assert_eq!(bits(&s.value), bits(&blocked.value));
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    let ratio = (&e.logprob - &s.logprob).exp();
+    let dev = (ratio - 1.0).abs().max().double_value(&[]);
+    assert!(dev < 1e-4, "first PPO ratio deviates from 1 by {dev}");
+    assert!(max_rel_dev(&s.features, &e.features) < 1e-5);
+    both_replays_equal_the_step_by_step_formulation_for(FlowKind::Shortcut);
+}
+
+fn both_replays_equal_the_step_by_step_formulation_for(flow: FlowKind) {
+    let (_vs, p, obs, instr, noise) = setup_of(LogProbMode::Joint, 10, flow);
     let sigma = Tensor::from_slice(&[0.2f32, 0.25, 0.3, 0.15, 0.25, 0.1, 0.4, 0.25, 0.2, 0.3]);
     let s = p
         .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)

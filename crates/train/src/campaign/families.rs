@@ -140,6 +140,35 @@ set = ["arm.kind=R"]
     }
 
     #[test]
+    fn reinflow_presets_run_every_family_with_the_warm_up_on_f_and_k_only() {
+        for name in ["reinflow-gym", "reinflow-gym-quick"] {
+            let c = CampaignFile::preset(name).unwrap();
+            let e = expand(&c);
+            let suites: Vec<&str> = e.iter().map(|f| f.suite.as_deref().unwrap()).collect();
+            assert_eq!(
+                suites,
+                ["mujoco:Hopper-v5", "mujoco:Walker2d-v5", "mujoco:Ant-v5", "mujoco:Humanoid-v5"]
+            );
+            for f in e {
+                let plan = super::super::Plan::new(f, None, Some("/tmp/x".as_ref())).unwrap();
+                assert_eq!(plan.runs.len(), 9);
+                for r in &plan.runs {
+                    let want = if r.arm == "R" { 0 } else { 8 };
+                    assert_eq!(r.config.arm.learned_warmup, want, "{}", r.name);
+                    assert!(r.config.bc.teacher);
+                    let p = &r.config.policy;
+                    assert_eq!((p.chunk, p.exec_steps, p.denoise_steps), (4, 4, 4));
+                }
+            }
+        }
+        // The run configuration the docs give for pretraining by hand resolves to the same
+        // geometry.
+        let text = include_str!("../../../../configs/reinflow/locomotion.toml");
+        let cfg = crate::config::Config::resolve(Some(("locomotion.toml", text)), &[]).unwrap();
+        assert_eq!((cfg.policy.chunk, cfg.policy.exec_steps, cfg.policy.denoise_steps), (4, 4, 4));
+    }
+
+    #[test]
     fn a_family_campaign_refuses_a_top_level_suite_and_duplicate_names() {
         let bad = TEXT.replace("seeds = [42, 43]", "seeds = [42, 43]\nsuite = \"builtin\"");
         let e = CampaignFile::parse(&bad, "t").unwrap_err().to_string();

@@ -198,6 +198,36 @@ impl Loop {
     }
 }
 
+/// One minibatch of the teacher's update.
+struct Minibatch {
+    obs: Tensor,
+    actions: Tensor,
+    old_logprob: Tensor,
+    advantages: Tensor,
+    old_value: Tensor,
+    returns: Tensor,
+}
+
+/// CleanRL's loss on one minibatch: `pg − c_ent·H + c_v·L_V` with advantages normalised over
+/// the minibatch; returns the loss, `log r` and `r`.
+fn minibatch_loss(
+    net: &GaussianPolicy,
+    b: &Minibatch,
+    t: &TeacherConfig,
+    vclip: f64,
+) -> (Tensor, Tensor, Tensor) {
+    let (lp, ent) = net.logprob_entropy(&b.obs, &b.actions);
+    let log_ratio = &lp - &b.old_logprob;
+    let ratio = log_ratio.exp(); // r = π_θ(a|s) / π_old(a|s)
+    let (sd, m) = b.advantages.std_mean(true);
+    let a = (&b.advantages - m) / (sd + 1e-8);
+    let pg = ppo::policy_loss(&ratio, &a, t.clip, 0.0).mean(Kind::Float);
+    let v = net.value(&b.obs);
+    let vl = ppo::value_loss(&v, &b.old_value, &b.returns, vclip, QUADRATIC).mean(Kind::Float);
+    let loss = &pg - ent.mean(Kind::Float) * t.ent_coef + vl * t.vf_coef;
+    (loss, log_ratio, ratio)
+}
+
 /// `epochs` passes of minibatch PPO over one batch; returns the last pass's mean approx KL.
 fn update(
     net: &GaussianPolicy,
@@ -223,17 +253,16 @@ fn update(
         let (mut kl_sum, mut count) = (0.0, 0usize);
         for chunk in order.chunks(mb as usize).take(t.minibatches) {
             let idx = Tensor::from_slice(chunk);
-            let (lp, ent) = net.logprob_entropy(&obs.index_select(0, &idx), &act.index_select(0, &idx));
-            let log_ratio = &lp - old_lp.index_select(0, &idx);
-            let ratio = log_ratio.exp(); // r = π_θ(a|s) / π_old(a|s)
-            let a = adv.index_select(0, &idx);
-            let (sd, m) = a.std_mean(true);
-            let a = (a - m) / (sd + 1e-8);
-            let pg = ppo::policy_loss(&ratio, &a, t.clip, 0.0).mean(Kind::Float);
-            let v = net.value(&obs.index_select(0, &idx));
-            let vl = ppo::value_loss(&v, &old_v.index_select(0, &idx), &ret.index_select(0, &idx), vclip, QUADRATIC)
-                .mean(Kind::Float);
-            let loss = &pg - ent.mean(Kind::Float) * t.ent_coef + vl * t.vf_coef;
+            let pick = |x: &Tensor| x.index_select(0, &idx);
+            let mb = Minibatch {
+                obs: pick(&obs),
+                actions: pick(&act),
+                old_logprob: pick(&old_lp),
+                advantages: pick(&adv),
+                old_value: pick(&old_v),
+                returns: pick(&ret),
+            };
+            let (loss, log_ratio, ratio) = minibatch_loss(net, &mb, t, vclip);
             let l = loss.double_value(&[]);
             if !l.is_finite() {
                 return Err(TrainError::Run {
@@ -383,4 +412,64 @@ fn clone_net(net: &GaussianPolicy, hidden: &[usize]) -> Result<GaussianPolicy> {
     let named = policy::weights::named_variables(&net.vs);
     policy::weights::load_into(&c.vs, &named, "teacher", &["actor", "critic"])?;
     Ok(c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v(t: &Tensor) -> Vec<f64> {
+        Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1))
+            .unwrap()
+            .into_iter()
+            .map(f64::from)
+            .collect()
+    }
+
+    /// The loss against CleanRL's `ppo_continuous_action.py` written out in scalars:
+    /// `pg = mean(max(−A·r, −A·clip(r, 1±ε)))` with `A` normalised by the minibatch's mean and
+    /// unbiased SD, `v = ½·mean(max((V−R)², (V_old + clip(V−V_old, ±ε) − R)²))`, entropy bonus.
+    #[test]
+    fn teacher_loss_is_cleanrl_clipped_surrogate_value_and_entropy() {
+        let net = GaussianPolicy::new(3, 2, &[8, 8], 5);
+        let obs = Tensor::from_slice(&[0.1f32, -0.4, 0.7, 1.0, 0.2, -0.3, -0.8, 0.5, 0.0, 0.3, 0.3, 0.3])
+            .view([4, 3]);
+        let actions = Tensor::from_slice(&[0.2f32, -0.1, 0.9, 0.4, -0.6, 0.0, 0.05, -0.7]).view([4, 2]);
+        let (lp, ent) = tch::no_grad(|| net.logprob_entropy(&obs, &actions));
+        // Old log-probs chosen so the ratios straddle both clip edges.
+        let shifts = [0.5f32, -0.5, 0.05, -0.1];
+        let old_logprob = &lp - Tensor::from_slice(&shifts);
+        let values = v(&tch::no_grad(|| net.value(&obs)));
+        let b = Minibatch {
+            obs,
+            actions,
+            old_logprob,
+            advantages: Tensor::from_slice(&[1.5f32, -2.0, 0.5, 3.0]),
+            old_value: Tensor::from_slice(&[0.3f32, -0.5, 0.0, 1.0]),
+            returns: Tensor::from_slice(&[1.0f32, -1.0, 0.2, 0.0]),
+        };
+        let t = TeacherConfig { ent_coef: 0.01, ..TeacherConfig::default() };
+        let (loss, _, ratio) = tch::no_grad(|| minibatch_loss(&net, &b, &t, t.clip));
+
+        let adv = [1.5, -2.0, 0.5, 3.0];
+        let m = adv.iter().sum::<f64>() / 4.0;
+        let sd = (adv.iter().map(|a| (a - m) * (a - m)).sum::<f64>() / 3.0).sqrt();
+        let eps = t.clip;
+        let (old_v, ret) = ([0.3, -0.5, 0.0, 1.0], [1.0, -1.0, 0.2, 0.0]);
+        let (mut pg, mut vl) = (0.0, 0.0);
+        for i in 0..4 {
+            let r = f64::from(shifts[i]).exp();
+            let a = (adv[i] - m) / (sd + 1e-8);
+            pg += (-a * r).max(-a * r.clamp(1.0 - eps, 1.0 + eps)) / 4.0;
+            let vc = old_v[i] + (values[i] - old_v[i]).clamp(-eps, eps);
+            vl += 0.5 * (values[i] - ret[i]).powi(2).max((vc - ret[i]).powi(2)) / 4.0;
+        }
+        let h = v(&ent).iter().sum::<f64>() / 4.0;
+        let want = pg - 0.01 * h + t.vf_coef * vl;
+        let got = loss.double_value(&[]);
+        assert!((got - want).abs() < 1e-5 * want.abs().max(1.0), "{got} vs {want}");
+        // The ratios really hit both clip edges (1.65 > 1.2, 0.61 < 0.8) and the inside.
+        let r = v(&ratio);
+        assert!(r[0] > 1.0 + eps && r[1] < 1.0 - eps && (r[2] - 1.05).abs() < 1e-5);
+    }
 }
