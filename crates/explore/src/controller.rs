@@ -440,7 +440,9 @@ impl Arm for Controller {
     /// The warm-up's constant becomes the base scale σ0 the rule multiplies (Eq. 3).
     fn set_constant(&mut self, sigma: f64) -> Result<(), ArmError> {
         if !(sigma.is_finite() && sigma > 0.0) {
-            return Err(other(format!("base scale σ0 must be positive, got {sigma}")));
+            return Err(other(format!(
+                "base scale σ0 must be positive, got {sigma}"
+            )));
         }
         self.cfg.sigma0 = sigma;
         Ok(())

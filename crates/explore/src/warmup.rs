@@ -212,10 +212,7 @@ mod tests {
         feed(&mut w, &s);
         // (0.1 + … + 0.8) / 8 = 3.6 / 8 = 0.45, not the configured 0.25.
         assert!((w.constant().unwrap() - 0.45).abs() < 1e-12);
-        assert_eq!(
-            w.begin_buffer(8, 3),
-            SigmaPlan::PerSlot(vec![0.45f32; 3])
-        );
+        assert_eq!(w.begin_buffer(8, 3), SigmaPlan::PerSlot(vec![0.45f32; 3]));
         // Later iterations' σ does not move the constant.
         w.applied_sigma(8, 0.9).unwrap();
         assert!((w.constant().unwrap() - 0.45).abs() < 1e-12);
@@ -230,7 +227,10 @@ mod tests {
             let state: HashMap<String, Tensor> = w.state_tensors().into_iter().collect();
             let mut back = WarmUp::new(Box::new(Fixed::new(0.25)), 8).unwrap();
             back.load(&HashMap::new(), &state).unwrap();
-            assert_eq!((back.sum, back.count, back.constant), (w.sum, w.count, w.constant));
+            assert_eq!(
+                (back.sum, back.count, back.constant),
+                (w.sum, w.count, w.constant)
+            );
             assert_eq!(back.begin_buffer(n as u64, 1), w.begin_buffer(n as u64, 1));
         }
     }

@@ -74,7 +74,10 @@ fn args<'a>(head: &[&'a str], parts: &[&[&'a str]]) -> Vec<&'a str> {
 fn teacher(dir: &Path, out: &str) -> String {
     ok(&flowgate(
         dir,
-        &args(&["teacher", "train", "--quiet", "--out", out], &[SUITE, TEACHER]),
+        &args(
+            &["teacher", "train", "--quiet", "--out", out],
+            &[SUITE, TEACHER],
+        ),
     ))
 }
 
@@ -85,7 +88,10 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
     // Teacher: two iterations, target out of reach, said loudly; the same seed gives the same
     // bits.
     let t = teacher(dir, "teacher");
-    assert!(t.contains("did NOT reach its target") && t.contains("256 env steps"), "{t}");
+    assert!(
+        t.contains("did NOT reach its target") && t.contains("256 env steps"),
+        "{t}"
+    );
     teacher(dir, "teacher2");
     assert_eq!(
         std::fs::read(dir.join("teacher/teacher.safetensors")).unwrap(),
@@ -196,12 +202,23 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
     // The warm-up: F's iteration 0 explores with the learned head; its mean σ becomes the
     // constant iteration 1 explores with.
     let log = std::fs::read_to_string(dir.join("runs/F_s1/log.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> =
-        log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     let c0 = lines[0]["arm"]["warmup_constant"].as_f64().unwrap();
-    assert!((c0 - lines[0]["sigma_mean"].as_f64().unwrap()).abs() < 1e-12, "{log}");
-    assert!((lines[1]["sigma_mean"].as_f64().unwrap() - c0).abs() < 1e-6, "{log}");
-    assert!((c0 - 0.25).abs() > 1e-3, "the constant is measured, not arm.fixed_sigma");
+    assert!(
+        (c0 - lines[0]["sigma_mean"].as_f64().unwrap()).abs() < 1e-12,
+        "{log}"
+    );
+    assert!(
+        (lines[1]["sigma_mean"].as_f64().unwrap() - c0).abs() < 1e-6,
+        "{log}"
+    );
+    assert!(
+        (c0 - 0.25).abs() > 1e-3,
+        "the constant is measured, not arm.fixed_sigma"
+    );
 
     // The return instruments on our own run directories.
     let c = ok(&flowgate(dir, &["collapse", "--by", "return", "runs"]));
@@ -217,6 +234,21 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
         .map(|a| a["arm"].as_str().unwrap())
         .collect();
     assert_eq!(arms, ["K", "R"], "{st}");
+    // The report's return-families section: the owner table and both readings per pair.
+    ok(&flowgate(
+        dir,
+        &["report", "runs", "--out", "rep", "--returns"],
+    ));
+    let md = std::fs::read_to_string(dir.join("rep/report.md")).unwrap();
+    let sec = &md[md.find("## Return families").expect("section")..];
+    assert!(
+        sec.contains("half tare") || sec.contains("half-tare"),
+        "{sec}"
+    );
+    for pair in ["| Hopper-v5 | R vs F |", "| Hopper-v5 | K vs F |"] {
+        assert!(sec.contains(pair), "{sec}");
+    }
+    assert!(dir.join("rep/returns_Hopper-v5.png").is_file());
     for a in v["arms"].as_array().unwrap() {
         let f = a["fixed_mean"].as_f64().unwrap();
         let m = a["mean"].as_f64().unwrap();

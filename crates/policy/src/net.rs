@@ -52,7 +52,13 @@ pub trait VelocityNet: Send + std::fmt::Debug {
     fn feature_dim(&self) -> usize;
     /// The velocity for a step of size `d` (`[B]`; 0 = the instantaneous velocity). A field
     /// conditioned on the step size (ShortCut) reads it; the others ignore it.
-    fn forward_step(&self, x: &Tensor, t: &Tensor, d: &Tensor, prefix: &Tensor) -> (Tensor, Tensor) {
+    fn forward_step(
+        &self,
+        x: &Tensor,
+        t: &Tensor,
+        d: &Tensor,
+        prefix: &Tensor,
+    ) -> (Tensor, Tensor) {
         let _ = d;
         self.forward(x, t, prefix)
     }

@@ -93,7 +93,13 @@ impl VelocityNet for ShortcutVelocity {
         self.forward_step(x, t, &d, prefix)
     }
 
-    fn forward_step(&self, x: &Tensor, t: &Tensor, d: &Tensor, prefix: &Tensor) -> (Tensor, Tensor) {
+    fn forward_step(
+        &self,
+        x: &Tensor,
+        t: &Tensor,
+        d: &Tensor,
+        prefix: &Tensor,
+    ) -> (Tensor, Tensor) {
         let b = x.size()[0];
         let emb = Tensor::cat(&[self.time.forward(t), self.time.forward(d)], 1);
         let td = self.td.forward(&emb.to_kind(self.kind));
@@ -121,9 +127,12 @@ impl VelocityNet for ShortcutVelocity {
         let per_row = prefix
             .to_kind(self.kind)
             .linear(&self.first_cols(cd + self.td_dim, p), Some(&l0.bias));
-        let td = self
-            .td
-            .forward(&self.grid_input.to_device(prefix.device()).to_kind(self.kind));
+        let td = self.td.forward(
+            &self
+                .grid_input
+                .to_device(prefix.device())
+                .to_kind(self.kind),
+        );
         let per_step = td.matmul(&self.first_cols(cd, self.td_dim).tr());
         Conditioning { per_row, per_step }
     }
@@ -272,7 +281,13 @@ mod tests {
         fn feature_dim(&self) -> usize {
             1
         }
-        fn forward_step(&self, x: &Tensor, _t: &Tensor, d: &Tensor, _p: &Tensor) -> (Tensor, Tensor) {
+        fn forward_step(
+            &self,
+            x: &Tensor,
+            _t: &Tensor,
+            d: &Tensor,
+            _p: &Tensor,
+        ) -> (Tensor, Tensor) {
             let v = x.ones_like() * (d.view([-1, 1, 1]) + 1.0) * 2.0;
             (v.shallow_clone(), v)
         }
@@ -298,7 +313,11 @@ mod tests {
         let xt = v(&x_t);
         for (i, (tt, (e, aa))) in [1.0f32, 0.75, 0.9, 0.2]
             .iter()
-            .zip([1.0f32, 2.0, -1.0, 0.0].iter().zip([0.5f32, -0.5, 0.25, 1.0]))
+            .zip(
+                [1.0f32, 2.0, -1.0, 0.0]
+                    .iter()
+                    .zip([0.5f32, -0.5, 0.25, 1.0]),
+            )
             .enumerate()
         {
             assert!((xt[i] - (tt * e + (1.0 - tt) * aa)).abs() < 1e-6);

@@ -94,7 +94,10 @@ impl Dataset {
             return Err(bad(path, "the dataset has no rows"));
         }
         if self.obs_dim == 0 || self.act_dim == 0 {
-            return Err(bad(path, "observations and actions need at least one column"));
+            return Err(bad(
+                path,
+                "observations and actions need at least one column",
+            ));
         }
         for (name, len, want) in [
             ("observations", self.observations.len(), n * self.obs_dim),
@@ -113,7 +116,12 @@ impl Dataset {
             match v.iter().position(|x| !x.is_finite()) {
                 Some(i) => Err(bad(
                     path,
-                    format!("column `{name}` row {} column {}: {} is not finite", i / w, i % w, v[i]),
+                    format!(
+                        "column `{name}` row {} column {}: {} is not finite",
+                        i / w,
+                        i % w,
+                        v[i]
+                    ),
                 )),
                 None => Ok(()),
             }
@@ -169,7 +177,12 @@ impl Dataset {
         let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let flags = |v: &[bool]| v.iter().map(|&b| b as u8).collect::<Vec<u8>>();
         let cols: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
-            ("actions", Dtype::F32, vec![n, self.act_dim], f32s(&self.actions)),
+            (
+                "actions",
+                Dtype::F32,
+                vec![n, self.act_dim],
+                f32s(&self.actions),
+            ),
             (
                 "observations",
                 Dtype::F32,
@@ -298,7 +311,10 @@ fn assemble(
         match c.shape.as_slice() {
             [n, w] => Ok((*n, *w)),
             [n] => Ok((*n, 1)),
-            s => Err(bad(path, format!("column `{name}` has shape {s:?}, expected [rows, width]"))),
+            s => Err(bad(
+                path,
+                format!("column `{name}` has shape {s:?}, expected [rows, width]"),
+            )),
         }
     };
     let (n, od) = matrix("observations", &obs)?;
@@ -327,7 +343,10 @@ fn assemble(
                 .map(|(i, &x)| match x {
                     0.0 => Ok(false),
                     1.0 => Ok(true),
-                    _ => Err(bad(path, format!("column `{name}` row {i}: {x} is not 0 or 1"))),
+                    _ => Err(bad(
+                        path,
+                        format!("column `{name}` row {i}: {x} is not 0 or 1"),
+                    )),
                 })
                 .collect()
         })
@@ -336,7 +355,10 @@ fn assemble(
     let rewards = vector("rewards", take("rewards"))?.unwrap_or_else(|| vec![0.0; n]);
     let terminals = flag("terminals", vector("terminals", take("terminals"))?)?;
     let timeouts = flag("timeouts", vector("timeouts", take("timeouts"))?)?;
-    let starts = flag("episode_starts", vector("episode_starts", take("episode_starts"))?)?;
+    let starts = flag(
+        "episode_starts",
+        vector("episode_starts", take("episode_starts"))?,
+    )?;
     let (terminals, timeouts) = match (terminals, timeouts, starts) {
         (t, o, None) => (t.unwrap_or(vec![false; n]), o.unwrap_or(vec![false; n])),
         (None, None, Some(s)) => {
@@ -367,8 +389,12 @@ fn read_safetensors(
     path: &Path,
     bytes: &[u8],
 ) -> Result<(BTreeMap<String, Column>, BTreeMap<String, String>)> {
-    let (_, header) = SafeTensors::read_metadata(bytes)
-        .map_err(|e| bad(path, format!("neither an .npz archive nor a safetensors file: {e}")))?;
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| {
+        bad(
+            path,
+            format!("neither an .npz archive nor a safetensors file: {e}"),
+        )
+    })?;
     let meta: BTreeMap<String, String> = header
         .metadata()
         .clone()
@@ -420,7 +446,7 @@ fn read_safetensors(
 }
 
 fn read_npz(path: &Path, bytes: Vec<u8>) -> Result<BTreeMap<String, Column>> {
-    use npyz::{TypeChar, DType};
+    use npyz::{DType, TypeChar};
     let mut npz = npyz::npz::NpzArchive::new(std::io::Cursor::new(bytes))
         .map_err(|e| bad(path, format!("not a readable .npz archive: {e}")))?;
     let names: Vec<String> = npz.array_names().map(str::to_string).collect();
@@ -431,7 +457,10 @@ fn read_npz(path: &Path, bytes: Vec<u8>) -> Result<BTreeMap<String, Column>> {
             .map_err(|e| bad(path, format!("array `{name}`: {e}")))?
             .expect("listed by the archive");
         if arr.order() != npyz::Order::C {
-            return Err(bad(path, format!("array `{name}` is in Fortran order; save it C-ordered")));
+            return Err(bad(
+                path,
+                format!("array `{name}` is in Fortran order; save it C-ordered"),
+            ));
         }
         let shape: Vec<usize> = arr.shape().iter().map(|&d| d as usize).collect();
         let DType::Plain(ts) = arr.dtype() else {
@@ -439,18 +468,43 @@ fn read_npz(path: &Path, bytes: Vec<u8>) -> Result<BTreeMap<String, Column>> {
         };
         let io = |e: std::io::Error| bad(path, format!("array `{name}`: {e}"));
         let values: Vec<f64> = match (ts.type_char(), ts.size_field()) {
-            (TypeChar::Float, 4) => arr.into_vec::<f32>().map_err(io)?.into_iter().map(f64::from).collect(),
+            (TypeChar::Float, 4) => arr
+                .into_vec::<f32>()
+                .map_err(io)?
+                .into_iter()
+                .map(f64::from)
+                .collect(),
             (TypeChar::Float, 8) => arr.into_vec::<f64>().map_err(io)?,
-            (TypeChar::Bool, 1) => arr.into_vec::<bool>().map_err(io)?.into_iter().map(|b| b as u8 as f64).collect(),
-            (TypeChar::Uint, 1) => arr.into_vec::<u8>().map_err(io)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Int, 4) => arr.into_vec::<i32>().map_err(io)?.into_iter().map(f64::from).collect(),
-            (TypeChar::Int, 8) => arr.into_vec::<i64>().map_err(io)?.into_iter().map(|x| x as f64).collect(),
-            _ => {
-                return Err(bad(
-                    path,
-                    format!("array `{name}` has dtype {ts}; expected float32/64, bool, uint8 or int32/64"),
-                ))
-            }
+            (TypeChar::Bool, 1) => arr
+                .into_vec::<bool>()
+                .map_err(io)?
+                .into_iter()
+                .map(|b| b as u8 as f64)
+                .collect(),
+            (TypeChar::Uint, 1) => arr
+                .into_vec::<u8>()
+                .map_err(io)?
+                .into_iter()
+                .map(f64::from)
+                .collect(),
+            (TypeChar::Int, 4) => arr
+                .into_vec::<i32>()
+                .map_err(io)?
+                .into_iter()
+                .map(f64::from)
+                .collect(),
+            (TypeChar::Int, 8) => arr
+                .into_vec::<i64>()
+                .map_err(io)?
+                .into_iter()
+                .map(|x| x as f64)
+                .collect(),
+            _ => return Err(bad(
+                path,
+                format!(
+                    "array `{name}` has dtype {ts}; expected float32/64, bool, uint8 or int32/64"
+                ),
+            )),
         };
         cols.insert(name, Column { shape, values });
     }
@@ -494,7 +548,8 @@ mod tests {
         d.write(&p).unwrap();
         let back = Dataset::read(&p).unwrap();
         let mut want = d.clone();
-        want.meta.insert("flowgate.format".into(), DATASET_FORMAT.into());
+        want.meta
+            .insert("flowgate.format".into(), DATASET_FORMAT.into());
         assert_eq!(back, want);
     }
 
@@ -505,11 +560,17 @@ mod tests {
         let mut d = tiny();
         d.actions[3] = 1.5;
         let e = d.write(&p).unwrap_err().to_string();
-        assert!(e.contains("actions") && e.contains("row 3") && e.contains("1.5"), "{e}");
+        assert!(
+            e.contains("actions") && e.contains("row 3") && e.contains("1.5"),
+            "{e}"
+        );
         let mut d = tiny();
         d.observations[5] = f32::NAN;
         let e = d.write(&p).unwrap_err().to_string();
-        assert!(e.contains("observations") && e.contains("row 2 column 1"), "{e}");
+        assert!(
+            e.contains("observations") && e.contains("row 2 column 1"),
+            "{e}"
+        );
         std::fs::write(&p, b"").unwrap();
         assert!(Dataset::read(&p).unwrap_err().to_string().contains("empty"));
         std::fs::write(&p, b"not a dataset at all").unwrap();

@@ -108,7 +108,11 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
         if progress {
             eprintln!(
                 "pretrain: teacher {} its target {:.0} after {} env steps (mean return {:.1})",
-                if t.reached { "reached" } else { "did NOT reach" },
+                if t.reached {
+                    "reached"
+                } else {
+                    "did NOT reach"
+                },
                 t.target_return,
                 t.env_steps,
                 t.eval_mean

@@ -32,6 +32,10 @@ pub struct ReportArgs {
     /// iteration (default: the runs' configured run.iterations)
     #[arg(long, value_name = "N")]
     pub target_iteration: Option<u64>,
+    /// Add the "Return families" section (return curves, half-tare level, owner table, both
+    /// screening readings against F) for benchmarks scored by episode return
+    #[arg(long)]
+    pub returns: bool,
 }
 
 /// The report's files, for the caller to print.
@@ -314,6 +318,7 @@ pub fn report(a: ReportArgs) -> Result<()> {
         target: a
             .target_iteration
             .map(|n| measure::target::Target::given(n, "--target-iteration")),
+        returns: a.returns,
         ..ReportOptions::default()
     };
     let w = write_report(

@@ -55,7 +55,11 @@ pub fn run(c: TeacherCommand) -> Result<()> {
                 "teacher {}: {} after {} env steps ({} iterations, {:.1} s); evaluation over {} \
                  episodes: mean return {:.1} (SD {:.1}); target {:.0} ({})",
                 a.out.display(),
-                if o.reached { "reached its target" } else { "did NOT reach its target" },
+                if o.reached {
+                    "reached its target"
+                } else {
+                    "did NOT reach its target"
+                },
                 o.env_steps,
                 o.iterations,
                 o.seconds,

@@ -50,7 +50,9 @@ pub fn seed_band(runs: &[&RunReturns]) -> Vec<(f64, f64, f64)> {
 fn by_arm<'a>(f: &'a Family, opts: &ReportOptions) -> Vec<(String, Vec<&'a RunReturns>)> {
     let mut m: BTreeMap<(usize, String), Vec<&RunReturns>> = BTreeMap::new();
     for r in &f.runs {
-        m.entry(arm_key(&opts.arm_order, &r.arm)).or_default().push(r);
+        m.entry(arm_key(&opts.arm_order, &r.arm))
+            .or_default()
+            .push(r);
     }
     m.into_iter()
         .map(|((_, a), mut v)| {
@@ -127,7 +129,13 @@ fn family_figure(f: &Family, opts: &ReportOptions, file: &Path) -> Result<()> {
 /// A file-name-safe form of a family name.
 fn slug(name: &str) -> String {
     name.chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect()
 }
 
@@ -160,7 +168,13 @@ fn owner_rows(f: &Family, opts: &ReportOptions) -> Vec<Vec<String>> {
 
 /// The owner and strict readings of each arm against the fixed arm, one row per (family, arm).
 fn screen_rows(arms: &[ArmScreen]) -> Vec<Vec<String>> {
-    let verdict = |sep: bool, dir: &str| if sep { dir.to_string() } else { "within".into() };
+    let verdict = |sep: bool, dir: &str| {
+        if sep {
+            dir.to_string()
+        } else {
+            "within".into()
+        }
+    };
     arms.iter()
         .map(|a| {
             vec![
@@ -268,12 +282,18 @@ pub(super) fn section(ds: &Dataset, opts: &ReportOptions, out: &Path) -> Result<
                 screen_rows(&arms),
             );
             if !sc.not_counted.is_empty() {
-                s.para("Not counted (stopped before the target iteration):").list(
-                    sc.not_counted
-                        .iter()
-                        .map(|r| format!("`{}` (arm {}, seed {}): {}", r.run, r.arm, r.seed, r.reason))
-                        .collect(),
-                );
+                s.para("Not counted (stopped before the target iteration):")
+                    .list(
+                        sc.not_counted
+                            .iter()
+                            .map(|r| {
+                                format!(
+                                    "`{}` (arm {}, seed {}): {}",
+                                    r.run, r.arm, r.seed, r.reason
+                                )
+                            })
+                            .collect(),
+                    );
             }
         }
         Err(e) => {

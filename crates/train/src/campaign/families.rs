@@ -133,7 +133,15 @@ set = ["arm.kind=R"]
         assert!(e[1].base.set.is_empty());
         let plan = super::super::Plan::new(e[1].clone(), None, Some("/tmp/x".as_ref())).unwrap();
         let names: Vec<&str> = plan.runs.iter().map(|r| r.name.as_str()).collect();
-        assert_eq!(names, ["walker-F_s42", "walker-F_s43", "walker-R_s42", "walker-R_s43"]);
+        assert_eq!(
+            names,
+            [
+                "walker-F_s42",
+                "walker-F_s43",
+                "walker-R_s42",
+                "walker-R_s43"
+            ]
+        );
         assert!(plan.pretrained.ends_with("pretrained-walker"));
         assert!(plan.runs[0].dir.ends_with("runs/walker-F_s42"));
         assert_eq!(plan.runs[0].config.suite.name, "mujoco:Walker2d-v5");
@@ -147,7 +155,12 @@ set = ["arm.kind=R"]
             let suites: Vec<&str> = e.iter().map(|f| f.suite.as_deref().unwrap()).collect();
             assert_eq!(
                 suites,
-                ["mujoco:Hopper-v5", "mujoco:Walker2d-v5", "mujoco:Ant-v5", "mujoco:Humanoid-v5"]
+                [
+                    "mujoco:Hopper-v5",
+                    "mujoco:Walker2d-v5",
+                    "mujoco:Ant-v5",
+                    "mujoco:Humanoid-v5"
+                ]
             );
             for f in e {
                 let plan = super::super::Plan::new(f, None, Some("/tmp/x".as_ref())).unwrap();
@@ -165,7 +178,14 @@ set = ["arm.kind=R"]
         // geometry.
         let text = include_str!("../../../../configs/reinflow/locomotion.toml");
         let cfg = crate::config::Config::resolve(Some(("locomotion.toml", text)), &[]).unwrap();
-        assert_eq!((cfg.policy.chunk, cfg.policy.exec_steps, cfg.policy.denoise_steps), (4, 4, 4));
+        assert_eq!(
+            (
+                cfg.policy.chunk,
+                cfg.policy.exec_steps,
+                cfg.policy.denoise_steps
+            ),
+            (4, 4, 4)
+        );
     }
 
     #[test]

@@ -46,10 +46,18 @@ pub fn run_episodes(
     // Slot → (episode, its noise stream).
     let mut live: Vec<Option<(usize, ChaCha8Rng)>> = vec![None; slots];
     let mut next = 0usize;
-    let start = |env: &mut Box<dyn envs::VecEnv>, s: usize, e: usize| -> Result<(usize, ChaCha8Rng)> {
-        env.reset(s, EpisodeId { task: 0, index: e as u64, seed })?;
-        Ok((e, rng::stream(seed, "teacher-episode-noise", e as u64)))
-    };
+    let start =
+        |env: &mut Box<dyn envs::VecEnv>, s: usize, e: usize| -> Result<(usize, ChaCha8Rng)> {
+            env.reset(
+                s,
+                EpisodeId {
+                    task: 0,
+                    index: e as u64,
+                    seed,
+                },
+            )?;
+            Ok((e, rng::stream(seed, "teacher-episode-noise", e as u64)))
+        };
     for s in 0..slots {
         live[s] = Some(start(&mut env, s, next)?);
         next += 1;
@@ -141,7 +149,10 @@ pub struct RolloutOutcome {
 pub(crate) fn mean_sd(v: &[f64]) -> (f64, f64) {
     let n = v.len().max(1) as f64;
     let m = v.iter().sum::<f64>() / n;
-    (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt())
+    (
+        m,
+        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+    )
 }
 
 /// `flowgate teacher rollout`: records `episodes` episodes of the teacher in `teacher_dir` on

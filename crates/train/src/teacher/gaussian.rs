@@ -80,8 +80,20 @@ impl GaussianPolicy {
             w.push(out as i64);
             w
         };
-        let actor = Mlp::new(&root / "actor", &widths(act_dim), Activation::Tanh, false, &mut r);
-        let critic = Mlp::new(&root / "critic", &widths(1), Activation::Tanh, false, &mut r);
+        let actor = Mlp::new(
+            &root / "actor",
+            &widths(act_dim),
+            Activation::Tanh,
+            false,
+            &mut r,
+        );
+        let critic = Mlp::new(
+            &root / "critic",
+            &widths(1),
+            Activation::Tanh,
+            false,
+            &mut r,
+        );
         orthogonal_init(&actor, 0.01, &mut r);
         orthogonal_init(&critic, 1.0, &mut r);
         let logstd = root.var_copy(
@@ -120,7 +132,8 @@ impl GaussianPolicy {
             false,
             Kind::Float,
         );
-        let ent = (&logstd + 0.5 + half_log_2pi).sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
+        let ent =
+            (&logstd + 0.5 + half_log_2pi).sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
         (lp, ent)
     }
 
@@ -192,13 +205,21 @@ mod tests {
         let mut r = rng::stream(1, "t", 0);
         for (rows, cols) in [(64, 11), (3, 64), (8, 8)] {
             let w = orthogonal(rows, cols, 2.0, &mut r);
-            let (short, by_rows) = if rows < cols { (rows, true) } else { (cols, false) };
+            let (short, by_rows) = if rows < cols {
+                (rows, true)
+            } else {
+                (cols, false)
+            };
             for a in 0..short {
                 for b in 0..short {
                     let dot: f64 = if by_rows {
-                        (0..cols).map(|c| w[a * cols + c] as f64 * w[b * cols + c] as f64).sum()
+                        (0..cols)
+                            .map(|c| w[a * cols + c] as f64 * w[b * cols + c] as f64)
+                            .sum()
                     } else {
-                        (0..rows).map(|k| w[k * cols + a] as f64 * w[k * cols + b] as f64).sum()
+                        (0..rows)
+                            .map(|k| w[k * cols + a] as f64 * w[k * cols + b] as f64)
+                            .sum()
                     };
                     let want = if a == b { 4.0 } else { 0.0 };
                     assert!((dot - want).abs() < 1e-5, "{rows}x{cols} ({a},{b}): {dot}");
@@ -214,7 +235,10 @@ mod tests {
         let mut s = RunningMeanStd::new(1);
         s.update(&[1.0, 2.0, 3.0]);
         s.update(&[4.0, 5.0]);
-        assert!((s.mean[0] - 3.0).abs() < 1e-3 && (s.var[0] - 2.0).abs() < 1e-3, "{s:?}");
+        assert!(
+            (s.mean[0] - 3.0).abs() < 1e-3 && (s.var[0] - 2.0).abs() < 1e-3,
+            "{s:?}"
+        );
         assert!((s.count - 5.0001).abs() < 1e-12);
         let n = s.normalize(&[3.0, 100.0], 10.0);
         assert!(n[0].abs() < 1e-3 && n[1] == 10.0);

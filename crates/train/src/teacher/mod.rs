@@ -106,7 +106,10 @@ impl TeacherConfig {
     pub fn validate(&self) -> Result<()> {
         let err = |k: &str, r: String| Err(TrainError::config(format!("teacher.{k}"), r));
         if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return err("hidden", format!("{:?}: needs positive widths", self.hidden));
+            return err(
+                "hidden",
+                format!("{:?}: needs positive widths", self.hidden),
+            );
         }
         for (k, v) in [
             ("envs", self.envs),
@@ -123,7 +126,11 @@ impl TeacherConfig {
         if self.minibatches > self.envs * self.steps {
             return err(
                 "minibatches",
-                format!("{} minibatches of a {}-row batch", self.minibatches, self.envs * self.steps),
+                format!(
+                    "{} minibatches of a {}-row batch",
+                    self.minibatches,
+                    self.envs * self.steps
+                ),
             );
         }
         for (k, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
@@ -152,7 +159,11 @@ impl TeacherConfig {
         if self.max_steps < (self.envs * self.steps) as u64 {
             return err(
                 "max_steps",
-                format!("{} is less than one iteration ({} steps)", self.max_steps, self.envs * self.steps),
+                format!(
+                    "{} is less than one iteration ({} steps)",
+                    self.max_steps,
+                    self.envs * self.steps
+                ),
             );
         }
         if !self.target_return.is_finite() {
@@ -212,15 +223,24 @@ impl Teacher {
     /// Writes `teacher.safetensors` into `dir` atomically.
     pub fn save(&self, dir: &Path, hidden: &[usize]) -> Result<()> {
         let mut named: Vec<(String, Tensor)> = policy::weights::named_variables(&self.net.vs);
-        named.push(("obs_rms.mean".into(), Tensor::from_slice(&self.obs_rms.mean)));
+        named.push((
+            "obs_rms.mean".into(),
+            Tensor::from_slice(&self.obs_rms.mean),
+        ));
         named.push(("obs_rms.var".into(), Tensor::from_slice(&self.obs_rms.var)));
-        named.push(("obs_rms.count".into(), Tensor::from_slice(&[self.obs_rms.count])));
+        named.push((
+            "obs_rms.count".into(),
+            Tensor::from_slice(&[self.obs_rms.count]),
+        ));
         let meta = BTreeMap::from([
             ("flowgate.format".to_string(), TEACHER_FORMAT.to_string()),
             ("suite".to_string(), self.suite.clone()),
             ("obs_dim".to_string(), self.net.obs_dim.to_string()),
             ("act_dim".to_string(), self.net.act_dim.to_string()),
-            ("hidden".to_string(), serde_json::to_string(hidden).expect("serializes")),
+            (
+                "hidden".to_string(),
+                serde_json::to_string(hidden).expect("serializes"),
+            ),
             ("clip_obs".to_string(), self.clip_obs.to_string()),
         ]);
         let bytes = policy::weights::serialize(&named, &meta)?;
@@ -245,9 +265,15 @@ impl Teacher {
                 meta.get("flowgate.format")
             )));
         }
-        let field = |k: &str| meta.get(k).cloned().ok_or_else(|| bad(format!("metadata {k} is missing")));
+        let field = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| bad(format!("metadata {k} is missing")))
+        };
         let num = |k: &str| -> Result<usize> {
-            field(k)?.parse().map_err(|e| bad(format!("metadata {k}: {e}")))
+            field(k)?
+                .parse()
+                .map_err(|e| bad(format!("metadata {k}: {e}")))
         };
         let hidden: Vec<usize> = serde_json::from_str(&field("hidden")?)
             .map_err(|e| bad(format!("metadata hidden: {e}")))?;

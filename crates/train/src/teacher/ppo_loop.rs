@@ -236,7 +236,14 @@ fn update(
     t: &TeacherConfig,
     shuffle: &mut rand_chacha::ChaCha8Rng,
 ) -> Result<f64> {
-    let (adv, ret) = ppo::gae(&b.rewards, &b.values, &b.dones, &b.last_values, t.gamma, t.gae_lambda);
+    let (adv, ret) = ppo::gae(
+        &b.rewards,
+        &b.values,
+        &b.dones,
+        &b.last_values,
+        t.gamma,
+        t.gae_lambda,
+    );
     let flat = |v: Vec<Vec<f32>>| Tensor::from_slice(&v.into_iter().flatten().collect::<Vec<_>>());
     let (adv, ret) = (flat(adv), flat(ret));
     let old_v = flat(b.values.clone());
@@ -274,7 +281,11 @@ fn update(
             loss.backward();
             opt.clip_grad_norm(t.max_grad_norm);
             opt.step();
-            kl_sum += tch::no_grad(|| ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]));
+            kl_sum += tch::no_grad(|| {
+                ((&ratio - 1.0) - &log_ratio)
+                    .mean(Kind::Float)
+                    .double_value(&[])
+            });
             count += 1;
         }
         kl = kl_sum / count.max(1) as f64;
@@ -300,7 +311,11 @@ pub fn train(cfg: &Config, out: &Path, progress: bool) -> Result<TeacherOutcome>
     if spec.tasks.len() != 1 {
         return Err(TrainError::config(
             "suite.name",
-            format!("a teacher learns one task; {} has {}", spec.name, spec.tasks.len()),
+            format!(
+                "a teacher learns one task; {} has {}",
+                spec.name,
+                spec.tasks.len()
+            ),
         ));
     }
     let (target, source) = target_of(&t, &spec.name)?;
@@ -309,7 +324,13 @@ pub fn train(cfg: &Config, out: &Path, progress: bool) -> Result<TeacherOutcome>
     let params = policy::weights::named_variables(&net.vs);
     let mut opt = AdamW::new(
         params,
-        AdamWConfig { lr: t.lr, beta1: 0.9, beta2: 0.999, eps: 1e-5, weight_decay: 0.0 },
+        AdamWConfig {
+            lr: t.lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-5,
+            weight_decay: 0.0,
+        },
         Precision::Fp32,
     )?;
     let mut lp = Loop {
@@ -331,10 +352,16 @@ pub fn train(cfg: &Config, out: &Path, progress: bool) -> Result<TeacherOutcome>
     let mut shuffle = rng::stream(cfg.seed, "teacher-minibatch", 0);
     let per_iter = (t.envs * t.steps) as u64;
     let iterations = t.max_steps / per_iter;
-    let bar = if progress { ProgressBar::new(iterations) } else { ProgressBar::hidden() };
+    let bar = if progress {
+        ProgressBar::new(iterations)
+    } else {
+        ProgressBar::hidden()
+    };
     bar.set_style(
-        ProgressStyle::with_template("teacher {bar:30} {pos}/{len} iterations  {msg}  [{elapsed}<{eta}]")
-            .expect("template"),
+        ProgressStyle::with_template(
+            "teacher {bar:30} {pos}/{len} iterations  {msg}  [{elapsed}<{eta}]",
+        )
+        .expect("template"),
     );
     let eval_seed = rng::stream(cfg.seed, "teacher-eval", 0).next_u64();
     let mut curve = Vec::new();
@@ -347,11 +374,16 @@ pub fn train(cfg: &Config, out: &Path, progress: bool) -> Result<TeacherOutcome>
         let batch = lp.collect(&t, od, ad)?;
         let kl = update(&lp.net, &mut opt, &batch, &t, &mut shuffle)?;
         it += 1;
-        let train_ret = (!lp.recent.is_empty())
-            .then(|| lp.recent.iter().sum::<f64>() / lp.recent.len() as f64);
+        let train_ret =
+            (!lp.recent.is_empty()).then(|| lp.recent.iter().sum::<f64>() / lp.recent.len() as f64);
         let mut eval_ret = None;
         if lp.recent.len() >= RECENT.min(5) && train_ret.is_some_and(|r| r >= target) {
-            let teacher = Teacher { net: clone_net(&lp.net, &t.hidden)?, obs_rms: lp.obs_rms.clone(), clip_obs: t.clip_obs, suite: spec.name.clone() };
+            let teacher = Teacher {
+                net: clone_net(&lp.net, &t.hidden)?,
+                obs_rms: lp.obs_rms.clone(),
+                clip_obs: t.clip_obs,
+                suite: spec.name.clone(),
+            };
             let (r, _) = run_episodes(&teacher, suite.as_ref(), t.eval_episodes, eval_seed, false)?;
             let (m, _) = mean_sd(&r);
             eval_ret = Some(m);
@@ -373,7 +405,12 @@ pub fn train(cfg: &Config, out: &Path, progress: bool) -> Result<TeacherOutcome>
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let teacher = Teacher { net: lp.net, obs_rms: lp.obs_rms, clip_obs: t.clip_obs, suite: spec.name.clone() };
+    let teacher = Teacher {
+        net: lp.net,
+        obs_rms: lp.obs_rms,
+        clip_obs: t.clip_obs,
+        suite: spec.name.clone(),
+    };
     if !reached {
         // The last evaluation says where it stopped.
         eval = run_episodes(&teacher, suite.as_ref(), t.eval_episodes, eval_seed, false)?.0;
@@ -432,9 +469,12 @@ mod tests {
     #[test]
     fn teacher_loss_is_cleanrl_clipped_surrogate_value_and_entropy() {
         let net = GaussianPolicy::new(3, 2, &[8, 8], 5);
-        let obs = Tensor::from_slice(&[0.1f32, -0.4, 0.7, 1.0, 0.2, -0.3, -0.8, 0.5, 0.0, 0.3, 0.3, 0.3])
-            .view([4, 3]);
-        let actions = Tensor::from_slice(&[0.2f32, -0.1, 0.9, 0.4, -0.6, 0.0, 0.05, -0.7]).view([4, 2]);
+        let obs = Tensor::from_slice(&[
+            0.1f32, -0.4, 0.7, 1.0, 0.2, -0.3, -0.8, 0.5, 0.0, 0.3, 0.3, 0.3,
+        ])
+        .view([4, 3]);
+        let actions =
+            Tensor::from_slice(&[0.2f32, -0.1, 0.9, 0.4, -0.6, 0.0, 0.05, -0.7]).view([4, 2]);
         let (lp, ent) = tch::no_grad(|| net.logprob_entropy(&obs, &actions));
         // Old log-probs chosen so the ratios straddle both clip edges.
         let shifts = [0.5f32, -0.5, 0.05, -0.1];
@@ -448,7 +488,10 @@ mod tests {
             old_value: Tensor::from_slice(&[0.3f32, -0.5, 0.0, 1.0]),
             returns: Tensor::from_slice(&[1.0f32, -1.0, 0.2, 0.0]),
         };
-        let t = TeacherConfig { ent_coef: 0.01, ..TeacherConfig::default() };
+        let t = TeacherConfig {
+            ent_coef: 0.01,
+            ..TeacherConfig::default()
+        };
         let (loss, _, ratio) = tch::no_grad(|| minibatch_loss(&net, &b, &t, t.clip));
 
         let adv = [1.5, -2.0, 0.5, 3.0];
@@ -467,7 +510,10 @@ mod tests {
         let h = v(&ent).iter().sum::<f64>() / 4.0;
         let want = pg - 0.01 * h + t.vf_coef * vl;
         let got = loss.double_value(&[]);
-        assert!((got - want).abs() < 1e-5 * want.abs().max(1.0), "{got} vs {want}");
+        assert!(
+            (got - want).abs() < 1e-5 * want.abs().max(1.0),
+            "{got} vs {want}"
+        );
         // The ratios really hit both clip edges (1.65 > 1.2, 0.61 < 0.8) and the inside.
         let r = v(&ratio);
         assert!(r[0] > 1.0 + eps && r[1] < 1.0 - eps && (r[2] - 1.05).abs() < 1e-5);
