@@ -15,6 +15,7 @@ use serde::Serialize;
 
 use crate::collapse::{notes_text, series, series_instrument, series_tasks};
 use crate::error::{Error, Result};
+use crate::input::bounds;
 use crate::input::json::read_nonempty;
 use crate::input::{Dataset, Excluded, Run};
 use crate::stats::spearman;
@@ -65,9 +66,9 @@ pub fn read_log(path: &Path) -> Result<Log> {
             .ok_or_else(|| field(path, n, "(line)", "not a JSON object"))?;
         let iteration = obj
             .get("iteration")
-            .ok_or_else(|| field(path, n, "iteration", "missing"))?
-            .as_u64()
-            .ok_or_else(|| field(path, n, "iteration", "not a non-negative integer"))?;
+            .ok_or_else(|| field(path, n, "iteration", "missing"))?;
+        let iteration = bounds::json_uint(iteration, bounds::MAX_ITERATION, "an iteration")
+            .map_err(|r| field(path, n, "iteration", r))?;
         let real = |name: &str, v: &serde_json::Value| -> Result<f64> {
             match v.as_f64() {
                 Some(x) if x.is_finite() => Ok(x),
@@ -193,15 +194,24 @@ pub struct AllocationOptions {
     pub iterations: Option<u64>,
 }
 
-fn ranges(missing: &[u64]) -> Vec<(u64, u64)> {
-    let mut out: Vec<(u64, u64)> = Vec::new();
-    for &m in missing {
-        match out.last_mut() {
-            Some(r) if r.1 + 1 == m => r.1 = m,
-            _ => out.push((m, m)),
+/// The iterations of `0..expected` that have no line, as inclusive ranges, and how many have one.
+/// Read from the gaps between logged iterations, so the work is the log's length, not
+/// `expected` (`--iterations 4000000000` once walked four billion iterations).
+fn missing_ranges(logged: &BTreeMap<u64, LogLine>, expected: u64) -> (Vec<(u64, u64)>, u64) {
+    let mut out = Vec::new();
+    let mut next = 0u64; // first iteration not yet accounted for
+    let mut present = 0u64;
+    for &i in logged.keys().take_while(|&&i| i < expected) {
+        if i > next {
+            out.push((next, i - 1));
         }
+        present += 1;
+        next = i + 1;
     }
-    out
+    if next < expected {
+        out.push((next, expected - 1));
+    }
+    (out, present)
 }
 
 fn run_allocation(
@@ -255,10 +265,7 @@ fn run_allocation(
         Some(n) => n,
         None => s.last().expect("series is not empty").iteration,
     };
-    let missing: Vec<u64> = (0..expected)
-        .filter(|i| !log.lines.contains_key(i))
-        .collect();
-    let present = expected - missing.len() as u64;
+    let (missing, present) = missing_ranges(&log.lines, expected);
     let beyond: Vec<u64> = log
         .lines
         .keys()
@@ -330,7 +337,7 @@ fn run_allocation(
         } else {
             present as f64 / expected as f64
         },
-        missing: ranges(&missing),
+        missing,
         beyond_expected: beyond,
         superseded_lines: log.superseded,
         mean_sigma,

@@ -20,6 +20,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
+use crate::input::bounds::add_counts;
 use crate::input::{Dataset, Excluded, Run, Scan};
 use crate::scan::ScanKind;
 use crate::stats::{fisher_min_attainable, fisher_two_sided, wilson, Wilson, Z95};
@@ -31,6 +32,20 @@ use crate::tare::{below_exact, Tares};
 pub struct CollapseOptions {
     /// Scans in the pooled window (paper: 5).
     pub window: usize,
+}
+
+impl CollapseOptions {
+    /// A window of no scans would pool nothing (and a header saying "last 0" would be read as
+    /// the last scan alone).
+    pub fn check(&self) -> Result<()> {
+        if self.window == 0 {
+            return Err(Error::domain(
+                "collapse",
+                "the pooled window must hold at least 1 scan (got --window 0)",
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for CollapseOptions {
@@ -246,9 +261,10 @@ pub fn run_collapse(
             }))
         }
     };
+    opts.check()?;
     let instrument = series_instrument(run, &s)?;
     let tu = tares.lookup(&run.name, &instrument)?;
-    let window = &s[s.len().saturating_sub(opts.window.max(1))..];
+    let window = &s[s.len().saturating_sub(opts.window)..];
     let last_scan = *s.last().expect("series is not empty");
     let mut tasks = Vec::new();
     for (index, name) in series_tasks(&s) {
@@ -262,18 +278,18 @@ pub fn run_collapse(
                 tare: tu.tare.describe(),
                 task: name.clone(),
             })?;
-        let counts: Vec<(u64, u64, u64)> = s
+        let counts: Vec<(u64, u64, u64, &str)> = s
             .iter()
             .map(|sc| {
                 let t = sc
                     .task(&name)
                     .expect("complete scans hold every task of the run");
-                (sc.iteration, t.successes, t.episodes)
+                (sc.iteration, t.successes, t.episodes, sc.source.as_str())
             })
             .collect();
         let below: Vec<bool> = counts
             .iter()
-            .map(|&(_, k, n)| below_exact(k, n, ts, te))
+            .map(|&(_, k, n, _)| below_exact(k, n, ts, te))
             .collect();
         let below_at: Vec<u64> = counts
             .iter()
@@ -285,8 +301,8 @@ pub fn run_collapse(
             .find(|&i| below[i - 1] && below[i])
             .map(|i| counts[i - 1].0);
         let w = &counts[counts.len() - window.len()..];
-        let (pk, pn) = w.iter().fold((0, 0), |(a, b), c| (a + c.1, b + c.2));
-        let &(_, lk, ln) = counts.last().expect("series is not empty");
+        let (pk, pn) = add_counts(w.iter().map(|c| (c.1, c.2, name.as_str(), c.3)))?;
+        let &(_, lk, ln, _) = counts.last().expect("series is not empty");
         tasks.push(TaskCollapse {
             name: name.clone(),
             index,
@@ -303,9 +319,12 @@ pub fn run_collapse(
             below_at,
         });
     }
-    let (pk, pn) = window
-        .iter()
-        .fold((0, 0), |(a, b), sc| (a + sc.successes(), b + sc.episodes()));
+    let (pk, pn) = add_counts(window.iter().flat_map(|sc| {
+        sc.tasks
+            .iter()
+            .map(|t| (t.successes, t.episodes, t.name.as_str(), sc.source.as_str()))
+    }))?;
+    let (lk, ln) = last_scan.totals()?;
     let definitions = Definitions {
         pooled: Definition::of(&tasks, |t| t.below_pooled),
         last: Definition::of(&tasks, |t| t.below_last),
@@ -323,7 +342,7 @@ pub fn run_collapse(
         },
         iterations: s.iter().map(|x| x.iteration).collect(),
         last_iteration: last_scan.iteration,
-        last: Rate::new(last_scan.successes(), last_scan.episodes()),
+        last: Rate::new(lk, ln),
         window: window.iter().map(|x| x.iteration).collect(),
         pooled: Rate::new(pk, pn),
         pooled_wilson: wilson(pk, pn, Z95)?,
@@ -337,6 +356,7 @@ pub fn run_collapse(
 
 /// Collapse readings of every run, and the seed-level tests between arms.
 pub fn collapse(ds: &Dataset, opts: &CollapseOptions) -> Result<CollapseReport> {
+    opts.check()?;
     let tares = Tares::collect(ds);
     let mut runs = Vec::new();
     let mut not_measured = Vec::new();
@@ -364,8 +384,8 @@ pub fn collapse(ds: &Dataset, opts: &CollapseOptions) -> Result<CollapseReport> 
                     (na - a.collapsed) as u64,
                     b.collapsed as u64,
                     (nb - b.collapsed) as u64,
-                ),
-                min_attainable: fisher_min_attainable(na as u64, nb as u64),
+                )?,
+                min_attainable: fisher_min_attainable(na as u64, nb as u64)?,
             });
         }
     }

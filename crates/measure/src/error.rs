@@ -69,6 +69,18 @@ pub enum Error {
         tare: String,
         task: String,
     },
+    /// A sum of counts past [`crate::input::bounds::MAX_TOTAL`]; `origin` is the scan's file (or
+    /// CSV file and rows) the count being added came from.
+    #[error(
+        "{origin}: adding {what} ({value}) to a total of {total} passes 2^53, the largest sum of \
+         counts the instruments add exactly"
+    )]
+    CountOverflow {
+        origin: String,
+        what: String,
+        value: u64,
+        total: u64,
+    },
     /// A statistic asked of inputs outside its domain.
     #[error("{op}: {reason}")]
     Domain { op: &'static str, reason: String },

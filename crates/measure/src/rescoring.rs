@@ -15,6 +15,7 @@ use serde::Serialize;
 
 use crate::collapse::excluded_text;
 use crate::error::{Error, Result};
+use crate::input::bounds::add_counts;
 use crate::input::{Dataset, Excluded, Scan};
 use crate::scan::ScanKind;
 use crate::stats::{sample_sd, wilson_at_rate, Z95};
@@ -65,16 +66,16 @@ pub struct RescoringReport {
     pub excluded: Vec<Excluded>,
 }
 
-fn rs(s: &Scan) -> RescoreScan {
-    let (k, n) = (s.successes(), s.episodes());
-    RescoreScan {
+fn rs(s: &Scan) -> Result<RescoreScan> {
+    let (k, n) = s.totals()?;
+    Ok(RescoreScan {
         kind: s.kind,
         source: s.source.clone(),
         noise_seed: s.noise_seed,
         successes: k,
         episodes: n,
         rate: k as f64 / n as f64,
-    }
+    })
 }
 
 /// Every rescoring set of the inputs.
@@ -100,12 +101,16 @@ pub fn rescoring(ds: &Dataset) -> Result<RescoringReport> {
             digests.sort();
             digests.dedup();
             if digests.len() > 1 {
+                let each: Vec<String> = repeats
+                    .iter()
+                    .filter_map(|s| Some(format!("{} in {}", s.weights_sha256.as_deref()?, s.source)))
+                    .collect();
                 return Err(Error::Inconsistent {
                     run: run.name.clone(),
                     reason: format!(
                         "repeat scans at iteration {iteration} on {instrument:?} scored different \
                          weights (sha256 {})",
-                        digests.join(", ")
+                        each.join("; ")
                     ),
                 });
             }
@@ -130,27 +135,39 @@ pub fn rescoring(ds: &Dataset) -> Result<RescoringReport> {
                 },
                 None => None,
             };
-            let mut scans: Vec<RescoreScan> = canon.iter().map(|c| rs(c)).collect();
-            scans.extend(repeats.iter().map(|s| rs(s)));
+            let mut scans: Vec<RescoreScan> = canon.iter().map(|c| rs(c)).collect::<Result<_>>()?;
+            for s in &repeats {
+                scans.push(rs(s)?);
+            }
             let totals: Vec<u64> = scans.iter().map(|s| s.episodes).collect();
             if totals.iter().any(|&t| t != totals[0]) {
+                let each: Vec<String> = scans
+                    .iter()
+                    .map(|s| format!("{} episodes in {}", s.episodes, s.source))
+                    .collect();
                 return Err(Error::Inconsistent {
                     run: run.name.clone(),
                     reason: format!(
                         "scans of iteration {iteration} on {instrument:?} have different episode \
-                         totals ({totals:?}); their rates are not one ruler"
+                         totals ({}); their rates are not one ruler",
+                        each.join("; ")
                     ),
                 });
             }
             let rates: Vec<f64> = scans.iter().map(|s| s.rate).collect();
-            let rep_rates: Vec<f64> = repeats.iter().map(|s| rs(s).rate).collect();
+            let rep_rates: Vec<f64> = scans[usize::from(canon.is_some())..]
+                .iter()
+                .map(|s| s.rate)
+                .collect();
             let sd = (rates.len() >= 2).then(|| sample_sd(&rates)).transpose()?;
             let sd_rep = (rep_rates.len() >= 2)
                 .then(|| sample_sd(&rep_rates))
                 .transpose()?;
-            let (k, n) = scans
-                .iter()
-                .fold((0, 0), |(a, b), s| (a + s.successes, b + s.episodes));
+            let (k, n) = add_counts(
+                scans
+                    .iter()
+                    .map(|s| (s.successes, s.episodes, "(all tasks)", s.source.as_str())),
+            )?;
             let pooled_rate = k as f64 / n as f64;
             let hw = wilson_at_rate(pooled_rate, totals[0], Z95)?.half_width;
             sets.push(RescoreSet {

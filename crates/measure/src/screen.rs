@@ -42,7 +42,7 @@ pub fn read_returns(path: &Path) -> Result<Vec<ReturnRow>> {
         let r = ReturnRow {
             family: c(0).nonempty()?,
             arm: c(1).nonempty()?,
-            seed: c(2).count()?,
+            seed: c(2).whole()?,
             final_return: c(3).real()?,
             eval_sd: c(4).real()?,
         };

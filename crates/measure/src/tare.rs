@@ -41,6 +41,15 @@ impl Tare {
         }
     }
 
+    /// Successes and episodes of all its tasks together (checked sums).
+    pub fn totals(&self) -> Result<(u64, u64)> {
+        crate::input::bounds::add_counts(
+            self.tasks
+                .iter()
+                .map(|(name, &(s, e))| (s, e, name.as_str(), self.source.as_str())),
+        )
+    }
+
     /// Tare rate of a task.
     pub fn rate(&self, task: &str) -> Option<f64> {
         self.tasks.get(task).map(|&(s, e)| s as f64 / e as f64)

@@ -303,3 +303,81 @@ fn campaign_directory_includes_its_pretrained_weights() {
     let pre = ds.runs.iter().find(|r| r.name == "pretrained").unwrap();
     assert_eq!(pre.scans.len(), 1);
 }
+
+/// Issue 12 item 5: a count near 2^62 wrapped the pooled sums silently in release (and
+/// panicked in debug). The loader refuses it at its cell; the sums themselves are checked too,
+/// for datasets built without the loader.
+#[test]
+fn counts_near_2_pow_62_are_refused_at_their_cell_and_in_every_sum() {
+    let big = 1u64 << 62;
+    let (e, s) = csv_err(&format!(
+        "{HEADER}r,F,1,0,t0,3,30,tare,a\nr,F,1,20,t0,3,{big},canonical,a\n"
+    ));
+    assert_cell(&e, 2, "episodes", "too large");
+    assert!(s.contains(&big.to_string()), "{s}");
+    // 8192 scans of 2^40 episodes each after a 30-episode tare: every count within bounds,
+    // their sum past 2^53 at the last row.
+    let mut text = format!("{HEADER}r,F,1,0,t0,3,30,tare,a\n");
+    for i in 1..=8192u64 {
+        text.push_str(&format!("r,F,1,{i},t0,0,{},canonical,a\n", 1u64 << 40));
+    }
+    let (e, s) = csv_err(&text);
+    assert!(matches!(e, Error::CountOverflow { .. }) && s.contains("x.csv row 8193"), "{s}");
+    let mut ds = measure::input::Dataset {
+        runs: vec![measure::input::Run {
+            name: "r".into(),
+            arm: "F".into(),
+            seed: 1,
+            dir: None,
+            scans: [(0, ScanKind::Tare), (20, ScanKind::Canonical), (40, ScanKind::Canonical)]
+                .iter()
+                .map(|&(iteration, kind)| measure::input::Scan {
+                    iteration,
+                    kind,
+                    instrument: "a".into(),
+                    source: format!("mem:{iteration}"),
+                    protocol_episodes: None,
+                    noise_seed: None,
+                    weights_sha256: None,
+                    tasks: vec![measure::input::TaskCount {
+                        index: Some(0),
+                        name: "t0".into(),
+                        successes: 1,
+                        episodes: u64::MAX - 8,
+                        failed: 0,
+                    }],
+                    incomplete: Vec::new(),
+                })
+                .collect(),
+        }],
+        skipped: Vec::new(),
+    };
+    measure::input::complete::mark(&mut ds, &LoadOptions::default());
+    let e = measure::collapse::collapse(&ds, &Default::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mem:20") && e.contains("task t0"), "{e}");
+}
+
+/// Issue 12 item 6: a header that names a column twice let the first one win silently.
+#[test]
+fn a_duplicated_header_column_is_refused() {
+    let (e, _) = csv_err(
+        "run,arm,seed,iteration,task,successes,episodes,kind,instrument,episodes\n\
+         r,F,1,0,t0,3,30,tare,a,40\n",
+    );
+    assert_cell(&e, 0, "episodes", "twice (fields 7 and 10)");
+}
+
+/// Issue 12 item 8: a count past u64 was "not a whole number"; it is too large.
+#[test]
+fn a_count_past_u64_is_too_large() {
+    let (e, _) = csv_err(&format!(
+        "{HEADER}r,F,1,0,t0,3,18446744073709551616,tare,a\n"
+    ));
+    assert_cell(&e, 1, "episodes", "18446744073709551616 is too large");
+    let (e, _) = csv_err(&format!(
+        "{HEADER}r,F,1,18446744073709551615,t0,3,30,tare,a\n"
+    ));
+    assert_cell(&e, 1, "iteration", "too large: an iteration is at most");
+}

@@ -72,6 +72,17 @@ fn statistics_agree_with_scipy_and_lifelines() {
     fisher.push([2, 1, 0, 3]);
     fisher.push([3, 0, 0, 3]);
     fisher.push([2, 1, 3, 0]);
+    // Counts of 10^9 (issue 12 item 5: these hung): the walk from the mode against scipy.
+    let g = 1_000_000_000;
+    fisher.extend([
+        [g, g, g, g],
+        [g, 999_900_000, 999_900_000, g],
+        [123_456, 120_000, 119_000, 125_000],
+        [10, g, 20, g],
+        [3, g, 0, g],
+        [1000, 1 << 30, 1500, 1 << 30],
+        [50_000, 50_000, 49_000, 51_000],
+    ]);
     let mut sp = Vec::new();
     while sp.len() < 100 {
         let n = rng.random_range(3..15);
@@ -104,9 +115,11 @@ fn statistics_agree_with_scipy_and_lifelines() {
 
     for (t, want) in fisher.iter().zip(got["fisher"].as_array().unwrap()) {
         let want = want.as_f64().unwrap();
-        let p = fisher_two_sided(t[0], t[1], t[2], t[3]);
+        let p = fisher_two_sided(t[0], t[1], t[2], t[3]).unwrap();
+        // scipy's hypergeometric weights come from log-beta functions, good to ~1e-8 at 10^9.
+        let tol = if t.iter().sum::<u64>() > 1_000_000 { 1e-6 } else { 1e-9 };
         assert!(
-            (p - want).abs() <= 1e-9 * want.max(1e-12),
+            (p - want).abs() <= tol * want.max(1e-12),
             "fisher {t:?}: ours {p}, scipy {want}"
         );
     }

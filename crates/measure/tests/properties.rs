@@ -128,10 +128,10 @@ proptest! {
 
     #[test]
     fn fisher_p_is_a_probability_no_smaller_than_attainable(a in 0u64..12, b in 0u64..12, c in 0u64..12, d in 0u64..12) {
-        let p = fisher_two_sided(a, b, c, d);
+        let p = fisher_two_sided(a, b, c, d).unwrap();
         prop_assert!(p > 0.0 && p <= 1.0);
-        prop_assert!(p >= fisher_min_attainable(a + b, c + d) * (1.0 - 1e-12));
-        prop_assert!((fisher_two_sided(d, c, b, a) - p).abs() < 1e-12);
+        prop_assert!(p >= fisher_min_attainable(a + b, c + d).unwrap() * (1.0 - 1e-12));
+        prop_assert!((fisher_two_sided(d, c, b, a).unwrap() - p).abs() < 1e-12);
     }
 
     #[test]

@@ -173,6 +173,13 @@ pub fn named_variables(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
     v
 }
 
+fn is_float(kind: Kind) -> bool {
+    matches!(
+        kind,
+        Kind::Float | Kind::BFloat16 | Kind::Half | Kind::Double
+    )
+}
+
 /// Copies `named` into the variables of `vs` (casting between float kinds), requiring every
 /// variable whose name starts with one of `prefixes` to be present with its shape. Returns the
 /// names of `named` that matched no variable.
@@ -197,6 +204,17 @@ pub fn load_into(
                 file: file.to_string(),
                 reason: format!("tensor {name} is missing"),
             })?;
+        // Casting is for a float file read at another precision; an integer or boolean tensor
+        // where the model has a float is another file's tensor, not a rounding of this one.
+        if is_float(var.kind()) && !is_float(src.kind()) {
+            return Err(PolicyError::Weights {
+                file: file.to_string(),
+                reason: format!(
+                    "tensor {name} is {:?}, the model needs a floating-point tensor (F32 or BF16)",
+                    src.kind()
+                ),
+            });
+        }
         if src.size() != var.size() {
             return Err(PolicyError::Weights {
                 file: file.to_string(),

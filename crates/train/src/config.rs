@@ -380,7 +380,8 @@ impl Config {
         Ok(cfg)
     }
 
-    /// Range checks; every error names the dotted key.
+    /// Range checks, and every size within its bound (`limits`); every error names the dotted
+    /// key.
     pub fn validate(&self) -> Result<()> {
         let pos = |key: &str, v: f64| -> Result<()> {
             if v.is_finite() && v > 0.0 {
@@ -420,6 +421,7 @@ impl Config {
                 ))
             }
         };
+        crate::limits::check_sizes(self)?;
         nonzero("threads", self.threads as u64)?;
         let b = &self.bc;
         nonzero("bc.demos_per_task", b.demos_per_task as u64)?;
@@ -500,6 +502,7 @@ impl Config {
             .bridge
             .validate()
             .map_err(|(k, reason)| TrainError::config(format!("suite.bridge.{k}"), reason))?;
+        nonzero("run.iterations", self.run.iterations)?;
         nonzero("run.scan_every", self.run.scan_every)?;
         let mut pc = self.policy.clone();
         // The suite fills these in; validate the rest with placeholders.

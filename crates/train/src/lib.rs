@@ -4,6 +4,7 @@ pub mod campaign;
 pub mod config;
 pub mod demos;
 pub mod error;
+pub mod limits;
 pub mod model;
 pub mod ppo;
 pub mod pretrain;

@@ -16,6 +16,8 @@ pub const MODEL_FORMAT: &str = "flowgate.model/1";
 /// Tensor-name prefixes of the actor (trained by the policy loss) and of the PPO critic.
 pub const ACTOR_PREFIXES: &[&str] = &["obs.", "trunk.", "head.", "noise."];
 pub const CRITIC_PREFIXES: &[&str] = &["value."];
+/// Prefix of the arm's tensors in a model file (the gated controller's networks).
+pub const ARM_PREFIX: &str = "controller.";
 /// Everything the policy owns in a model file (the controller's tensors live beside it).
 pub const POLICY_PREFIXES: &[&str] = &[
     "instr.", "norm.", "obs.", "trunk.", "head.", "value.", "noise.",
@@ -99,8 +101,27 @@ impl PolicyModel {
             .get("flowgate.precision")
             .and_then(|p| Precision::parse(p))
             .ok_or_else(|| bad("metadata flowgate.precision is missing or unknown".into()))?;
+        // The metadata sizes the model built here; every variable must be in the file, so a
+        // configuration whose weights outnumber the file's values describes another model (and
+        // a forged one could ask for any amount of memory).
+        let have: f64 = named.iter().map(|(_, t)| t.numel() as f64).sum();
+        let need = crate::limits::policy_weights(&cfg, cfg.obs_dim);
+        if need > have {
+            return Err(bad(format!(
+                "metadata flowgate.policy describes a policy of at least {need} weights, but the \
+                 file holds {have} values"
+            )));
+        }
         let model = PolicyModel::new(&cfg, precision.unwrap_or(file_precision), 0)?;
         let unused = weights::load_into(&model.vs, &named, file, POLICY_PREFIXES)?;
+        // What the policy does not own must be an arm's (`controller.*`, read by the arm that
+        // saved it); anything else is a tensor of another model, and ignoring it would hide that.
+        if let Some(n) = unused.iter().find(|n| !n.starts_with(ARM_PREFIX)) {
+            return Err(bad(format!(
+                "tensor {n} is not a variable of this policy nor an arm's ({ARM_PREFIX}*) \
+                 tensor: the file holds another model's tensors"
+            )));
+        }
         let extra = named
             .into_iter()
             .filter(|(n, _)| unused.contains(n))

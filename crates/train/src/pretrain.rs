@@ -27,8 +27,11 @@ pub struct PretrainOutcome {
     pub seconds: f64,
 }
 
-/// The policy configuration with the suite's dimensions filled in.
+/// The policy configuration with the suite's dimensions filled in. Every command calls it once
+/// the suite is known and before any work, so it also checks that the memory the configuration
+/// needs on this suite is there (`limits::check_memory`).
 pub fn resolved_policy(cfg: &Config, spec: &envs::SuiteSpec) -> Result<policy::PolicyConfig> {
+    crate::limits::check_memory(cfg, spec.tasks.len(), spec.obs_dim)?;
     let mut pc = cfg.policy.clone();
     for (key, set, want) in [
         ("policy.obs_dim", &mut pc.obs_dim, spec.obs_dim),

@@ -219,7 +219,7 @@ fn stats(cmd: StatsCommand) -> anyhow::Result<()> {
         StatsCommand::Fisher(a) => {
             let r = FisherResult {
                 table: [[a.a, a.b], [a.c, a.d]],
-                p: fisher_two_sided(a.a, a.b, a.c, a.d),
+                p: fisher_two_sided(a.a, a.b, a.c, a.d)?,
             };
             emit(a.json, &r, || {
                 let mut t = Table::new(&["table", "p_two_sided"]);

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use measure::input::{load, Dataset, LoadOptions};
+use measure::report::stage::Staged;
 use measure::report::{build, Document, ReportOptions, Section};
 
 #[derive(Args, Debug)]
@@ -282,9 +283,12 @@ pub fn write_report(
     let mut l = labels(&ds);
     l.extend(extra_labels.iter().map(|(a, b)| (a.clone(), b.clone())));
     opts.labels = l;
+    // Everything is written into a stage and moved into `out` once complete: a failed report
+    // leaves the previous one intact, and no empty `out` where there was none.
+    let stage = Staged::new(out)?;
     let (mut doc, computed): (Document, _) =
-        build(&ds, &opts, out).context("computing the report")?;
-    let mv = movement_section(&ds, &opts.labels, &opts.arm_order, out)?;
+        build(&ds, &opts, stage.dir()).context("computing the report")?;
+    let mv = movement_section(&ds, &opts.labels, &opts.arm_order, stage.dir())?;
     // Before the list of excluded scans, which stays last.
     let at = doc.sections.len().saturating_sub(1);
     doc.sections.insert(at, mv);
@@ -295,7 +299,8 @@ pub fn write_report(
         None => std::env::current_dir().context("reading the current directory")?,
     };
     doc.replace_text(&format!("{}/", base.display()), "");
-    doc.write(out).context("writing the report")?;
+    doc.write(stage.dir()).context("writing the report")?;
+    stage.publish().context("writing the report")?;
     Ok(Written {
         dir: out.to_path_buf(),
         figures: doc.figures().iter().map(|s| s.to_string()).collect(),

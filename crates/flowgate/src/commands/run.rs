@@ -204,9 +204,14 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         "tare" => ScanKind::Tare,
         other => bail!("--kind {other:?}: must be canonical, repeat or tare"),
     };
-    for (flag, v) in [("--envs", a.envs), ("--threads", a.threads)] {
-        if v == Some(0) {
-            bail!("{flag} must be at least 1");
+    // The flags set configuration sizes: the same bounds, checked before any work.
+    for (flag, key, v) in [
+        ("--envs", "scan.envs", a.envs),
+        ("--threads", "scan.threads", a.threads),
+        ("--episodes-per-task", "scan.episodes_per_task", a.episodes_per_task),
+    ] {
+        if let Some(v) = v {
+            train::limits::check_flag(flag, key, v as u64)?;
         }
     }
     let ckpt_path = checkpoint_of(&a.ckpt)?;
@@ -226,7 +231,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         (None, Some(run)) => stored_config(&run)?,
         _ => None,
     };
-    let cfg = a.config.resolve_over(base)?;
+    let mut cfg = a.config.resolve_over(base)?;
+    // The flags' values are what the memory estimate must see.
+    cfg.scan.envs = a.envs.unwrap_or(cfg.scan.envs);
+    cfg.scan.threads = a.threads.unwrap_or(cfg.scan.threads);
+    cfg.scan.episodes_per_task = a.episodes_per_task.unwrap_or(cfg.scan.episodes_per_task);
     let suite = train::suites::build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
     resolved_policy(&cfg, &spec)?;
@@ -236,13 +245,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         })?,
         None => cfg.precision,
     };
-    let mut proto = protocol(&cfg, &spec, a.noise_seed.unwrap_or(cfg.scan.noise_seed));
-    if let Some(e) = a.episodes_per_task {
-        if e == 0 {
-            bail!("--episodes-per-task must be at least 1");
-        }
-        proto.episodes_per_task = e;
-    }
+    let proto = protocol(&cfg, &spec, a.noise_seed.unwrap_or(cfg.scan.noise_seed));
     let record = scan(
         suite.as_ref(),
         &ScanRequest {
@@ -250,8 +253,8 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             model_label: &label,
             precision,
             protocol: proto,
-            envs: a.envs.unwrap_or(cfg.scan.envs).max(1),
-            threads: a.threads.unwrap_or(cfg.scan.threads).max(1),
+            envs: cfg.scan.envs,
+            threads: cfg.scan.threads,
             instrument: cfg.scan.instrument.clone(),
             kind,
             run: run_name,

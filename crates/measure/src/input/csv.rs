@@ -12,7 +12,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::{Loaded, Scan, TaskCount};
+use super::{bounds, Loaded, Scan, TaskCount};
 use crate::error::{Error, Result};
 use crate::scan::ScanKind;
 
@@ -59,6 +59,21 @@ impl CsvTable {
             .iter()
             .map(|h| h.trim_start_matches('\u{feff}').to_string())
             .collect();
+        // A repeated name would leave it to chance which of the columns is read.
+        for (i, h) in names.iter().enumerate() {
+            if let Some(j) = names[..i].iter().position(|x| x == h) {
+                return Err(err(
+                    0,
+                    1,
+                    h,
+                    format!(
+                        "the header names this column twice (fields {} and {})",
+                        j + 1,
+                        i + 1
+                    ),
+                ));
+            }
+        }
         let find = |c: &str| names.iter().position(|h| h == c);
         let mut columns = Vec::new();
         for c in required {
@@ -139,13 +154,22 @@ impl Cell<'_> {
         Ok(self.text.to_string())
     }
 
-    /// A non-negative whole number, with a reason that says what is wrong when it is not.
-    pub fn count(&self) -> Result<u64> {
+    /// A non-negative whole number of any size, with a reason that says what is wrong when it
+    /// is not.
+    pub fn whole(&self) -> Result<u64> {
         if let Ok(v) = self.text.parse::<u64>() {
             return Ok(v);
         }
         if self.text.is_empty() {
             return Err(self.fail("empty"));
+        }
+        let digits = self.text.strip_prefix('+').unwrap_or(self.text);
+        if !digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit()) {
+            return Err(self.fail(format!(
+                "{} is too large (more than {})",
+                self.text,
+                u64::MAX
+            )));
         }
         Err(match self.text.parse::<f64>() {
             Ok(v) if v.is_nan() => self.fail("NaN is not a count"),
@@ -153,6 +177,16 @@ impl Cell<'_> {
             Ok(_) => self.fail(format!("{:?} is not a whole number", self.text)),
             Err(_) => self.fail(format!("{:?} is not a number", self.text)),
         })
+    }
+
+    /// A count: a whole number of at most [`bounds::MAX_COUNT`].
+    pub fn count(&self) -> Result<u64> {
+        bounds::check_count(self.whole()?).map_err(|r| self.fail(r))
+    }
+
+    /// An iteration: a whole number of at most [`bounds::MAX_ITERATION`].
+    pub fn iteration(&self) -> Result<u64> {
+        bounds::check_iteration(self.whole()?).map_err(|r| self.fail(r))
     }
 
     /// A finite real number.
@@ -215,8 +249,8 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
         let c = |i: usize| cell(&t, row, line, rec, i, COLUMNS[i]);
         let run = c(0).nonempty()?;
         let arm = c(1).nonempty()?;
-        let seed = c(2).count()?;
-        let iteration = c(3).count()?;
+        let seed = c(2).whole()?;
+        let iteration = c(3).iteration()?;
         let task = c(4).nonempty()?;
         let successes = c(5).count()?;
         let episodes = c(6).count()?;

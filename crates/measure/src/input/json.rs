@@ -3,13 +3,17 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use super::{Loaded, Scan, TaskCount};
+use super::{bounds, Loaded, Scan, TaskCount};
 use crate::error::{Error, Result};
 use crate::scan::{ScanRecord, SCAN_FORMAT};
 
-/// Read a whole file, refusing a zero-length (or all-whitespace) one.
+/// Read a whole file, refusing a zero-length (or all-whitespace) one. A leading UTF-8 byte-order
+/// mark (which some editors write) is dropped, for JSON as for CSV.
 pub(crate) fn read_nonempty(path: &Path) -> Result<String> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
+    let mut text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
+    if text.starts_with('\u{feff}') {
+        text.drain(..'\u{feff}'.len_utf8());
+    }
     if text.trim().is_empty() {
         return Err(Error::EmptyFile {
             path: path.to_path_buf(),
@@ -49,9 +53,15 @@ pub fn read_scan_record(path: &Path) -> Result<ScanRecord> {
             })
         }
     }
-    let rec: ScanRecord = serde_json::from_str(&text).map_err(|source| Error::Json {
-        path: path.to_path_buf(),
-        source,
+    let rec: ScanRecord = serde_json::from_str(&text).map_err(|source| {
+        // serde reads a whole number past u64 as a float and then calls it one; say what it is.
+        match bounds::oversized_integer(&value).filter(|_| source.is_data()) {
+            Some((at, v)) => field(path, at, format!("{v} is too large (more than {})", u64::MAX)),
+            None => Error::Json {
+                path: path.to_path_buf(),
+                source,
+            },
+        }
     })?;
     validate(path, &rec)?;
     Ok(rec)
@@ -70,6 +80,9 @@ fn validate(path: &Path, rec: &ScanRecord) -> Result<()> {
     if rec.tasks.is_empty() {
         return Err(field(path, "tasks", "no tasks"));
     }
+    bounds::check_iteration(rec.iteration).map_err(|r| field(path, "iteration", r))?;
+    bounds::check_count(rec.protocol.episodes_per_task as u64)
+        .map_err(|r| field(path, "protocol.episodes_per_task", r))?;
     let mut names = BTreeSet::new();
     let mut indices = BTreeSet::new();
     for (i, t) in rec.tasks.iter().enumerate() {
@@ -90,6 +103,9 @@ fn validate(path: &Path, rec: &ScanRecord) -> Result<()> {
                 at("task"),
                 format!("task index {} appears twice", t.task),
             ));
+        }
+        for (name, v) in [("successes", t.successes), ("episodes", t.episodes)] {
+            bounds::check_count(v as u64).map_err(|r| field(path, at(name), r))?;
         }
         if t.successes > t.episodes {
             return Err(field(

@@ -12,6 +12,7 @@
 //! complete or not ([`complete`]); incomplete scans stay in the model, marked with their reasons,
 //! so every output can list what it excluded.
 
+pub mod bounds;
 pub mod complete;
 pub mod csv;
 pub mod json;
@@ -59,11 +60,13 @@ impl Scan {
     pub fn is_complete(&self) -> bool {
         self.incomplete.is_empty()
     }
-    pub fn successes(&self) -> u64 {
-        self.tasks.iter().map(|t| t.successes).sum()
-    }
-    pub fn episodes(&self) -> u64 {
-        self.tasks.iter().map(|t| t.episodes).sum()
+    /// Successes and episodes of all tasks together (checked sums, see [`bounds::add_count`]).
+    pub fn totals(&self) -> Result<(u64, u64)> {
+        bounds::add_counts(
+            self.tasks
+                .iter()
+                .map(|t| (t.successes, t.episodes, t.name.as_str(), self.source.as_str())),
+        )
     }
     pub fn task(&self, name: &str) -> Option<&TaskCount> {
         self.tasks.iter().find(|t| t.name == name)
@@ -176,8 +179,22 @@ pub fn load(inputs: &[PathBuf], opts: &LoadOptions) -> Result<Dataset> {
         load_input(input, &mut loaded, &mut skipped, &mut seen_files)?;
     }
     let mut ds = assemble(loaded, skipped)?;
+    check_totals(&ds)?;
     complete::mark(&mut ds, opts);
     Ok(ds)
+}
+
+/// All the counts of the inputs add up within [`bounds::MAX_TOTAL`], so that no sum over a
+/// subset of them (a scan, a pooled window, a rescoring set) can overflow or round.
+fn check_totals(ds: &Dataset) -> Result<()> {
+    bounds::add_counts(ds.runs.iter().flat_map(|r| {
+        r.scans.iter().flat_map(|s| {
+            s.tasks
+                .iter()
+                .map(|t| (t.successes, t.episodes, t.name.as_str(), s.source.as_str()))
+        })
+    }))
+    .map(|_| ())
 }
 
 fn canonical(path: &Path) -> PathBuf {

@@ -64,12 +64,10 @@ fn curve(ds: &Dataset, tares: &Tares, r: &RunCollapse) -> Result<Curve> {
     let (tk, tn) = tare_total(tares, r)?;
     let mut pts = vec![(0u64, tk, tn)];
     // The series collapse read (one instrument, r.instrument).
-    pts.extend(
-        series(run)
-            .expect("collapse read this run's series")
-            .iter()
-            .map(|s| (s.iteration, s.successes(), s.episodes())),
-    );
+    for s in series(run).expect("collapse read this run's series") {
+        let (k, n) = s.totals()?;
+        pts.push((s.iteration, k, n));
+    }
     let mut c = Curve {
         points: Vec::new(),
         band: Vec::new(),

@@ -9,6 +9,7 @@
 
 pub mod doc;
 mod figures;
+pub mod stage;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -195,12 +196,7 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
 
 /// Successes and episodes of the whole tare `r` is read against (every task of the tare scan).
 fn tare_total(tares: &Tares, r: &RunCollapse) -> Result<(u64, u64)> {
-    Ok(tares
-        .lookup(&r.run, &r.instrument)?
-        .tare
-        .tasks
-        .values()
-        .fold((0, 0), |(a, b), &(s, e)| (a + s, b + e)))
+    tares.lookup(&r.run, &r.instrument)?.tare.totals()
 }
 
 fn runs_section(
@@ -325,9 +321,9 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
     let mut rulers = Vec::new();
     if let Some(r) = runs.first() {
         // An actual scan: the tare of the first run, the scan every threshold is read against.
-        let (k, n) = r.tasks.iter().fold((0, 0), |(a, b), t| {
-            (a + t.tare.successes, b + t.tare.episodes)
-        });
+        let (k, n) = crate::input::bounds::add_counts(r.tasks.iter().map(|t| {
+            (t.tare.successes, t.tare.episodes, t.name.as_str(), r.tare.source.as_str())
+        }))?;
         if let Ok(w) = wilson(k, n, Z95) {
             rulers.push(format!(
                 "one scan: the tare of `{}`, {k}/{n} = {:.4}, has a Wilson 95% half-width of {:.4}",

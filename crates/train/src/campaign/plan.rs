@@ -250,7 +250,7 @@ pub fn logged_iterations(run: &Path) -> u64 {
                 .ok()
                 .and_then(|v| v.get("iteration").and_then(Value::as_u64))
         })
-        .map_or(0, |i| i + 1)
+        .map_or(0, |i| i.saturating_add(1))
 }
 
 /// One repeat scan: the weights of `ckpt` scored with `noise_seed` into `out`.

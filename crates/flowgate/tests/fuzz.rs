@@ -1,0 +1,285 @@
+//! Fuzz targets (issue 12, "Keep it that way"): byte-level mutations of a committed corpus
+//! (`tests/fuzz/`), driven by proptest, for every parser a user's file reaches — the interchange
+//! and RETURNS CSV, scan records, `log.jsonl`, run configurations and campaign files, safetensors
+//! headers and model files. A target passes when every mutated input is either refused with an
+//! error or accepted, and what is accepted goes through the instruments, without a panic and
+//! within a deadline per input.
+//!
+//! The budget is fixed: `FLOWGATE_FUZZ_CASES` inputs per target (default 300) from a fixed seed
+//! (`FLOWGATE_FUZZ_SEED`, default 12), so CI runs the same inputs every time; raise both for a
+//! longer hunt. Each finding is pinned by a regression test named after it (in `hostile.rs`
+//! and the crates' own tests) and its input added to the corpus.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngSeed, TestRunner};
+
+/// Tokens a mutation may insert: boundary numbers, the formats' own syntax, a byte-order mark.
+const TOKENS: &[&str] = &[
+    "0",
+    "-1",
+    "1e309",
+    "NaN",
+    "18446744073709551615",
+    "18446744073709551616",
+    "4611686018427387904",
+    "1099511627777",
+    "2.5",
+    "\u{feff}",
+    "\"",
+    ",",
+    "\n",
+    ",,",
+    "{}",
+    "[]",
+    "null",
+    "true",
+    "[[",
+    "]]",
+    "=",
+    "\"iteration\": ",
+    "\"episodes\": ",
+    "tare",
+    "repeat",
+    "canonical",
+    "F32",
+    "I64",
+    "BF16",
+    "\"shape\":[",
+    "\"data_offsets\":[0,",
+];
+
+/// One mutation: (kind, position, length or byte, token index).
+type Edit = (u8, u32, u32, usize);
+
+fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
+    let mut b = seed.to_vec();
+    for &(kind, pos, len, tok) in edits {
+        let at = if b.is_empty() { 0 } else { pos as usize % (b.len() + 1) };
+        let n = (len as usize % 64).min(b.len() - at.min(b.len()));
+        match kind % 6 {
+            0 if at < b.len() => b[at] ^= 1 << (len % 8),
+            1 if at < b.len() => b[at] = len as u8,
+            2 => {
+                let t = TOKENS[tok % TOKENS.len()].as_bytes();
+                b.splice(at..at, t.iter().copied());
+            }
+            3 => {
+                b.drain(at..at + n);
+            }
+            4 => {
+                let chunk: Vec<u8> = b[at..at + n].to_vec();
+                let to = (len as usize).wrapping_mul(31) % (b.len() + 1);
+                b.splice(to..to, chunk);
+            }
+            _ => b.truncate(at),
+        }
+    }
+    b
+}
+
+fn corpus(dir: &str) -> Vec<(String, Vec<u8>)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz").join(dir);
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(&root)
+        .unwrap_or_else(|e| panic!("corpus {}: {e}", root.display()))
+        .map(|e| {
+            let p = e.unwrap().path();
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    assert!(!v.is_empty(), "corpus {} is empty", root.display());
+    v
+}
+
+fn budget() -> (u32, u64) {
+    let env = |k: &str, d: u64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    (env("FLOWGATE_FUZZ_CASES", 300) as u32, env("FLOWGATE_FUZZ_SEED", 12))
+}
+
+/// Runs `target` on `cases` mutations of the corpus `seeds`, each within `deadline`.
+fn fuzz(name: &str, seeds: Vec<(String, Vec<u8>)>, deadline: Duration, target: impl Fn(&[u8], &str)) {
+    let (cases, seed) = budget();
+    let mut runner = TestRunner::new(Config {
+        cases,
+        rng_seed: RngSeed::Fixed(seed),
+        failure_persistence: None,
+        max_shrink_iters: 200,
+        ..Config::default()
+    });
+    let edits = prop::collection::vec((any::<u8>(), any::<u32>(), any::<u32>(), any::<usize>()), 0..8);
+    let strategy = (0..seeds.len(), edits);
+    let t0 = Instant::now();
+    let result = runner.run(&strategy, |(i, edits)| {
+        let (file, bytes) = &seeds[i];
+        let input = mutate(bytes, &edits);
+        let start = Instant::now();
+        target(&input, file);
+        let took = start.elapsed();
+        prop_assert!(
+            took < deadline,
+            "{name}: a mutation of {file} took {took:?} (deadline {deadline:?})"
+        );
+        Ok(())
+    });
+    if let Err(e) = result {
+        panic!("{name}: {e}");
+    }
+    eprintln!(
+        "fuzz {name}: {cases} inputs from seed {seed} in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+}
+
+fn scratch() -> tempfile::TempDir {
+    tempfile::tempdir().unwrap()
+}
+
+/// Everything the instruments compute from a dataset; errors are fine, panics are not.
+fn instruments(ds: &measure::input::Dataset) {
+    let _ = measure::collapse::collapse(ds, &measure::collapse::CollapseOptions::default());
+    let _ = measure::survival::survival(ds);
+    let _ = measure::rescoring::rescoring(ds);
+    let _ = measure::allocation::allocation(ds, &Default::default());
+    if let Ok(r) = measure::collapse::collapse(ds, &Default::default()) {
+        let _ = r.to_text();
+    }
+}
+
+fn load(path: &Path) {
+    if let Ok(ds) = measure::input::load(&[path.to_path_buf()], &Default::default()) {
+        instruments(&ds);
+    }
+}
+
+#[test]
+fn fuzz_interchange_and_returns_csv() {
+    let dir = scratch();
+    fuzz("csv", corpus("csv"), Duration::from_secs(5), |bytes, file| {
+        let p = dir.path().join("in.csv");
+        std::fs::write(&p, bytes).unwrap();
+        if file.starts_with("returns") {
+            if let Ok(rows) = measure::screen::read_returns(&p) {
+                let _ = measure::screen::screen(&rows, "F");
+            }
+        } else {
+            load(&p);
+        }
+    });
+}
+
+#[test]
+fn fuzz_scan_records() {
+    let dir = scratch();
+    let seeds = corpus("scan");
+    // A run directory: the mutated record beside the corpus's others, so the instruments see a
+    // series, a tare and repeats around it.
+    let scans = dir.path().join("run/scans");
+    std::fs::create_dir_all(&scans).unwrap();
+    fuzz("scan", seeds.clone(), Duration::from_secs(5), |bytes, file| {
+        for (name, b) in &seeds {
+            std::fs::write(scans.join(name), if name == file { bytes } else { b }).unwrap();
+        }
+        load(&scans.join(file));
+        load(&dir.path().join("run"));
+    });
+}
+
+#[test]
+fn fuzz_iteration_logs() {
+    let dir = scratch();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(run.join("scans")).unwrap();
+    for (name, b) in corpus("scan") {
+        std::fs::write(run.join("scans").join(name), b).unwrap();
+    }
+    fuzz("log", corpus("log"), Duration::from_secs(5), |bytes, _| {
+        let p = run.join("log.jsonl");
+        std::fs::write(&p, bytes).unwrap();
+        if measure::allocation::read_log(&p).is_ok() {
+            load(&run);
+        }
+    });
+}
+
+#[test]
+fn fuzz_run_configurations_and_campaign_files() {
+    let mut seeds = corpus("config");
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    for sub in ["", "campaigns", "presets"] {
+        for e in std::fs::read_dir(configs.join(sub)).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                seeds.push((p.display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    let out = scratch();
+    fuzz("config", seeds, Duration::from_secs(10), |bytes, _| {
+        let Ok(text) = std::str::from_utf8(bytes) else {
+            return;
+        };
+        if let Ok(c) = train::Config::resolve(Some(("fuzz.toml", text)), &[]) {
+            c.validate().expect("a resolved configuration validates");
+        }
+        // The same text as `--set` overrides, one per line.
+        let sets: Vec<String> = text.lines().map(str::to_string).collect();
+        let _ = train::Config::resolve(None, &sets);
+        if let Ok(f) = train::campaign::file::CampaignFile::parse(text, "fuzz.toml") {
+            let _ = train::campaign::plan::Plan::new(f, None, Some(out.path()));
+        }
+    });
+}
+
+/// A deterministic small model file: the model-file target's seed beside the committed ones.
+fn model_file() -> Vec<u8> {
+    let cfg = policy::PolicyConfig {
+        obs_dim: 3,
+        act_dim: 2,
+        chunk: 2,
+        exec_steps: 1,
+        denoise_steps: 2,
+        hidden: 4,
+        depth: 1,
+        prefix_dim: 4,
+        instr_vocab: 4,
+        instr_dim: 2,
+        time_freqs: 1,
+        value_hidden: vec![2],
+        noise: policy::NoiseHeadConfig {
+            hidden: 2,
+            step_embed: 2,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let m = train::model::PolicyModel::new(&cfg, policy::optim::Precision::Fp32, 5).unwrap();
+    m.to_bytes(&[]).unwrap()
+}
+
+#[test]
+fn fuzz_safetensors_and_model_files() {
+    let mut seeds = corpus("safetensors");
+    seeds.push(("model.safetensors".into(), model_file()));
+    fuzz("safetensors", seeds, Duration::from_secs(10), |bytes, _| {
+        let label = PathBuf::from("fuzz.safetensors");
+        if let Ok(st) = ckpt::SafeTensorsFile::from_bytes(&label, bytes.to_vec()) {
+            for t in st.tensors() {
+                let _ = st.data(t);
+                let _ = st.shares_storage_with(&t.name);
+            }
+        }
+        let _ = policy::weights::deserialize(bytes, "fuzz.safetensors");
+        let _ = train::model::PolicyModel::from_bytes(bytes, "fuzz.safetensors", None);
+    });
+}

@@ -1,0 +1,78 @@
+//! Issue 12 item 6: a model file that holds a tensor the policy does not have, or a policy tensor
+//! of an integer type, was read anyway (the extra tensor ignored, the integers cast to floats).
+//! Both are refused naming the file and the tensor; the arm's `controller.*` tensors and a float
+//! tensor of the other precision still load.
+
+use std::collections::BTreeMap;
+
+use policy::optim::Precision;
+use policy::weights;
+use tch::{Kind, Tensor};
+use train::model::PolicyModel;
+
+fn model() -> PolicyModel {
+    let cfg = policy::PolicyConfig {
+        obs_dim: 4,
+        act_dim: 2,
+        hidden: 16,
+        depth: 1,
+        prefix_dim: 8,
+        value_hidden: vec![8],
+        ..Default::default()
+    };
+    PolicyModel::new(&cfg, Precision::Fp32, 1).unwrap()
+}
+
+/// The model's file with `edit` applied to its named tensors.
+fn edited(m: &PolicyModel, edit: impl FnOnce(&mut Vec<(String, Tensor)>)) -> Vec<u8> {
+    let (mut named, meta): (_, BTreeMap<String, String>) =
+        weights::deserialize(&m.to_bytes(&[]).unwrap(), "mem").unwrap();
+    edit(&mut named);
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    weights::serialize(&named, &meta).unwrap()
+}
+
+fn refusal(bytes: &[u8]) -> String {
+    match PolicyModel::from_bytes(bytes, "m.safetensors", None) {
+        Ok(_) => panic!("the model file was accepted"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn an_extra_tensor_in_a_model_file_is_refused() {
+    let m = model();
+    for name in ["trunk.l9.weight", "bogus"] {
+        let bytes = edited(&m, |n| n.push((name.into(), Tensor::zeros([3], (Kind::Float, tch::Device::Cpu)))));
+        let e = refusal(&bytes);
+        assert!(e.contains("m.safetensors") && e.contains(name), "{e}");
+    }
+    // The arm's tensors are not the policy's to refuse.
+    let bytes = edited(&m, |n| {
+        n.push(("controller.rnd.l0.weight".into(), Tensor::zeros([3], (Kind::Float, tch::Device::Cpu))))
+    });
+    let (_, extra) = PolicyModel::from_bytes(&bytes, "m.safetensors", None).unwrap();
+    assert_eq!(extra.len(), 1);
+}
+
+#[test]
+fn an_int64_tensor_in_a_model_file_is_refused_not_cast() {
+    let m = model();
+    let victim = m.named()[0].0.clone();
+    let bytes = edited(&m, |n| {
+        let t = n.iter_mut().find(|(k, _)| *k == victim).unwrap();
+        t.1 = t.1.to_kind(Kind::Int64);
+    });
+    let e = refusal(&bytes);
+    assert!(
+        e.contains("m.safetensors") && e.contains(&victim) && e.contains("Int64"),
+        "{e}"
+    );
+    // A float file read at another precision is still cast.
+    let bytes = edited(&m, |n| {
+        for t in n.iter_mut() {
+            t.1 = t.1.to_kind(Kind::BFloat16);
+        }
+    });
+    PolicyModel::from_bytes(&bytes, "m.safetensors", Some(Precision::Fp32)).unwrap();
+}
