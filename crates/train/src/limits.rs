@@ -155,6 +155,17 @@ fn pattern(key: &str) -> String {
     }
 }
 
+/// What a configuration is used for: each needs its own buffers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Use {
+    /// Behaviour cloning and the tare scan.
+    Pretrain,
+    /// PPO fine-tuning with scans.
+    Train,
+    /// One scan of given weights.
+    Eval,
+}
+
 /// One buffer of the estimate: what it is, the keys that size it, and its bytes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Need {
@@ -163,46 +174,63 @@ pub struct Need {
     pub bytes: f64,
 }
 
-/// The largest buffers a run of `cfg` on a suite of `tasks` tasks and `obs_dim`-long observations
-/// holds at once, in bytes. A lower estimate: only the buffers that grow with the configuration
-/// are counted (f32 everywhere, libtorch's own workspace and the code left out), so a run it
-/// refuses could never have fitted.
-pub fn memory_needs(cfg: &Config, tasks: usize, obs_dim: usize) -> Vec<Need> {
+/// The largest buffers a `usage` of `cfg` on `spec` holds at once, in bytes. A lower estimate:
+/// only the buffers that grow with the configuration are counted (f32 throughout, biases,
+/// libtorch's workspace and the code left out), so a run it refuses could never have fitted.
+pub fn memory_needs(cfg: &Config, spec: &envs::SuiteSpec, usage: Use) -> Vec<Need> {
     let p = &cfg.policy;
     let f = |x: usize| x as f64;
-    let (k, c, d, h) = (f(p.denoise_steps), f(p.chunk), f(p.pad_dim), f(p.hidden));
-    let chain = (k + 1.0) * c * d;
-    let params = policy_weights(p, obs_dim);
-    let r = &cfg.rollout;
-    let samples = f(tasks) * f(r.slots_per_task) * f(r.steps) * f(r.accumulation);
-    // Per sample: the observation, the whole denoising chain (replayed by the update), σ per
-    // step, the controller features and a few scalars.
-    let per_sample = f(obs_dim) + chain + 2.0 * k + h + 8.0;
-    let micro = f(cfg.ppo.micro_batch.min(cfg.samples_per_iteration(tasks).max(1)));
+    let (tasks, obs) = (f(spec.tasks.len()), f(spec.obs_dim));
+    let (k, h) = (f(p.denoise_steps), f(p.hidden));
+    let chain = (k + 1.0) * f(p.chunk) * f(p.pad_dim);
+    let weights = policy_weights(p, spec.obs_dim);
     let s = &cfg.scan;
-    vec![
+    let mut needs = vec![
         Need {
-            // Weights, gradients and two Adam moments.
-            what: "the policy's parameters, gradients and optimizer moments",
+            // Weights, and for training their gradients and two Adam moments.
+            what: "the policy's parameters (with gradients and optimizer moments when training)",
             keys: "policy.hidden, policy.depth, policy.instr_vocab",
-            bytes: 16.0 * params,
-        },
-        Need {
-            what: "the rollout buffer",
-            keys: "rollout.slots_per_task × rollout.steps × rollout.accumulation",
-            bytes: 4.0 * samples * per_sample,
-        },
-        Need {
-            what: "the update's activations of one micro-batch",
-            keys: "ppo.micro_batch",
-            bytes: 4.0 * micro * k * h * f(p.depth),
+            bytes: weights * if usage == Use::Eval { 4.0 } else { 16.0 },
         },
         Need {
             what: "the scan's lanes and outcomes",
             keys: "scan.envs, scan.episodes_per_task",
-            bytes: 4.0 * f(s.envs) * (chain + f(obs_dim)) + 64.0 * f(tasks) * f(s.episodes_per_task),
+            bytes: 4.0 * f(s.envs) * (chain + obs) + 64.0 * tasks * f(s.episodes_per_task),
         },
-    ]
+    ];
+    match usage {
+        Use::Eval => {}
+        Use::Pretrain => needs.push(Need {
+            // Every demonstration step: its observation and the expert's action chunk.
+            what: "the demonstrations",
+            keys: "bc.demos_per_task",
+            bytes: 4.0
+                * tasks
+                * f(cfg.bc.demos_per_task)
+                * f(spec.horizon)
+                * (obs + f(p.chunk) * f(spec.act_dim)),
+        }),
+        Use::Train => {
+            let r = &cfg.rollout;
+            let samples = tasks * f(r.slots_per_task) * f(r.steps) * f(r.accumulation);
+            let micro = f(cfg.ppo.micro_batch).min(samples);
+            needs.extend([
+                Need {
+                    // Per sample: the observation, the whole denoising chain (replayed by the
+                    // update), σ per step, the controller features and a few scalars.
+                    what: "the rollout buffer",
+                    keys: "rollout.slots_per_task × rollout.steps × rollout.accumulation",
+                    bytes: 4.0 * samples * (obs + chain + 2.0 * k + h + 8.0),
+                },
+                Need {
+                    what: "the update's activations of one micro-batch",
+                    keys: "ppo.micro_batch",
+                    bytes: 4.0 * micro * k * h * f(p.depth),
+                },
+            ]);
+        }
+    }
+    needs
 }
 
 /// The weights of a policy of configuration `p` on `obs_dim`-long observations, biases left out:
@@ -242,8 +270,13 @@ fn gib(bytes: f64) -> String {
 
 /// Refuses a configuration whose estimated memory ([`memory_needs`]) is more than `available`
 /// bytes, naming the keys of the largest buffer and the estimate.
-pub fn check_memory_within(cfg: &Config, tasks: usize, obs_dim: usize, available: f64) -> Result<()> {
-    let needs = memory_needs(cfg, tasks, obs_dim);
+pub fn check_memory_within(
+    cfg: &Config,
+    spec: &envs::SuiteSpec,
+    usage: Use,
+    available: f64,
+) -> Result<()> {
+    let needs = memory_needs(cfg, spec, usage);
     let total: f64 = needs.iter().map(|n| n.bytes).sum();
     if total <= available {
         return Ok(());
@@ -251,7 +284,7 @@ pub fn check_memory_within(cfg: &Config, tasks: usize, obs_dim: usize, available
     let big = needs
         .iter()
         .max_by(|a, b| a.bytes.total_cmp(&b.bytes))
-        .expect("four buffers");
+        .expect("at least two buffers");
     Err(TrainError::config(
         big.keys,
         format!(
@@ -264,11 +297,11 @@ pub fn check_memory_within(cfg: &Config, tasks: usize, obs_dim: usize, available
     ))
 }
 
-/// [`check_memory_within`] this machine's physical memory; on a system that does not say how
-/// much it has, only the per-key bounds apply.
-pub fn check_memory(cfg: &Config, tasks: usize, obs_dim: usize) -> Result<()> {
+/// [`check_memory_within`] this machine's physical memory, before any work; on a system that
+/// does not say how much it has, only the per-key bounds apply.
+pub fn check_memory(cfg: &Config, spec: &envs::SuiteSpec, usage: Use) -> Result<()> {
     match physical_memory() {
-        Some(m) => check_memory_within(cfg, tasks, obs_dim, m),
+        Some(m) => check_memory_within(cfg, spec, usage, m),
         None => Ok(()),
     }
 }
@@ -303,20 +336,53 @@ mod tests {
 
     #[test]
     fn the_paper_geometry_needs_little_and_a_huge_one_is_refused_naming_the_key() {
+        let suite = envs::builtin::BuiltinSuite::new(Default::default()).unwrap();
+        let spec = envs::Suite::spec(&suite).clone();
         let cfg = Config::default();
-        let needs = memory_needs(&cfg, 8, 40);
-        let total: f64 = needs.iter().map(|n| n.bytes).sum();
-        assert!(total < 64e6, "{needs:?}");
+        for usage in [Use::Pretrain, Use::Train, Use::Eval] {
+            let total: f64 = memory_needs(&cfg, &spec, usage).iter().map(|n| n.bytes).sum();
+            assert!(total < 1e9, "{usage:?}: {total}");
+            assert!(check_memory_within(&cfg, &spec, usage, 24e9).is_ok());
+        }
         let mut big = cfg.clone();
         big.rollout.slots_per_task = 4096;
         big.rollout.steps = 100_000;
-        let e = check_memory_within(&big, 8, 40, 24e9)
+        let e = check_memory_within(&big, &spec, Use::Train, 24e9)
             .unwrap_err()
             .to_string();
         assert!(
             e.contains("rollout.slots_per_task") && e.contains("GiB") && e.contains("rollout buffer"),
             "{e}"
         );
-        assert!(check_memory_within(&cfg, 8, 40, 24e9).is_ok());
+        // A scan of those weights does not hold the rollout buffer.
+        assert!(check_memory_within(&big, &spec, Use::Eval, 24e9).is_ok());
+        let mut wide = cfg.clone();
+        wide.policy.hidden = 65_536;
+        wide.policy.depth = 64;
+        let e = check_memory_within(&wide, &spec, Use::Eval, 24e9)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("policy.hidden") && e.contains("parameters"), "{e}");
+    }
+
+    /// The weights counted without building the policy are its variables' values less the
+    /// biases: never more than the policy really holds, and at least half of it.
+    #[test]
+    fn policy_weights_bound_the_built_policy() {
+        for (hidden, depth) in [(16, 1), (32, 3), (8, 2)] {
+            let cfg = policy::PolicyConfig {
+                obs_dim: 5,
+                act_dim: 2,
+                hidden,
+                depth,
+                prefix_dim: 8,
+                value_hidden: vec![8, 4],
+                ..Default::default()
+            };
+            let m = crate::model::PolicyModel::new(&cfg, policy::optim::Precision::Fp32, 1).unwrap();
+            let have: f64 = m.named().iter().map(|(_, t)| t.numel() as f64).sum();
+            let w = policy_weights(&cfg, 5);
+            assert!(w <= have && 2.0 * w >= have, "{hidden}x{depth}: {w} vs {have}");
+        }
     }
 }

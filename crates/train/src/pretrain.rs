@@ -27,11 +27,8 @@ pub struct PretrainOutcome {
     pub seconds: f64,
 }
 
-/// The policy configuration with the suite's dimensions filled in. Every command calls it once
-/// the suite is known and before any work, so it also checks that the memory the configuration
-/// needs on this suite is there (`limits::check_memory`).
+/// The policy configuration with the suite's dimensions filled in.
 pub fn resolved_policy(cfg: &Config, spec: &envs::SuiteSpec) -> Result<policy::PolicyConfig> {
-    crate::limits::check_memory(cfg, spec.tasks.len(), spec.obs_dim)?;
     let mut pc = cfg.policy.clone();
     for (key, set, want) in [
         ("policy.obs_dim", &mut pc.obs_dim, spec.obs_dim),
@@ -103,6 +100,7 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     tch::set_num_threads(cfg.threads as i32);
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
+    crate::limits::check_memory(cfg, &spec, crate::limits::Use::Pretrain)?;
     let pc = resolved_policy(cfg, &spec)?;
     let budgets = demo_budgets(cfg, suite.as_ref())?;
     if progress {

@@ -405,6 +405,7 @@ impl Trainer {
         let pre = open_pretrained(pretrained)?;
         let suite = build_suite(&cfg.suite)?;
         let spec = suite.spec().clone();
+        crate::limits::check_memory(&cfg, &spec, crate::limits::Use::Train)?;
         let (cfg, model) = starting_model(cfg, &pre, &spec)?;
         let trainer = Self::assemble(cfg.clone(), run, suite, model, None, progress)?;
         std::fs::create_dir_all(run).map_err(E::io(run))?;

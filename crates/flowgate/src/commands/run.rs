@@ -238,6 +238,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     cfg.scan.episodes_per_task = a.episodes_per_task.unwrap_or(cfg.scan.episodes_per_task);
     let suite = train::suites::build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
+    train::limits::check_memory(&cfg, &spec, train::limits::Use::Eval)?;
     resolved_policy(&cfg, &spec)?;
     let precision = match &a.precision {
         Some(p) => Precision::parse(p).with_context(|| {

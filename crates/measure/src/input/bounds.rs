@@ -75,7 +75,7 @@ pub fn json_uint(v: &Value, max: u64, what: &str) -> std::result::Result<u64, St
     }
     match v.as_f64() {
         Some(x) if x < 0.0 => Err(format!("{v} is negative")),
-        Some(x) if x.fract() == 0.0 => Err(format!("{v} is too large: {what} is at most {max}")),
+        Some(x) if x.fract() == 0.0 => Err(format!("{x:.0} is too large: {what} is at most {max}")),
         Some(_) => Err(format!("{v} is not a whole number")),
         None => Err(format!("{v} is not a number")),
     }
@@ -89,8 +89,9 @@ pub fn oversized_integer(v: &Value) -> Option<(String, String)> {
         match v {
             Value::Number(n) => {
                 let x = n.as_f64()?;
+                // An integral float prints as its exact value: 18446744073709551616, not 1.8e19.
                 (!n.is_u64() && !n.is_i64() && x.fract() == 0.0 && x.abs() >= 9.2e18)
-                    .then(|| (path.trim_start_matches('.').to_string(), n.to_string()))
+                    .then(|| (path.trim_start_matches('.').to_string(), format!("{x:.0}")))
             }
             Value::Array(a) => a.iter().enumerate().find_map(|(i, x)| {
                 let len = path.len();
@@ -134,7 +135,7 @@ mod tests {
             serde_json::from_str(r#"{"a": [1, {"b": 18446744073709551616}], "c": 2.5}"#).unwrap();
         assert_eq!(
             oversized_integer(&doc),
-            Some(("a[1].b".to_string(), "1.8446744073709552e19".to_string()))
+            Some(("a[1].b".to_string(), "18446744073709551616".to_string()))
         );
     }
 

@@ -320,11 +320,15 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
     // The two rulers, side by side and never merged.
     let mut rulers = Vec::new();
     if let Some(r) = runs.first() {
-        // An actual scan: the tare of the first run, the scan every threshold is read against.
-        let (k, n) = crate::input::bounds::add_counts(r.tasks.iter().map(|t| {
+        // An actual scan: the tare of the first run, the scan every threshold is read against
+        // (its sums already passed the checks of collapse's tare lookup).
+        let totals = crate::input::bounds::add_counts(r.tasks.iter().map(|t| {
             (t.tare.successes, t.tare.episodes, t.name.as_str(), r.tare.source.as_str())
-        }))?;
-        if let Ok(w) = wilson(k, n, Z95) {
+        }));
+        if let Some((k, n, w)) = totals
+            .ok()
+            .and_then(|(k, n)| Some((k, n, wilson(k, n, Z95).ok()?)))
+        {
             rulers.push(format!(
                 "one scan: the tare of `{}`, {k}/{n} = {:.4}, has a Wilson 95% half-width of {:.4}",
                 r.run, w.rate, w.half_width

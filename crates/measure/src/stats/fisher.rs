@@ -244,13 +244,27 @@ mod tests {
         let t0 = std::time::Instant::now();
         let v = p(1_000_000_000, 1_000_000_000, 1_000_000_000, 1_000_000_000);
         assert!((v - 1.0).abs() < 1e-9, "{v}");
+        // scipy.stats.fisher_exact: 0.0015651473694444282 (tests/oracle.rs).
         let v = p(1_000_000_000, 999_900_000, 999_900_000, 1_000_000_000);
-        assert!(v > 0.0 && v < 1e-3, "{v}");
+        assert!((v / 0.0015651473694444282 - 1.0).abs() < 1e-6, "{v}");
         assert!(t0.elapsed().as_secs_f64() < 30.0, "{:?}", t0.elapsed());
         let e = fisher_two_sided(u64::MAX, u64::MAX, 1, 1).unwrap_err().to_string();
         assert!(e.contains("2^40"), "{e}");
         let e = fisher_min_attainable(u64::MAX, 3).unwrap_err().to_string();
         assert!(e.contains("at most 10000"), "{e}");
+    }
+
+    /// Tables of 10^9 whose tails nearly tie: pmf(20) = pmf(10)·(1 − 1.0e-7) in the first, so
+    /// x = 20 is in the two-sided tail. Values from the same walk in 34-digit decimal arithmetic
+    /// (Python `decimal`); scipy 1.17 gives 0.0708 and 0.125, its log-beta weights misordering
+    /// the tails by their ~1e-7 error.
+    #[test]
+    fn near_ties_of_large_tables_match_high_precision_values() {
+        let g = 1_000_000_000;
+        let v = p(10, g, 20, g);
+        assert!((v / 0.098_737_144_187_045_118_83 - 1.0).abs() < 1e-12, "{v}");
+        let v = p(3, g, 0, g);
+        assert!((v / 0.249_999_999_625_000_002_06 - 1.0).abs() < 1e-12, "{v}");
     }
 
     #[test]
