@@ -80,6 +80,17 @@ fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
     b
 }
 
+/// A safetensors file with the mutations applied to its JSON header alone and the length prefix
+/// rewritten, so that most inputs get past the framing to the entries and the metadata.
+fn mutate_header(file: &[u8], edits: &[Edit]) -> Vec<u8> {
+    let n = u64::from_le_bytes(file[..8].try_into().unwrap()) as usize;
+    let header = mutate(&file[8..8 + n], edits);
+    let mut out = (header.len() as u64).to_le_bytes().to_vec();
+    out.extend_from_slice(&header);
+    out.extend_from_slice(&file[8 + n..]);
+    out
+}
+
 fn corpus(dir: &str) -> Vec<(String, Vec<u8>)> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz").join(dir);
     let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(&root)
@@ -107,8 +118,15 @@ fn budget() -> (u32, u64) {
     (env("FLOWGATE_FUZZ_CASES", 300) as u32, env("FLOWGATE_FUZZ_SEED", 12))
 }
 
-/// Runs `target` on `cases` mutations of the corpus `seeds`, each within `deadline`.
-fn fuzz(name: &str, seeds: Vec<(String, Vec<u8>)>, deadline: Duration, target: impl Fn(&[u8], &str)) {
+/// Runs `target` on `cases` mutations of the corpus `seeds`, each within `deadline`; `target`
+/// says whether it accepted the input (the count is printed, to show the mutations reach past
+/// the first check).
+fn fuzz(
+    name: &str,
+    seeds: Vec<(String, Vec<u8>)>,
+    deadline: Duration,
+    target: impl Fn(&[u8], &str) -> bool,
+) {
     let (cases, seed) = budget();
     let mut runner = TestRunner::new(Config {
         cases,
@@ -120,11 +138,18 @@ fn fuzz(name: &str, seeds: Vec<(String, Vec<u8>)>, deadline: Duration, target: i
     let edits = prop::collection::vec((any::<u8>(), any::<u32>(), any::<u32>(), any::<usize>()), 0..8);
     let strategy = (0..seeds.len(), edits);
     let t0 = Instant::now();
+    let accepted = std::cell::Cell::new(0u32);
     let result = runner.run(&strategy, |(i, edits)| {
         let (file, bytes) = &seeds[i];
-        let input = mutate(bytes, &edits);
+        let input = if file.ends_with(".safetensors") && edits.len() % 2 == 0 {
+            mutate_header(bytes, &edits)
+        } else {
+            mutate(bytes, &edits)
+        };
         let start = Instant::now();
-        target(&input, file);
+        if target(&input, file) {
+            accepted.set(accepted.get() + 1);
+        }
         let took = start.elapsed();
         prop_assert!(
             took < deadline,
@@ -136,8 +161,9 @@ fn fuzz(name: &str, seeds: Vec<(String, Vec<u8>)>, deadline: Duration, target: i
         panic!("{name}: {e}");
     }
     eprintln!(
-        "fuzz {name}: {cases} inputs from seed {seed} in {:.1} s",
-        t0.elapsed().as_secs_f64()
+        "fuzz {name}: {cases} inputs from seed {seed} in {:.1} s, {} accepted",
+        t0.elapsed().as_secs_f64(),
+        accepted.get()
     );
 }
 
@@ -156,9 +182,13 @@ fn instruments(ds: &measure::input::Dataset) {
     }
 }
 
-fn load(path: &Path) {
-    if let Ok(ds) = measure::input::load(&[path.to_path_buf()], &Default::default()) {
-        instruments(&ds);
+fn load(path: &Path) -> bool {
+    match measure::input::load(&[path.to_path_buf()], &Default::default()) {
+        Ok(ds) => {
+            instruments(&ds);
+            true
+        }
+        Err(_) => false,
     }
 }
 
@@ -169,11 +199,13 @@ fn fuzz_interchange_and_returns_csv() {
         let p = dir.path().join("in.csv");
         std::fs::write(&p, bytes).unwrap();
         if file.starts_with("returns") {
-            if let Ok(rows) = measure::screen::read_returns(&p) {
-                let _ = measure::screen::screen(&rows, "F");
+            let rows = measure::screen::read_returns(&p);
+            if let Ok(rows) = &rows {
+                let _ = measure::screen::screen(rows, "F");
             }
+            rows.is_ok()
         } else {
-            load(&p);
+            load(&p)
         }
     });
 }
@@ -190,8 +222,7 @@ fn fuzz_scan_records() {
         for (name, b) in &seeds {
             std::fs::write(scans.join(name), if name == file { bytes } else { b }).unwrap();
         }
-        load(&scans.join(file));
-        load(&dir.path().join("run"));
+        load(&scans.join(file)) & load(&dir.path().join("run"))
     });
 }
 
@@ -206,9 +237,7 @@ fn fuzz_iteration_logs() {
     fuzz("log", corpus("log"), Duration::from_secs(5), |bytes, _| {
         let p = run.join("log.jsonl");
         std::fs::write(&p, bytes).unwrap();
-        if measure::allocation::read_log(&p).is_ok() {
-            load(&run);
-        }
+        measure::allocation::read_log(&p).is_ok() && load(&run)
     });
 }
 
@@ -227,17 +256,18 @@ fn fuzz_run_configurations_and_campaign_files() {
     let out = scratch();
     fuzz("config", seeds, Duration::from_secs(10), |bytes, _| {
         let Ok(text) = std::str::from_utf8(bytes) else {
-            return;
+            return false;
         };
-        if let Ok(c) = train::Config::resolve(Some(("fuzz.toml", text)), &[]) {
+        let resolved = train::Config::resolve(Some(("fuzz.toml", text)), &[]);
+        if let Ok(c) = &resolved {
             c.validate().expect("a resolved configuration validates");
         }
         // The same text as `--set` overrides, one per line.
         let sets: Vec<String> = text.lines().map(str::to_string).collect();
-        let _ = train::Config::resolve(None, &sets);
-        if let Ok(f) = train::campaign::file::CampaignFile::parse(text, "fuzz.toml") {
-            let _ = train::campaign::plan::Plan::new(f, None, Some(out.path()));
-        }
+        let overridden = train::Config::resolve(None, &sets);
+        let planned = train::campaign::file::CampaignFile::parse(text, "fuzz.toml")
+            .and_then(|f| train::campaign::plan::Plan::new(f, None, Some(out.path())));
+        resolved.is_ok() || overridden.is_ok() || planned.is_ok()
     });
 }
 
@@ -273,13 +303,15 @@ fn fuzz_safetensors_and_model_files() {
     seeds.push(("model.safetensors".into(), model_file()));
     fuzz("safetensors", seeds, Duration::from_secs(10), |bytes, _| {
         let label = PathBuf::from("fuzz.safetensors");
-        if let Ok(st) = ckpt::SafeTensorsFile::from_bytes(&label, bytes.to_vec()) {
+        let st = ckpt::SafeTensorsFile::from_bytes(&label, bytes.to_vec());
+        if let Ok(st) = &st {
             for t in st.tensors() {
                 let _ = st.data(t);
                 let _ = st.shares_storage_with(&t.name);
             }
         }
         let _ = policy::weights::deserialize(bytes, "fuzz.safetensors");
-        let _ = train::model::PolicyModel::from_bytes(bytes, "fuzz.safetensors", None);
+        let model = train::model::PolicyModel::from_bytes(bytes, "fuzz.safetensors", None);
+        st.is_ok() || model.is_ok()
     });
 }

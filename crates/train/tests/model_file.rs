@@ -76,3 +76,24 @@ fn an_int64_tensor_in_a_model_file_is_refused_not_cast() {
     });
     PolicyModel::from_bytes(&bytes, "m.safetensors", Some(Precision::Fp32)).unwrap();
 }
+
+/// The metadata's policy configuration sizes the model built to receive the file's tensors: a
+/// forged one (an instruction table of 10^9 × 32) asked for 128 GB before any tensor was
+/// compared. It is refused first, from the file's own size.
+#[test]
+fn a_model_file_whose_metadata_asks_for_a_huge_policy_is_refused_before_building_it() {
+    let m = model();
+    let (named, mut meta): (_, BTreeMap<String, String>) =
+        weights::deserialize(&m.to_bytes(&[]).unwrap(), "mem").unwrap();
+    let mut cfg: serde_json::Value = serde_json::from_str(&meta["flowgate.policy"]).unwrap();
+    cfg["instr_vocab"] = 1_000_000_000.into();
+    meta.insert("flowgate.policy".into(), cfg.to_string());
+    let bytes = weights::serialize(&named, &meta).unwrap();
+    let t0 = std::time::Instant::now();
+    let e = refusal(&bytes);
+    assert!(
+        e.contains("m.safetensors") && e.contains("flowgate.policy") && e.contains("weights"),
+        "{e}"
+    );
+    assert!(t0.elapsed().as_secs() < 10, "{:?}", t0.elapsed());
+}
