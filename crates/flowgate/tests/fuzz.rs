@@ -5,7 +5,7 @@
 //! error or accepted, and what is accepted goes through the instruments, without a panic and
 //! within a deadline per input.
 //!
-//! The budget is fixed: `FLOWGATE_FUZZ_CASES` inputs per target (default 300) from a fixed seed
+//! The budget is fixed: `FLOWGATE_FUZZ_CASES` inputs per target (default 1000) from a fixed seed
 //! (`FLOWGATE_FUZZ_SEED`, default 12), so CI runs the same inputs every time; raise both for a
 //! longer hunt. Each finding is pinned by a regression test named after it (in `hostile.rs`
 //! and the crates' own tests) and its input added to the corpus.
@@ -57,7 +57,11 @@ type Edit = (u8, u32, u32, usize);
 fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
     let mut b = seed.to_vec();
     for &(kind, pos, len, tok) in edits {
-        let at = if b.is_empty() { 0 } else { pos as usize % (b.len() + 1) };
+        let at = if b.is_empty() {
+            0
+        } else {
+            pos as usize % (b.len() + 1)
+        };
         let n = (len as usize % 64).min(b.len() - at.min(b.len()));
         match kind % 6 {
             0 if at < b.len() => b[at] ^= 1 << (len % 8),
@@ -92,7 +96,9 @@ fn mutate_header(file: &[u8], edits: &[Edit]) -> Vec<u8> {
 }
 
 fn corpus(dir: &str) -> Vec<(String, Vec<u8>)> {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz").join(dir);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fuzz")
+        .join(dir);
     let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(&root)
         .unwrap_or_else(|e| panic!("corpus {}: {e}", root.display()))
         .map(|e| {
@@ -115,7 +121,10 @@ fn budget() -> (u32, u64) {
             .and_then(|v| v.parse().ok())
             .unwrap_or(d)
     };
-    (env("FLOWGATE_FUZZ_CASES", 300) as u32, env("FLOWGATE_FUZZ_SEED", 12))
+    (
+        env("FLOWGATE_FUZZ_CASES", 1000) as u32,
+        env("FLOWGATE_FUZZ_SEED", 12),
+    )
 }
 
 /// Runs `target` on `cases` mutations of the corpus `seeds`, each within `deadline`; `target`
@@ -135,7 +144,10 @@ fn fuzz(
         max_shrink_iters: 200,
         ..Config::default()
     });
-    let edits = prop::collection::vec((any::<u8>(), any::<u32>(), any::<u32>(), any::<usize>()), 0..8);
+    let edits = prop::collection::vec(
+        (any::<u8>(), any::<u32>(), any::<u32>(), any::<usize>()),
+        0..8,
+    );
     let strategy = (0..seeds.len(), edits);
     let t0 = Instant::now();
     let accepted = std::cell::Cell::new(0u32);
@@ -195,19 +207,24 @@ fn load(path: &Path) -> bool {
 #[test]
 fn fuzz_interchange_and_returns_csv() {
     let dir = scratch();
-    fuzz("csv", corpus("csv"), Duration::from_secs(5), |bytes, file| {
-        let p = dir.path().join("in.csv");
-        std::fs::write(&p, bytes).unwrap();
-        if file.starts_with("returns") {
-            let rows = measure::screen::read_returns(&p);
-            if let Ok(rows) = &rows {
-                let _ = measure::screen::screen(rows, "F");
+    fuzz(
+        "csv",
+        corpus("csv"),
+        Duration::from_secs(5),
+        |bytes, file| {
+            let p = dir.path().join("in.csv");
+            std::fs::write(&p, bytes).unwrap();
+            if file.starts_with("returns") {
+                let rows = measure::screen::read_returns(&p);
+                if let Ok(rows) = &rows {
+                    let _ = measure::screen::screen(rows, "F");
+                }
+                rows.is_ok()
+            } else {
+                load(&p)
             }
-            rows.is_ok()
-        } else {
-            load(&p)
-        }
-    });
+        },
+    );
 }
 
 #[test]
@@ -218,12 +235,17 @@ fn fuzz_scan_records() {
     // series, a tare and repeats around it.
     let scans = dir.path().join("run/scans");
     std::fs::create_dir_all(&scans).unwrap();
-    fuzz("scan", seeds.clone(), Duration::from_secs(5), |bytes, file| {
-        for (name, b) in &seeds {
-            std::fs::write(scans.join(name), if name == file { bytes } else { b }).unwrap();
-        }
-        load(&scans.join(file)) & load(&dir.path().join("run"))
-    });
+    fuzz(
+        "scan",
+        seeds.clone(),
+        Duration::from_secs(5),
+        |bytes, file| {
+            for (name, b) in &seeds {
+                std::fs::write(scans.join(name), if name == file { bytes } else { b }).unwrap();
+            }
+            load(&scans.join(file)) & load(&dir.path().join("run"))
+        },
+    );
 }
 
 #[test]

@@ -44,7 +44,11 @@ fn within(secs: u64, dir: &Path, args: &[&str]) -> Output {
 fn refused(dir: &Path, args: &[&str]) -> String {
     let o = within(30, dir, args);
     let t = text(&o);
-    assert_eq!(o.status.code(), Some(1), "flowgate {args:?} should fail cleanly:\n{t}");
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "flowgate {args:?} should fail cleanly:\n{t}"
+    );
     assert!(t.contains("error:") && !t.contains("panicked"), "{t}");
     t
 }
@@ -106,7 +110,12 @@ fn run_dir(root: &Path, last: Value, logged: &[Value]) -> PathBuf {
     write(&dir, "scans/iter_000020.json", &scan.to_string());
     let log: String = logged
         .iter()
-        .map(|i| format!("{}\n", json!({"iteration": i, "sigma_mean": 0.25, "sigma_per_task": [0.25]})))
+        .map(|i| {
+            format!(
+                "{}\n",
+                json!({"iteration": i, "sigma_mean": 0.25, "sigma_per_task": [0.25]})
+            )
+        })
         .collect();
     write(&dir, "log.jsonl", &log);
     dir
@@ -118,7 +127,10 @@ fn run_dir(root: &Path, last: Value, logged: &[Value]) -> PathBuf {
 fn counts_near_2_pow_62_are_refused_with_file_row_and_value() {
     let d = tempfile::tempdir().unwrap();
     let big = 1u64 << 62;
-    let s = good_csv().replace("f1,F,1,60,pick,21,30", &format!("f1,F,1,60,pick,{},{big}", big - 9));
+    let s = good_csv().replace(
+        "f1,F,1,60,pick,21,30",
+        &format!("f1,F,1,60,pick,{},{big}", big - 9),
+    );
     write(d.path(), "big.csv", &s);
     for cmd in ["collapse", "rescoring", "survival"] {
         let t = refused(d.path(), &[cmd, "big.csv"]);
@@ -147,11 +159,17 @@ fn a_report_of_wrapping_counts_fails_and_leaves_the_good_report_as_it_was() {
     let before: Vec<(String, Vec<u8>)> = files(&d.path().join("rep"));
     assert!(before.iter().any(|(n, _)| n == "report.md"), "{before:?}");
     let big = 1u64 << 62;
-    let s = good_csv().replace("f1,F,1,60,pick,21,30", &format!("f1,F,1,60,pick,{},{big}", big - 9));
+    let s = good_csv().replace(
+        "f1,F,1,60,pick,21,30",
+        &format!("f1,F,1,60,pick,{},{big}", big - 9),
+    );
     write(d.path(), "big.csv", &s);
     refused(d.path(), &["report", "big.csv", "--out", "rep"]);
     // A report that fails while it draws (here: a window of no scans) leaves it as well.
-    refused(d.path(), &["report", "good.csv", "--out", "rep", "--window", "0"]);
+    refused(
+        d.path(),
+        &["report", "good.csv", "--out", "rep", "--window", "0"],
+    );
     assert_eq!(files(&d.path().join("rep")), before);
 }
 
@@ -175,7 +193,15 @@ fn stats_fisher_with_counts_of_1e9_answers_without_hanging() {
     let d = tempfile::tempdir().unwrap();
     let t = accepted(
         d.path(),
-        &["stats", "fisher", "1000000000", "999900000", "999900000", "1000000000", "--json"],
+        &[
+            "stats",
+            "fisher",
+            "1000000000",
+            "999900000",
+            "999900000",
+            "1000000000",
+            "--json",
+        ],
     );
     let v: Value = serde_json::from_str(&t[..t.rfind('}').unwrap() + 1]).unwrap();
     // scipy.stats.fisher_exact gives 0.0015651473694444282 (tests/oracle.rs checks more).
@@ -195,21 +221,26 @@ fn collapse_window_0_is_refused() {
     let d = tempfile::tempdir().unwrap();
     write(d.path(), "good.csv", &good_csv());
     let t = refused(d.path(), &["collapse", "good.csv", "--window", "0"]);
-    assert!(t.contains("--window 0") && t.contains("at least 1 scan"), "{t}");
+    assert!(
+        t.contains("--window 0") && t.contains("at least 1 scan"),
+        "{t}"
+    );
 }
 
 #[test]
 fn a_duplicated_csv_header_column_is_refused() {
     let d = tempfile::tempdir().unwrap();
-    let s = good_csv().replacen(
-        "kind,instrument\n",
-        "kind,instrument,successes\n",
-        1,
-    );
+    let s = good_csv().replacen("kind,instrument\n", "kind,instrument,successes\n", 1);
     let s = s
         .lines()
         .enumerate()
-        .map(|(i, l)| if i == 0 { l.to_string() } else { format!("{l},0") })
+        .map(|(i, l)| {
+            if i == 0 {
+                l.to_string()
+            } else {
+                format!("{l},0")
+            }
+        })
         .collect::<Vec<_>>()
         .join("\n");
     write(d.path(), "dup.csv", &s);
@@ -225,9 +256,20 @@ fn run_iterations_0_is_refused_before_any_work() {
     let d = tempfile::tempdir().unwrap();
     let t = refused(
         d.path(),
-        &["train", "--pretrained", "nowhere", "--out", "run", "--set", "run.iterations=0"],
+        &[
+            "train",
+            "--pretrained",
+            "nowhere",
+            "--out",
+            "run",
+            "--set",
+            "run.iterations=0",
+        ],
     );
-    assert!(t.contains("run.iterations") && t.contains("at least 1"), "{t}");
+    assert!(
+        t.contains("run.iterations") && t.contains("at least 1"),
+        "{t}"
+    );
     assert!(!d.path().join("run").exists());
 }
 
@@ -238,9 +280,15 @@ fn unbounded_configuration_sizes_are_refused_naming_the_key_before_any_work() {
     let d = tempfile::tempdir().unwrap();
     for (set, key) in [
         ("rollout.slots_per_task=1000000", "rollout.slots_per_task"),
-        ("rollout.slots_per_task=2305843009213693952", "rollout.slots_per_task"),
+        (
+            "rollout.slots_per_task=2305843009213693952",
+            "rollout.slots_per_task",
+        ),
         ("rollout.steps=1000000000000", "rollout.steps"),
-        ("scan.episodes_per_task=1000000000000", "scan.episodes_per_task"),
+        (
+            "scan.episodes_per_task=1000000000000",
+            "scan.episodes_per_task",
+        ),
         ("threads=1000000", "threads"),
         ("policy.hidden=1000000000", "policy.hidden"),
     ] {
@@ -260,8 +308,15 @@ fn unbounded_configuration_sizes_are_refused_naming_the_key_before_any_work() {
 #[test]
 fn eval_envs_100000000_is_refused_before_any_work() {
     let d = tempfile::tempdir().unwrap();
-    for (flag, v) in [("--envs", "100000000"), ("--threads", "1000000"), ("--episodes-per-task", "1000000000000")] {
-        let t = refused(d.path(), &["eval", "--ckpt", "nowhere", "--out", "s.json", flag, v]);
+    for (flag, v) in [
+        ("--envs", "100000000"),
+        ("--threads", "1000000"),
+        ("--episodes-per-task", "1000000000000"),
+    ] {
+        let t = refused(
+            d.path(),
+            &["eval", "--ckpt", "nowhere", "--out", "s.json", flag, v],
+        );
         assert!(t.contains(flag) && t.contains("too large"), "{flag}: {t}");
     }
 }
@@ -271,12 +326,18 @@ fn allocation_iterations_4000000000_finishes_at_once() {
     let d = tempfile::tempdir().unwrap();
     let logged: Vec<Value> = (0..20).map(|i| json!(i)).collect();
     run_dir(d.path(), json!(20), &logged);
-    let t = accepted(d.path(), &["allocation", "r1", "--iterations", "4000000000", "--json"]);
+    let t = accepted(
+        d.path(),
+        &["allocation", "r1", "--iterations", "4000000000", "--json"],
+    );
     let v: Value = serde_json::from_str(&t[..t.rfind('}').unwrap() + 1]).unwrap();
     let r = &v["runs"][0];
     assert_eq!(r["present"], 20);
     assert_eq!(r["missing"], json!([[20, 3_999_999_999u64]]));
-    accepted(d.path(), &["allocation", "r1", "--iterations", "18446744073709551615"]);
+    accepted(
+        d.path(),
+        &["allocation", "r1", "--iterations", "18446744073709551615"],
+    );
 }
 
 #[test]
@@ -301,7 +362,10 @@ fn a_scan_or_log_line_at_iteration_u64_max_is_refused_by_every_reader() {
     let e = tempfile::tempdir().unwrap();
     run_dir(e.path(), json!(20), &[json!(0), json!(u64::MAX)]);
     let t = refused(e.path(), &["allocation", "r1"]);
-    assert!(t.contains("log.jsonl: field `line 2: iteration`") && t.contains("too large"), "{t}");
+    assert!(
+        t.contains("log.jsonl: field `line 2: iteration`") && t.contains("too large"),
+        "{t}"
+    );
 }
 
 // ---- item 8: messages ----
@@ -309,7 +373,10 @@ fn a_scan_or_log_line_at_iteration_u64_max_is_refused_by_every_reader() {
 #[test]
 fn a_count_of_18446744073709551616_is_too_large_not_fractional() {
     let d = tempfile::tempdir().unwrap();
-    let s = good_csv().replace("f1,F,1,60,pick,21,30", "f1,F,1,60,pick,21,18446744073709551616");
+    let s = good_csv().replace(
+        "f1,F,1,60,pick,21,30",
+        "f1,F,1,60,pick,21,18446744073709551616",
+    );
     write(d.path(), "big.csv", &s);
     let t = refused(d.path(), &["collapse", "big.csv"]);
     assert!(
@@ -322,14 +389,21 @@ fn a_count_of_18446744073709551616_is_too_large_not_fractional() {
         .replace("\"iteration\":20", "\"iteration\":18446744073709551616");
     write(d.path(), "scan.json", &rec);
     let t = refused(d.path(), &["collapse", "scan.json"]);
-    assert!(t.contains("field `iteration`") && t.contains("too large"), "{t}");
+    assert!(
+        t.contains("field `iteration`") && t.contains("too large"),
+        "{t}"
+    );
 }
 
 #[test]
 fn a_json_scan_with_a_byte_order_mark_is_read_as_csv_is() {
     let d = tempfile::tempdir().unwrap();
     let dir = run_dir(d.path(), json!(20), &[json!(0)]);
-    for f in ["scans/iter_000000.json", "scans/iter_000020.json", "log.jsonl"] {
+    for f in [
+        "scans/iter_000000.json",
+        "scans/iter_000020.json",
+        "log.jsonl",
+    ] {
         let p = dir.join(f);
         let mut b = "\u{feff}".as_bytes().to_vec();
         b.extend(std::fs::read(&p).unwrap());
@@ -345,7 +419,10 @@ fn a_json_scan_with_a_byte_order_mark_is_read_as_csv_is() {
 fn a_failed_report_leaves_no_empty_out_folder() {
     let d = tempfile::tempdir().unwrap();
     write(d.path(), "good.csv", &good_csv());
-    refused(d.path(), &["report", "good.csv", "--out", "a/b/rep", "--window", "0"]);
+    refused(
+        d.path(),
+        &["report", "good.csv", "--out", "a/b/rep", "--window", "0"],
+    );
     assert!(!d.path().join("a").exists());
     refused(d.path(), &["report", "missing.csv", "--out", "rep"]);
     assert!(!d.path().join("rep").exists());

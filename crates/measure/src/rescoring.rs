@@ -103,7 +103,9 @@ pub fn rescoring(ds: &Dataset) -> Result<RescoringReport> {
             if digests.len() > 1 {
                 let each: Vec<String> = repeats
                     .iter()
-                    .filter_map(|s| Some(format!("{} in {}", s.weights_sha256.as_deref()?, s.source)))
+                    .filter_map(|s| {
+                        Some(format!("{} in {}", s.weights_sha256.as_deref()?, s.source))
+                    })
                     .collect();
                 return Err(Error::Inconsistent {
                     run: run.name.clone(),

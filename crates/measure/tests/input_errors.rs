@@ -322,33 +322,40 @@ fn counts_near_2_pow_62_are_refused_at_their_cell_and_in_every_sum() {
         text.push_str(&format!("r,F,1,{i},t0,0,{},canonical,a\n", 1u64 << 40));
     }
     let (e, s) = csv_err(&text);
-    assert!(matches!(e, Error::CountOverflow { .. }) && s.contains("x.csv row 8193"), "{s}");
+    assert!(
+        matches!(e, Error::CountOverflow { .. }) && s.contains("x.csv row 8193"),
+        "{s}"
+    );
     let mut ds = measure::input::Dataset {
         runs: vec![measure::input::Run {
             name: "r".into(),
             arm: "F".into(),
             seed: 1,
             dir: None,
-            scans: [(0, ScanKind::Tare), (20, ScanKind::Canonical), (40, ScanKind::Canonical)]
-                .iter()
-                .map(|&(iteration, kind)| measure::input::Scan {
-                    iteration,
-                    kind,
-                    instrument: "a".into(),
-                    source: format!("mem:{iteration}"),
-                    protocol_episodes: None,
-                    noise_seed: None,
-                    weights_sha256: None,
-                    tasks: vec![measure::input::TaskCount {
-                        index: Some(0),
-                        name: "t0".into(),
-                        successes: 1,
-                        episodes: u64::MAX - 8,
-                        failed: 0,
-                    }],
-                    incomplete: Vec::new(),
-                })
-                .collect(),
+            scans: [
+                (0, ScanKind::Tare),
+                (20, ScanKind::Canonical),
+                (40, ScanKind::Canonical),
+            ]
+            .iter()
+            .map(|&(iteration, kind)| measure::input::Scan {
+                iteration,
+                kind,
+                instrument: "a".into(),
+                source: format!("mem:{iteration}"),
+                protocol_episodes: None,
+                noise_seed: None,
+                weights_sha256: None,
+                tasks: vec![measure::input::TaskCount {
+                    index: Some(0),
+                    name: "t0".into(),
+                    successes: 1,
+                    episodes: u64::MAX - 8,
+                    failed: 0,
+                }],
+                incomplete: Vec::new(),
+            })
+            .collect(),
         }],
         skipped: Vec::new(),
     };

@@ -117,7 +117,11 @@ fn statistics_agree_with_scipy_and_lifelines() {
         let want = want.as_f64().unwrap();
         let p = fisher_two_sided(t[0], t[1], t[2], t[3]).unwrap();
         // scipy's hypergeometric weights come from log-beta functions, good to ~1e-8 at 10^9.
-        let tol = if t.iter().sum::<u64>() > 1_000_000 { 1e-6 } else { 1e-9 };
+        let tol = if t.iter().sum::<u64>() > 1_000_000 {
+            1e-6
+        } else {
+            1e-9
+        };
         assert!(
             (p - want).abs() <= tol * want.max(1e-12),
             "fisher {t:?}: ours {p}, scipy {want}"

@@ -186,11 +186,18 @@ pub fn memory_needs(cfg: &Config, spec: &envs::SuiteSpec, usage: Use) -> Vec<Nee
     let weights = policy_weights(p, spec.obs_dim);
     let s = &cfg.scan;
     let mut needs = vec![
-        Need {
-            // Weights, and for training their gradients and two Adam moments.
-            what: "the policy's parameters (with gradients and optimizer moments when training)",
-            keys: "policy.hidden, policy.depth, policy.instr_vocab",
-            bytes: weights * if usage == Use::Eval { 4.0 } else { 16.0 },
+        match usage {
+            Use::Eval => Need {
+                what: "the policy's parameters",
+                keys: "policy.hidden, policy.depth, policy.instr_vocab",
+                bytes: 4.0 * weights,
+            },
+            // Weights, their gradients and two Adam moments.
+            _ => Need {
+                what: "the policy's parameters, gradients and optimizer moments",
+                keys: "policy.hidden, policy.depth, policy.instr_vocab",
+                bytes: 16.0 * weights,
+            },
         },
         Need {
             what: "the scan's lanes and outcomes",
@@ -340,7 +347,10 @@ mod tests {
         let spec = envs::Suite::spec(&suite).clone();
         let cfg = Config::default();
         for usage in [Use::Pretrain, Use::Train, Use::Eval] {
-            let total: f64 = memory_needs(&cfg, &spec, usage).iter().map(|n| n.bytes).sum();
+            let total: f64 = memory_needs(&cfg, &spec, usage)
+                .iter()
+                .map(|n| n.bytes)
+                .sum();
             assert!(total < 1e9, "{usage:?}: {total}");
             assert!(check_memory_within(&cfg, &spec, usage, 24e9).is_ok());
         }
@@ -351,7 +361,9 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("rollout.slots_per_task") && e.contains("GiB") && e.contains("rollout buffer"),
+            e.contains("rollout.slots_per_task")
+                && e.contains("GiB")
+                && e.contains("rollout buffer"),
             "{e}"
         );
         // A scan of those weights does not hold the rollout buffer.
@@ -362,7 +374,10 @@ mod tests {
         let e = check_memory_within(&wide, &spec, Use::Eval, 24e9)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("policy.hidden") && e.contains("parameters"), "{e}");
+        assert!(
+            e.contains("policy.hidden") && e.contains("parameters"),
+            "{e}"
+        );
     }
 
     /// The weights counted without building the policy are its variables' values less the
@@ -379,10 +394,14 @@ mod tests {
                 value_hidden: vec![8, 4],
                 ..Default::default()
             };
-            let m = crate::model::PolicyModel::new(&cfg, policy::optim::Precision::Fp32, 1).unwrap();
+            let m =
+                crate::model::PolicyModel::new(&cfg, policy::optim::Precision::Fp32, 1).unwrap();
             let have: f64 = m.named().iter().map(|(_, t)| t.numel() as f64).sum();
             let w = policy_weights(&cfg, 5);
-            assert!(w <= have && 2.0 * w >= have, "{hidden}x{depth}: {w} vs {have}");
+            assert!(
+                w <= have && 2.0 * w >= have,
+                "{hidden}x{depth}: {w} vs {have}"
+            );
         }
     }
 }

@@ -43,13 +43,21 @@ fn refusal(bytes: &[u8]) -> String {
 fn an_extra_tensor_in_a_model_file_is_refused() {
     let m = model();
     for name in ["trunk.l9.weight", "bogus"] {
-        let bytes = edited(&m, |n| n.push((name.into(), Tensor::zeros([3], (Kind::Float, tch::Device::Cpu)))));
+        let bytes = edited(&m, |n| {
+            n.push((
+                name.into(),
+                Tensor::zeros([3], (Kind::Float, tch::Device::Cpu)),
+            ))
+        });
         let e = refusal(&bytes);
         assert!(e.contains("m.safetensors") && e.contains(name), "{e}");
     }
     // The arm's tensors are not the policy's to refuse.
     let bytes = edited(&m, |n| {
-        n.push(("controller.rnd.l0.weight".into(), Tensor::zeros([3], (Kind::Float, tch::Device::Cpu))))
+        n.push((
+            "controller.rnd.l0.weight".into(),
+            Tensor::zeros([3], (Kind::Float, tch::Device::Cpu)),
+        ))
     });
     let (_, extra) = PolicyModel::from_bytes(&bytes, "m.safetensors", None).unwrap();
     assert_eq!(extra.len(), 1);

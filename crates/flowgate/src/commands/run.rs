@@ -208,7 +208,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     for (flag, key, v) in [
         ("--envs", "scan.envs", a.envs),
         ("--threads", "scan.threads", a.threads),
-        ("--episodes-per-task", "scan.episodes_per_task", a.episodes_per_task),
+        (
+            "--episodes-per-task",
+            "scan.episodes_per_task",
+            a.episodes_per_task,
+        ),
     ] {
         if let Some(v) = v {
             train::limits::check_flag(flag, key, v as u64)?;

@@ -126,7 +126,9 @@ mod tests {
             .contains("too large"));
         assert!(check_iteration(u64::MAX).unwrap_err().contains("too large"));
         let big: Value = serde_json::from_str("18446744073709551616").unwrap();
-        assert!(json_uint(&big, u64::MAX, "x").unwrap_err().contains("too large"));
+        assert!(json_uint(&big, u64::MAX, "x")
+            .unwrap_err()
+            .contains("too large"));
         let frac: Value = serde_json::from_str("2.5").unwrap();
         assert!(json_uint(&frac, 9, "x")
             .unwrap_err()

@@ -56,7 +56,11 @@ pub fn read_scan_record(path: &Path) -> Result<ScanRecord> {
     let rec: ScanRecord = serde_json::from_str(&text).map_err(|source| {
         // serde reads a whole number past u64 as a float and then calls it one; say what it is.
         match bounds::oversized_integer(&value).filter(|_| source.is_data()) {
-            Some((at, v)) => field(path, at, format!("{v} is too large (more than {})", u64::MAX)),
+            Some((at, v)) => field(
+                path,
+                at,
+                format!("{v} is too large (more than {})", u64::MAX),
+            ),
             None => Error::Json {
                 path: path.to_path_buf(),
                 source,

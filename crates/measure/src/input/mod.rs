@@ -62,11 +62,14 @@ impl Scan {
     }
     /// Successes and episodes of all tasks together (checked sums, see [`bounds::add_count`]).
     pub fn totals(&self) -> Result<(u64, u64)> {
-        bounds::add_counts(
-            self.tasks
-                .iter()
-                .map(|t| (t.successes, t.episodes, t.name.as_str(), self.source.as_str())),
-        )
+        bounds::add_counts(self.tasks.iter().map(|t| {
+            (
+                t.successes,
+                t.episodes,
+                t.name.as_str(),
+                self.source.as_str(),
+            )
+        }))
     }
     pub fn task(&self, name: &str) -> Option<&TaskCount> {
         self.tasks.iter().find(|t| t.name == name)

@@ -323,7 +323,12 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
         // An actual scan: the tare of the first run, the scan every threshold is read against
         // (its sums already passed the checks of collapse's tare lookup).
         let totals = crate::input::bounds::add_counts(r.tasks.iter().map(|t| {
-            (t.tare.successes, t.tare.episodes, t.name.as_str(), r.tare.source.as_str())
+            (
+                t.tare.successes,
+                t.tare.episodes,
+                t.name.as_str(),
+                r.tare.source.as_str(),
+            )
         }));
         if let Some((k, n, w)) = totals
             .ok()

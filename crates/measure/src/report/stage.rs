@@ -71,7 +71,8 @@ impl Staged {
         names.sort_by_key(|n| (last(n), n.clone()));
         for n in &names {
             let to = self.out.join(n);
-            std::fs::rename(self.dir.join(n), &to).map_err(|e| Error::io("move into place", to, e))?;
+            std::fs::rename(self.dir.join(n), &to)
+                .map_err(|e| Error::io("move into place", to, e))?;
         }
         self.published = true;
         std::fs::remove_dir_all(&self.dir).map_err(|e| Error::io("remove", &self.dir, e))

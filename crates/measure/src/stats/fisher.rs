@@ -248,7 +248,9 @@ mod tests {
         let v = p(1_000_000_000, 999_900_000, 999_900_000, 1_000_000_000);
         assert!((v / 0.0015651473694444282 - 1.0).abs() < 1e-6, "{v}");
         assert!(t0.elapsed().as_secs_f64() < 30.0, "{:?}", t0.elapsed());
-        let e = fisher_two_sided(u64::MAX, u64::MAX, 1, 1).unwrap_err().to_string();
+        let e = fisher_two_sided(u64::MAX, u64::MAX, 1, 1)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("2^40"), "{e}");
         let e = fisher_min_attainable(u64::MAX, 3).unwrap_err().to_string();
         assert!(e.contains("at most 10000"), "{e}");
@@ -262,9 +264,15 @@ mod tests {
     fn near_ties_of_large_tables_match_high_precision_values() {
         let g = 1_000_000_000;
         let v = p(10, g, 20, g);
-        assert!((v / 0.098_737_144_187_045_118_83 - 1.0).abs() < 1e-12, "{v}");
+        assert!(
+            (v / 0.098_737_144_187_045_12 - 1.0).abs() < 1e-12,
+            "{v}"
+        );
         let v = p(3, g, 0, g);
-        assert!((v / 0.249_999_999_625_000_002_06 - 1.0).abs() < 1e-12, "{v}");
+        assert!(
+            (v / 0.249_999_999_625 - 1.0).abs() < 1e-12,
+            "{v}"
+        );
     }
 
     #[test]
@@ -276,7 +284,10 @@ mod tests {
                     brute = brute.min(p(x1, n1 - x1, x2, n2 - x2));
                 }
             }
-            assert!(close(fisher_min_attainable(n1, n2).unwrap(), brute), "{n1} {n2}");
+            assert!(
+                close(fisher_min_attainable(n1, n2).unwrap(), brute),
+                "{n1} {n2}"
+            );
         }
     }
 }
