@@ -264,15 +264,9 @@ mod tests {
     fn near_ties_of_large_tables_match_high_precision_values() {
         let g = 1_000_000_000;
         let v = p(10, g, 20, g);
-        assert!(
-            (v / 0.098_737_144_187_045_12 - 1.0).abs() < 1e-12,
-            "{v}"
-        );
+        assert!((v / 0.098_737_144_187_045_12 - 1.0).abs() < 1e-12, "{v}");
         let v = p(3, g, 0, g);
-        assert!(
-            (v / 0.249_999_999_625 - 1.0).abs() < 1e-12,
-            "{v}"
-        );
+        assert!((v / 0.249_999_999_625 - 1.0).abs() < 1e-12, "{v}");
     }
 
     #[test]
