@@ -14,9 +14,14 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+mod style;
+
+use style::{key_strokes, marker_vertices, BackendCoord};
+pub use style::{seed_style, Dash, Marker, DASHES, MARKERS};
+
 use crate::error::{Error, Result};
 
-static FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../../../../assets/fonts/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
 
 fn register_font() {
@@ -74,9 +79,23 @@ pub struct Series {
     pub color: Option<Rgb>,
     /// Line width in pixels (0 means 2).
     pub width: u32,
-    pub dashed: bool,
-    /// Draw a dot at each point.
+    pub dash: Dash,
+    /// Draw `marker` at each point (and in the legend key).
     pub markers: bool,
+    pub marker: Marker,
+}
+
+impl Series {
+    /// The same series in the `k`-th seed style of its arm ([`seed_style`]), markers on.
+    pub fn seed_styled(self, k: usize) -> Series {
+        let (dash, marker) = seed_style(k);
+        Series {
+            dash,
+            marker,
+            markers: true,
+            ..self
+        }
+    }
 }
 
 impl Series {
@@ -424,33 +443,45 @@ where
         let style = c.stroke_width(width);
         let runs = drawable_runs(&pts, p.log_y, &mut dropped);
         for (k, run) in runs.iter().enumerate() {
-            let labelled = k == 0 && s.label.is_some();
-            if s.dashed {
-                let anno = chart
-                    .draw_series(DashedLineSeries::new(run.clone(), 8, 5, style))
-                    .map_err(|e| e.to_string())?;
-                if labelled {
-                    anno.label(s.label.clone().unwrap_or_default())
-                        .legend(move |(x, y)| {
-                            // Two short segments, so the key reads as dashed.
-                            EmptyElement::at((x, y))
-                                + PathElement::new(vec![(0, 0), (7, 0)], style)
-                                + PathElement::new(vec![(12, 0), (19, 0)], style)
-                        });
-                }
-            } else {
-                let anno = chart
+            let anno = match s.dash.pattern() {
+                Some((on, off)) => chart
+                    .draw_series(DashedLineSeries::new(run.clone(), on, off, style))
+                    .map_err(|e| e.to_string())?,
+                None => chart
                     .draw_series(LineSeries::new(run.clone(), style))
-                    .map_err(|e| e.to_string())?;
-                if labelled {
-                    anno.label(s.label.clone().unwrap_or_default())
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+                    .map_err(|e| e.to_string())?,
+            };
+            if k == 0 {
+                if let Some(l) = &s.label {
+                    // The key: the stroke pattern, with the marker in the middle (an empty
+                    // polygon, which draws nothing, when the series has none).
+                    let [a, b, d, e] = key_strokes(s.dash);
+                    let mark: Vec<BackendCoord> = match s.markers {
+                        true => marker_vertices(s.marker)
+                            .into_iter()
+                            .map(|(u, v)| (u + 12, v))
+                            .collect(),
+                        false => Vec::new(),
+                    };
+                    anno.label(l.clone()).legend(move |(x, y)| {
+                        EmptyElement::at((x, y))
+                            + PathElement::new(a.clone(), style)
+                            + PathElement::new(b.clone(), style)
+                            + PathElement::new(d.clone(), style)
+                            + PathElement::new(e.clone(), style)
+                            + Polygon::new(mark.clone(), c.filled())
+                    });
+                    has_legend = true;
                 }
             }
-            has_legend |= labelled;
-            if s.markers {
+        }
+        if s.markers {
+            // On the data points, not on the corners a step function adds.
+            for run in drawable_runs(&s.points, p.log_y, &mut 0) {
                 chart
-                    .draw_series(run.iter().map(|&q| Circle::new(q, 3, c.filled())))
+                    .draw_series(run.into_iter().map(|q| {
+                        EmptyElement::at(q) + Polygon::new(marker_vertices(s.marker), c.filled())
+                    }))
                     .map_err(|e| e.to_string())?;
             }
         }
@@ -501,132 +532,4 @@ where
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn step_points_hold_value_until_next_x() {
-        let s = step_points(&[(0.0, 1.0), (20.0, 0.5), (40.0, 0.25)]);
-        assert_eq!(
-            s,
-            vec![
-                (0.0, 1.0),
-                (20.0, 1.0),
-                (20.0, 0.5),
-                (40.0, 0.5),
-                (40.0, 0.25)
-            ]
-        );
-    }
-
-    #[test]
-    fn ticks_have_no_float_noise() {
-        assert_eq!(tick(20.0), "20");
-        assert_eq!(tick(0.30000000000000004), "0.3");
-        assert_eq!(tick(0.0), "0");
-        assert_eq!(tick(-0.0), "0");
-        assert_eq!(tick(1e-4), "1e-4");
-        assert_eq!(tick(2.5e-5), "2.5e-5");
-        assert_eq!(tick(0.0025), "0.0025");
-    }
-
-    #[test]
-    fn log_axis_splits_at_non_positive_points() {
-        let mut d = 0;
-        let r = drawable_runs(
-            &[(0.0, 1.0), (1.0, 0.0), (2.0, 2.0), (3.0, 3.0)],
-            true,
-            &mut d,
-        );
-        assert_eq!(d, 1);
-        assert_eq!(r, vec![vec![(0.0, 1.0)], vec![(2.0, 2.0), (3.0, 3.0)]]);
-    }
-
-    #[test]
-    fn renders_png_atomically_with_bands_steps_and_log_axis() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("fig.png");
-        let fig = Figure {
-            width: 900,
-            height: 400,
-            cols: 2,
-            panels: vec![
-                Panel {
-                    title: "curves".into(),
-                    x_label: "iteration".into(),
-                    y_label: "success".into(),
-                    series: vec![Series {
-                        band: vec![(0.0, 0.5, 0.7), (20.0, 0.4, 0.6), (40.0, 0.45, 0.65)],
-                        markers: true,
-                        ..Series::line("run", vec![(0.0, 0.6), (20.0, 0.5), (40.0, 0.55)])
-                    }],
-                    hlines: vec![HLine {
-                        y: 0.648,
-                        label: Some("tare".into()),
-                        dashed: true,
-                        ..HLine::default()
-                    }],
-                    legend: true,
-                    ..Panel::default()
-                },
-                Panel {
-                    title: "movement".into(),
-                    log_y: true,
-                    series: vec![
-                        Series::step("km", vec![(0.0, 1.0), (20.0, 0.5)]),
-                        Series::line("frozen", vec![(0.0, 0.0), (20.0, 0.0)]),
-                    ],
-                    legend: true,
-                    ..Panel::default()
-                },
-            ],
-        };
-        let r = fig.save_png(&path).unwrap();
-        assert_eq!(r.dropped_nonpositive, 2);
-        let bytes = std::fs::read(&path).unwrap();
-        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
-        // Only the target is left behind.
-        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
-        assert_eq!(names.len(), 1);
-    }
-
-    #[test]
-    fn invalid_range_is_an_error_naming_the_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("bad.png");
-        let fig = Figure {
-            width: 300,
-            height: 200,
-            cols: 1,
-            panels: vec![Panel {
-                title: "t".into(),
-                y_range: Some((1.0, 1.0)),
-                ..Panel::default()
-            }],
-        };
-        let e = fig.save_png(&path).unwrap_err().to_string();
-        assert!(e.contains("bad.png") && e.contains("invalid range"), "{e}");
-        assert!(!path.exists());
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
-    }
-
-    #[test]
-    fn legend_goes_to_the_emptiest_corner() {
-        let mut p = Panel {
-            legend: true,
-            ..Panel::default()
-        };
-        // A curve that falls from the upper left to the lower right leaves the other two corners free;
-        // a tare line at the bottom then rules out the lower left.
-        p.series
-            .push(Series::line("falling", vec![(0.0, 1.0), (1.0, 0.0)]));
-        let c = legend_corner(&p, (0.0, 1.0), (0.0, 1.0));
-        assert!(matches!(c, SeriesLabelPosition::LowerLeft), "{c:?}");
-        p.hlines.push(HLine {
-            y: 0.05,
-            ..HLine::default()
-        });
-        let c = legend_corner(&p, (0.0, 1.0), (0.0, 1.0));
-        assert!(matches!(c, SeriesLabelPosition::UpperRight), "{c:?}");
-    }
-}
+mod tests;
