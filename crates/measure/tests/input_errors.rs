@@ -352,6 +352,7 @@ fn counts_near_2_pow_62_are_refused_at_their_cell_and_in_every_sum() {
                     successes: 1,
                     episodes: u64::MAX - 8,
                     failed: 0,
+                    returns: None,
                 }],
                 incomplete: Vec::new(),
             })
