@@ -10,16 +10,12 @@ use policy::weights;
 use tch::{Kind, Tensor};
 use train::model::PolicyModel;
 
+mod common;
+
+/// The CI-sized policy on 4-long observations and 2-dimensional actions.
 fn model() -> PolicyModel {
-    let cfg = policy::PolicyConfig {
-        obs_dim: 4,
-        act_dim: 2,
-        hidden: 16,
-        depth: 1,
-        prefix_dim: 8,
-        value_hidden: vec![8],
-        ..Default::default()
-    };
+    let mut cfg = common::tiny(&[]).policy;
+    (cfg.obs_dim, cfg.act_dim) = (4, 2);
     PolicyModel::new(&cfg, Precision::Fp32, 1).unwrap()
 }
 
