@@ -7,10 +7,13 @@
 //!
 //! The budget is fixed: `FLOWGATE_FUZZ_CASES` inputs per target (default 1000) from a fixed seed
 //! (`FLOWGATE_FUZZ_SEED`, default 12), so CI runs the same inputs every time; raise both for a
-//! longer hunt. Each finding is pinned by a regression test named after it (in `hostile.rs`
+//! longer hunt. A failure prints its input; an abort leaves it in
+//! `target/tmp/fuzz-<target>-last-input`. Each finding is pinned by a regression test named after it (in `hostile.rs`
 //! and the crates' own tests) and its input added to the corpus.
 
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use proptest::prelude::*;
@@ -51,8 +54,49 @@ const TOKENS: &[&str] = &[
     "\"data_offsets\":[0,",
 ];
 
+/// Numbers a mutation may put in place of a number of the input: the edges of every bound the
+/// readers and the configuration have, and of the integer types.
+const NUMBERS: &[&str] = &[
+    "0",
+    "1",
+    "-1",
+    "1024",
+    "1025",
+    "4096",
+    "4097",
+    "100001",
+    "1000000",
+    "4000000000",
+    "1099511627776",
+    "1099511627777",
+    "9007199254740993",
+    "2305843009213693952",
+    "4611686018427387904",
+    "9223372036854775807",
+    "18446744073709551615",
+    "18446744073709551616",
+    "1e12",
+    "2.5",
+];
+
 /// One mutation: (kind, position, length or byte, token index).
 type Edit = (u8, u32, u32, usize);
+
+/// The byte ranges of the runs of ASCII digits in `b`.
+fn numbers(b: &[u8]) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < b.len() {
+        if b[i].is_ascii_digit() {
+            let j = i + b[i..].iter().take_while(|c| c.is_ascii_digit()).count();
+            out.push((i, j));
+            i = j;
+        } else {
+            i += 1;
+        }
+    }
+    out
+}
 
 fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
     let mut b = seed.to_vec();
@@ -63,7 +107,7 @@ fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
             pos as usize % (b.len() + 1)
         };
         let n = (len as usize % 64).min(b.len() - at.min(b.len()));
-        match kind % 6 {
+        match kind % 9 {
             0 if at < b.len() => b[at] ^= 1 << (len % 8),
             1 if at < b.len() => b[at] = len as u8,
             2 => {
@@ -77,6 +121,14 @@ fn mutate(seed: &[u8], edits: &[Edit]) -> Vec<u8> {
                 let chunk: Vec<u8> = b[at..at + n].to_vec();
                 let to = (len as usize).wrapping_mul(31) % (b.len() + 1);
                 b.splice(to..to, chunk);
+            }
+            // Most of what a reader checks is a number: replace one (three times as likely).
+            5..=7 => {
+                let runs = numbers(&b);
+                if !runs.is_empty() {
+                    let (i, j) = runs[pos as usize % runs.len()];
+                    b.splice(i..j, NUMBERS[tok % NUMBERS.len()].bytes());
+                }
             }
             _ => b.truncate(at),
         }
@@ -127,16 +179,35 @@ fn budget() -> (u32, u64) {
     )
 }
 
+/// The input as text for a failure message (lossy, at most 4000 characters).
+fn show(input: &[u8]) -> String {
+    String::from_utf8_lossy(input).chars().take(4000).collect()
+}
+
 /// Runs `target` on `cases` mutations of the corpus `seeds`, each within `deadline`; `target`
 /// says whether it accepted the input (the count is printed, to show the mutations reach past
-/// the first check).
-fn fuzz(
-    name: &str,
-    seeds: Vec<(String, Vec<u8>)>,
-    deadline: Duration,
-    target: impl Fn(&[u8], &str) -> bool,
-) {
+/// the first check). The target runs on a worker thread, so that a hang fails the test with its
+/// input instead of stalling it, and a panic is caught and shrunk to a small input.
+fn fuzz<F>(name: &str, seeds: Vec<(String, Vec<u8>)>, deadline: Duration, target: F)
+where
+    F: Fn(&[u8], &str) -> bool + Send + 'static,
+{
     let (cases, seed) = budget();
+    let (to_worker, inputs) = mpsc::channel::<(Vec<u8>, String)>();
+    let (answer, answers) = mpsc::channel::<Result<bool, String>>();
+    std::thread::spawn(move || {
+        for (input, file) in inputs {
+            let r = catch_unwind(AssertUnwindSafe(|| target(&input, &file))).map_err(|p| {
+                p.downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_default()
+            });
+            if answer.send(r).is_err() {
+                break;
+            }
+        }
+    });
     let mut runner = TestRunner::new(Config {
         cases,
         rng_seed: RngSeed::Fixed(seed),
@@ -146,9 +217,10 @@ fn fuzz(
     });
     let edits = prop::collection::vec(
         (any::<u8>(), any::<u32>(), any::<u32>(), any::<usize>()),
-        0..8,
+        1..5,
     );
     let strategy = (0..seeds.len(), edits);
+    let last = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("fuzz-{name}-last-input"));
     let t0 = Instant::now();
     let accepted = std::cell::Cell::new(0u32);
     let result = runner.run(&strategy, |(i, edits)| {
@@ -158,15 +230,29 @@ fn fuzz(
         } else {
             mutate(bytes, &edits)
         };
-        let start = Instant::now();
-        if target(&input, file) {
-            accepted.set(accepted.get() + 1);
+        // Kept on disk until the next input: what an abort (e.g. a failed allocation) leaves to
+        // reproduce it with.
+        std::fs::write(&last, &input).unwrap();
+        to_worker.send((input.clone(), file.clone())).unwrap();
+        match answers.recv_timeout(deadline) {
+            Ok(Ok(ok)) => accepted.set(accepted.get() + u32::from(ok)),
+            Ok(Err(panic)) => prop_assert!(
+                false,
+                "{name}: a mutation of {file} panicked: {panic}\ninput:\n{}",
+                show(&input)
+            ),
+            // The worker is stuck and cannot be stopped or given another input: no shrinking,
+            // the input as it is, and the test process ends here.
+            Err(_) => {
+                eprintln!(
+                    "{name}: a mutation of {file} got no answer in {deadline:?} (a hang); it is in \
+                     {}\ninput:\n{}",
+                    last.display(),
+                    show(&input)
+                );
+                std::process::exit(101);
+            }
         }
-        let took = start.elapsed();
-        prop_assert!(
-            took < deadline,
-            "{name}: a mutation of {file} took {took:?} (deadline {deadline:?})"
-        );
         Ok(())
     });
     if let Err(e) = result {
@@ -211,7 +297,7 @@ fn fuzz_interchange_and_returns_csv() {
         "csv",
         corpus("csv"),
         Duration::from_secs(5),
-        |bytes, file| {
+        move |bytes, file| {
             let p = dir.path().join("in.csv");
             std::fs::write(&p, bytes).unwrap();
             if file.starts_with("returns") {
@@ -235,11 +321,14 @@ fn fuzz_scan_records() {
     // series, a tare and repeats around it.
     let scans = dir.path().join("run/scans");
     std::fs::create_dir_all(&scans).unwrap();
+    // And its log, so that allocation reads the run too.
+    let (_, log) = &corpus("log")[0];
+    std::fs::write(dir.path().join("run/log.jsonl"), log).unwrap();
     fuzz(
         "scan",
         seeds.clone(),
         Duration::from_secs(5),
-        |bytes, file| {
+        move |bytes, file| {
             for (name, b) in &seeds {
                 std::fs::write(scans.join(name), if name == file { bytes } else { b }).unwrap();
             }
@@ -256,11 +345,16 @@ fn fuzz_iteration_logs() {
     for (name, b) in corpus("scan") {
         std::fs::write(run.join("scans").join(name), b).unwrap();
     }
-    fuzz("log", corpus("log"), Duration::from_secs(5), |bytes, _| {
-        let p = run.join("log.jsonl");
-        std::fs::write(&p, bytes).unwrap();
-        measure::allocation::read_log(&p).is_ok() && load(&run)
-    });
+    fuzz(
+        "log",
+        corpus("log"),
+        Duration::from_secs(5),
+        move |bytes, _| {
+            let p = run.join("log.jsonl");
+            std::fs::write(&p, bytes).unwrap();
+            measure::allocation::read_log(&p).is_ok() && load(&run)
+        },
+    );
 }
 
 #[test]
@@ -276,7 +370,7 @@ fn fuzz_run_configurations_and_campaign_files() {
         }
     }
     let out = scratch();
-    fuzz("config", seeds, Duration::from_secs(10), |bytes, _| {
+    fuzz("config", seeds, Duration::from_secs(10), move |bytes, _| {
         let Ok(text) = std::str::from_utf8(bytes) else {
             return false;
         };

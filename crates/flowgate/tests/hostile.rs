@@ -445,3 +445,80 @@ fn the_rescoring_error_names_the_files() {
         "{t}"
     );
 }
+
+// ---- fuzz findings: inputs `tests/fuzz.rs` found on the old main, in tests/fuzz/findings/ ----
+
+fn finding(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fuzz/findings")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+/// `example.csv` with one repeat scan's `episodes` set to u64::MAX: the scan's total overflowed
+/// ("attempt to add with overflow" in debug) in rescoring and collapse.
+#[test]
+fn fuzz_finding_a_repeat_scan_of_u64_max_episodes_overflowed_its_total() {
+    let d = tempfile::tempdir().unwrap();
+    let f = finding("csv_repeat_episodes_u64_max.csv");
+    for cmd in ["rescoring", "collapse"] {
+        let t = refused(d.path(), &[cmd, &f]);
+        assert!(
+            t.contains("row 11 (line 12), column `episodes`: 18446744073709551615 is too large"),
+            "{cmd}: {t}"
+        );
+    }
+}
+
+/// `example.csv` with one canonical scan's `episodes` set to u64::MAX: the pooled sums
+/// overflowed.
+#[test]
+fn fuzz_finding_a_canonical_scan_of_u64_max_episodes_overflowed_the_pooled_sums() {
+    let d = tempfile::tempdir().unwrap();
+    let f = finding("csv_canonical_episodes_u64_max.csv");
+    for cmd in ["collapse", "survival", "report"] {
+        let mut args = vec![cmd, f.as_str()];
+        if cmd == "report" {
+            args.extend(["--out", "rep"]);
+        }
+        let t = refused(d.path(), &args);
+        assert!(
+            t.contains("row 9 (line 10), column `episodes`: 18446744073709551615 is too large"),
+            "{cmd}: {t}"
+        );
+    }
+    assert!(!d.path().join("rep").exists());
+}
+
+/// A canonical scan at iteration 9223372036854775807 beside a log: allocation listed every
+/// missing iteration up to it (a hang, then a 17 GB allocation that aborted). Refused now; and
+/// at an iteration within the bound, the missing ones are ranges, read in no time.
+#[test]
+fn fuzz_finding_a_scan_at_iteration_i64_max_made_allocation_list_every_missing_iteration() {
+    let d = tempfile::tempdir().unwrap();
+    let corpus = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz");
+    let run = d.path().join("run");
+    std::fs::create_dir_all(run.join("scans")).unwrap();
+    for e in std::fs::read_dir(corpus.join("scan")).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, run.join("scans").join(p.file_name().unwrap())).unwrap();
+    }
+    std::fs::copy(corpus.join("log/log.jsonl"), run.join("log.jsonl")).unwrap();
+    let found = std::fs::read_to_string(finding("scan_iteration_i64_max.json")).unwrap();
+    std::fs::write(run.join("scans/iter_000003.json"), &found).unwrap();
+    let t = refused(d.path(), &["allocation", "run"]);
+    assert!(
+        t.contains("iter_000003.json: field `iteration`: 9223372036854775807 is too large"),
+        "{t}"
+    );
+    let within = found.replace("9223372036854775807", "4000000000");
+    std::fs::write(run.join("scans/iter_000003.json"), within).unwrap();
+    let t = accepted(d.path(), &["allocation", "run", "--json"]);
+    let v: Value = serde_json::from_str(&t[..t.rfind('}').unwrap() + 1]).unwrap();
+    assert_eq!(
+        v["runs"][0]["missing"],
+        json!([[2, 3_999_999_999u64]]),
+        "{t}"
+    );
+}
