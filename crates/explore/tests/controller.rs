@@ -395,16 +395,24 @@ fn no_gradient_from_the_controller_reaches_the_policy_or_its_critic() {
     c.begin_buffer(0, b as usize);
     let mut feats = Vec::new();
     let mut values = Vec::new();
+    // Sampling records no graph; the update's replay does. Features and values attached to
+    // the graph are what a careless controller could leak gradients through.
+    let mut attached = |rng: &mut ChaCha8Rng| {
+        let obs = normals(rng, &[b, 6]);
+        let s = p
+            .sample(
+                &obs,
+                &instr,
+                Sigma::PerRow(&sigma),
+                &normals(rng, &[b, 11, 8, 4]),
+                None,
+            )
+            .unwrap();
+        p.evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+            .unwrap()
+    };
     // Give every policy parameter a gradient first, so "untouched" is a real comparison.
-    let s0 = p
-        .sample(
-            &normals(&mut rng, &[b, 6]),
-            &instr,
-            Sigma::PerRow(&sigma),
-            &normals(&mut rng, &[b, 11, 8, 4]),
-            None,
-        )
-        .unwrap();
+    let s0 = attached(&mut rng);
     (s0.logprob.sum(Kind::Float) + s0.value.sum(Kind::Float) + s0.features.sum(Kind::Float))
         .backward();
     let snapshot: Vec<(String, Vec<u8>, Option<Vec<u8>>)> = vs
@@ -417,16 +425,7 @@ fn no_gradient_from_the_controller_reaches_the_policy_or_its_critic() {
         .collect();
     assert!(snapshot.iter().any(|(_, _, g)| g.is_some()));
     for _ in 0..4 {
-        // Sampled with the autograd graph on: the features and values are attached to it.
-        let s = p
-            .sample(
-                &normals(&mut rng, &[b, 6]),
-                &instr,
-                Sigma::PerRow(&sigma),
-                &normals(&mut rng, &[b, 11, 8, 4]),
-                None,
-            )
-            .unwrap();
+        let s = attached(&mut rng);
         assert!(s.features.requires_grad() && s.value.requires_grad());
         observe(&mut c, &s.features, &s.value);
         feats.push(s.features);
