@@ -319,6 +319,17 @@ fn eval_envs_100000000_is_refused_before_any_work() {
         );
         assert!(t.contains(flag) && t.contains("too large"), "{flag}: {t}");
     }
+    // `flowgate bench` (the speed merge) takes the same bounds before it builds anything.
+    for (flag, v) in [
+        ("--threads", "1,1000000"),
+        ("--train-iterations", "1000000000000"),
+    ] {
+        let t = refused(
+            d.path(),
+            &["bench", "--size", "tiny", "--python", "none", flag, v],
+        );
+        assert!(t.contains(flag) && t.contains("too large"), "{flag}: {t}");
+    }
 }
 
 #[test]

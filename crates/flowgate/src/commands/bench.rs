@@ -258,12 +258,14 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
             })
         })
         .collect::<anyhow::Result<_>>()?;
-    if a.threads.is_empty() || a.threads.contains(&0) {
-        bail!(
-            "--threads: needs positive thread counts, got {:?}",
-            a.threads
-        );
+    if a.threads.is_empty() {
+        bail!("--threads: needs at least one thread count");
     }
+    // The same bounds as the configuration's sizes (docs/training.md, "Limits").
+    for &t in &a.threads {
+        train::limits::check_flag("--threads", "threads", t as u64)?;
+    }
+    train::limits::check_flag("--train-iterations", "run.iterations", a.train_iterations)?;
     if !["all", "sample", "none"].contains(&a.compile.as_str()) {
         bail!(
             "--compile: unknown value {:?} (all, sample or none)",
