@@ -22,6 +22,7 @@ pub const SIZE_LIMITS: &[(&str, u64)] = &[
     ("suite.bridge.max_restarts", 1_000_000),
     ("suite.bridge.healthy_steps", 1_000_000_000),
     ("suite.bridge.variations", 1_000_000),
+    ("suite.mujoco.horizon", 1_000_000),
     ("policy.obs_dim", 1 << 24),
     ("policy.act_dim", 4096),
     ("policy.chunk", 1024),
