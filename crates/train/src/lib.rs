@@ -6,6 +6,7 @@ pub mod config;
 pub mod dataset;
 pub mod demos;
 pub mod error;
+pub mod limits;
 pub mod model;
 pub mod ppo;
 pub mod pretrain;
