@@ -514,8 +514,8 @@ mod tests {
             (got - want).abs() < 1e-5 * want.abs().max(1.0),
             "{got} vs {want}"
         );
-        // The ratios really hit both clip edges (1.65 > 1.2, 0.61 < 0.8) and the inside.
+        // The ratios really hit both clip edges (e^0.5 > 1.2, e^-0.5 < 0.8) and the inside (e^0.05).
         let r = v(&ratio);
-        assert!(r[0] > 1.0 + eps && r[1] < 1.0 - eps && (r[2] - 1.05).abs() < 1e-5);
+        assert!(r[0] > 1.0 + eps && r[1] < 1.0 - eps && (r[2] - 0.05f64.exp()).abs() < 1e-5);
     }
 }
