@@ -499,12 +499,14 @@ fn read_npz(path: &Path, bytes: Vec<u8>) -> Result<BTreeMap<String, Column>> {
                 .into_iter()
                 .map(|x| x as f64)
                 .collect(),
-            _ => return Err(bad(
-                path,
-                format!(
+            _ => {
+                return Err(bad(
+                    path,
+                    format!(
                     "array `{name}` has dtype {ts}; expected float32/64, bool, uint8 or int32/64"
                 ),
-            )),
+                ))
+            }
         };
         cols.insert(name, Column { shape, values });
     }
