@@ -5,6 +5,12 @@
 //! these two traits, so the built-in suite, MuJoCo tasks and Python gymnasium workers are
 //! interchangeable.
 //!
+//! Observation: a state vector ([`VecEnv::observe`], `obs_dim` floats), the task's instruction
+//! ([`TaskSpec::instruction`]) and zero or more RGB cameras ([`SuiteSpec::cameras`],
+//! [`VecEnv::observe_images`] writes their uint8 frames into the caller's buffer). A policy that
+//! reads only the state (the MLP) never asks for frames, and envs render or copy them only when
+//! asked.
+//!
 //! Episode identity (SPEC §5): `reset(slot, EpisodeId { task, index, seed })` puts the slot in
 //! the initial state that is a pure function of (suite, task, index, seed) — never of the number
 //! of slots, the thread count or when other episodes ended. No libtorch here.
@@ -26,6 +32,23 @@ pub struct TaskSpec {
     pub instruction: String,
 }
 
+/// One RGB camera of a suite's observation: `height × width × 3` bytes per frame, rows top to
+/// bottom, each pixel `r, g, b` (HWC, uint8).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct CameraSpec {
+    /// Stable name (e.g. `agentview`, `wrist`): how a policy's config refers to the camera.
+    pub name: String,
+    pub height: usize,
+    pub width: usize,
+}
+
+impl CameraSpec {
+    /// Bytes of one frame: `height * width * 3`.
+    pub fn frame_bytes(&self) -> usize {
+        self.height * self.width * 3
+    }
+}
+
 /// Shape and protocol facts shared by every task of a suite.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SuiteSpec {
@@ -40,6 +63,23 @@ pub struct SuiteSpec {
     /// Consecutive steps the success predicate must hold for the episode to count as a success.
     pub success_hold: usize,
     pub tasks: Vec<TaskSpec>,
+    /// Cameras of the observation, in the order [`VecEnv::observe_images`] writes them
+    /// (empty: a state-only suite).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cameras: Vec<CameraSpec>,
+}
+
+impl SuiteSpec {
+    /// Bytes of all of one slot's camera frames together (0 for a state-only suite).
+    pub fn image_bytes(&self) -> usize {
+        self.cameras.iter().map(CameraSpec::frame_bytes).sum()
+    }
+
+    /// Where camera `c`'s frame lies in the buffer [`VecEnv::observe_images`] fills.
+    pub fn camera_range(&self, c: usize) -> std::ops::Range<usize> {
+        let start: usize = self.cameras[..c].iter().map(CameraSpec::frame_bytes).sum();
+        start..start + self.cameras[c].frame_bytes()
+    }
 }
 
 /// Identity of an episode: its initial state is a pure function of (suite, task, index, seed).
@@ -195,6 +235,14 @@ pub trait VecEnv: Send {
     fn reset(&mut self, slot: usize, episode: EpisodeId) -> Result<(), EnvError>;
     /// Writes the current observation of `slot` into `out` (length `obs_dim`).
     fn observe(&self, slot: usize, out: &mut [f32]) -> Result<(), EnvError>;
+    /// Writes the current camera frames of `slot` into `out`: every camera of
+    /// `spec().cameras` in order, each `height * width * 3` bytes (see [`CameraSpec`]), so
+    /// `out.len()` must be `spec().image_bytes()`. The caller owns the buffer (e.g. its row of a
+    /// batch), so frames reach the policy without an intermediate copy. The default, for
+    /// state-only envs, accepts only an empty buffer.
+    fn observe_images(&self, slot: usize, out: &mut [u8]) -> Result<(), EnvError> {
+        check_image_buffer(self.spec(), slot, self.num_slots(), out.len())
+    }
     /// Advances the listed slots by one env step. `actions` is row-major
     /// `[slots.len(), act_dim]` in [-1, 1]; `out[j]` receives the result of `slots[j]`.
     /// Stepping a slot whose episode ended is an error: reset it first.
@@ -207,6 +255,32 @@ pub trait VecEnv: Send {
     /// The scripted expert's (noise-free) action for each listed slot at its current state,
     /// row-major `[slots.len(), act_dim]`. Envs without an expert return [`EnvError::NoExpert`].
     fn expert(&mut self, slots: &[usize], out: &mut [f32]) -> Result<(), EnvError>;
+}
+
+/// The checks every [`VecEnv::observe_images`] starts with: the slot exists and `len` is the
+/// spec's `image_bytes()`.
+pub fn check_image_buffer(
+    spec: &SuiteSpec,
+    slot: usize,
+    slots: usize,
+    len: usize,
+) -> Result<(), EnvError> {
+    if slot >= slots {
+        return Err(EnvError::SlotOutOfRange {
+            env: spec.name.clone(),
+            slot,
+            slots,
+        });
+    }
+    if len != spec.image_bytes() {
+        return Err(EnvError::Shape {
+            env: spec.name.clone(),
+            what: "camera frame buffer",
+            got: len,
+            expected: spec.image_bytes(),
+        });
+    }
+    Ok(())
 }
 
 /// A benchmark suite: its tasks and a way to build vectorized environments over them.

@@ -10,10 +10,10 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use envs::bridge::protocol::{
-    frame, Reply, Request, Stepped, WorkerSpec, WorkerTask, FLAG_SUCCESS, VERSION,
+    frame, Observed, Reply, Request, Stepped, WorkerSpec, WorkerTask, FLAG_SUCCESS, VERSION,
 };
 use envs::bridge::{BridgeConfig, BridgeSuite, Control, Launched, Launcher, RewardMode, SuiteDef};
-use envs::{EnvError, EpisodeId, StepOut, SuiteSpec, TaskSpec, VecEnv};
+use envs::{CameraSpec, EnvError, EpisodeId, StepOut, SuiteSpec, TaskSpec, VecEnv};
 
 struct ChanWriter(Sender<Vec<u8>>);
 impl Write for ChanWriter {
@@ -84,6 +84,15 @@ enum Mode {
     WrongSlots,
     /// Answers this many STEPs, then dies (ends its stdout) on the next one.
     DieAfter(u32),
+    /// Sends one byte too few of camera frames on its first STEP.
+    ShortFrames,
+}
+
+/// The fake's camera frames for a point at `x`: byte `i` is `(i + 100 x) mod 256`.
+fn fake_frames(cameras: &[CameraSpec], x: f32) -> Vec<u8> {
+    let n: usize = cameras.iter().map(CameraSpec::frame_bytes).sum();
+    let base = (x * 100.0).round() as i64;
+    (0..n).map(|i| (i as i64 + base).rem_euclid(256) as u8).collect()
 }
 
 #[derive(Default)]
@@ -113,6 +122,7 @@ impl Launcher for FakeLauncher {
         std::thread::spawn(move || {
             // One point per slot: obs (x, task), x0 from the seed, x += a, success at x ≥ 1.
             let mut slots: Vec<(usize, f32)> = Vec::new();
+            let mut cameras: Vec<CameraSpec> = Vec::new();
             let mut steps = 0;
             loop {
                 let mut head = [0u8; 4];
@@ -133,6 +143,7 @@ impl Launcher for FakeLauncher {
                 let reply = match req {
                     Request::Hello(h) => {
                         slots = h.slots.iter().map(|&t| (t, 0.0)).collect();
+                        cameras = h.cameras.clone();
                         Reply::Spec {
                             version: VERSION,
                             spec: WorkerSpec {
@@ -142,6 +153,8 @@ impl Launcher for FakeLauncher {
                                     act_dim: 1,
                                     has_expert: true,
                                     max_episode_steps: None,
+                                    cameras: cameras.clone(),
+                                    instruction: None,
                                 }],
                                 versions: Default::default(),
                             },
@@ -152,7 +165,11 @@ impl Launcher for FakeLauncher {
                             .map(|&(s, seed, _)| {
                                 let x = (seed % 1000) as f32 / 1000.0;
                                 slots[s as usize].1 = x;
-                                (s, vec![x, slots[s as usize].0 as f32])
+                                Observed {
+                                    slot: s,
+                                    obs: vec![x, slots[s as usize].0 as f32],
+                                    frames: fake_frames(&cameras, x),
+                                }
                             })
                             .collect(),
                     ),
@@ -173,11 +190,16 @@ impl Launcher for FakeLauncher {
                             .map(|(&s, &a)| {
                                 let p = &mut slots[s as usize];
                                 p.1 += a;
+                                let mut frames = fake_frames(&cameras, p.1);
+                                if mode == Mode::ShortFrames {
+                                    frames.pop();
+                                }
                                 Stepped {
                                     slot: s,
                                     reward: p.1,
                                     flags: if p.1 >= 1.0 { FLAG_SUCCESS } else { 0 },
                                     obs: vec![p.1, p.0 as f32],
+                                    frames,
                                 }
                             })
                             .collect();
@@ -252,12 +274,15 @@ fn def(reward: RewardMode, hold: usize, horizon: usize) -> SuiteDef {
                     instruction: "reach one again".into(),
                 },
             ],
+            cameras: Vec::new(),
         },
         kind: "fake".into(),
         worker_tasks: vec!["a".into(), "b".into()],
         reward,
         has_expert: true,
         uses_variations: false,
+        fixed_states: 0,
+        options: Default::default(),
     }
 }
 
@@ -492,4 +517,120 @@ fn a_worker_dying_after_healthy_steps_is_restarted_for_as_long_as_the_run_lasts(
     )
     .unwrap_err();
     assert!(e.to_string().contains("suite.bridge.healthy_steps"), "{e}");
+}
+
+#[test]
+fn camera_frames_cross_the_bridge_as_raw_bytes_and_a_short_frame_is_refused() {
+    let fake = Arc::new(Fake::default());
+    let cams = vec![
+        CameraSpec {
+            name: "agentview".into(),
+            height: 4,
+            width: 5,
+        },
+        CameraSpec {
+            name: "wrist".into(),
+            height: 2,
+            width: 3,
+        },
+    ];
+    let mut d = def(RewardMode::Sparse, 1, 100);
+    d.spec.cameras = cams.clone();
+    let cfg = BridgeConfig {
+        workers: 2,
+        step_timeout_s: 5.0,
+        ..BridgeConfig::default()
+    };
+    let s = BridgeSuite::new(d.clone(), cfg.clone(), Arc::new(FakeLauncher(Arc::clone(&fake))))
+        .unwrap();
+    let mut env = s.make_env(&[0, 1, 0]).unwrap();
+    assert_eq!(env.spec().image_bytes(), (4 * 5 + 2 * 3) * 3);
+    let mut img = vec![0u8; env.spec().image_bytes()];
+    for slot in 0..3 {
+        env.reset(slot, ep(slot % 2, slot as u64)).unwrap();
+        let mut o = [0.0f32; 2];
+        env.observe(slot, &mut o).unwrap();
+        env.observe_images(slot, &mut img).unwrap();
+        assert_eq!(img, fake_frames(&cams, o[0]), "slot {slot} after reset");
+    }
+    let mut out = [StepOut::default(); 3];
+    env.step(&[2, 0, 1], &[0.25, 0.5, 0.125], &mut out).unwrap();
+    for slot in 0..3 {
+        let mut o = [0.0f32; 2];
+        env.observe(slot, &mut o).unwrap();
+        env.observe_images(slot, &mut img).unwrap();
+        assert_eq!(img, fake_frames(&cams, o[0]), "slot {slot} after a step");
+    }
+    // The buffer must be exactly the spec's size.
+    let e = env.observe_images(0, &mut img[1..]).unwrap_err().to_string();
+    assert!(e.contains("camera frame buffer has length 77, expected 78"), "{e}");
+
+    // A worker that sends one byte too few is an error naming the slot and the cameras.
+    let fake = Arc::new(Fake::default());
+    *fake.modes.lock().unwrap() = vec![Mode::ShortFrames];
+    let s = BridgeSuite::new(d, cfg, Arc::new(FakeLauncher(Arc::clone(&fake)))).unwrap();
+    let mut env = s.make_env(&[0]).unwrap();
+    env.reset(0, ep(0, 0)).unwrap();
+    let e = env
+        .step(&[0], &[0.1], &mut out[..1])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("camera frames of 77 bytes, expected 78 (agentview 4x5, wrist 2x3)"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_worker_offering_other_cameras_than_the_suite_is_refused_at_start() {
+    // The fake echoes the requested cameras; a suite whose spec lists none but asks the
+    // worker for some cannot exist, so check the other direction: the spec wants cameras,
+    // the worker (told nothing) offers none.
+    let fake = Arc::new(Fake::default());
+    let mut d = def(RewardMode::Sparse, 1, 100);
+    d.spec.cameras = vec![CameraSpec {
+        name: "agentview".into(),
+        height: 8,
+        width: 8,
+    }];
+    let launcher = Arc::new(NoCameras(FakeLauncher(Arc::clone(&fake))));
+    let s = BridgeSuite::new(d, BridgeConfig::default(), launcher).unwrap();
+    let e = s.make_env(&[0]).unwrap_err().to_string();
+    assert!(
+        e.contains("point offers cameras none, the suite fake expects agentview 8x8"),
+        "{e}"
+    );
+}
+
+/// A launcher whose workers never hear which cameras the suite wants.
+struct NoCameras(FakeLauncher);
+
+impl Launcher for NoCameras {
+    fn launch(&self, index: usize) -> Result<Launched, String> {
+        let mut l = self.0.launch(index)?;
+        l.stdin = Box::new(StripCameras(l.stdin));
+        Ok(l)
+    }
+    fn describe(&self) -> String {
+        self.0.describe()
+    }
+}
+
+/// Rewrites a HELLO frame without its cameras on the way to the worker.
+struct StripCameras(Box<dyn Write + Send>);
+
+impl Write for StripCameras {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        if b.len() > 4 {
+            if let Ok(Request::Hello(mut h)) = Request::decode(&b[4..]) {
+                h.cameras.clear();
+                self.0.write_all(&frame(&Request::Hello(h).encode()))?;
+                return Ok(b.len());
+            }
+        }
+        self.0.write(b)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.flush()
+    }
 }

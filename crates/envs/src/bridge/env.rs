@@ -68,6 +68,8 @@ struct Slot {
     worker: usize,
     local: u32,
     obs: Vec<f32>,
+    /// The camera frames that came with `obs` (the reply's bytes, moved here, not copied).
+    frames: Vec<u8>,
     episode: Option<EpisodeId>,
     steps: u32,
     streak: u32,
@@ -147,6 +149,7 @@ impl BridgeEnv {
                     worker: wk,
                     local,
                     obs: vec![0.0; def.spec.obs_dim],
+                    frames: Vec::new(),
                     episode: None,
                     steps: 0,
                     streak: 0,
@@ -210,6 +213,8 @@ impl BridgeEnv {
             env_kwargs: self.cfg.env_kwargs.clone(),
             python_path: self.cfg.python_path.clone(),
             worker: i,
+            cameras: self.def.spec.cameras.clone(),
+            options: self.def.options.clone(),
         });
         if let Err(e) = link.send(&hello) {
             let (status, tail) = link.kill();
@@ -255,6 +260,15 @@ impl BridgeEnv {
                 return Err(format!(
                     "{} has obs {} / act {}, the suite {} expects {} / {}",
                     t.name, t.obs_dim, t.act_dim, s.name, s.obs_dim, s.act_dim
+                ));
+            }
+            if t.cameras != s.cameras {
+                return Err(format!(
+                    "{} offers cameras {}, the suite {} expects {}",
+                    t.name,
+                    cameras_text(&t.cameras),
+                    s.name,
+                    cameras_text(&s.cameras)
                 ));
             }
         }
@@ -457,7 +471,19 @@ impl BridgeEnv {
         }
     }
 
-    fn check_obs(&self, slot: usize, obs: &[f32]) -> Result<(), EnvError> {
+    fn check_obs(&self, slot: usize, obs: &[f32], frames: &[u8]) -> Result<(), EnvError> {
+        let want_bytes = self.def.spec.image_bytes();
+        if frames.len() != want_bytes {
+            return Err(EnvError::BadObservation {
+                env: self.env_name(slot),
+                slot,
+                reason: format!(
+                    "camera frames of {} bytes, expected {want_bytes} ({})",
+                    frames.len(),
+                    cameras_text(&self.def.spec.cameras)
+                ),
+            });
+        }
         let want = self.def.spec.obs_dim;
         if obs.len() != want {
             return Err(EnvError::BadObservation {
@@ -560,6 +586,17 @@ impl BridgeEnv {
     }
 }
 
+/// `agentview 128x128, wrist 128x128` (or `none`), for messages.
+pub(crate) fn cameras_text(c: &[crate::CameraSpec]) -> String {
+    if c.is_empty() {
+        return "none".into();
+    }
+    c.iter()
+        .map(|c| format!("{} {}x{}", c.name, c.height, c.width))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// One worker's share of a step call: positions in the call, its own slot ids, the actions
 /// (moved into its STEP request when it is sent).
 type StepBatch = (Vec<usize>, Vec<u32>, Vec<f32>);
@@ -615,11 +652,12 @@ impl VecEnv for BridgeEnv {
             };
             match self.answer(w, "reset", r, pick)? {
                 Ok(rows) => {
-                    self.check_rows(w, "OBS", rows.iter().map(|r| r.0), &[local])?;
-                    let obs = rows.into_iter().next().expect("one row").1;
-                    self.check_obs(slot, &obs)?;
+                    self.check_rows(w, "OBS", rows.iter().map(|r| r.slot), &[local])?;
+                    let row = rows.into_iter().next().expect("one row");
+                    self.check_obs(slot, &row.obs, &row.frames)?;
                     let s = &mut self.slots[slot];
-                    s.obs = obs;
+                    s.obs = row.obs;
+                    s.frames = row.frames;
                     s.episode = Some(episode);
                     s.steps = 0;
                     s.streak = 0;
@@ -650,6 +688,19 @@ impl VecEnv for BridgeEnv {
             });
         }
         out.copy_from_slice(&s.obs);
+        Ok(())
+    }
+
+    fn observe_images(&self, slot: usize, out: &mut [u8]) -> Result<(), EnvError> {
+        crate::check_image_buffer(&self.def.spec, slot, self.slots.len(), out.len())?;
+        let s = &self.slots[slot];
+        if s.episode.is_none() {
+            return Err(EnvError::NotReset {
+                env: self.def.spec.name.clone(),
+                slot,
+            });
+        }
+        out.copy_from_slice(&s.frames);
         Ok(())
     }
 
@@ -715,7 +766,7 @@ impl VecEnv for BridgeEnv {
                 Ok(rows) => {
                     self.check_rows(w, "STEPPED", rows.iter().map(|r| r.slot), locals)?;
                     for (&j, row) in js.iter().zip(rows) {
-                        self.check_obs(slots[j], &row.obs)?;
+                        self.check_obs(slots[j], &row.obs, &row.frames)?;
                         results.push((j, row));
                     }
                     self.stepped_ok(w);
@@ -727,6 +778,7 @@ impl VecEnv for BridgeEnv {
             let slot = slots[j];
             out[j] = self.finish(slot, row.reward, row.flags);
             self.slots[slot].obs = row.obs;
+            self.slots[slot].frames = row.frames;
         }
         for (w, e) in dead {
             let js = per_worker[&w].0.clone();

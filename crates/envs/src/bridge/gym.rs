@@ -7,11 +7,15 @@
 //! `info["success"]` held `success_hold` steps when the env reports it, else never; an env's
 //! own `terminated` without success ends the episode as `truncated + env_terminal`. Resets
 //! seed the env with the episode's seed (`env.reset(seed=…)`). There is no scripted expert.
+//!
+//! Cameras: in a `Dict` observation space, every `uint8` Box entry of shape `(H, W, 3)` is a
+//! camera named by its key (in the space's key order) and travels as raw frames; the other
+//! entries are flattened into the state vector.
 
 use std::time::Duration;
 
 use super::link::{Launcher, Link};
-use super::protocol::{Hello, Reply, Request};
+use super::protocol::{Hello, Reply, Request, WorkerSpec};
 use super::{BridgeConfig, RewardMode, SuiteDef};
 use crate::{EnvError, SuiteSpec, TaskSpec};
 
@@ -30,56 +34,24 @@ pub(crate) fn probe_def(
             message: "a gym suite needs env ids: gym:<EnvId>[,<EnvId>…], e.g. gym:Hopper-v5".into(),
         });
     }
-    let start_err = |reason: String, tail: String| EnvError::WorkerStart {
-        env: name.clone(),
-        worker: 0,
-        command: launcher.describe(),
-        reason,
-        stderr_tail: tail,
-    };
-    let mut link = Link::new(
-        launcher
-            .launch(0)
-            .map_err(|e| start_err(e, String::new()))?,
-    );
-    let hello = Request::Hello(Hello {
-        kind: "gym".into(),
-        tasks: ids.to_vec(),
-        slots: Vec::new(),
-        horizon: cfg.horizon,
-        variation_seed: 0,
-        env_kwargs: cfg.env_kwargs.clone(),
-        python_path: cfg.python_path.clone(),
-        worker: 0,
-    });
-    let reply = link
-        .send(&hello)
-        .and_then(|_| link.recv(Duration::from_secs_f64(cfg.start_timeout_s)));
-    let spec = match reply {
-        Ok(Reply::Spec { spec, .. }) => spec,
-        Ok(Reply::Error(m)) => {
-            let (_, tail) = link.kill();
-            return Err(start_err(m, tail));
-        }
-        Ok(other) => {
-            let (_, tail) = link.kill();
-            return Err(start_err(
-                format!("answered HELLO with {}", other.name()),
-                tail,
-            ));
-        }
-        Err(e) => {
-            let (status, tail) = link.kill();
-            return Err(start_err(format!("{e} ({status})"), tail));
-        }
-    };
-    let _ = link.send(&Request::Close);
-    link.finish(std::time::Instant::now() + Duration::from_secs(2));
+    let spec = probe(&name, "gym", ids, cfg, serde_json::Map::new(), launcher)?;
     let first = spec.tasks.first().ok_or_else(|| EnvError::Other {
         env: name.clone(),
         message: "the probe worker reported no tasks".into(),
     })?;
     for t in &spec.tasks[1..] {
+        if t.cameras != first.cameras {
+            return Err(EnvError::Other {
+                env: name.clone(),
+                message: format!(
+                    "{} has cameras {} but {} has {}: one suite needs one set of cameras",
+                    t.name,
+                    super::env::cameras_text(&t.cameras),
+                    first.name,
+                    super::env::cameras_text(&first.cameras)
+                ),
+            });
+        }
         if (t.obs_dim, t.act_dim) != (first.obs_dim, first.act_dim) {
             return Err(EnvError::Other {
                 env: name.clone(),
@@ -127,11 +99,74 @@ pub(crate) fn probe_def(
             horizon,
             success_hold: hold,
             tasks,
+            cameras: first.cameras.clone(),
         },
         kind: "gym".into(),
         worker_tasks: ids.to_vec(),
         reward: RewardMode::Env,
         has_expert: false,
         uses_variations: false,
+        fixed_states: 0,
+        options: serde_json::Map::new(),
     })
+}
+
+/// Starts one worker of `kind` with no slots and returns what it reports about `tasks`
+/// (their shapes, time limits, cameras, instructions), then closes it.
+pub(crate) fn probe(
+    name: &str,
+    kind: &str,
+    tasks: &[String],
+    cfg: &BridgeConfig,
+    options: serde_json::Map<String, serde_json::Value>,
+    launcher: &dyn Launcher,
+) -> Result<WorkerSpec, EnvError> {
+    let start_err = |reason: String, tail: String| EnvError::WorkerStart {
+        env: name.into(),
+        worker: 0,
+        command: launcher.describe(),
+        reason,
+        stderr_tail: tail,
+    };
+    let mut link = Link::new(
+        launcher
+            .launch(0)
+            .map_err(|e| start_err(e, String::new()))?,
+    );
+    let hello = Request::Hello(Hello {
+        kind: kind.into(),
+        tasks: tasks.to_vec(),
+        slots: Vec::new(),
+        horizon: cfg.horizon,
+        variation_seed: 0,
+        env_kwargs: cfg.env_kwargs.clone(),
+        python_path: cfg.python_path.clone(),
+        worker: 0,
+        cameras: Vec::new(),
+        options,
+    });
+    let reply = link
+        .send(&hello)
+        .and_then(|_| link.recv(Duration::from_secs_f64(cfg.start_timeout_s)));
+    let spec = match reply {
+        Ok(Reply::Spec { spec, .. }) => spec,
+        Ok(Reply::Error(m)) => {
+            let (_, tail) = link.kill();
+            return Err(start_err(m, tail));
+        }
+        Ok(other) => {
+            let (_, tail) = link.kill();
+            return Err(start_err(
+                format!("answered HELLO with {}", other.name()),
+                tail,
+            ));
+        }
+        Err(e) => {
+            let (status, tail) = link.kill();
+            return Err(start_err(format!("{e} ({status})"), tail));
+        }
+    };
+    let _ = link.send(&Request::Close);
+    link.finish(std::time::Instant::now() + Duration::from_secs(2));
+    Ok(spec)
 }

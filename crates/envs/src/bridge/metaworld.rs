@@ -85,11 +85,14 @@ pub fn mt10_def(cfg: &BridgeConfig) -> SuiteDef {
                     instruction: instruction.into(),
                 })
                 .collect(),
+            cameras: Vec::new(),
         },
         kind: "metaworld".into(),
         worker_tasks: TASKS.iter().map(|t| t.1.to_string()).collect(),
         reward: RewardMode::Sparse,
         has_expert: true,
         uses_variations: cfg.variations > 0,
+        fixed_states: 0,
+        options: serde_json::Map::new(),
     }
 }

@@ -19,6 +19,7 @@
 //! error. Bad actions are refused before they are sent; bad observations are errors naming the
 //! env and slot.
 
+pub mod libero;
 pub mod link;
 pub mod metaworld;
 pub mod protocol;
@@ -145,15 +146,21 @@ impl BridgeConfig {
 
     /// The interpreter the workers run under (see [`BridgeConfig::python`]).
     pub fn resolve_python(&self) -> PathBuf {
+        self.resolve_python_in("FLOWGATE_BRIDGE_PYTHON", ".venv-metaworld")
+    }
+
+    /// `python` if set, else `$var` if set, else `venv/bin/python` in the current directory or
+    /// one of its parents, else `python3` from `PATH`.
+    pub fn resolve_python_in(&self, var: &str, venv: &str) -> PathBuf {
         if !self.python.is_empty() {
             return PathBuf::from(&self.python);
         }
-        if let Some(p) = std::env::var_os("FLOWGATE_BRIDGE_PYTHON").filter(|p| !p.is_empty()) {
+        if let Some(p) = std::env::var_os(var).filter(|p| !p.is_empty()) {
             return PathBuf::from(p);
         }
         if let Ok(cwd) = std::env::current_dir() {
             for dir in cwd.ancestors() {
-                let p = dir.join(".venv-metaworld/bin/python");
+                let p = dir.join(venv).join("bin/python");
                 if p.exists() {
                     return p;
                 }
@@ -185,6 +192,11 @@ pub struct SuiteDef {
     pub has_expert: bool,
     /// Whether resets pick a goal variation from the pool (`variations > 0`).
     pub uses_variations: bool,
+    /// `n > 0`: the env has `n` fixed initial states per task and episode `e` starts from
+    /// state `e mod n` (sent as the reset's variation; LIBERO's 50). 0: none.
+    pub fixed_states: usize,
+    /// Settings passed to the worker's env class in [`protocol::Hello::options`].
+    pub options: serde_json::Map<String, serde_json::Value>,
 }
 
 /// A suite served by bridge workers; [`Suite::make`] starts the workers.
@@ -253,6 +265,44 @@ impl BridgeSuite {
         BridgeSuite::new(def, cfg, Arc::new(launcher))
     }
 
+    /// A LIBERO suite (`libero-10`, `libero-spatial`, …, see [`libero::SUITES`]). Its
+    /// interpreter: `suite.bridge.python`, else `$FLOWGATE_LIBERO_PYTHON`, else `.venv-libero`
+    /// (what `scripts/setup-libero.sh` creates). `libero-10`'s tasks are built in, so this
+    /// starts no process for it; the other suites start one probe worker that lists the
+    /// benchmark's tasks.
+    pub fn libero(
+        suite: &str,
+        cfg: BridgeConfig,
+        libero_cfg: &libero::LiberoConfig,
+    ) -> Result<Self, EnvError> {
+        let launcher: Arc<dyn Launcher> = Arc::new(libero_launcher(&cfg)?);
+        let all = if suite == "libero-10" {
+            libero::libero_10_tasks()
+        } else {
+            let benchmark = libero::benchmark_of(suite).ok_or_else(|| EnvError::Other {
+                env: suite.into(),
+                message: format!(
+                    "not a LIBERO suite (known: {})",
+                    libero::SUITES.map(|s| s.0).join(", ")
+                ),
+            })?;
+            let mut options = serde_json::Map::new();
+            options.insert("benchmark".into(), benchmark.into());
+            let spec = gym::probe(suite, "libero", &[], &cfg, options, launcher.as_ref())?;
+            spec.tasks
+                .into_iter()
+                .map(|t| libero::LiberoTask {
+                    short: libero::short_name(&t.name),
+                    instruction: t.instruction.unwrap_or_else(|| t.name.clone()),
+                    name: t.name,
+                    has_expert: t.has_expert,
+                })
+                .collect()
+        };
+        let def = libero::def(suite, &all, &cfg, libero_cfg)?;
+        BridgeSuite::new(def, cfg, launcher)
+    }
+
     /// Gymnasium envs `ids` (one task each) as suite `gym:<ids joined by ','>`. Starts one
     /// probe worker to read the envs' shapes and time limits.
     pub fn gym(ids: &[String], cfg: BridgeConfig) -> Result<Self, EnvError> {
@@ -296,8 +346,23 @@ impl Suite for BridgeSuite {
 }
 
 fn variation_of(def: &SuiteDef, cfg: &BridgeConfig, episode: EpisodeId) -> Option<u32> {
+    if def.fixed_states > 0 {
+        return Some((episode.index % def.fixed_states as u64) as u32);
+    }
     (def.uses_variations && cfg.variations > 0)
         .then(|| (episode_seed(&def.spec.name, episode, 1) % cfg.variations as u64) as u32)
+}
+
+/// The worker launcher of the LIBERO suites: the worker script under LIBERO's interpreter,
+/// with headless EGL rendering unless the caller's environment picks another backend.
+fn libero_launcher(cfg: &BridgeConfig) -> Result<ProcessLauncher, EnvError> {
+    let mut l = python_launcher(&cfg.resolve_python_in("FLOWGATE_LIBERO_PYTHON", ".venv-libero"))?;
+    for (k, v) in [("MUJOCO_GL", "egl"), ("PYOPENGL_PLATFORM", "egl")] {
+        if std::env::var_os(k).is_none() {
+            l.env.push((OsString::from(k), OsString::from(v)));
+        }
+    }
+    Ok(l)
 }
 
 /// A suite that needs something outside the binary, as `flowgate suite list` shows it.

@@ -7,8 +7,8 @@
 //! | request | fields | reply | fields |
 //! |---|---|---|---|
 //! | `HELLO` 1 | magic `FGBRIDGE`, u32 version, u32 len + JSON [`Hello`] | `SPEC` 101 | u32 version, u32 len + JSON [`WorkerSpec`] |
-//! | `RESET` 2 | u32 n, n × (u32 slot, u64 seed, u32 variation) | `OBS` 102 | u32 n, n × (u32 slot, u32 len, len × f32) |
-//! | `STEP` 3 | u32 n, u32 act_dim, n × (u32 slot, act_dim × f32) | `STEPPED` 103 | u32 n, n × (u32 slot, f32 reward, u8 flags, u32 len, len × f32 obs) |
+//! | `RESET` 2 | u32 n, n × (u32 slot, u64 seed, u32 variation) | `OBS` 102 | u32 n, n × (u32 slot, u32 len, len × f32, u32 bytes, bytes × u8 frames) |
+//! | `STEP` 3 | u32 n, u32 act_dim, n × (u32 slot, act_dim × f32) | `STEPPED` 103 | u32 n, n × (u32 slot, f32 reward, u8 flags, u32 len, len × f32 obs, u32 bytes, bytes × u8 frames) |
 //! | `EXPERT` 4 | u32 n, n × u32 slot | `ACTIONS` 104 | u32 n, n × (u32 slot, u32 len, len × f32) |
 //! | `CLOSE` 5 | — | `BYE` 105 | — |
 //!
@@ -16,11 +16,20 @@
 //! Slots are the worker's own (0-based, in the order of `Hello::slots`); all of a worker's
 //! slots in one step travel in one `STEP` frame. Lengths are explicit so that a wrong shape on
 //! either side is an error naming the slot, never a misread stream.
+//!
+//! Camera frames travel as raw bytes inside `OBS` and `STEPPED`: each row's `frames` are the
+//! slot's cameras in the order of [`Hello::cameras`], each `height × width × 3` uint8 (HWC,
+//! rows top to bottom), concatenated — no JSON, no pickle, no per-pixel encoding; a state-only
+//! suite sends `bytes = 0`. The worker reports what each task's frames hold in
+//! [`WorkerTask::cameras`], and the bridge refuses a worker whose cameras differ from the
+//! suite's.
 
 use serde::{Deserialize, Serialize};
 
+use crate::CameraSpec;
+
 /// Protocol version; the worker refuses any other.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 /// First bytes of a `HELLO` payload after the tag (catches a program that is not a worker).
 pub const MAGIC: &[u8; 8] = b"FGBRIDGE";
 /// `RESET` variation meaning "no goal variation: the seed alone picks the initial state".
@@ -67,6 +76,13 @@ pub struct Hello {
     pub python_path: Vec<String>,
     /// Index of this worker (for its messages).
     pub worker: usize,
+    /// Cameras every slot's frames must carry, in order (empty: state only). A probe (no
+    /// slots) sends none and learns from [`WorkerTask::cameras`] what the envs offer.
+    #[serde(default)]
+    pub cameras: Vec<CameraSpec>,
+    /// Suite-specific settings for the worker's env class (e.g. LIBERO's benchmark name).
+    #[serde(default)]
+    pub options: serde_json::Map<String, serde_json::Value>,
 }
 
 /// One task as the worker sees it.
@@ -78,6 +94,12 @@ pub struct WorkerTask {
     pub has_expert: bool,
     /// The env's own time limit, when it has one.
     pub max_episode_steps: Option<usize>,
+    /// The cameras its frames carry, in order (for a probe: every camera the env offers).
+    #[serde(default)]
+    pub cameras: Vec<CameraSpec>,
+    /// The task's instruction, when the env knows it (LIBERO's language goal).
+    #[serde(default)]
+    pub instruction: Option<String>,
 }
 
 /// The worker's answer to `HELLO`.
@@ -112,6 +134,17 @@ pub struct Stepped {
     pub reward: f32,
     pub flags: u8,
     pub obs: Vec<f32>,
+    /// The slot's camera frames, concatenated (empty for a state-only suite).
+    pub frames: Vec<u8>,
+}
+
+/// One slot's observation in an `OBS` reply.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observed {
+    pub slot: u32,
+    pub obs: Vec<f32>,
+    /// The slot's camera frames, concatenated (empty for a state-only suite).
+    pub frames: Vec<u8>,
 }
 
 /// A reply, as a worker builds it and the client decodes it.
@@ -121,8 +154,8 @@ pub enum Reply {
         version: u32,
         spec: WorkerSpec,
     },
-    /// `(slot, observation)` per reset slot.
-    Obs(Vec<(u32, Vec<f32>)>),
+    /// One row per reset slot.
+    Obs(Vec<Observed>),
     Stepped(Vec<Stepped>),
     /// `(slot, action)` per asked slot.
     Actions(Vec<(u32, Vec<f32>)>),
@@ -161,6 +194,12 @@ fn put_f32s(b: &mut Vec<u8>, v: &[f32]) {
     for x in v {
         b.extend_from_slice(&x.to_le_bytes());
     }
+}
+
+/// `u32 len` and the bytes.
+fn put_bytes(b: &mut Vec<u8>, v: &[u8]) {
+    put_u32(b, v.len() as u32);
+    b.extend_from_slice(v);
 }
 
 fn put_json<T: Serialize>(b: &mut Vec<u8>, v: &T) {
@@ -237,6 +276,12 @@ impl<'a> Reader<'a> {
     fn f32s(&mut self) -> Result<Vec<f32>, DecodeError> {
         let n = self.count(4)?;
         (0..n).map(|_| self.f32()).collect()
+    }
+
+    /// `u32 len` and that many raw bytes (camera frames).
+    fn bytes(&mut self) -> Result<Vec<u8>, DecodeError> {
+        let n = self.count(1)?;
+        Ok(self.take(n)?.to_vec())
     }
 
     fn json<T: serde::de::DeserializeOwned>(&mut self) -> Result<T, DecodeError> {
@@ -411,7 +456,16 @@ impl Reply {
                 put_u32(&mut b, *version);
                 put_json(&mut b, spec);
             }
-            Reply::Obs(r) => rows(&mut b, OBS, r),
+            Reply::Obs(r) => {
+                b.push(OBS);
+                put_u32(&mut b, r.len() as u32);
+                for e in r {
+                    put_u32(&mut b, e.slot);
+                    put_u32(&mut b, e.obs.len() as u32);
+                    put_f32s(&mut b, &e.obs);
+                    put_bytes(&mut b, &e.frames);
+                }
+            }
             Reply::Actions(r) => rows(&mut b, ACTIONS, r),
             Reply::Stepped(s) => {
                 b.push(STEPPED);
@@ -422,6 +476,7 @@ impl Reply {
                     b.push(e.flags);
                     put_u32(&mut b, e.obs.len() as u32);
                     put_f32s(&mut b, &e.obs);
+                    put_bytes(&mut b, &e.frames);
                 }
             }
             Reply::Bye => b.push(BYE),
@@ -456,11 +511,25 @@ impl Reply {
                 r.end()?;
                 Reply::Spec { version, spec }
             }
-            OBS => Reply::Obs(rows("OBS")?),
+            OBS => {
+                let mut r = Reader::new(payload, "OBS");
+                let n = r.count(12)?;
+                let v = (0..n)
+                    .map(|_| {
+                        Ok(Observed {
+                            slot: r.u32()?,
+                            obs: r.f32s()?,
+                            frames: r.bytes()?,
+                        })
+                    })
+                    .collect::<Result<_, DecodeError>>()?;
+                r.end()?;
+                Reply::Obs(v)
+            }
             ACTIONS => Reply::Actions(rows("ACTIONS")?),
             STEPPED => {
                 let mut r = Reader::new(payload, "STEPPED");
-                let n = r.count(13)?;
+                let n = r.count(17)?;
                 let v = (0..n)
                     .map(|_| {
                         Ok(Stepped {
@@ -468,6 +537,7 @@ impl Reply {
                             reward: r.f32()?,
                             flags: r.u8()?,
                             obs: r.f32s()?,
+                            frames: r.bytes()?,
                         })
                     })
                     .collect::<Result<_, DecodeError>>()?;
@@ -516,6 +586,12 @@ mod tests {
             env_kwargs: serde_json::Map::new(),
             python_path: vec!["/tmp/envs".into()],
             worker: 1,
+            cameras: vec![CameraSpec {
+                name: "agentview".into(),
+                height: 2,
+                width: 3,
+            }],
+            options: [("benchmark".to_string(), "libero_10".into())].into_iter().collect(),
         }
     }
 
@@ -548,16 +624,30 @@ mod tests {
                         act_dim: 4,
                         has_expert: true,
                         max_episode_steps: None,
+                        cameras: vec![],
+                        instruction: Some("reach".into()),
                     }],
                     versions: [("metaworld".to_string(), "3.1.1".to_string())].into(),
                 },
             },
-            Reply::Obs(vec![(0, vec![1.0, 2.0]), (1, vec![])]),
+            Reply::Obs(vec![
+                Observed {
+                    slot: 0,
+                    obs: vec![1.0, 2.0],
+                    frames: vec![0, 255, 7],
+                },
+                Observed {
+                    slot: 1,
+                    obs: vec![],
+                    frames: vec![],
+                },
+            ]),
             Reply::Stepped(vec![Stepped {
                 slot: 4,
                 reward: -0.5,
                 flags: FLAG_SUCCESS | FLAG_TRUNCATED,
                 obs: vec![3.0; 5],
+                frames: (0..=255).collect(),
             }]),
             Reply::Actions(vec![(2, vec![0.1, 0.2, 0.3, 0.4])]),
             Reply::Bye,
@@ -594,8 +684,41 @@ mod tests {
     }
 
     #[test]
+    fn frames_are_raw_bytes_after_the_state_in_the_documented_layout() {
+        let p = Reply::Stepped(vec![Stepped {
+            slot: 2,
+            reward: 0.5,
+            flags: FLAG_SUCCESS,
+            obs: vec![1.0],
+            frames: vec![10, 20, 30, 40, 50, 60],
+        }])
+        .encode();
+        let mut want = vec![STEPPED];
+        want.extend_from_slice(&1u32.to_le_bytes());
+        want.extend_from_slice(&2u32.to_le_bytes());
+        want.extend_from_slice(&0.5f32.to_le_bytes());
+        want.push(FLAG_SUCCESS);
+        want.extend_from_slice(&1u32.to_le_bytes());
+        want.extend_from_slice(&1.0f32.to_le_bytes());
+        want.extend_from_slice(&6u32.to_le_bytes());
+        want.extend_from_slice(&[10, 20, 30, 40, 50, 60]);
+        assert_eq!(p, want);
+        // A frame length past the payload is refused, naming the frame.
+        let mut cut = want.clone();
+        cut.truncate(want.len() - 1);
+        let e = Reply::decode(&cut).unwrap_err();
+        assert_eq!(e.what, "STEPPED");
+        assert!(e.reason.contains("does not fit"), "{}", e.reason);
+    }
+
+    #[test]
     fn truncated_and_oversized_payloads_are_named_errors() {
-        let full = Reply::Obs(vec![(0, vec![1.0, 2.0])]).encode();
+        let full = Reply::Obs(vec![Observed {
+            slot: 0,
+            obs: vec![1.0, 2.0],
+            frames: vec![],
+        }])
+        .encode();
         let e = Reply::decode(&full[..full.len() - 2]).unwrap_err();
         assert_eq!(e.what, "OBS");
         let mut long = full.clone();
@@ -616,10 +739,11 @@ mod tests {
             .reason
             .contains("unknown tag 42"));
         let mut wrong = Request::Hello(hello()).encode();
-        wrong[9..13].copy_from_slice(&2u32.to_le_bytes());
+        // A worker of protocol 1 (no camera frames) is refused by version, not misread.
+        wrong[9..13].copy_from_slice(&1u32.to_le_bytes());
         assert!(Request::decode(&wrong)
             .unwrap_err()
             .reason
-            .contains("version 2"));
+            .contains("protocol version 1, this side speaks 2"));
     }
 }

@@ -1,16 +1,31 @@
-//! The worker script, embedded in the binary and written out where Python can run it.
+//! The worker script and its modules, embedded in the binary and written out where Python can
+//! run them.
 //!
-//! The file goes to `<cache>/flowgate/flowgate_worker-<hash>.py`, where `<cache>` is
-//! `$FLOWGATE_CACHE_DIR`, else `$XDG_CACHE_HOME`, else `$HOME/.cache`, else the temp dir; the
-//! hash is of the content, so binaries of different versions never share a file and an
-//! existing file is reused. It is written to a temporary name and renamed into place, so a
-//! worker never runs a half-written script.
+//! The files go to `<cache>/flowgate/worker-<hash>/`, where `<cache>` is `$FLOWGATE_CACHE_DIR`,
+//! else `$XDG_CACHE_HOME`, else `$HOME/.cache`, else the temp dir; the hash is of every file's
+//! name and content, so binaries of different versions never share a folder and an existing
+//! one is reused. Each file is written to a temporary name and renamed into place, so a worker
+//! never runs a half-written script; the worker imports its modules (e.g. `flowgate_libero`)
+//! from its own folder.
 
 use std::io::Write;
 use std::path::PathBuf;
 
 /// The worker's source (`crates/envs/python/flowgate_worker.py`).
 pub const SOURCE: &str = include_str!("../../python/flowgate_worker.py");
+
+/// Every file of the worker: the script, then the modules it imports on demand.
+pub const FILES: [(&str, &str); 3] = [
+    ("flowgate_worker.py", SOURCE),
+    (
+        "flowgate_libero.py",
+        include_str!("../../python/flowgate_libero.py"),
+    ),
+    (
+        "flowgate_libero_experts.py",
+        include_str!("../../python/flowgate_libero_experts.py"),
+    ),
+];
 
 /// FNV-1a, 64 bit: a content tag for the file name, not a security measure.
 fn content_hash(s: &str) -> u64 {
@@ -35,31 +50,46 @@ pub fn cache_dir() -> PathBuf {
         .join("flowgate")
 }
 
-/// Writes the script if it is not there yet (or differs) and returns its path.
+/// Writes the worker's files if they are not there yet (or differ) and returns the script's
+/// path.
 pub fn installed_path() -> std::io::Result<PathBuf> {
-    let dir = cache_dir();
-    let path = dir.join(format!("flowgate_worker-{:016x}.py", content_hash(SOURCE)));
-    if std::fs::read(&path).is_ok_and(|b| b == SOURCE.as_bytes()) {
-        return Ok(path);
-    }
+    let tag = FILES.iter().fold(String::new(), |mut t, (name, text)| {
+        t.push_str(name);
+        t.push('\0');
+        t.push_str(text);
+        t.push('\0');
+        t
+    });
+    let dir = cache_dir().join(format!("worker-{:016x}", content_hash(&tag)));
     std::fs::create_dir_all(&dir)
         .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", dir.display())))?;
+    for (name, text) in FILES {
+        write_file(&dir, name, text)?;
+    }
+    Ok(dir.join(FILES[0].0))
+}
+
+/// Writes `dir/name` atomically unless it already holds `text`.
+fn write_file(dir: &std::path::Path, name: &str, text: &str) -> std::io::Result<()> {
+    let path = dir.join(name);
+    if std::fs::read(&path).is_ok_and(|b| b == text.as_bytes()) {
+        return Ok(());
+    }
     let tmp = dir.join(format!(
-        ".flowgate_worker-{}-{:?}.tmp",
+        ".{name}-{}-{:?}.tmp",
         std::process::id(),
         std::thread::current().id()
     ));
     let write = || -> std::io::Result<()> {
         let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(SOURCE.as_bytes())?;
+        f.write_all(text.as_bytes())?;
         f.sync_all()?;
         std::fs::rename(&tmp, &path)
     };
     write().map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         std::io::Error::new(e.kind(), format!("{}: {e}", path.display()))
-    })?;
-    Ok(path)
+    })
 }
 
 #[cfg(test)]

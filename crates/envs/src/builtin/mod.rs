@@ -8,9 +8,12 @@
 //! reward is 1 on the step the hold completes, which ends the episode; `horizon` steps truncate.
 //!
 //! Pure Rust, no files: [`BuiltinSuite`] implements [`Suite`], [`BuiltinEnv`] implements
-//! [`VecEnv`] with the slot states in one plain array and an allocation-free step. Layout and
-//! task table: `docs/builtin-suite.md`.
+//! [`VecEnv`] with the slot states in one plain array and an allocation-free step. The
+//! observation also has camera frames (`agentview`, `wrist`; [`camera`]) drawn from the scene
+//! on demand, so a state-only policy never pays for them. Layout and task table:
+//! `docs/builtin-suite.md`.
 
+pub mod camera;
 mod expert;
 mod geom;
 mod obs;
@@ -30,8 +33,10 @@ pub use scene::{Held, Scene};
 pub use task::{Task, TASKS};
 
 use crate::{
-    episode_seed, EnvError, EpisodeId, StepCheck, StepOut, Suite, SuiteSpec, TaskSpec, VecEnv,
+    check_image_buffer, episode_seed, CameraSpec, EnvError, EpisodeId, StepCheck, StepOut, Suite,
+    SuiteSpec, TaskSpec, VecEnv,
 };
+use camera::View;
 
 /// The suite's name (part of every episode seed).
 pub const SUITE_NAME: &str = "builtin";
@@ -59,6 +64,11 @@ pub struct BuiltinConfig {
     /// steady hand presses a button or stacks a block (what makes the press and stack tasks
     /// sensitive to action noise).
     pub steady_hand: f32,
+    /// Cameras of the observation, by name (`agentview`: the whole table from above; `wrist`:
+    /// a window following the gripper); empty = state only.
+    pub cameras: Vec<String>,
+    /// `[height, width]` of every camera frame, in pixels.
+    pub image_size: [usize; 2],
 }
 
 impl Default for BuiltinConfig {
@@ -70,6 +80,8 @@ impl Default for BuiltinConfig {
             button_radius: 0.02,
             stack_tolerance: 0.008,
             steady_hand: 0.9,
+            cameras: camera::CAMERAS.iter().map(|c| c.to_string()).collect(),
+            image_size: [128, 128],
         }
     }
 }
@@ -139,6 +151,25 @@ impl BuiltinConfig {
                 "must be in [0, 1.5] (a fraction of max_step)",
             );
         }
+        for (i, c) in self.cameras.iter().enumerate() {
+            if View::from_name(c).is_none() {
+                return bad(
+                    "cameras",
+                    format!("{c:?}"),
+                    "is not a camera of the built-in suite (agentview, wrist)",
+                );
+            }
+            if self.cameras[..i].contains(c) {
+                return bad("cameras", format!("{c:?}"), "is listed twice");
+            }
+        }
+        if self.image_size.iter().any(|&n| !(8..=1024).contains(&n)) {
+            return bad(
+                "image_size",
+                format!("{:?}", self.image_size),
+                "height and width must be in [8, 1024] pixels",
+            );
+        }
         Ok(())
     }
 }
@@ -166,6 +197,15 @@ impl BuiltinSuite {
                 .map(|t| TaskSpec {
                     name: t.name().into(),
                     instruction: t.instruction().into(),
+                })
+                .collect(),
+            cameras: config
+                .cameras
+                .iter()
+                .map(|name| CameraSpec {
+                    name: name.clone(),
+                    height: config.image_size[0],
+                    width: config.image_size[1],
                 })
                 .collect(),
         };
@@ -197,6 +237,12 @@ impl BuiltinSuite {
             })
             .collect::<Result<Vec<_>, EnvError>>()?;
         Ok(BuiltinEnv {
+            views: self
+                .config
+                .cameras
+                .iter()
+                .map(|c| View::from_name(c).expect("validated"))
+                .collect(),
             spec: self.spec.clone(),
             physics: self.config.physics(),
             horizon: self.config.horizon as u32,
@@ -263,6 +309,8 @@ pub struct Progress {
 #[derive(Debug, Clone)]
 pub struct BuiltinEnv {
     spec: SuiteSpec,
+    /// The view of each camera of `spec.cameras`.
+    views: Vec<View>,
     physics: geom::Physics,
     horizon: u32,
     hold: u32,
@@ -365,6 +413,19 @@ impl VecEnv for BuiltinEnv {
             });
         }
         obs::write(self.scene(slot)?, out);
+        Ok(())
+    }
+
+    /// Draws each camera straight into the caller's buffer (no frame is kept or copied).
+    fn observe_images(&self, slot: usize, out: &mut [u8]) -> Result<(), EnvError> {
+        check_image_buffer(&self.spec, slot, self.slots.len(), out.len())?;
+        let scene = self.scene(slot)?;
+        let mut rest = out;
+        for (cam, &view) in self.spec.cameras.iter().zip(&self.views) {
+            let (frame, tail) = rest.split_at_mut(cam.frame_bytes());
+            camera::draw(scene, view, cam.height, cam.width, frame);
+            rest = tail;
+        }
         Ok(())
     }
 
