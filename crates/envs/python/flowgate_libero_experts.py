@@ -18,6 +18,12 @@ import numpy as np
 POS_GAIN = 12.0
 ROT_GAIN = 2.0
 OPEN, CLOSE = -1.0, 1.0
+# A stage with a wanted closing direction is reached only within this many radians of it.
+YAW_TOL = 0.08
+DOWN = (0.0, 0.0, -1.0)
+# Fingertips leading, pitched 45 degrees towards +y: pushes a drawer shut under the drawers
+# above it, which the hand behind the fingertips would otherwise run into.
+FORWARD = (0.0, 1.0, -1.0)
 # Height above the table for moving between objects, in metres above the object's base.
 CLEAR = 0.14
 
@@ -62,6 +68,14 @@ class Scene:
         v = r - l
         return np.arctan2(v[1], v[0])
 
+    def narrow_yaw_of_geom(self, g):
+        """World yaw of box geom `g`'s narrow horizontal axis."""
+        rot = self.d.geom_xmat[g].reshape(3, 3)
+        size = self.m.geom_size[g]
+        horizontal = [j for j in range(3) if abs(rot[2, j]) < 0.7]
+        j = min(horizontal, key=lambda j: size[j])
+        return np.arctan2(rot[1, j], rot[0, j])
+
     def narrow_yaw(self, name):
         """World yaw of the object's narrow horizontal side (what the fingers close across),
         from its largest collision box."""
@@ -84,6 +98,54 @@ class Scene:
         axis = rot[:, j]
         return np.arctan2(axis[1], axis[0])
 
+    def geoms(self, name):
+        """Collision geoms of the object's body and its children."""
+        return self.subtree_geoms(self.e.obj_body_id[name])
+
+    def subtree_geoms(self, bid):
+        out = []
+        for g in range(self.m.ngeom):
+            b = self.m.geom_bodyid[g]
+            while b != 0 and b != bid:
+                b = self.m.body_parentid[b]
+            if b == bid and (self.m.geom_contype[g] or self.m.geom_conaffinity[g]):
+                out.append(g)
+        return out
+
+    def aabb(self, name):
+        """World-axis bounding box (low, high corners) of the object's collision geoms."""
+        return self.geoms_aabb(self.geoms(name))
+
+    def joint_body_aabb(self, joint):
+        """Bounding box of what joint `joint` moves (a drawer, a door)."""
+        bid = self.m.jnt_bodyid[self.m.joint_name2id(joint)]
+        return self.geoms_aabb(self.subtree_geoms(bid))
+
+    def qpos(self, joint):
+        return float(self.d.qpos[self.m.jnt_qposadr[self.m.joint_name2id(joint)]])
+
+    def geoms_aabb(self, geoms):
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for g in geoms:
+            rot = self.d.geom_xmat[g].reshape(3, 3)
+            half = np.abs(rot) @ self.half_extent(g)
+            lo = np.minimum(lo, self.d.geom_xpos[g] - half)
+            hi = np.maximum(hi, self.d.geom_xpos[g] + half)
+        return lo, hi
+
+    def half_extent(self, g):
+        """Half sizes of geom `g` along its own axes."""
+        t, size = self.m.geom_type[g], self.m.geom_size[g]
+        if t == 6:  # box
+            return np.array(size)
+        if t == 5:  # cylinder: radius, half-height
+            return np.array([size[0], size[0], size[1]])
+        if t == 3:  # capsule
+            return np.array([size[0], size[0], size[1] + size[0]])
+        if t == 2:  # sphere
+            return np.full(3, size[0])
+        return np.full(3, self.m.geom_rbound[g])
+
     def grasped(self, name):
         """Both fingers touch the object's geoms."""
         bid = self.e.obj_body_id[name]
@@ -103,12 +165,24 @@ class Scene:
 
 class Stage:
     """Drive the gripper to `target()` (None: hold) with `grip`, for at least `min_steps`
-    and until within `tol` metres (or `max_steps` passed); `yaw()` (None: keep) is the
-    wanted closing direction."""
+    and until within `tol` metres (or `until(scene)` holds, when given), at most `max_steps`;
+    `yaw()` (None: keep) is the wanted closing direction."""
 
-    def __init__(self, target, grip, tol=0.01, max_steps=120, min_steps=0, yaw=None):
-        self.target, self.grip, self.tol = target, grip, tol
-        self.max_steps, self.min_steps, self.yaw = max_steps, min_steps, yaw
+    def __init__(
+        self,
+        target,
+        grip,
+        tol=0.01,
+        max_steps=120,
+        min_steps=0,
+        yaw=None,
+        until=None,
+        approach=DOWN,
+        gain=POS_GAIN,
+    ):
+        self.target, self.grip, self.tol, self.gain = target, grip, tol, gain
+        self.max_steps, self.min_steps, self.yaw, self.until = max_steps, min_steps, yaw, until
+        self.approach = np.asarray(approach, dtype=float) / np.linalg.norm(approach)
 
 
 def hold(grip, steps, yaw=None):
@@ -137,7 +211,12 @@ class Expert:
                 self.anchor = s.eef()
             target = st.target(s) if st.target is not None else self.anchor
             err = target - s.eef()
-            done = self.t >= st.min_steps and (np.linalg.norm(err) < st.tol or self.t >= st.max_steps)
+            yaw_err = wrap_half_turn(st.yaw(s) - s.closing_yaw()) if st.yaw is not None else 0.0
+            if st.until is not None:
+                there = st.until(s)
+            else:
+                there = np.linalg.norm(err) < st.tol and abs(yaw_err) < YAW_TOL
+            done = self.t >= st.min_steps and (there or self.t >= st.max_steps)
             if done and self.k < len(self.stages) - 1:
                 self.k += 1
                 self.t = 0
@@ -145,36 +224,57 @@ class Expert:
             break
         self.t += 1
         a = np.zeros(7)
-        a[0:3] = np.clip(err * POS_GAIN, -1.0, 1.0)
-        # Keep the approach pointing down: the axis-angle taking it onto -z.
-        rot = np.cross(s.gripper_axis(), [0.0, 0.0, -1.0])
-        if st.yaw is not None:
-            rot[2] += wrap_half_turn(st.yaw(s) - s.closing_yaw())
+        a[0:3] = np.clip(err * st.gain, -1.0, 1.0)
+        # Keep the approach along the stage's (down by default): the axis-angle taking it there.
+        rot = np.cross(s.gripper_axis(), st.approach)
+        rot[2] += yaw_err
         a[3:6] = np.clip(rot * ROT_GAIN, -1.0, 1.0)
         a[6] = st.grip
         return a
 
 
-def pick_and_place(s0, name, place, yawed=True, grasp_dz=0.0, release_dz=0.06):
-    """Stages that pick object `name` (across its narrow side when `yawed`) and let it go
-    `release_dz` above `place(scene)`; `s0` is the scene when the episode starts."""
-    yaw = (lambda s: s.narrow_yaw(name)) if yawed else None
-    safe = max(s0.obj(name)[2], place(s0)[2]) + CLEAR
-    above = lambda s: s.obj(name) + [0.0, 0.0, CLEAR]
-    at = lambda s: s.obj(name) + [0.0, 0.0, grasp_dz]
-    lift = lambda s: np.array([*s.eef()[:2], safe])
-    over = lambda s: place(s) + [0.0, 0.0, CLEAR]
-    drop = lambda s: place(s) + [0.0, 0.0, release_dz]
+def pick_and_place(s0, name, place, grasp=None, yaw=None, release_dz=0.06, lift=CLEAR):
+    """Stages that pick object `name` and let it go when its body origin is `release_dz`
+    above `place(scene)`. `grasp(scene)` is where the fingertips close (default: the body
+    origin, across the narrow side); the hand keeps the offset it grasped at while carrying.
+    `s0` is the scene when the episode starts."""
+    if grasp is None:
+        grasp = lambda s: s.obj(name)
+        yaw = yaw or (lambda s: s.narrow_yaw(name))
+    offset = grasp(s0) - s0.obj(name)
+    safe = max(grasp(s0)[2], place(s0)[2] + offset[2] + release_dz) + lift
+    above = lambda s: grasp(s) + [0.0, 0.0, lift]
+    up = lambda s: np.array([*s.eef()[:2], safe])
+    over = lambda s: np.array([*(place(s) + offset)[:2], safe])
+    drop = lambda s: place(s) + offset + [0.0, 0.0, release_dz]
     return [
         Stage(above, OPEN, tol=0.02, yaw=yaw),
-        Stage(at, OPEN, tol=0.012, max_steps=60, yaw=yaw),
+        Stage(grasp, OPEN, tol=0.012, max_steps=60, yaw=yaw),
         hold(CLOSE, 12),
-        Stage(lift, CLOSE, tol=0.02, max_steps=60),
+        Stage(up, CLOSE, tol=0.02, max_steps=60),
         Stage(over, CLOSE, tol=0.02, max_steps=120),
         Stage(drop, CLOSE, tol=0.015, max_steps=40),
         hold(OPEN, 10),
-        Stage(over, OPEN, tol=0.03, max_steps=30),
+        Stage(lambda s: np.array([*s.eef()[:2], safe]), OPEN, tol=0.03, max_steps=30),
     ]
+
+
+def rim(s0, name, depth=0.025):
+    """A grasp on the wall of a cup-like object (mug, bowl): the point of its rim on the side
+    facing the robot, across the side its handle is not on, `depth` below the top; and the
+    closing direction (across the wall)."""
+    lo, hi = s0.aabb(name)
+    c = s0.obj(name)
+    ext = hi - lo
+    # The handle sticks out along the longer horizontal extent; grasp across the other.
+    axis = 0 if ext[0] <= ext[1] else 1
+    u = np.zeros(3)
+    base = s0.body("robot0_base")
+    u[axis] = 1.0 if base[axis] > c[axis] else -1.0
+    radius = 0.5 * ext[axis] - 0.006
+    local = u * radius + [0.0, 0.0, hi[2] - depth - c[2]]
+    closing = np.arctan2(u[1], u[0])
+    return (lambda s: s.obj(name) + local), (lambda s: closing)
 
 
 def two_in_basket(first, second):
@@ -185,6 +285,89 @@ def two_in_basket(first, second):
     return build
 
 
+def mug_plate_pudding(s):
+    """White mug on the plate, chocolate pudding into the region right of the plate."""
+    grasp, yaw = rim(s, "porcelain_mug_1")
+    plate_top = s.aabb("plate_1")[1][2]
+    on_plate = lambda s: np.array([*s.obj("plate_1")[:2], plate_top])
+    right = lambda s: s.site("living_room_table_plate_right_region") + [0.0, 0.0, 0.04]
+    return pick_and_place(s, "porcelain_mug_1", on_plate, grasp=grasp, yaw=yaw, release_dz=0.015) + pick_and_place(
+        s, "chocolate_pudding_1", right, release_dz=0.01
+    )
+
+
+def bowl_in_drawer(s):
+    """Black bowl into the open bottom drawer, then push the drawer shut."""
+    grasp, yaw = rim(s, "akita_black_bowl_1", depth=0.02)
+    region = s.site("white_cabinet_1_bottom_region")
+    # Clear of the closed drawers above: the bowl's far rim stays in front of their faces.
+    cabinet_front = s.joint_body_aabb("white_cabinet_1_middle_level")[0][1]
+    half = 0.5 * (s.aabb("akita_black_bowl_1")[1][1] - s.aabb("akita_black_bowl_1")[0][1])
+    drawer = s.joint_body_aabb("white_cabinet_1_bottom_level")
+    floor = drawer[0][2] + 0.02
+    spot = np.array([region[0], min(region[1], cabinet_front - half - 0.015), floor])
+    into = lambda s: spot
+    # Set down (pressed onto the drawer floor, not dropped): a tilted bowl jams the drawer.
+    stages = pick_and_place(s, "akita_black_bowl_1", into, grasp=grasp, yaw=yaw, release_dz=-0.01)
+    # The push: closed fingers against the drawer's front face, then along +y until shut.
+    front = lambda s: s.joint_body_aabb("white_cabinet_1_bottom_level")[0][1]
+    z_push = drawer[1][2] - 0.03
+    x_push = drawer[0][0] + 0.25 * (drawer[1][0] - drawer[0][0])
+    safe = drawer[1][2] + CLEAR
+    stages += [
+        Stage(lambda s: np.array([x_push, front(s) - 0.08, safe]), CLOSE, tol=0.02, approach=FORWARD),
+        Stage(lambda s: np.array([x_push, front(s) - 0.04, z_push]), CLOSE, tol=0.015, approach=FORWARD),
+        Stage(
+            lambda s: np.array([x_push, front(s) + 0.08, z_push]),
+            CLOSE,
+            max_steps=150,
+            until=lambda s: s.qpos("white_cabinet_1_bottom_level") > 0.001,
+            approach=FORWARD,
+        ),
+        Stage(lambda s: np.array([x_push, front(s) - 0.1, z_push + 0.05]), OPEN, tol=0.02, max_steps=40, approach=FORWARD),
+    ]
+    return stages
+
+
+def stove_moka(s):
+    """Turn the stove's knob past 0.5 rad by grasping its grip and twisting the wrist (the
+    knob is heavily damped: a push is too weak), then put the moka pot on the cook region
+    (grasped across its body)."""
+    knob = "flat_stove_1_button"
+    axis = s.body(knob)
+    lo, hi = s.joint_body_aabb(knob)
+    # The grip is the knob's largest geom; it turns with the joint about the knob's axis.
+    grip_geom = max(s.subtree_geoms(s.m.jnt_bodyid[s.m.joint_name2id(knob)]), key=lambda g: float(np.prod(s.m.geom_size[g])))
+    rel = s.d.geom_xpos[grip_geom] - axis
+    r, phi = np.hypot(rel[0], rel[1]), np.arctan2(rel[1], rel[0])
+    z = hi[2] - 0.015
+    q0 = s.qpos(knob)
+    narrow = s.narrow_yaw_of_geom(grip_geom)
+
+    def at_grip(s, dz=0.0):
+        q = s.qpos(knob) - q0
+        return np.array([axis[0] + r * np.cos(phi + q), axis[1] + r * np.sin(phi + q), z + dz])
+
+    turned = lambda s: s.qpos(knob) - q0
+    stages = [
+        Stage(lambda s: at_grip(s, CLEAR), OPEN, tol=0.02, yaw=lambda s: narrow),
+        Stage(at_grip, OPEN, tol=0.008, yaw=lambda s: narrow),
+        hold(CLOSE, 10),
+        Stage(at_grip, CLOSE, max_steps=100, yaw=lambda s: narrow + turned(s) + 0.6, until=lambda s: s.qpos(knob) >= 0.6),
+        hold(OPEN, 8),
+        Stage(lambda s: at_grip(s, CLEAR), OPEN, tol=0.03, max_steps=30),
+    ]
+    top = s.aabb("moka_pot_1")[1][2]
+    grasp = lambda s: s.obj("moka_pot_1") * [1, 1, 0] + [0.0, 0.0, top - 0.05]
+    rest = s.obj("moka_pot_1")[2] - s.aabb("moka_pot_1")[0][2]
+    surface = s.joint_body_aabb(knob)[0][2]
+    region = lambda s: s.site("flat_stove_1_cook_region")
+    stove_top = max(s.site("flat_stove_1_burner")[2], surface)
+    onto = lambda s: np.array([*region(s)[:2], stove_top + rest])
+    stages += pick_and_place(s, "moka_pot_1", onto, grasp=grasp, yaw=lambda s: 0.0, release_dz=0.015)
+    return stages
+
+
 EXPERTS = {
     "LIVING_ROOM_SCENE2_put_both_the_cream_cheese_box_and_the_butter_in_the_basket": two_in_basket(
         "cream_cheese_1", "butter_1"
@@ -192,6 +375,9 @@ EXPERTS = {
     "LIVING_ROOM_SCENE1_put_both_the_alphabet_soup_and_the_cream_cheese_box_in_the_basket": two_in_basket(
         "alphabet_soup_1", "cream_cheese_1"
     ),
+    "KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it": stove_moka,
+    "KITCHEN_SCENE4_put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it": bowl_in_drawer,
+    "LIVING_ROOM_SCENE6_put_the_white_mug_on_the_plate_and_put_the_chocolate_pudding_to_the_right_of_the_plate": mug_plate_pudding,
 }
 
 

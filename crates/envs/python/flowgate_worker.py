@@ -389,9 +389,16 @@ def read_exact(inp, n):
 
 
 def send(out, payload):
-    # Header and payload written apart: a frame of camera images is megabytes, not worth a copy.
-    out.write(struct.pack("<I", len(payload)))
-    out.write(payload)
+    send_parts(out, [payload])
+
+
+def send_parts(out, parts):
+    """One frame from a list of buffers (bytes, numpy arrays), written one by one: a step's
+    camera frames are megabytes, not worth joining into one more copy first."""
+    views = [memoryview(p).cast("B") for p in parts]
+    out.write(struct.pack("<I", sum(v.nbytes for v in views)))
+    for v in views:
+        out.write(v)
     out.flush()
 
 
@@ -445,7 +452,7 @@ def serve(inp, out):
                     s = w.slot(slot)
                     parts.append(struct.pack("<I", slot) + f32s(s.reset(seed, variation)))
                     parts.extend(frame_bytes(s))
-                send(out, b"".join(parts))
+                send_parts(out, parts)
             elif tag == STEP:
                 np = np_mod()
                 k, d = struct.unpack_from("<II", msg, 1)
@@ -461,7 +468,7 @@ def serve(inp, out):
                     reward, flags, obs = s.step(a)
                     parts.append(struct.pack("<IfB", slot, reward, flags) + f32s(obs))
                     parts.extend(frame_bytes(s))
-                send(out, b"".join(parts))
+                send_parts(out, parts)
             elif tag == EXPERT:
                 (k,) = struct.unpack_from("<I", msg, 1)
                 parts = [bytes([ACTIONS]), struct.pack("<I", k)]
@@ -525,6 +532,17 @@ def bench(argv):
     print(json.dumps({"steps_per_s": steps * len(slots) / spent, "seconds": spent}))
 
 
+def grow_pipe(fd):
+    """Asks for a 1 MiB pipe buffer (Linux; the default is 64 KiB): a step's camera frames are
+    megabytes, and each buffer-full costs both processes a wake-up. Best effort."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+    except (ImportError, OSError):
+        pass
+
+
 def main():
     warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
     if len(sys.argv) > 1 and sys.argv[1] == "bench":
@@ -534,6 +552,7 @@ def main():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     inp = os.fdopen(os.dup(0), "rb", buffering=0)
     out = os.fdopen(os.dup(1), "wb")
+    grow_pipe(out.fileno())
     # Whatever a library prints must not corrupt the protocol stream: fd 1 becomes stderr.
     os.dup2(2, 1)
     sys.stdout = sys.stderr

@@ -168,7 +168,7 @@ impl Launcher for FakeLauncher {
                                 Observed {
                                     slot: s,
                                     obs: vec![x, slots[s as usize].0 as f32],
-                                    frames: fake_frames(&cameras, x),
+                                    frames: fake_frames(&cameras, x).into(),
                                 }
                             })
                             .collect(),
@@ -199,7 +199,7 @@ impl Launcher for FakeLauncher {
                                     reward: p.1,
                                     flags: if p.1 >= 1.0 { FLAG_SUCCESS } else { 0 },
                                     obs: vec![p.1, p.0 as f32],
-                                    frames,
+                                    frames: frames.into(),
                                 }
                             })
                             .collect();

@@ -15,13 +15,17 @@ use policy::PolicyConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SuiteConfig {
-    /// `builtin` (the embedded default), `metaworld-mt10`, or `gym:<EnvId>`.
+    /// `builtin` (the embedded default), `metaworld-mt10`, `libero-10` (and `libero-spatial`,
+    /// `-object`, `-goal`, `-90`), or `gym:<EnvId>`.
     pub name: String,
     /// Options of the built-in suite.
     pub builtin: envs::builtin::BuiltinConfig,
-    /// Options of the Python worker bridge (`metaworld-mt10`, `gym:<EnvId>`): interpreter,
-    /// workers, horizon, hold, timeouts, restart limit (defaults in `envs::BridgeConfig`).
+    /// Options of the Python worker bridge (`metaworld-mt10`, `gym:<EnvId>`, `libero-*`):
+    /// interpreter, workers, horizon, hold, timeouts, restart limit (defaults in
+    /// `envs::BridgeConfig`).
     pub bridge: envs::BridgeConfig,
+    /// Options of the LIBERO suites (`libero-10`, …): tasks, cameras, image size.
+    pub libero: envs::bridge::libero::LiberoConfig,
 }
 
 impl Default for SuiteConfig {
@@ -30,6 +34,7 @@ impl Default for SuiteConfig {
             name: "builtin".into(),
             builtin: envs::builtin::BuiltinConfig::default(),
             bridge: envs::BridgeConfig::default(),
+            libero: envs::bridge::libero::LiberoConfig::default(),
         }
     }
 }

@@ -14,6 +14,9 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
         "metaworld-mt10" => Ok(Box::new(envs::BridgeSuite::metaworld_mt10(
             cfg.bridge.clone(),
         )?)),
+        other if envs::bridge::libero::benchmark_of(other).is_some() => Ok(Box::new(
+            envs::BridgeSuite::libero(other, cfg.bridge.clone(), &cfg.libero)?,
+        )),
         other if other.starts_with("gym:") => {
             let ids: Vec<String> = other["gym:".len()..]
                 .split(',')
@@ -24,7 +27,8 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
         other => Err(TrainError::config(
             "suite.name",
             format!(
-                "unknown suite {other:?} (known: builtin, metaworld-mt10, gym:<EnvId>[,<EnvId>…])"
+                "unknown suite {other:?} (known: builtin, metaworld-mt10, libero-10, \
+                 libero-spatial, libero-object, libero-goal, libero-90, gym:<EnvId>[,<EnvId>…])"
             ),
         )),
     }

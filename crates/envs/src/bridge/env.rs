@@ -68,8 +68,8 @@ struct Slot {
     worker: usize,
     local: u32,
     obs: Vec<f32>,
-    /// The camera frames that came with `obs` (the reply's bytes, moved here, not copied).
-    frames: Vec<u8>,
+    /// The camera frames that came with `obs` (a share of the reply's payload, not a copy).
+    frames: protocol::FrameBytes,
     episode: Option<EpisodeId>,
     steps: u32,
     streak: u32,
@@ -149,7 +149,7 @@ impl BridgeEnv {
                     worker: wk,
                     local,
                     obs: vec![0.0; def.spec.obs_dim],
-                    frames: Vec::new(),
+                    frames: Default::default(),
                     episode: None,
                     steps: 0,
                     streak: 0,

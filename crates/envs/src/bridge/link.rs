@@ -231,7 +231,7 @@ impl Link {
     pub fn recv(&mut self, timeout: Duration) -> Result<Reply, LinkError> {
         match self.rx.recv_timeout(timeout) {
             Ok(Ok(payload)) => {
-                Reply::decode(&payload).map_err(|e| LinkError::Garbled(e.to_string()))
+                Reply::decode_owned(payload).map_err(|e| LinkError::Garbled(e.to_string()))
             }
             Ok(Err(why)) => Err(LinkError::Garbled(why)),
             Err(RecvTimeoutError::Timeout) => Err(LinkError::Timeout(timeout)),

@@ -24,9 +24,56 @@
 //! [`WorkerTask::cameras`], and the bridge refuses a worker whose cameras differ from the
 //! suite's.
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 use crate::CameraSpec;
+
+/// One slot's camera frames: a range of the received payload, shared with it instead of copied
+/// out (a step's frames are megabytes), or owned bytes when built to be sent.
+#[derive(Clone, Default)]
+pub struct FrameBytes {
+    buf: Arc<Vec<u8>>,
+    start: usize,
+    end: usize,
+}
+
+impl FrameBytes {
+    pub fn as_slice(&self) -> &[u8] {
+        &self.buf[self.start..self.end]
+    }
+}
+
+impl std::ops::Deref for FrameBytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        self.as_slice()
+    }
+}
+
+impl From<Vec<u8>> for FrameBytes {
+    fn from(v: Vec<u8>) -> Self {
+        let end = v.len();
+        FrameBytes {
+            buf: Arc::new(v),
+            start: 0,
+            end,
+        }
+    }
+}
+
+impl PartialEq for FrameBytes {
+    fn eq(&self, other: &Self) -> bool {
+        self.as_slice() == other.as_slice()
+    }
+}
+
+impl std::fmt::Debug for FrameBytes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "FrameBytes({} bytes)", self.len())
+    }
+}
 
 /// Protocol version; the worker refuses any other.
 pub const VERSION: u32 = 2;
@@ -135,7 +182,7 @@ pub struct Stepped {
     pub flags: u8,
     pub obs: Vec<f32>,
     /// The slot's camera frames, concatenated (empty for a state-only suite).
-    pub frames: Vec<u8>,
+    pub frames: FrameBytes,
 }
 
 /// One slot's observation in an `OBS` reply.
@@ -144,7 +191,7 @@ pub struct Observed {
     pub slot: u32,
     pub obs: Vec<f32>,
     /// The slot's camera frames, concatenated (empty for a state-only suite).
-    pub frames: Vec<u8>,
+    pub frames: FrameBytes,
 }
 
 /// A reply, as a worker builds it and the client decodes it.
@@ -213,11 +260,22 @@ struct Reader<'a> {
     buf: &'a [u8],
     at: usize,
     what: &'static str,
+    /// The payload's owner, when frames may share it.
+    owner: Option<&'a Arc<Vec<u8>>>,
 }
 
 impl<'a> Reader<'a> {
     fn new(buf: &'a [u8], what: &'static str) -> Self {
-        Reader { buf, at: 1, what }
+        Reader {
+            buf,
+            at: 1,
+            what,
+            owner: None,
+        }
+    }
+
+    fn owned_by(self, owner: Option<&'a Arc<Vec<u8>>>) -> Self {
+        Reader { owner, ..self }
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], DecodeError> {
@@ -278,10 +336,20 @@ impl<'a> Reader<'a> {
         (0..n).map(|_| self.f32()).collect()
     }
 
-    /// `u32 len` and that many raw bytes (camera frames).
-    fn bytes(&mut self) -> Result<Vec<u8>, DecodeError> {
+    /// `u32 len` and that many raw bytes (camera frames): a share of the payload when the
+    /// reader owns it, else a copy.
+    fn bytes(&mut self) -> Result<FrameBytes, DecodeError> {
         let n = self.count(1)?;
-        Ok(self.take(n)?.to_vec())
+        let start = self.at;
+        let slice = self.take(n)?;
+        Ok(match self.owner {
+            Some(buf) => FrameBytes {
+                buf: Arc::clone(buf),
+                start,
+                end: start + n,
+            },
+            None => FrameBytes::from(slice.to_vec()),
+        })
     }
 
     fn json<T: serde::de::DeserializeOwned>(&mut self) -> Result<T, DecodeError> {
@@ -489,8 +557,18 @@ impl Reply {
         b
     }
 
-    /// Parses a reply payload.
+    /// Parses a reply payload (camera frames are copied out of it).
     pub fn decode(payload: &[u8]) -> Result<Reply, DecodeError> {
+        Reply::decode_in(payload, None)
+    }
+
+    /// Parses a reply payload it takes over: camera frames stay in it, shared, not copied.
+    pub fn decode_owned(payload: Vec<u8>) -> Result<Reply, DecodeError> {
+        let buf = Arc::new(payload);
+        Reply::decode_in(&buf, Some(&buf))
+    }
+
+    fn decode_in(payload: &[u8], owner: Option<&Arc<Vec<u8>>>) -> Result<Reply, DecodeError> {
         let tag = *payload
             .first()
             .ok_or_else(|| bad("reply", "empty payload"))?;
@@ -512,7 +590,7 @@ impl Reply {
                 Reply::Spec { version, spec }
             }
             OBS => {
-                let mut r = Reader::new(payload, "OBS");
+                let mut r = Reader::new(payload, "OBS").owned_by(owner);
                 let n = r.count(12)?;
                 let v = (0..n)
                     .map(|_| {
@@ -528,7 +606,7 @@ impl Reply {
             }
             ACTIONS => Reply::Actions(rows("ACTIONS")?),
             STEPPED => {
-                let mut r = Reader::new(payload, "STEPPED");
+                let mut r = Reader::new(payload, "STEPPED").owned_by(owner);
                 let n = r.count(17)?;
                 let v = (0..n)
                     .map(|_| {
@@ -634,12 +712,12 @@ mod tests {
                 Observed {
                     slot: 0,
                     obs: vec![1.0, 2.0],
-                    frames: vec![0, 255, 7],
+                    frames: vec![0, 255, 7].into(),
                 },
                 Observed {
                     slot: 1,
                     obs: vec![],
-                    frames: vec![],
+                    frames: FrameBytes::default(),
                 },
             ]),
             Reply::Stepped(vec![Stepped {
@@ -647,7 +725,7 @@ mod tests {
                 reward: -0.5,
                 flags: FLAG_SUCCESS | FLAG_TRUNCATED,
                 obs: vec![3.0; 5],
-                frames: (0..=255).collect(),
+                frames: (0..=255).collect::<Vec<u8>>().into(),
             }]),
             Reply::Actions(vec![(2, vec![0.1, 0.2, 0.3, 0.4])]),
             Reply::Bye,
@@ -690,7 +768,7 @@ mod tests {
             reward: 0.5,
             flags: FLAG_SUCCESS,
             obs: vec![1.0],
-            frames: vec![10, 20, 30, 40, 50, 60],
+            frames: vec![10, 20, 30, 40, 50, 60].into(),
         }])
         .encode();
         let mut want = vec![STEPPED];
@@ -716,7 +794,7 @@ mod tests {
         let full = Reply::Obs(vec![Observed {
             slot: 0,
             obs: vec![1.0, 2.0],
-            frames: vec![],
+            frames: FrameBytes::default(),
         }])
         .encode();
         let e = Reply::decode(&full[..full.len() - 2]).unwrap_err();

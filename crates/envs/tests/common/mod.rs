@@ -1,5 +1,5 @@
-//! Shared by the envs integration tests: where the Meta-World venv's Python is, and the
-//! observe and step calls the tests make.
+//! Shared by the envs integration tests: where the Meta-World and LIBERO venvs' Pythons are,
+//! and the observe and step calls the tests make.
 
 use std::path::PathBuf;
 
@@ -19,6 +19,25 @@ pub fn python() -> PathBuf {
         p.exists(),
         "the bridge tests need the Meta-World venv's Python at {} (run scripts/setup-metaworld.sh \
          or set FLOWGATE_METAWORLD_PYTHON)",
+        p.display()
+    );
+    p
+}
+
+/// `$FLOWGATE_LIBERO_PYTHON`, else `<workspace>/.venv-libero/bin/python`; panics with the fix
+/// when it is missing (the LIBERO tests never skip: `scripts/test.sh` installs it).
+#[allow(dead_code)]
+pub fn libero_python() -> PathBuf {
+    let p = std::env::var_os("FLOWGATE_LIBERO_PYTHON")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-libero/bin/python")
+        });
+    assert!(
+        p.exists(),
+        "the LIBERO tests need the LIBERO venv's Python at {} (run scripts/setup-libero.sh or \
+         set FLOWGATE_LIBERO_PYTHON)",
         p.display()
     );
     p

@@ -56,3 +56,35 @@ class Wide(Point):
 
 
 gymnasium.register(id="FlowgateWide-v0", entry_point=Wide, max_episode_steps=50)
+
+
+class Images(Point):
+    """A point with camera frames: obs {"state": (x, t), "agentview", "wrist"}, each camera a
+    (size, size, 3) uint8 frame: a fixed pattern shifted by the step count, written afresh every
+    step (a cheap stand-in for a renderer, so a benchmark times the transport, not the scene)."""
+
+    def __init__(self, size=128, cameras=2):
+        super().__init__()
+        self.names = ["agentview", "wrist"][:cameras]
+        img = spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.observation_space = spaces.Dict(
+            {"state": spaces.Box(-np.inf, np.inf, (2,), np.float64), **{n: img for n in self.names}}
+        )
+        self.base = (np.arange(size * size * 3) % 251).astype(np.uint8).reshape(size, size, 3)
+
+    def frames(self, obs):
+        out = {"state": obs}
+        for i, n in enumerate(self.names):
+            out[n] = self.base + np.uint8((self.t + 7 * i) % 256)
+        return out
+
+    def reset(self, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        return self.frames(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return self.frames(obs), reward, terminated, truncated, info
+
+
+gymnasium.register(id="FlowgateImages-v0", entry_point=Images, max_episode_steps=50)

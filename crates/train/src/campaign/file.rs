@@ -18,6 +18,10 @@ pub const PRESETS: &[(&str, &str)] = &[
         "paper",
         include_str!("../../../../configs/campaigns/paper.toml"),
     ),
+    (
+        "libero10-paper",
+        include_str!("../../../../configs/campaigns/libero10-paper.toml"),
+    ),
 ];
 
 /// Configuration applied to every run (and to pretraining).
@@ -514,6 +518,11 @@ seeds = [1]
                 "F0.15_s2337"
             ]
         );
+        // LIBERO-10's: the paper's pool and protocol through the run defaults, bf16 in place.
+        let l = CampaignFile::preset("libero10-paper").unwrap();
+        assert_eq!(l.suite.as_deref(), Some("libero-10"));
+        assert_eq!((l.iterations, l.scan_every, l.arm_seeds().len()), (200, 20, 9));
+        assert!(l.base_sets().contains(&"precision=bf16-inplace".to_string()));
         let q = CampaignFile::preset("quick").unwrap();
         let qa: Vec<&str> = q.arms.iter().map(|a| a.name.as_str()).collect();
         assert_eq!(qa, ["F", "R", "K", "F0.18", "F0.15"]);
