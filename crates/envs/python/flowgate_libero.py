@@ -203,8 +203,20 @@ class LiberoSlot:
         n = len(self.init_states)
         if variation >= n:
             raise self.error(f"{self.name}: initial state {variation}, the task has {n}")
+        # Same state index, same bytes: the soft reset draws placements from numpy's global
+        # generator (then overwritten by the state, but not bit for bit), and MuJoCo's warm
+        # starts and controls and the gripper's command outlive an episode; fix the first,
+        # clear the others.
+        self.np.random.seed(variation)
         self.env.reset()
         self.raw = self.env.set_init_state(self.init_states[variation])
+        d = self.env.env.sim.data
+        for a in (d.qacc_warmstart, d.ctrl, d.qfrc_applied, d.xfrc_applied, d.act):
+            a[...] = 0.0
+        # robosuite's gripper integrates its command across steps and a soft reset keeps it.
+        for robot in self.env.env.robots:
+            robot.gripper.current_action = self.np.zeros_like(robot.gripper.current_action)
+        self.env.env.sim.forward()
         for _ in range(self.settle_steps):
             self.raw, _, _, _ = self.env.step(SETTLE_ACTION)
         if self.expert_policy is not None:
@@ -220,7 +232,10 @@ class LiberoSlot:
 
     def expert(self):
         if self.expert_policy is None:
-            raise self.error(f"{self.name}: no scripted expert for this LIBERO task")
+            raise self.error(
+                f"{self.name}: flowgate has no scripted expert for this LIBERO task; pick tasks "
+                "that have one with suite.libero.tasks (docs/suites.md lists them)"
+            )
         return self.expert_policy.act()
 
     def close(self):

@@ -233,11 +233,12 @@ class Expert:
         return a
 
 
-def pick_and_place(s0, name, place, grasp=None, yaw=None, release_dz=0.06, lift=CLEAR):
+def pick_and_place(s0, name, place, grasp=None, yaw=None, release_dz=0.06, lift=CLEAR, align_dz=None):
     """Stages that pick object `name` and let it go when its body origin is `release_dz`
     above `place(scene)`. `grasp(scene)` is where the fingertips close (default: the body
     origin, across the narrow side); the hand keeps the offset it grasped at while carrying.
-    `s0` is the scene when the episode starts."""
+    With `align_dz`, the hand first settles `align_dz` above the drop point to within 4 mm
+    (for a tight fit). `s0` is the scene when the episode starts."""
     if grasp is None:
         grasp = lambda s: s.obj(name)
         yaw = yaw or (lambda s: s.narrow_yaw(name))
@@ -247,12 +248,16 @@ def pick_and_place(s0, name, place, grasp=None, yaw=None, release_dz=0.06, lift=
     up = lambda s: np.array([*s.eef()[:2], safe])
     over = lambda s: np.array([*(place(s) + offset)[:2], safe])
     drop = lambda s: place(s) + offset + [0.0, 0.0, release_dz]
+    align = [] if align_dz is None else [
+        Stage(lambda s: drop(s) + [0.0, 0.0, align_dz], CLOSE, tol=0.004, max_steps=60)
+    ]
     return [
         Stage(above, OPEN, tol=0.02, yaw=yaw),
         Stage(grasp, OPEN, tol=0.012, max_steps=60, yaw=yaw),
         hold(CLOSE, 12),
         Stage(up, CLOSE, tol=0.02, max_steps=60),
         Stage(over, CLOSE, tol=0.02, max_steps=120),
+        *align,
         Stage(drop, CLOSE, tol=0.015, max_steps=40),
         hold(OPEN, 10),
         Stage(lambda s: np.array([*s.eef()[:2], safe]), OPEN, tol=0.03, max_steps=30),
@@ -300,15 +305,18 @@ def bowl_in_drawer(s):
     """Black bowl into the open bottom drawer, then push the drawer shut."""
     grasp, yaw = rim(s, "akita_black_bowl_1", depth=0.02)
     region = s.site("white_cabinet_1_bottom_region")
-    # Clear of the closed drawers above: the bowl's far rim stays in front of their faces.
-    cabinet_front = s.joint_body_aabb("white_cabinet_1_middle_level")[0][1]
-    half = 0.5 * (s.aabb("akita_black_bowl_1")[1][1] - s.aabb("akita_black_bowl_1")[0][1])
+    # The open part of the drawer, between its front wall and the closed drawers above (whose
+    # bottom is millimetres above the bowl's rim), is barely wider than the bowl: set it down
+    # in the middle of that gap, measured from the drawer itself (its opening varies by
+    # episode), after settling the hand just above it.
     drawer = s.joint_body_aabb("white_cabinet_1_bottom_level")
-    floor = drawer[0][2] + 0.02
-    spot = np.array([region[0], min(region[1], cabinet_front - half - 0.015), floor])
-    into = lambda s: spot
-    # Set down (pressed onto the drawer floor, not dropped): a tilted bowl jams the drawer.
-    stages = pick_and_place(s, "akita_black_bowl_1", into, grasp=grasp, yaw=yaw, release_dz=-0.01)
+    inner_front = drawer[0][1] + 0.045
+    above_front = s.joint_body_aabb("white_cabinet_1_middle_level")[0][1]
+    floor = drawer[0][2] + 0.011
+    into = lambda s: np.array([region[0], 0.5 * (inner_front + above_front), floor])
+    stages = pick_and_place(
+        s, "akita_black_bowl_1", into, grasp=grasp, yaw=yaw, release_dz=0.008, align_dz=0.07
+    )
     # The push: closed fingers against the drawer's front face, then along +y until shut.
     front = lambda s: s.joint_body_aabb("white_cabinet_1_bottom_level")[0][1]
     z_push = drawer[1][2] - 0.03

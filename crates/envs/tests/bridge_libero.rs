@@ -68,7 +68,7 @@ fn spec_is_the_paper_pool_and_no_process_is_needed_for_it() {
     assert_eq!(got, want);
     assert_eq!(spec.cameras.len(), 2);
     // The worker is what fails without LIBERO, naming the fix.
-    let e = s.make(&[0]).unwrap_err().to_string();
+    let e = s.make_env(&[0]).unwrap_err().to_string();
     assert!(e.contains("/nonexistent/python"), "{e}");
 }
 

@@ -49,13 +49,13 @@ pub const LIBERO_10: [(&str, &str, &str, bool); 10] = [
         "stove-moka",
         "KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it",
         "turn on the stove and put the moka pot on it",
-        false,
+        true,
     ),
     (
         "bowl-drawer",
         "KITCHEN_SCENE4_put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it",
         "put the black bowl in the bottom drawer of the cabinet and close it",
-        false,
+        true,
     ),
     (
         "mugs-plates",
@@ -73,7 +73,7 @@ pub const LIBERO_10: [(&str, &str, &str, bool); 10] = [
         "mug-plate-pudding",
         "LIVING_ROOM_SCENE6_put_the_white_mug_on_the_plate_and_put_the_chocolate_pudding_to_the_right_of_the_plate",
         "put the white mug on the plate and put the chocolate pudding to the right of the plate",
-        false,
+        true,
     ),
     (
         "soup-cheese-basket",
@@ -277,7 +277,8 @@ pub fn def(
         kind: "libero".into(),
         worker_tasks: tasks.iter().map(|t| t.name.clone()).collect(),
         reward: RewardMode::Sparse,
-        has_expert: tasks.iter().all(|t| t.has_expert),
+        // Per task, the worker refuses an expert request for a task without one, naming it.
+        has_expert: tasks.iter().any(|t| t.has_expert),
         uses_variations: false,
         fixed_states: INIT_STATES,
         options,
@@ -357,6 +358,19 @@ mod tests {
             ..LiberoConfig::default()
         });
         assert!(e.contains("suite.libero.image_size"), "{e}");
+    }
+
+    #[test]
+    fn the_expert_flags_match_the_experts_the_worker_ships() {
+        let experts = super::super::script::FILES
+            .iter()
+            .find(|f| f.0 == "flowgate_libero_experts.py")
+            .expect("shipped")
+            .1;
+        for (short, name, _, has) in LIBERO_10 {
+            let listed = experts.contains(&format!("\"{name}\":"));
+            assert_eq!(listed, has, "{short}: EXPERTS lists it {listed}, the table says {has}");
+        }
     }
 
     #[test]

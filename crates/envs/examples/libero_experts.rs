@@ -1,0 +1,97 @@
+//! Success of the scripted LIBERO-10 experts through the bridge, state only: episodes 0..N of
+//! every task that has an expert, one slot per task, each on its own worker, the suite's rule
+//! (horizon 480, success held 10 steps). Needs `.venv-libero` (`scripts/setup-libero.sh`).
+//! `cargo run -p envs --release --example libero_experts -- [EPISODES] [TASK-INDEX...]`
+
+use envs::bridge::libero::{LiberoConfig, LIBERO_10};
+use envs::bridge::{BridgeConfig, BridgeSuite};
+use envs::{EpisodeId, StepOut, Suite};
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let episodes: u64 = args
+        .next()
+        .map(|a| a.parse().expect("EPISODES must be a whole number"))
+        .unwrap_or(10);
+    let mut tasks: Vec<usize> = args
+        .map(|a| a.parse().expect("TASK-INDEX must be a whole number"))
+        .collect();
+    if tasks.is_empty() {
+        tasks = (0..LIBERO_10.len()).filter(|&t| LIBERO_10[t].3).collect();
+    }
+    let python = std::env::var("FLOWGATE_LIBERO_PYTHON").unwrap_or_else(|_| {
+        format!(
+            "{}/../../.venv-libero/bin/python",
+            env!("CARGO_MANIFEST_DIR")
+        )
+    });
+    let suite = BridgeSuite::libero(
+        "libero-10",
+        BridgeConfig {
+            python,
+            workers: tasks.len(),
+            ..BridgeConfig::default()
+        },
+        &LiberoConfig {
+            tasks: tasks.clone(),
+            cameras: Vec::new(),
+            ..LiberoConfig::default()
+        },
+    )
+    .expect("suite");
+    let spec = suite.spec().clone();
+    let n = tasks.len();
+    let mut env = suite.make(&(0..n).collect::<Vec<_>>()).expect("workers");
+    let ad = spec.act_dim;
+    let start = std::time::Instant::now();
+    let mut wins = vec![0usize; n];
+    let mut lengths = vec![Vec::new(); n];
+    for e in 0..episodes {
+        for k in 0..n {
+            let id = EpisodeId {
+                task: k,
+                index: e,
+                seed: 0,
+            };
+            env.reset(k, id).expect("reset");
+        }
+        let mut live: Vec<usize> = (0..n).collect();
+        let mut steps = vec![0usize; n];
+        let (mut acts, mut out) = (vec![0f32; n * ad], vec![StepOut::default(); n]);
+        while !live.is_empty() {
+            let m = live.len();
+            env.expert(&live, &mut acts[..m * ad]).expect("expert");
+            env.step(&live, &acts[..m * ad], &mut out[..m]).expect("step");
+            let mut still = Vec::new();
+            for (j, &k) in live.iter().enumerate() {
+                steps[k] += 1;
+                if out[j].done() {
+                    if out[j].terminated && !out[j].failed {
+                        wins[k] += 1;
+                        lengths[k].push(steps[k]);
+                    }
+                } else {
+                    still.push(k);
+                }
+            }
+            live = still;
+        }
+        eprintln!(
+            "episode {e}: {:?} successes so far ({:.0} s)",
+            wins,
+            start.elapsed().as_secs_f64()
+        );
+    }
+    println!("LIBERO-10 scripted experts, episodes 0..{episodes} (fixed initial states), state only");
+    for (k, &t) in tasks.iter().enumerate() {
+        let mean = if lengths[k].is_empty() {
+            0.0
+        } else {
+            lengths[k].iter().sum::<usize>() as f64 / lengths[k].len() as f64
+        };
+        println!(
+            "  {t}  {:<22} {}/{episodes}  (mean length of successes {mean:.0} steps)",
+            spec.tasks[k].name, wins[k]
+        );
+    }
+}
