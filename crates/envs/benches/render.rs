@@ -74,7 +74,15 @@ fn step_rate(size: usize, images: bool, calls: usize) -> f64 {
     let slots: Vec<usize> = (0..SLOTS).collect();
     let mut index = 0u64;
     for (s, &task) in tasks.iter().enumerate() {
-        env.reset(s, EpisodeId { task, index, seed: 1 }).expect("reset");
+        env.reset(
+            s,
+            EpisodeId {
+                task,
+                index,
+                seed: 1,
+            },
+        )
+        .expect("reset");
     }
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let bank: Vec<f32> = (0..256 * SLOTS * 3)
@@ -136,5 +144,8 @@ fn main() {
     let with = step_rate(size, true, calls / 4);
     println!("env step, {SLOTS} slots, random actions, one core");
     println!("  state only:            {plain:>10.0} slot-steps/s");
-    println!("  + both cameras read:   {with:>10.0} slot-steps/s  (rendering costs {:.1}x the step)", plain / with - 1.0);
+    println!(
+        "  + both cameras read:   {with:>10.0} slot-steps/s  (rendering costs {:.1}x the step)",
+        plain / with - 1.0
+    );
 }

@@ -61,7 +61,8 @@ fn main() {
         while !live.is_empty() {
             let m = live.len();
             env.expert(&live, &mut acts[..m * ad]).expect("expert");
-            env.step(&live, &acts[..m * ad], &mut out[..m]).expect("step");
+            env.step(&live, &acts[..m * ad], &mut out[..m])
+                .expect("step");
             let mut still = Vec::new();
             for (j, &k) in live.iter().enumerate() {
                 steps[k] += 1;
@@ -82,7 +83,9 @@ fn main() {
             start.elapsed().as_secs_f64()
         );
     }
-    println!("LIBERO-10 scripted experts, episodes 0..{episodes} (fixed initial states), state only");
+    println!(
+        "LIBERO-10 scripted experts, episodes 0..{episodes} (fixed initial states), state only"
+    );
     for (k, &t) in tasks.iter().enumerate() {
         let mean = if lengths[k].is_empty() {
             0.0

@@ -92,7 +92,9 @@ enum Mode {
 fn fake_frames(cameras: &[CameraSpec], x: f32) -> Vec<u8> {
     let n: usize = cameras.iter().map(CameraSpec::frame_bytes).sum();
     let base = (x * 100.0).round() as i64;
-    (0..n).map(|i| (i as i64 + base).rem_euclid(256) as u8).collect()
+    (0..n)
+        .map(|i| (i as i64 + base).rem_euclid(256) as u8)
+        .collect()
 }
 
 #[derive(Default)]
@@ -541,8 +543,12 @@ fn camera_frames_cross_the_bridge_as_raw_bytes_and_a_short_frame_is_refused() {
         step_timeout_s: 5.0,
         ..BridgeConfig::default()
     };
-    let s = BridgeSuite::new(d.clone(), cfg.clone(), Arc::new(FakeLauncher(Arc::clone(&fake))))
-        .unwrap();
+    let s = BridgeSuite::new(
+        d.clone(),
+        cfg.clone(),
+        Arc::new(FakeLauncher(Arc::clone(&fake))),
+    )
+    .unwrap();
     let mut env = s.make_env(&[0, 1, 0]).unwrap();
     assert_eq!(env.spec().image_bytes(), (4 * 5 + 2 * 3) * 3);
     let mut img = vec![0u8; env.spec().image_bytes()];
@@ -562,8 +568,14 @@ fn camera_frames_cross_the_bridge_as_raw_bytes_and_a_short_frame_is_refused() {
         assert_eq!(img, fake_frames(&cams, o[0]), "slot {slot} after a step");
     }
     // The buffer must be exactly the spec's size.
-    let e = env.observe_images(0, &mut img[1..]).unwrap_err().to_string();
-    assert!(e.contains("camera frame buffer has length 77, expected 78"), "{e}");
+    let e = env
+        .observe_images(0, &mut img[1..])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("camera frame buffer has length 77, expected 78"),
+        "{e}"
+    );
 
     // A worker that sends one byte too few is an error naming the slot and the cameras.
     let fake = Arc::new(Fake::default());

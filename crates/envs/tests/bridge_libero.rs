@@ -63,7 +63,10 @@ fn spec_is_the_paper_pool_and_no_process_is_needed_for_it() {
         (spec.obs_dim, spec.act_dim, spec.horizon, spec.success_hold),
         (40, 7, 480, 10)
     );
-    let want: Vec<&str> = [1, 2, 3, 5, 6, 7, 9].iter().map(|&i| LIBERO_10[i].2).collect();
+    let want: Vec<&str> = [1, 2, 3, 5, 6, 7, 9]
+        .iter()
+        .map(|&i| LIBERO_10[i].2)
+        .collect();
     let got: Vec<&str> = spec.tasks.iter().map(|t| t.instruction.as_str()).collect();
     assert_eq!(got, want);
     assert_eq!(spec.cameras.len(), 2);
@@ -92,14 +95,27 @@ fn a_fixed_initial_state_gives_the_same_observation_and_frames_and_wraps_past_50
     let other = run(&mut env, 4);
     let again = run(&mut env, 3);
     let wrapped = run(&mut env, 53);
-    assert_eq!(again, first, "the same initial state, the same trajectory, the same frames");
-    assert_eq!(wrapped, first, "episode 53 starts from initial state 53 mod 50 = 3");
-    assert_ne!(other.0 .0, first.0 .0, "another episode, another initial state");
+    assert_eq!(
+        again, first,
+        "the same initial state, the same trajectory, the same frames"
+    );
+    assert_eq!(
+        wrapped, first,
+        "episode 53 starts from initial state 53 mod 50 = 3"
+    );
+    assert_ne!(
+        other.0 .0, first.0 .0,
+        "another episode, another initial state"
+    );
     // The observation: the 8-D LeRobot state, then the objects of interest.
     let o = &first.0 .0;
     assert!(o.iter().all(|v| v.is_finite()));
     assert!((0.3..1.5).contains(&o[2]), "end effector height {}", o[2]);
-    assert!(o[6] > 0.0 && o[7] < 0.0, "open gripper fingers {:?}", &o[6..8]);
+    assert!(
+        o[6] > 0.0 && o[7] < 0.0,
+        "open gripper fingers {:?}",
+        &o[6..8]
+    );
     // A picture, not a blank: many distinct colours.
     let px: std::collections::BTreeSet<&[u8]> = first.0 .1.chunks(3).collect();
     assert!(px.len() > 50, "{} distinct colours", px.len());

@@ -134,7 +134,8 @@ fn the_agent_view_shows_each_block_in_its_colour_where_the_scene_puts_it() {
                 _ => b > 2 * r && b > g,
             };
             // Only the gripper may cover a block's centre.
-            let under_gripper = (p[0] - scene.ee[0]).abs() < 0.04 && (p[1] - scene.ee[1]).abs() < 0.02;
+            let under_gripper =
+                (p[0] - scene.ee[0]).abs() < 0.04 && (p[1] - scene.ee[1]).abs() < 0.02;
             assert!(
                 dominant || under_gripper,
                 "episode {index}: block {i} at {p:?} is drawn as {:?}",
@@ -177,12 +178,20 @@ fn sizes_and_camera_lists_come_from_the_config_and_bad_ones_name_the_field() {
     let spec = s.spec();
     assert_eq!(spec.cameras.len(), 1);
     assert_eq!(
-        (spec.cameras[0].name.as_str(), spec.cameras[0].height, spec.cameras[0].width),
+        (
+            spec.cameras[0].name.as_str(),
+            spec.cameras[0].height,
+            spec.cameras[0].width
+        ),
         ("wrist", 40, 24)
     );
     assert_eq!(spec.image_bytes(), 40 * 24 * 3);
     let d = BuiltinSuite::default();
-    assert_eq!(d.spec().image_bytes(), 2 * 128 * 128 * 3, "default: both at 128x128");
+    assert_eq!(
+        d.spec().image_bytes(),
+        2 * 128 * 128 * 3,
+        "default: both at 128x128"
+    );
 
     let none = suite(&[], [128, 128]);
     let mut env = none.make_env(&[0]).unwrap();

@@ -41,6 +41,7 @@ fn a_two_episode_canonical_scan_on_one_libero_task_is_a_valid_record() {
     let pc = policy::PolicyConfig {
         obs_dim: spec.obs_dim,
         act_dim: spec.act_dim,
+        pad_dim: spec.act_dim,
         hidden: 32,
         depth: 1,
         prefix_dim: 16,
@@ -93,6 +94,9 @@ fn a_two_episode_canonical_scan_on_one_libero_task_is_a_valid_record() {
     let eps: Vec<u64> = t.outcomes.iter().map(|o| o.episode).collect();
     assert_eq!(eps, vec![0, 1]);
     // A random policy does not put two objects in a basket in 30 steps.
-    assert!(t.outcomes.iter().all(|o| !o.success && o.steps == 30 && !o.failed));
+    assert!(t
+        .outcomes
+        .iter()
+        .all(|o| !o.success && o.steps == 30 && !o.failed));
     assert_eq!(t.successes, 0);
 }

@@ -342,7 +342,10 @@ mod tests {
             tasks: vec![3, 10],
             ..LiberoConfig::default()
         });
-        assert!(e.contains("suite.libero.tasks: task 10 does not exist"), "{e}");
+        assert!(
+            e.contains("suite.libero.tasks: task 10 does not exist"),
+            "{e}"
+        );
         let e = with(LiberoConfig {
             tasks: vec![3, 3],
             ..LiberoConfig::default()
@@ -369,7 +372,10 @@ mod tests {
             .1;
         for (short, name, _, has) in LIBERO_10 {
             let listed = experts.contains(&format!("\"{name}\":"));
-            assert_eq!(listed, has, "{short}: EXPERTS lists it {listed}, the table says {has}");
+            assert_eq!(
+                listed, has,
+                "{short}: EXPERTS lists it {listed}, the table says {has}"
+            );
         }
     }
 

@@ -669,7 +669,9 @@ mod tests {
                 height: 2,
                 width: 3,
             }],
-            options: [("benchmark".to_string(), "libero_10".into())].into_iter().collect(),
+            options: [("benchmark".to_string(), "libero_10".into())]
+                .into_iter()
+                .collect(),
         }
     }
 

@@ -158,7 +158,10 @@ impl Raster<'_> {
             let Some(a) = (c0..c1).find(|&col| covered(col)) else {
                 continue;
             };
-            let b = (a..c1).rev().find(|&col| covered(col)).expect("a is covered");
+            let b = (a..c1)
+                .rev()
+                .find(|&col| covered(col))
+                .expect("a is covered");
             self.fill_row(row, (a, b + 1), c);
         }
     }
@@ -166,11 +169,8 @@ impl Raster<'_> {
     /// The checkered table (tiles of 0.1 table widths) and the floor around it.
     fn background(&mut self) {
         let (w, h) = (self.w as usize, self.h as usize);
-        let tile = |v: f32| -> Option<i32> {
-            (0.0..1.0)
-                .contains(&v)
-                .then(|| (v * 10.0).floor() as i32)
-        };
+        let tile =
+            |v: f32| -> Option<i32> { (0.0..1.0).contains(&v).then(|| (v * 10.0).floor() as i32) };
         // Two row templates (the tile parity flips from one tile row to the next).
         let mut rows = [vec![0u8; w * 3], vec![0u8; w * 3]];
         for col in 0..w {
@@ -235,15 +235,33 @@ pub fn draw(scene: &Scene, view: View, height: usize, width: usize, out: &mut [u
     let (x0, x1) = (dx - DRAWER_HALF_WIDTH, dx + DRAWER_HALF_WIDTH);
     if front < CABINET_FRONT {
         r.rect(x0, x1, front, CABINET_FRONT, DRAWER_WALL);
-        r.rect(x0 + 0.01, x1 - 0.01, front + 0.01, CABINET_FRONT, DRAWER_FLOOR);
+        r.rect(
+            x0 + 0.01,
+            x1 - 0.01,
+            front + 0.01,
+            CABINET_FRONT,
+            DRAWER_FLOOR,
+        );
     }
     for i in (0..NUM_BLOCKS).filter(|&i| scene.in_drawer[i]) {
         r.block(i, scene.blocks[i], false);
     }
     r.rect(x0, x1, CABINET_FRONT, 1.0, CABINET);
-    r.rect(x0 + 0.015, x1 - 0.015, CABINET_FRONT + 0.015, 0.985, CABINET_TOP);
+    r.rect(
+        x0 + 0.015,
+        x1 - 0.015,
+        CABINET_FRONT + 0.015,
+        0.985,
+        CABINET_TOP,
+    );
     let h = scene.handle();
-    r.rect(h[0] - 0.035, h[0] + 0.035, h[1] - 0.006, h[1] + 0.006, HANDLE);
+    r.rect(
+        h[0] - 0.035,
+        h[0] + 0.035,
+        h[1] - 0.006,
+        h[1] + 0.006,
+        HANDLE,
+    );
 
     for b in 0..NUM_BUTTONS {
         let p = scene.buttons[b];

@@ -521,8 +521,13 @@ seeds = [1]
         // LIBERO-10's: the paper's pool and protocol through the run defaults, bf16 in place.
         let l = CampaignFile::preset("libero10-paper").unwrap();
         assert_eq!(l.suite.as_deref(), Some("libero-10"));
-        assert_eq!((l.iterations, l.scan_every, l.arm_seeds().len()), (200, 20, 9));
-        assert!(l.base_sets().contains(&"precision=bf16-inplace".to_string()));
+        assert_eq!(
+            (l.iterations, l.scan_every, l.arm_seeds().len()),
+            (200, 20, 9)
+        );
+        assert!(l
+            .base_sets()
+            .contains(&"precision=bf16-inplace".to_string()));
         let q = CampaignFile::preset("quick").unwrap();
         let qa: Vec<&str> = q.arms.iter().map(|a| a.name.as_str()).collect();
         assert_eq!(qa, ["F", "R", "K", "F0.18", "F0.15"]);
