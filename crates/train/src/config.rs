@@ -15,8 +15,9 @@ use policy::PolicyConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SuiteConfig {
-    /// `builtin` (the embedded default), `metaworld-mt10`, `libero-10` (and `libero-spatial`,
-    /// `-object`, `-goal`, `-90`), or `gym:<EnvId>`.
+    /// `builtin` (the embedded default), `mujoco:<EnvId>` (Hopper-v5, Walker2d-v5,
+    /// HalfCheetah-v5, Ant-v5, Humanoid-v5, in process), `metaworld-mt10`, `libero-10` (and
+    /// `libero-spatial`, `-object`, `-goal`, `-90`), or `gym:<EnvId>`.
     pub name: String,
     /// Options of the built-in suite.
     pub builtin: envs::builtin::BuiltinConfig,
@@ -26,6 +27,8 @@ pub struct SuiteConfig {
     pub bridge: envs::BridgeConfig,
     /// Options of the LIBERO suites (`libero-10`, …): tasks, cameras, image size.
     pub libero: envs::bridge::libero::LiberoConfig,
+    /// Options of the in-process MuJoCo locomotion suites (`mujoco:<EnvId>`): the horizon.
+    pub mujoco: envs::mujoco::MujocoConfig,
 }
 
 impl Default for SuiteConfig {
@@ -35,6 +38,7 @@ impl Default for SuiteConfig {
             builtin: envs::builtin::BuiltinConfig::default(),
             bridge: envs::BridgeConfig::default(),
             libero: envs::bridge::libero::LiberoConfig::default(),
+            mujoco: envs::mujoco::MujocoConfig::default(),
         }
     }
 }
