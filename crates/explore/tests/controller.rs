@@ -397,7 +397,7 @@ fn no_gradient_from_the_controller_reaches_the_policy_or_its_critic() {
     let mut values = Vec::new();
     // Sampling records no graph; the update's replay does. Features and values attached to
     // the graph are what a careless controller could leak gradients through.
-    let mut attached = |rng: &mut ChaCha8Rng| {
+    let attached = |rng: &mut ChaCha8Rng| {
         let obs = normals(rng, &[b, 6]);
         let s = p
             .sample(

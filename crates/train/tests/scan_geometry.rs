@@ -103,6 +103,7 @@ impl Dense {
                         instruction: format!("walk {k}"),
                     })
                     .collect(),
+                cameras: Vec::new(),
             },
         }
     }

@@ -79,12 +79,15 @@ pub fn kitchen_def(name: &str, cfg: &BridgeConfig) -> Option<SuiteDef> {
                 name: name.trim_start_matches("kitchen-").into(),
                 instruction: instruction.into(),
             }],
+            cameras: Vec::new(),
         },
         kind: "kitchen".into(),
         worker_tasks: vec![tasks.into()],
         reward: RewardMode::Env,
         has_expert: false,
         uses_variations: false,
+        fixed_states: 0,
+        options: serde_json::Map::new(),
     })
 }
 
@@ -102,6 +105,7 @@ pub fn can_def(cfg: &BridgeConfig) -> SuiteDef {
                 name: "can".into(),
                 instruction: "pick up the can and place it in its bin".into(),
             }],
+            cameras: Vec::new(),
         },
         kind: "robosuite".into(),
         // robosuite env, then the object whose state is observed.
@@ -109,5 +113,7 @@ pub fn can_def(cfg: &BridgeConfig) -> SuiteDef {
         reward: RewardMode::Sparse,
         has_expert: false,
         uses_variations: false,
+        fixed_states: 0,
+        options: serde_json::Map::new(),
     }
 }

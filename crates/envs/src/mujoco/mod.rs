@@ -184,6 +184,7 @@ impl MujocoSuite {
                 name: model.def.id.into(),
                 instruction: model.def.instruction.into(),
             }],
+            cameras: Vec::new(),
         };
         Ok(MujocoSuite {
             model: Arc::new(model),
