@@ -30,7 +30,9 @@ fn main() {
             env!("CARGO_MANIFEST_DIR")
         )
     });
-    println!("LIBERO-10 task 7 (soup-cheese-basket) through the bridge, 1 worker, {steps} random steps");
+    println!(
+        "LIBERO-10 task 7 (soup-cheese-basket) through the bridge, 1 worker, {steps} random steps"
+    );
     for cameras in [vec![], vec!["agentview".to_string(), "wrist".to_string()]] {
         let suite = BridgeSuite::libero(
             "libero-10",

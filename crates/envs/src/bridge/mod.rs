@@ -304,7 +304,6 @@ impl BridgeSuite {
         };
         let def = libero::def(suite, &all, &cfg, libero_cfg)?;
         BridgeSuite::new(def, cfg, launcher)
-
     }
 
     /// A Franka Kitchen suite (`kitchen-complete`, `kitchen-partial`, `kitchen-mixed`);
