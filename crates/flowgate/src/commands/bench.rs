@@ -265,7 +265,10 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     for &t in &a.threads {
         train::limits::check_flag("--threads", "threads", t as u64)?;
     }
-    train::limits::check_flag("--train-iterations", "run.iterations", a.train_iterations)?;
+    // 0 is documented as "skip the whole-iteration timing", so only the upper bound applies.
+    if a.train_iterations > 0 {
+        train::limits::check_flag("--train-iterations", "run.iterations", a.train_iterations)?;
+    }
     if !["all", "sample", "none"].contains(&a.compile.as_str()) {
         bail!(
             "--compile: unknown value {:?} (all, sample or none)",
