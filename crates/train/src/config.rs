@@ -64,6 +64,13 @@ pub struct BcConfig {
     /// Beta(α, β) of the flow-matching time, scaled into [0.001, 1] as in SmolVLA.
     pub time_beta_alpha: f64,
     pub time_beta_beta: f64,
+    /// A dataset file to clone instead of the scripted experts' demonstrations (flowgate's
+    /// safetensors or a D4RL-style `.npz`, docs/datasets.md); empty = the experts.
+    pub dataset: String,
+    /// With no `dataset`: train a PPO teacher (`[teacher]`) into `<out>/teacher/`, roll
+    /// `teacher.rollout_episodes` of it into `<out>/teacher/dataset.safetensors` and clone
+    /// that (what `flowgate teacher train|rollout` do, in one step for a campaign).
+    pub teacher: bool,
 }
 
 impl Default for BcConfig {
@@ -79,6 +86,8 @@ impl Default for BcConfig {
             weight_decay: 1e-4,
             time_beta_alpha: 1.5,
             time_beta_beta: 1.0,
+            dataset: String::new(),
+            teacher: false,
         }
     }
 }
@@ -210,6 +219,17 @@ pub struct ArmConfig {
     pub fixed_sigma: f64,
     /// Settings of arm K.
     pub controller: explore::ControllerConfig,
+    /// Arms F and K only: explore with the learned noise head (as R) for this many first outer
+    /// iterations, then take their constant (F's σ, K's σ0) from the mean σ it applied
+    /// (ReinFlow re-run, `explore::warmup`); 0 = off (the LIBERO campaign), 8 in `reinflow-gym`.
+    pub learned_warmup: u64,
+}
+
+impl ArmConfig {
+    /// Whether outer iteration `it` collects with the learned noise head.
+    pub fn learned_at(&self, it: u64) -> bool {
+        self.kind == "R" || it < self.learned_warmup
+    }
 }
 
 impl Default for ArmConfig {
@@ -218,6 +238,7 @@ impl Default for ArmConfig {
             kind: "F".into(),
             fixed_sigma: 0.25,
             controller: explore::ControllerConfig::default(),
+            learned_warmup: 0,
         }
     }
 }
@@ -267,6 +288,8 @@ pub struct Config {
     pub ppo: PpoConfig,
     pub arm: ArmConfig,
     pub run: RunConfig,
+    /// The PPO teacher of `flowgate teacher train|rollout` (offline data for pretraining).
+    pub teacher: crate::teacher::TeacherConfig,
 }
 
 impl Default for Config {
@@ -283,6 +306,7 @@ impl Default for Config {
             ppo: PpoConfig::default(),
             arm: ArmConfig::default(),
             run: RunConfig::default(),
+            teacher: crate::teacher::TeacherConfig::default(),
         }
     }
 }
@@ -513,6 +537,7 @@ impl Config {
             .map_err(|(k, reason)| TrainError::config(format!("suite.bridge.{k}"), reason))?;
         nonzero("run.iterations", self.run.iterations)?;
         nonzero("run.scan_every", self.run.scan_every)?;
+        self.teacher.validate()?;
         let mut pc = self.policy.clone();
         // The suite fills these in; validate the rest with placeholders.
         if pc.obs_dim == 0 {
