@@ -339,30 +339,51 @@ class RobosuiteSlot:
     Success is the env's `_check_success()`. Resets are soft (the model is not reloaded); the
     env's generator (object placement) is reseeded in place with the episode's seed, so the
     initial state is a pure function of it.
+
+    `cameras` ({"name", "height", "width"}: robosuite camera names) adds robomimic's image
+    observations: the `<camera>_image` frames, rows reversed as robomimic's
+    `EnvRobosuite.get_observation` stores them in its image datasets (robosuite renders upside
+    down). Without cameras the env has no renderer at all.
     """
 
     has_expert = False
 
-    def __init__(self, task, horizon):
+    def __init__(self, task, horizon, cameras=()):
         import robosuite
         from robosuite.controllers import load_composite_controller_config
 
         env_name, _, obj = task.partition(":")
         self.keys = ROBOMIMIC_ROBOT_KEYS + tuple(k.format(o=obj) for k in ROBOMIMIC_OBJECT_KEYS)
-        self.env = robosuite.make(
-            env_name,
-            robots="Panda",
-            controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
-            has_renderer=False,
-            has_offscreen_renderer=False,
-            use_camera_obs=False,
-            use_object_obs=True,
-            reward_shaping=False,
-            control_freq=20,
-            ignore_done=True,
-            hard_reset=False,
-            horizon=max(int(horizon), 1) + 1,
-        )
+        self.cameras = [dict(c) for c in cameras]
+        self.camera_keys = [f"{c['name']}_image" for c in self.cameras]
+        if self.cameras:
+            # robomimic's dataset extraction settings: RGB only, one size per camera.
+            view = dict(
+                has_offscreen_renderer=True,
+                use_camera_obs=True,
+                camera_names=[c["name"] for c in self.cameras],
+                camera_heights=[int(c["height"]) for c in self.cameras],
+                camera_widths=[int(c["width"]) for c in self.cameras],
+                camera_depths=False,
+            )
+        else:
+            view = dict(has_offscreen_renderer=False, use_camera_obs=False)
+        try:
+            self.env = robosuite.make(
+                env_name,
+                robots="Panda",
+                controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
+                has_renderer=False,
+                use_object_obs=True,
+                reward_shaping=False,
+                control_freq=20,
+                ignore_done=True,
+                hard_reset=False,
+                horizon=max(int(horizon), 1) + 1,
+                **view,
+            )
+        except Exception as e:  # noqa: BLE001 - e.g. an unknown camera name
+            raise WorkerError(f"robosuite.make({env_name!r}) failed: {type(e).__name__}: {e}")
         self.name = env_name
         lo, hi = self.env.action_spec
         import gymnasium
@@ -378,6 +399,9 @@ class RobosuiteSlot:
         if missing:
             raise WorkerError(f"{self.name}: the env observes no {missing}")
         return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1) for k in self.keys])
+
+    def frames(self):
+        return [self.obs[k][::-1] for k in self.camera_keys]
 
     def fresh(self, obs):
         # Right after a reset the object-to-gripper poses read 0 (they use the gripper pose of
@@ -476,8 +500,10 @@ class Worker:
             }[kind]
             need(pkg, f"create its venv with scripts/setup-robotics.sh (for the {script} suites), "
                  "or point suite.bridge.python at a Python that has it")
-            cls = KitchenSlot if kind == "kitchen" else RobosuiteSlot
-            make = lambda t: cls(h["tasks"][t], h["horizon"])
+            if kind == "kitchen":
+                make = lambda t: KitchenSlot(h["tasks"][t], h["horizon"])
+            else:
+                make = lambda t: RobosuiteSlot(h["tasks"][t], h["horizon"], h.get("cameras", []))
         elif kind == "libero":
             import flowgate_libero
 

@@ -1,7 +1,8 @@
 //! Franka Kitchen (gymnasium-robotics) and robomimic's Can (robosuite) through the real worker:
 //! the fixed specs, D4RL's kitchen observation layout, episodes as pure functions of their
 //! identity (the same identity in another slot gives the same bits, also after replaying the
-//! same actions), and sparse rewards under random actions.
+//! same actions), sparse rewards under random actions, and Can's optional camera frames
+//! (robomimic's 84×84 `agentview` and `robot0_eye_in_hand`, rendered through EGL).
 //!
 //! Needs `.venv-robotics` (scripts/setup-robotics.sh) or `FLOWGATE_ROBOTICS_PYTHON`; fails,
 //! never skips, when it is missing.
@@ -12,9 +13,9 @@ use std::path::PathBuf;
 
 use common::{obs, step};
 
-use envs::bridge::robotics::{CAN_SUITE, KITCHEN};
+use envs::bridge::robotics::{RobomimicConfig, CAN_SUITE, KITCHEN, ROBOMIMIC_CAMERAS};
 use envs::bridge::{BridgeConfig, BridgeSuite};
-use envs::{EpisodeId, Suite};
+use envs::{CameraSpec, EpisodeId, Suite, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -69,13 +70,47 @@ fn specs_are_fixed_and_need_no_process() {
         assert_eq!(spec.tasks.len(), 1);
     }
     assert!(BridgeSuite::kitchen("kitchen-bogus", none.clone()).is_none());
-    let s = BridgeSuite::robomimic_can(none).unwrap();
+    let s = BridgeSuite::robomimic_can(none.clone()).unwrap();
     let spec = s.spec();
     assert_eq!(spec.name, CAN_SUITE);
     assert_eq!(
         (spec.obs_dim, spec.act_dim, spec.horizon, spec.success_hold),
         (23, 7, 300, 1)
     );
+    // State only by default; robomimic's image observation on request, the state unchanged.
+    assert!(spec.cameras.is_empty());
+    let s = BridgeSuite::robomimic_can_with(none.clone(), &RobomimicConfig::images()).unwrap();
+    let cam = |name: &str| CameraSpec {
+        name: name.into(),
+        height: 84,
+        width: 84,
+    };
+    assert_eq!(
+        s.spec().cameras,
+        [cam("agentview"), cam("robot0_eye_in_hand")]
+    );
+    assert_eq!(s.spec().image_bytes(), 2 * 84 * 84 * 3);
+    assert_eq!(s.spec().obs_dim, 23);
+    let refused = |r: RobomimicConfig| {
+        BridgeSuite::robomimic_can_with(none.clone(), &r)
+            .unwrap_err()
+            .to_string()
+    };
+    let e = refused(RobomimicConfig {
+        cameras: vec!["agent view".into()],
+        ..RobomimicConfig::default()
+    });
+    assert!(e.contains("suite.robomimic.cameras"), "{e}");
+    let e = refused(RobomimicConfig {
+        cameras: vec!["agentview".into(), "agentview".into()],
+        ..RobomimicConfig::default()
+    });
+    assert!(e.contains("listed twice"), "{e}");
+    let e = refused(RobomimicConfig {
+        image_size: [84, 4],
+        ..RobomimicConfig::images()
+    });
+    assert!(e.contains("suite.robomimic.image_size"), "{e}");
 }
 
 /// Resets slots 0 and 1 to the same identity and slot 2 to another, steps all three with
@@ -161,4 +196,47 @@ fn can_has_robomimics_state_and_pure_episodes() {
         "{:?}",
         &seen[0]
     );
+}
+
+fn frames(env: &dyn VecEnv, slot: usize, bytes: usize) -> Vec<u8> {
+    let mut f = vec![0u8; bytes];
+    env.observe_images(slot, &mut f).unwrap();
+    f
+}
+
+/// Distinct RGB colours in one HWC frame.
+fn colours(frame: &[u8]) -> usize {
+    let mut c: Vec<&[u8]> = frame.chunks_exact(3).collect();
+    c.sort_unstable();
+    c.dedup();
+    c.len()
+}
+
+#[test]
+fn can_with_cameras_gives_robomimics_frames_as_a_function_of_the_seed() {
+    let suite = BridgeSuite::robomimic_can_with(cfg(), &RobomimicConfig::images()).unwrap();
+    let spec = suite.spec().clone();
+    let bytes = spec.image_bytes();
+    // One slot, three resets: identity 5, identity 6, identity 5 again (soft resets: no new
+    // env, so this costs one env build with its renderer).
+    let mut env = suite.make(&[0]).unwrap();
+    env.reset(0, ep(5)).unwrap();
+    let (state, first) = (obs(env.as_ref(), 0), frames(env.as_ref(), 0, bytes));
+    env.reset(0, ep(6)).unwrap();
+    let other = frames(env.as_ref(), 0, bytes);
+    env.reset(0, ep(5)).unwrap();
+    assert_eq!(obs(env.as_ref(), 0), state);
+    assert!(
+        frames(env.as_ref(), 0, bytes) == first,
+        "the same seed rendered different frames"
+    );
+    for (c, cam) in spec.cameras.iter().enumerate() {
+        let r = spec.image_range(c);
+        let n = colours(&first[r.clone()]);
+        assert!(n > 100, "{}: only {n} colours", cam.name);
+        assert_eq!(cam.name, ROBOMIMIC_CAMERAS[c]);
+    }
+    // Another placement of the can: the fixed agentview camera sees it elsewhere.
+    let r = spec.image_range(0);
+    assert_ne!(first[r.clone()], other[r]);
 }

@@ -315,13 +315,26 @@ impl BridgeSuite {
 
     /// robomimic's Can in state mode (`robomimic-can`); starts no process until [`Suite::make`].
     pub fn robomimic_can(cfg: BridgeConfig) -> Result<Self, EnvError> {
-        let def = robotics::can_def(&cfg);
+        Self::robomimic_can_with(cfg, &robotics::RobomimicConfig::default())
+    }
+
+    /// robomimic's Can with the settings of `[suite.robomimic]` (its cameras: robomimic's
+    /// image observations, rendered headless through EGL unless the caller's environment picks
+    /// another backend).
+    pub fn robomimic_can_with(
+        cfg: BridgeConfig,
+        robomimic: &robotics::RobomimicConfig,
+    ) -> Result<Self, EnvError> {
+        let def = robotics::can_def(&cfg, robomimic)?;
         Self::robotics(def, cfg)
     }
 
     fn robotics(def: SuiteDef, cfg: BridgeConfig) -> Result<Self, EnvError> {
         let python = cfg.resolve_python_in(ROBOTICS_PYTHON_VAR, ROBOTICS_VENV);
-        let launcher = python_launcher(&python)?;
+        let mut launcher = python_launcher(&python)?;
+        if !def.spec.cameras.is_empty() {
+            headless_egl(&mut launcher);
+        }
         BridgeSuite::new(def, cfg, Arc::new(launcher))
     }
 
@@ -379,12 +392,18 @@ fn variation_of(def: &SuiteDef, cfg: &BridgeConfig, episode: EpisodeId) -> Optio
 /// with headless EGL rendering unless the caller's environment picks another backend.
 fn libero_launcher(cfg: &BridgeConfig) -> Result<ProcessLauncher, EnvError> {
     let mut l = python_launcher(&cfg.resolve_python_in("FLOWGATE_LIBERO_PYTHON", ".venv-libero"))?;
+    headless_egl(&mut l);
+    Ok(l)
+}
+
+/// MuJoCo renders through EGL (no display needed) unless the caller's environment picks
+/// another backend.
+fn headless_egl(l: &mut ProcessLauncher) {
     for (k, v) in [("MUJOCO_GL", "egl"), ("PYOPENGL_PLATFORM", "egl")] {
         if std::env::var_os(k).is_none() {
             l.env.push((OsString::from(k), OsString::from(v)));
         }
     }
-    Ok(l)
 }
 
 /// The variable and venv that name the Kitchen and Can suites' interpreter by default.
@@ -438,7 +457,9 @@ pub fn optional_suites() -> Vec<OptionalSuite> {
         ));
     }
     all.push(entry(
-        robotics::can_def(&cfg).spec,
+        robotics::can_def(&cfg, &robotics::RobomimicConfig::default())
+            .expect("the default Can definition is valid")
+            .spec,
         "a Python with robosuite==1.5.2 and mujoco==3.3.0 (scripts/setup-robotics.sh creates \
          .venv-robotics; or set suite.bridge.python)",
         robotics_python,

@@ -15,15 +15,21 @@
 //! state observation is robomimic's low-dim vector (end-effector position 3 and quaternion 4,
 //! gripper joints 2, then the can's position, quaternion and both relative to the end effector:
 //! 23 floats, in robomimic's order), the action 7 floats in [-1, 1]; success is
-//! the env's `_check_success()`, the reward sparse. Horizon 300 (ReinFlow's). Image
-//! observations (robomimic's camera frames) are not carried yet.
+//! the env's `_check_success()`, the reward sparse. Horizon 300 (ReinFlow's). With
+//! [`RobomimicConfig::cameras`] set (off by default: state only, no renderer) the observation
+//! also carries robomimic's image observations — its image datasets' `agentview_image` and
+//! `robot0_eye_in_hand_image`, 84×84 — rendered headless through EGL and flipped upright (rows
+//! reversed, as robomimic's `EnvRobosuite.get_observation` stores them; robosuite renders them
+//! upside down).
 //!
 //! Resets seed the env with the episode's seed (Kitchen: its observation noise, the initial
 //! state is fixed; Can: the object placement), so an episode is a pure function of its
 //! identity. There are no scripted experts.
 
+use serde::{Deserialize, Serialize};
+
 use super::{BridgeConfig, RewardMode, SuiteDef};
-use crate::{SuiteSpec, TaskSpec};
+use crate::{CameraSpec, EnvError, SuiteSpec, TaskSpec};
 
 pub const KITCHEN_OBS_DIM: usize = 60;
 pub const KITCHEN_ACT_DIM: usize = 9;
@@ -54,6 +60,67 @@ pub const KITCHEN: [(&str, &str, &str); 3] = [
 ];
 
 pub const CAN_SUITE: &str = "robomimic-can";
+/// The cameras of robomimic's image datasets (robosuite camera names; the frames are the
+/// datasets' `<camera>_image` keys).
+pub const ROBOMIMIC_CAMERAS: [&str; 2] = ["agentview", "robot0_eye_in_hand"];
+/// `[height, width]` of robomimic's image datasets.
+pub const ROBOMIMIC_IMAGE_SIZE: [usize; 2] = [84, 84];
+
+/// Settings of `robomimic-can` (`[suite.robomimic]`); the worker processes' own settings are
+/// `[suite.bridge]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RobomimicConfig {
+    /// robosuite cameras of the observation, e.g. [`ROBOMIMIC_CAMERAS`]; empty (the default) =
+    /// state only, and the env is built without a renderer.
+    pub cameras: Vec<String>,
+    /// `[height, width]` of every camera frame, in pixels (robomimic's datasets: 84×84).
+    pub image_size: [usize; 2],
+}
+
+impl Default for RobomimicConfig {
+    fn default() -> Self {
+        RobomimicConfig {
+            cameras: Vec::new(),
+            image_size: ROBOMIMIC_IMAGE_SIZE,
+        }
+    }
+}
+
+impl RobomimicConfig {
+    /// robomimic's image observation: both dataset cameras at 84×84.
+    pub fn images() -> Self {
+        RobomimicConfig {
+            cameras: ROBOMIMIC_CAMERAS.map(String::from).to_vec(),
+            image_size: ROBOMIMIC_IMAGE_SIZE,
+        }
+    }
+
+    /// Range checks; the error names the field (relative to `[suite.robomimic]`).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        for (i, c) in self.cameras.iter().enumerate() {
+            if c.is_empty() || !c.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_') {
+                return Err((
+                    "cameras".into(),
+                    format!("{c:?} is not a robosuite camera name (letters, digits, _)"),
+                ));
+            }
+            if self.cameras[..i].contains(c) {
+                return Err(("cameras".into(), format!("{c:?} is listed twice")));
+            }
+        }
+        if self.image_size.iter().any(|&n| !(8..=1024).contains(&n)) {
+            return Err((
+                "image_size".into(),
+                format!(
+                    "{:?}: height and width must be in [8, 1024] pixels",
+                    self.image_size
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
 
 fn resolved(cfg: &BridgeConfig, horizon: usize) -> (usize, usize) {
     let h = if cfg.horizon == 0 {
@@ -91,10 +158,26 @@ pub fn kitchen_def(name: &str, cfg: &BridgeConfig) -> Option<SuiteDef> {
     })
 }
 
-/// robomimic Can in state mode.
-pub fn can_def(cfg: &BridgeConfig) -> SuiteDef {
+/// robomimic Can, with the cameras `robomimic` names (none: state only).
+pub fn can_def(cfg: &BridgeConfig, robomimic: &RobomimicConfig) -> Result<SuiteDef, EnvError> {
+    robomimic
+        .validate()
+        .map_err(|(field, reason)| EnvError::Other {
+            env: CAN_SUITE.into(),
+            message: format!("suite.robomimic.{field}: {reason}"),
+        })?;
     let (horizon, hold) = resolved(cfg, CAN_HORIZON);
-    SuiteDef {
+    let [height, width] = robomimic.image_size;
+    let cameras = robomimic
+        .cameras
+        .iter()
+        .map(|name| CameraSpec {
+            name: name.clone(),
+            height,
+            width,
+        })
+        .collect();
+    Ok(SuiteDef {
         spec: SuiteSpec {
             name: CAN_SUITE.into(),
             obs_dim: CAN_OBS_DIM,
@@ -105,7 +188,7 @@ pub fn can_def(cfg: &BridgeConfig) -> SuiteDef {
                 name: "can".into(),
                 instruction: "pick up the can and place it in its bin".into(),
             }],
-            cameras: Vec::new(),
+            cameras,
         },
         kind: "robosuite".into(),
         // robosuite env, then the object whose state is observed.
@@ -115,5 +198,5 @@ pub fn can_def(cfg: &BridgeConfig) -> SuiteDef {
         uses_variations: false,
         fixed_states: 0,
         options: serde_json::Map::new(),
-    }
+    })
 }
