@@ -383,7 +383,10 @@ class RobosuiteSlot:
                 **view,
             )
         except Exception as e:  # noqa: BLE001 - e.g. an unknown camera name
-            raise WorkerError(f"robosuite.make({env_name!r}) failed: {type(e).__name__}: {e}")
+            names = [c["name"] for c in self.cameras]
+            raise WorkerError(
+                f"robosuite.make({env_name!r}, cameras {names}) failed: {type(e).__name__}: {e}"
+            )
         self.name = env_name
         lo, hi = self.env.action_spec
         import gymnasium

@@ -223,7 +223,7 @@ fn can_with_cameras_gives_robomimics_frames_as_a_function_of_the_seed() {
     env.reset(0, ep(5)).unwrap();
     let (state, first) = (obs(env.as_ref(), 0), frames(env.as_ref(), 0, bytes));
     env.reset(0, ep(6)).unwrap();
-    let other = frames(env.as_ref(), 0, bytes);
+    let (other_state, other) = (obs(env.as_ref(), 0), frames(env.as_ref(), 0, bytes));
     env.reset(0, ep(5)).unwrap();
     assert_eq!(obs(env.as_ref(), 0), state);
     assert!(
@@ -231,12 +231,38 @@ fn can_with_cameras_gives_robomimics_frames_as_a_function_of_the_seed() {
         "the same seed rendered different frames"
     );
     for (c, cam) in spec.cameras.iter().enumerate() {
-        let r = spec.image_range(c);
+        let r = spec.camera_range(c);
         let n = colours(&first[r.clone()]);
         assert!(n > 100, "{}: only {n} colours", cam.name);
         assert_eq!(cam.name, ROBOMIMIC_CAMERAS[c]);
     }
-    // Another placement of the can: the fixed agentview camera sees it elsewhere.
-    let r = spec.image_range(0);
-    assert_ne!(first[r.clone()], other[r]);
+    // Another placement of the can: the fixed agentview camera sees it elsewhere. Upright
+    // (robomimic's orientation), a can farther from the robot (larger x) is lower in the frame;
+    // in robosuite's raw OpenGL frames it would be higher.
+    let r = spec.camera_range(0);
+    assert_ne!(first[r.clone()], other[r.clone()]);
+    let (row_a, row_b) = (red_row(&first[r.clone()], 84), red_row(&other[r], 84));
+    let (xa, xb) = (state[9], other_state[9]);
+    eprintln!("can x {xa} -> {xb}, its mean row {row_a} -> {row_b}");
+    assert!(
+        (xb - xa).abs() > 0.05,
+        "identities 5 and 6 no longer place the can far apart ({xa}, {xb}): pick others"
+    );
+    assert_eq!(
+        (row_b - row_a).signum(),
+        (xb - xa).signum(),
+        "the can moved from x {xa} to {xb}, its image from row {row_a} to {row_b}: not upright"
+    );
+}
+
+/// Mean row of the can's red pixels in an upright `width`-wide HWC frame.
+fn red_row(frame: &[u8], width: usize) -> f32 {
+    let rows: Vec<usize> = frame
+        .chunks_exact(3)
+        .enumerate()
+        .filter(|(_, p)| p[0] > 150 && p[1] < 80 && p[2] < 80)
+        .map(|(i, _)| i / width)
+        .collect();
+    assert!(rows.len() >= 3, "the can is not in view ({} red pixels)", rows.len());
+    rows.iter().sum::<usize>() as f32 / rows.len() as f32
 }

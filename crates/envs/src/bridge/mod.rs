@@ -461,7 +461,8 @@ pub fn optional_suites() -> Vec<OptionalSuite> {
             .expect("the default Can definition is valid")
             .spec,
         "a Python with robosuite==1.5.2 and mujoco==3.3.0 (scripts/setup-robotics.sh creates \
-         .venv-robotics; or set suite.bridge.python)",
+         .venv-robotics; or set suite.bridge.python); state only by default, \
+         suite.robomimic.cameras adds robomimic's 84x84 camera frames (EGL)",
         robotics_python,
     ));
     let libero_10 = libero::def(
