@@ -263,6 +263,10 @@ fn red_row(frame: &[u8], width: usize) -> f32 {
         .filter(|(_, p)| p[0] > 150 && p[1] < 80 && p[2] < 80)
         .map(|(i, _)| i / width)
         .collect();
-    assert!(rows.len() >= 3, "the can is not in view ({} red pixels)", rows.len());
+    assert!(
+        rows.len() >= 3,
+        "the can is not in view ({} red pixels)",
+        rows.len()
+    );
     rows.iter().sum::<usize>() as f32 / rows.len() as f32
 }

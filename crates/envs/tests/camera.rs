@@ -169,7 +169,7 @@ fn the_wrist_camera_keeps_the_gripper_in_the_middle_of_its_window() {
         centres.push(px(&f, 64, 32, 32));
     }
     assert!(centres.iter().all(|&c| c == [236, 236, 236]), "{centres:?}");
-    assert!(WRIST_SPAN < 0.5, "the wrist camera is a close-up");
+    const { assert!(WRIST_SPAN < 0.5, "the wrist camera is a close-up") };
 }
 
 #[test]
