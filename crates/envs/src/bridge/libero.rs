@@ -136,26 +136,7 @@ impl Default for LiberoConfig {
 impl LiberoConfig {
     /// Range checks; the error names the field (relative to `[suite.libero]`).
     pub fn validate(&self) -> Result<(), (String, String)> {
-        for (i, c) in self.cameras.iter().enumerate() {
-            if c.is_empty() || !c.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_') {
-                return Err((
-                    "cameras".into(),
-                    format!("{c:?} is not a camera name (letters, digits, _)"),
-                ));
-            }
-            if self.cameras[..i].contains(c) {
-                return Err(("cameras".into(), format!("{c:?} is listed twice")));
-            }
-        }
-        if self.image_size.iter().any(|&n| !(8..=1024).contains(&n)) {
-            return Err((
-                "image_size".into(),
-                format!(
-                    "{:?}: height and width must be in [8, 1024] pixels",
-                    self.image_size
-                ),
-            ));
-        }
+        super::check_cameras(&self.cameras, self.image_size)?;
         if self.settle_steps > 1000 {
             return Err((
                 "settle_steps".into(),
@@ -166,14 +147,7 @@ impl LiberoConfig {
     }
 
     fn camera_specs(&self) -> Vec<CameraSpec> {
-        self.cameras
-            .iter()
-            .map(|name| CameraSpec {
-                name: name.clone(),
-                height: self.image_size[0],
-                width: self.image_size[1],
-            })
-            .collect()
+        super::camera_specs(&self.cameras, self.image_size)
     }
 }
 

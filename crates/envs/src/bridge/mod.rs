@@ -36,7 +36,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{episode_seed, EnvError, EpisodeId, Suite, SuiteSpec, VecEnv};
+use crate::{episode_seed, CameraSpec, EnvError, EpisodeId, Suite, SuiteSpec, VecEnv};
 pub use env::{BridgeEnv, Incident};
 pub use link::{Control, Launched, Launcher, ProcessLauncher};
 use protocol::NO_VARIATION;
@@ -404,6 +404,44 @@ fn headless_egl(l: &mut ProcessLauncher) {
             l.env.push((OsString::from(k), OsString::from(v)));
         }
     }
+}
+
+/// Checks a robosuite suite's `cameras` (names of letters, digits and `_`, none twice) and
+/// `image_size` (`[height, width]`, 8 to 1024 pixels each); the error names the field.
+pub(crate) fn check_cameras(
+    cameras: &[String],
+    image_size: [usize; 2],
+) -> Result<(), (String, String)> {
+    for (i, c) in cameras.iter().enumerate() {
+        if c.is_empty() || !c.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_') {
+            return Err((
+                "cameras".into(),
+                format!("{c:?} is not a camera name (letters, digits, _)"),
+            ));
+        }
+        if cameras[..i].contains(c) {
+            return Err(("cameras".into(), format!("{c:?} is listed twice")));
+        }
+    }
+    if image_size.iter().any(|&n| !(8..=1024).contains(&n)) {
+        return Err((
+            "image_size".into(),
+            format!("{image_size:?}: height and width must be in [8, 1024] pixels"),
+        ));
+    }
+    Ok(())
+}
+
+/// Every camera of `cameras` at `[height, width]`.
+pub(crate) fn camera_specs(cameras: &[String], [height, width]: [usize; 2]) -> Vec<CameraSpec> {
+    cameras
+        .iter()
+        .map(|name| CameraSpec {
+            name: name.clone(),
+            height,
+            width,
+        })
+        .collect()
 }
 
 /// The variable and venv that name the Kitchen and Can suites' interpreter by default.

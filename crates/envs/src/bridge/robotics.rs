@@ -29,7 +29,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{BridgeConfig, RewardMode, SuiteDef};
-use crate::{CameraSpec, EnvError, SuiteSpec, TaskSpec};
+use crate::{EnvError, SuiteSpec, TaskSpec};
 
 pub const KITCHEN_OBS_DIM: usize = 60;
 pub const KITCHEN_ACT_DIM: usize = 9;
@@ -98,27 +98,7 @@ impl RobomimicConfig {
 
     /// Range checks; the error names the field (relative to `[suite.robomimic]`).
     pub fn validate(&self) -> Result<(), (String, String)> {
-        for (i, c) in self.cameras.iter().enumerate() {
-            if c.is_empty() || !c.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_') {
-                return Err((
-                    "cameras".into(),
-                    format!("{c:?} is not a robosuite camera name (letters, digits, _)"),
-                ));
-            }
-            if self.cameras[..i].contains(c) {
-                return Err(("cameras".into(), format!("{c:?} is listed twice")));
-            }
-        }
-        if self.image_size.iter().any(|&n| !(8..=1024).contains(&n)) {
-            return Err((
-                "image_size".into(),
-                format!(
-                    "{:?}: height and width must be in [8, 1024] pixels",
-                    self.image_size
-                ),
-            ));
-        }
-        Ok(())
+        super::check_cameras(&self.cameras, self.image_size)
     }
 }
 
@@ -167,16 +147,7 @@ pub fn can_def(cfg: &BridgeConfig, robomimic: &RobomimicConfig) -> Result<SuiteD
             message: format!("suite.robomimic.{field}: {reason}"),
         })?;
     let (horizon, hold) = resolved(cfg, CAN_HORIZON);
-    let [height, width] = robomimic.image_size;
-    let cameras = robomimic
-        .cameras
-        .iter()
-        .map(|name| CameraSpec {
-            name: name.clone(),
-            height,
-            width,
-        })
-        .collect();
+    let cameras = super::camera_specs(&robomimic.cameras, robomimic.image_size);
     Ok(SuiteDef {
         spec: SuiteSpec {
             name: CAN_SUITE.into(),
