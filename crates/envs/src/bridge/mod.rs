@@ -36,7 +36,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{episode_seed, EnvError, EpisodeId, Suite, SuiteSpec, VecEnv};
+use crate::{episode_seed, CameraSpec, EnvError, EpisodeId, Suite, SuiteSpec, VecEnv};
 pub use env::{BridgeEnv, Incident};
 pub use link::{Control, Launched, Launcher, ProcessLauncher};
 use protocol::NO_VARIATION;
@@ -315,13 +315,26 @@ impl BridgeSuite {
 
     /// robomimic's Can in state mode (`robomimic-can`); starts no process until [`Suite::make`].
     pub fn robomimic_can(cfg: BridgeConfig) -> Result<Self, EnvError> {
-        let def = robotics::can_def(&cfg);
+        Self::robomimic_can_with(cfg, &robotics::RobomimicConfig::default())
+    }
+
+    /// robomimic's Can with the settings of `[suite.robomimic]` (its cameras: robomimic's
+    /// image observations, rendered headless through EGL unless the caller's environment picks
+    /// another backend).
+    pub fn robomimic_can_with(
+        cfg: BridgeConfig,
+        robomimic: &robotics::RobomimicConfig,
+    ) -> Result<Self, EnvError> {
+        let def = robotics::can_def(&cfg, robomimic)?;
         Self::robotics(def, cfg)
     }
 
     fn robotics(def: SuiteDef, cfg: BridgeConfig) -> Result<Self, EnvError> {
         let python = cfg.resolve_python_in(ROBOTICS_PYTHON_VAR, ROBOTICS_VENV);
-        let launcher = python_launcher(&python)?;
+        let mut launcher = python_launcher(&python)?;
+        if !def.spec.cameras.is_empty() {
+            headless_egl(&mut launcher);
+        }
         BridgeSuite::new(def, cfg, Arc::new(launcher))
     }
 
@@ -379,12 +392,56 @@ fn variation_of(def: &SuiteDef, cfg: &BridgeConfig, episode: EpisodeId) -> Optio
 /// with headless EGL rendering unless the caller's environment picks another backend.
 fn libero_launcher(cfg: &BridgeConfig) -> Result<ProcessLauncher, EnvError> {
     let mut l = python_launcher(&cfg.resolve_python_in("FLOWGATE_LIBERO_PYTHON", ".venv-libero"))?;
+    headless_egl(&mut l);
+    Ok(l)
+}
+
+/// MuJoCo renders through EGL (no display needed) unless the caller's environment picks
+/// another backend.
+fn headless_egl(l: &mut ProcessLauncher) {
     for (k, v) in [("MUJOCO_GL", "egl"), ("PYOPENGL_PLATFORM", "egl")] {
         if std::env::var_os(k).is_none() {
             l.env.push((OsString::from(k), OsString::from(v)));
         }
     }
-    Ok(l)
+}
+
+/// Checks a robosuite suite's `cameras` (names of letters, digits and `_`, none twice) and
+/// `image_size` (`[height, width]`, 8 to 1024 pixels each); the error names the field.
+pub(crate) fn check_cameras(
+    cameras: &[String],
+    image_size: [usize; 2],
+) -> Result<(), (String, String)> {
+    for (i, c) in cameras.iter().enumerate() {
+        if c.is_empty() || !c.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_') {
+            return Err((
+                "cameras".into(),
+                format!("{c:?} is not a camera name (letters, digits, _)"),
+            ));
+        }
+        if cameras[..i].contains(c) {
+            return Err(("cameras".into(), format!("{c:?} is listed twice")));
+        }
+    }
+    if image_size.iter().any(|&n| !(8..=1024).contains(&n)) {
+        return Err((
+            "image_size".into(),
+            format!("{image_size:?}: height and width must be in [8, 1024] pixels"),
+        ));
+    }
+    Ok(())
+}
+
+/// Every camera of `cameras` at `[height, width]`.
+pub(crate) fn camera_specs(cameras: &[String], [height, width]: [usize; 2]) -> Vec<CameraSpec> {
+    cameras
+        .iter()
+        .map(|name| CameraSpec {
+            name: name.clone(),
+            height,
+            width,
+        })
+        .collect()
 }
 
 /// The variable and venv that name the Kitchen and Can suites' interpreter by default.
@@ -438,9 +495,12 @@ pub fn optional_suites() -> Vec<OptionalSuite> {
         ));
     }
     all.push(entry(
-        robotics::can_def(&cfg).spec,
+        robotics::can_def(&cfg, &robotics::RobomimicConfig::default())
+            .expect("the default Can definition is valid")
+            .spec,
         "a Python with robosuite==1.5.2 and mujoco==3.3.0 (scripts/setup-robotics.sh creates \
-         .venv-robotics; or set suite.bridge.python)",
+         .venv-robotics; or set suite.bridge.python); state only by default, \
+         suite.robomimic.cameras adds robomimic's 84x84 camera frames (EGL)",
         robotics_python,
     ));
     let libero_10 = libero::def(
