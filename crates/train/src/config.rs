@@ -29,6 +29,8 @@ pub struct SuiteConfig {
     pub libero: envs::bridge::libero::LiberoConfig,
     /// Options of the in-process MuJoCo locomotion suites (`mujoco:<EnvId>`): the horizon.
     pub mujoco: envs::mujoco::MujocoConfig,
+    /// Options of `robomimic-can`: cameras (none = state only) and image size.
+    pub robomimic: envs::bridge::robotics::RobomimicConfig,
 }
 
 impl Default for SuiteConfig {
@@ -39,6 +41,7 @@ impl Default for SuiteConfig {
             bridge: envs::BridgeConfig::default(),
             libero: envs::bridge::libero::LiberoConfig::default(),
             mujoco: envs::mujoco::MujocoConfig::default(),
+            robomimic: envs::bridge::robotics::RobomimicConfig::default(),
         }
     }
 }

@@ -23,6 +23,13 @@ pub const SIZE_LIMITS: &[(&str, u64)] = &[
     ("suite.bridge.healthy_steps", 1_000_000_000),
     ("suite.bridge.variations", 1_000_000),
     ("suite.mujoco.horizon", 1_000_000),
+    // Frames are also checked by their suites ([8, 1024] pixels); these keep the rule that
+    // every integer key has a bound.
+    ("suite.builtin.image_size[]", 1024),
+    ("suite.libero.tasks[]", 1024),
+    ("suite.libero.image_size[]", 1024),
+    ("suite.libero.settle_steps", 100_000),
+    ("suite.robomimic.image_size[]", 1024),
     ("policy.obs_dim", 1 << 24),
     ("policy.act_dim", 4096),
     ("policy.chunk", 1024),

@@ -17,8 +17,9 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
         other if envs::bridge::libero::benchmark_of(other).is_some() => Ok(Box::new(
             envs::BridgeSuite::libero(other, cfg.bridge.clone(), &cfg.libero)?,
         )),
-        "robomimic-can" => Ok(Box::new(envs::BridgeSuite::robomimic_can(
+        "robomimic-can" => Ok(Box::new(envs::BridgeSuite::robomimic_can_with(
             cfg.bridge.clone(),
+            &cfg.robomimic,
         )?)),
         other if other.starts_with("kitchen-") => {
             match envs::BridgeSuite::kitchen(other, cfg.bridge.clone()) {
