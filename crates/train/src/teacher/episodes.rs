@@ -58,8 +58,8 @@ pub fn run_episodes(
             )?;
             Ok((e, rng::stream(seed, "teacher-episode-noise", e as u64)))
         };
-    for s in 0..slots {
-        live[s] = Some(start(&mut env, s, next)?);
+    for (s, l) in live.iter_mut().enumerate() {
+        *l = Some(start(&mut env, s, next)?);
         next += 1;
     }
     let mut obs = vec![0f32; slots * od];

@@ -174,16 +174,14 @@ impl Loop {
                 let fv = Vec::<f32>::try_from(&fv).expect("f32");
                 compensate_truncations(&mut reward, &trunc, &fv, t.gamma);
             }
-            for s in 0..n {
-                if done[s] {
-                    self.recent.push_back(self.ep_ret[s]);
-                    if self.recent.len() > RECENT {
-                        self.recent.pop_front();
-                    }
-                    self.finished += 1;
-                    self.ep_ret[s] = 0.0;
-                    self.reset(s)?;
+            for s in (0..n).filter(|&s| done[s]) {
+                self.recent.push_back(self.ep_ret[s]);
+                if self.recent.len() > RECENT {
+                    self.recent.pop_front();
                 }
+                self.finished += 1;
+                self.ep_ret[s] = 0.0;
+                self.reset(s)?;
             }
             b.obs.push(obs);
             b.actions.push(act);
