@@ -2,6 +2,7 @@
 // rustc's default `--as-needed` and the absence of an rpath mean a binary linked against the
 // PyPI wheel's libtorch would not find it at run time; torch-sys exports the wheel's lib folder
 // as DEP_TCH_LIBTORCH_LIB to crates that depend on it directly, and we bake it in as an rpath.
+#[allow(dead_code)]
 fn emit_torch_rpath() {
     println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
     if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB") {
@@ -33,5 +34,16 @@ fn check_torch_version() {
             "{} says torch {version:?}; tch 0.26 needs libtorch 2.13.0 (run scripts/setup.sh)",
             file.display()
         );
+    }
+}
+
+// For a crate that links libtorch only through a dependency (no `tch`/`torch-sys` of its own, so
+// no DEP_TCH_LIBTORCH_LIB): the rpath of the libtorch that `.cargo/config.toml`'s LIBTORCH names.
+#[allow(dead_code)]
+fn emit_torch_rpath_from_env() {
+    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    if let Some(dir) = std::env::var_os("LIBTORCH") {
+        let lib = std::path::Path::new(&dir).join("lib");
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
     }
 }

@@ -2,14 +2,24 @@ include!("../../build-support/torch_rpath.rs");
 fn main() {
     emit_torch_rpath();
     // The code version recorded in configs, checkpoints and instruments.
-    let git = std::process::Command::new("git")
-        .args(["describe", "--always", "--dirty", "--abbrev=12"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into());
-    println!("cargo:rustc-env=FLOWGATE_GIT={git}");
-    println!("cargo:rerun-if-changed=../../.git/HEAD");
-    println!("cargo:rerun-if-changed=../../.git/index");
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let version = git(&["describe", "--always", "--dirty", "--abbrev=12"]);
+    println!(
+        "cargo:rustc-env=FLOWGATE_GIT={}",
+        version.as_deref().unwrap_or("unknown")
+    );
+    // HEAD and the index as git names them (in a worktree they are not under `.git/`): a path
+    // that does not exist would rerun this script, and rebuild the crate, on every build.
+    for name in ["HEAD", "index"] {
+        if let Some(p) = git(&["rev-parse", "--path-format=absolute", "--git-path", name]) {
+            println!("cargo:rerun-if-changed={p}");
+        }
+    }
 }

@@ -1,6 +1,6 @@
-//! Element-by-element comparison of two safetensors files, per group of tensors (SPEC §6): element
-//! counts, bit-identical elements (the absorption measure), tensors moved, and relative Frobenius
-//! movement ‖B − A‖/‖A‖ in f64.
+//! Element-by-element comparison of two safetensors files, per group of tensors
+//! (docs/checkpoints.md, "Diff"): element counts, bit-identical elements (the absorption
+//! measure), tensors moved, and relative Frobenius movement ‖B − A‖/‖A‖ in f64.
 //!
 //! Both files are memory-mapped; tensors are cut into fixed chunks compared in parallel, and the
 //! chunk sums are folded in a fixed order, so a report does not depend on the thread count.

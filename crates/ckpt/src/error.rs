@@ -84,16 +84,6 @@ pub enum CkptError {
     #[error("run {run}: {reason}")]
     BadRun { run: PathBuf, reason: String },
 
-    #[error("plot {path}: {reason}")]
-    Plot { path: PathBuf, reason: String },
-
-    #[error("plot {path}")]
-    Figure {
-        path: PathBuf,
-        #[source]
-        source: measure::Error,
-    },
-
     #[error("exported model {path}: {reason}")]
     BadExport { path: PathBuf, reason: String },
 }

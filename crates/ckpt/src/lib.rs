@@ -2,10 +2,14 @@
 //!
 //! The trainer (which holds the tensors, through tch) serializes its weights and optimizer state
 //! to safetensors bytes and hands them to [`write_checkpoint`]; everything that reads a checkpoint
-//! back — resume, `eval`, and the parameter-movement and update-absorption instruments of
-//! SPEC §6–§7 — goes through this crate, which verifies every file against its manifest first.
+//! back — resume, `eval`, and the parameter-movement and update-absorption instruments (paper
+//! appendix "Parameter movement, read from the weights") — goes through this crate, which
+//! verifies every file against its manifest first.
 //! Because it reads safetensors directly it also diffs checkpoints of other trainers (PyTorch,
 //! LeRobot). See docs/checkpoints.md for the layout, the manifest and the tensor-name groups.
+//!
+//! It owns checkpoint files, atomic writes and the checkpoint instruments; it depends on no other
+//! crate of the workspace and never on libtorch (figures of its numbers are drawn by `measure`).
 
 pub mod atomic;
 pub mod checkpoint;
@@ -15,7 +19,6 @@ pub mod export;
 pub mod groups;
 mod kernel;
 pub mod movement;
-pub mod plot;
 pub mod render;
 pub mod st;
 

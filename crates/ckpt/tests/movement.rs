@@ -1,12 +1,12 @@
 //! Movement over a run's kept checkpoints: windows (absent endpoints unmeasured, never zero),
-//! movement from iteration 0 with its figure, and the export round trip.
+//! movement from iteration 0 (its figure is measure's, `tests/movement_figure.rs` there), and the
+//! export round trip.
 
 mod common;
 
 use std::fs;
 
 use ckpt::movement::{render_from_base, render_movement, WindowResult};
-use ckpt::plot::plot_from_base;
 use ckpt::{
     checkpoint_dir, export, movement, movement_from, open_model, parse_windows, read_export,
     CkptError, DiffOptions, Dtype, SafeTensorsFile, Window, MODEL_FILE,
@@ -135,7 +135,7 @@ fn window_specs_are_checked() {
 }
 
 #[test]
-fn movement_from_zero_table_and_log_plot() {
+fn movement_from_zero_table() {
     let run = run_with(&[0, 20, 40, 60]);
     let r = movement_from(run.path(), 0, &DiffOptions::default()).unwrap();
     let its: Vec<_> = r.points.iter().map(|p| p.iteration).collect();
@@ -153,29 +153,6 @@ fn movement_from_zero_table_and_log_plot() {
     }
     let text = render_from_base(&r);
     assert!(text.contains("iteration"), "{text}");
-
-    let png = run.path().join("movement.png");
-    let notes = plot_from_base(&r, &png).unwrap();
-    assert_eq!(notes.drawn, ["trunk", "head"]);
-    let omitted: Vec<_> = notes.omitted.iter().map(|(g, _)| g.as_str()).collect();
-    assert_eq!(
-        omitted,
-        [
-            "frozen",
-            "norm",
-            "obs_encoder",
-            "value",
-            "noise",
-            "controller",
-            "other"
-        ]
-    );
-    assert!(notes.omitted[0].1.contains("no position on a log axis"));
-    // head is 0 at iteration 20: left out of the log plot, not drawn as 0.
-    assert_eq!(notes.points_left_out, [("head".to_string(), 20)]);
-    let bytes = fs::read(&png).unwrap();
-    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
-    assert!(bytes.len() > 10_000);
 
     // No base checkpoint: an error, not an empty table.
     let run = run_with(&[20, 40]);

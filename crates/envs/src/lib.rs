@@ -1,13 +1,17 @@
-//! Vectorized multi-task environments (SPEC §1, §5, §10).
+//! Vectorized multi-task environments (docs/suites.md, docs/builtin-suite.md).
 //!
 //! A [`Suite`] names its tasks and builds a [`VecEnv`]: N slots, each bound to one task for the
 //! life of the object, as in the paper's LIBERO setup. The trainer and the scanner talk only to
 //! these two traits, so the built-in suite, MuJoCo tasks and Python gymnasium workers are
 //! interchangeable.
 //!
-//! Episode identity (SPEC §5): `reset(slot, EpisodeId { task, index, seed })` puts the slot in
-//! the initial state that is a pure function of (suite, task, index, seed) — never of the number
-//! of slots, the thread count or when other episodes ended. No libtorch here.
+//! Episode identity (paper appendix "Measurement protocol"): `reset(slot, EpisodeId { task,
+//! index, seed })` puts the slot in the initial state that is a pure function of (suite, task,
+//! index, seed) — never of the number of slots, the thread count or when other episodes ended.
+//!
+//! This crate owns the environments and what a step returns ([`StepOut`], with the one success
+//! rule training and scans share); it depends on no other crate of the workspace and never on
+//! libtorch, so any trainer could drive it. See docs/architecture.md for the map.
 
 use serde::{Deserialize, Serialize};
 
@@ -73,6 +77,12 @@ impl StepOut {
     /// The episode ended on this step, for whatever reason.
     pub fn done(&self) -> bool {
         self.terminated || self.truncated
+    }
+
+    /// The episode ended on this step in success: the one success rule of training rollouts and
+    /// scans alike (a failed worker is never a success).
+    pub fn success(&self) -> bool {
+        self.terminated && !self.failed
     }
 }
 

@@ -56,8 +56,14 @@ fn main() {
     let noise = normals(&mut rng, &shape);
     let sample = || {
         tch::no_grad(|| {
-            p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
-                .unwrap()
+            p.sample(
+                &obs,
+                &instr,
+                &Sigma::PerRow(sigma.shallow_clone()),
+                &noise,
+                None,
+            )
+            .unwrap()
         })
     };
     let s = sample();

@@ -8,16 +8,10 @@
 
 use std::collections::HashMap;
 
+use policy::Sigma;
 use tch::Tensor;
 
-/// Where the SDE noise level of a step comes from.
-#[derive(Debug, Clone, PartialEq)]
-pub enum SigmaPlan {
-    /// One σ per env slot, the same at every denoising step.
-    PerSlot(Vec<f32>),
-    /// σ per row and denoising step from the policy's learned noise head (arm R).
-    Learned,
-}
+use crate::kind::ArmKind;
 
 /// One environment step as the arm sees it.
 pub struct StepView<'a> {
@@ -54,12 +48,12 @@ pub enum ArmError {
 }
 
 pub trait Arm: Send {
-    /// `F`, `R` or `K`.
-    fn kind(&self) -> &'static str;
-    /// σ for the first step of a rollout buffer of outer iteration `iteration`.
-    fn begin_buffer(&mut self, iteration: u64, slots: usize) -> SigmaPlan;
+    fn kind(&self) -> ArmKind;
+    /// σ for the first step of a rollout buffer of outer iteration `iteration`, one row per env
+    /// slot (or [`Sigma::Learned`]).
+    fn begin_buffer(&mut self, iteration: u64, slots: usize) -> Sigma;
     /// Takes step t's features and values; returns σ for step t+1.
-    fn observe(&mut self, step: StepView) -> Result<SigmaPlan, ArmError>;
+    fn observe(&mut self, step: StepView) -> Result<Sigma, ArmError>;
     /// Once per outer iteration, after GAE and before the PPO update.
     fn update(&mut self, batch: UpdateView) -> Result<(), ArmError>;
     /// Diagnostics accumulated since the last call (logged once per iteration), then reset.
@@ -100,15 +94,15 @@ impl Fixed {
 }
 
 impl Arm for Fixed {
-    fn kind(&self) -> &'static str {
-        "F"
+    fn kind(&self) -> ArmKind {
+        ArmKind::F
     }
-    fn begin_buffer(&mut self, _iteration: u64, slots: usize) -> SigmaPlan {
+    fn begin_buffer(&mut self, _iteration: u64, slots: usize) -> Sigma {
         self.slots = slots;
-        SigmaPlan::PerSlot(vec![self.sigma; slots])
+        Sigma::constant(self.sigma, slots)
     }
-    fn observe(&mut self, _step: StepView) -> Result<SigmaPlan, ArmError> {
-        Ok(SigmaPlan::PerSlot(vec![self.sigma; self.slots]))
+    fn observe(&mut self, _step: StepView) -> Result<Sigma, ArmError> {
+        Ok(Sigma::constant(self.sigma, self.slots))
     }
     fn update(&mut self, _batch: UpdateView) -> Result<(), ArmError> {
         Ok(())
@@ -120,14 +114,14 @@ impl Arm for Fixed {
 pub struct Learned;
 
 impl Arm for Learned {
-    fn kind(&self) -> &'static str {
-        "R"
+    fn kind(&self) -> ArmKind {
+        ArmKind::R
     }
-    fn begin_buffer(&mut self, _iteration: u64, _slots: usize) -> SigmaPlan {
-        SigmaPlan::Learned
+    fn begin_buffer(&mut self, _iteration: u64, _slots: usize) -> Sigma {
+        Sigma::Learned
     }
-    fn observe(&mut self, _step: StepView) -> Result<SigmaPlan, ArmError> {
-        Ok(SigmaPlan::Learned)
+    fn observe(&mut self, _step: StepView) -> Result<Sigma, ArmError> {
+        Ok(Sigma::Learned)
     }
     fn update(&mut self, _batch: UpdateView) -> Result<(), ArmError> {
         Ok(())

@@ -168,15 +168,17 @@ impl ControllerConfig {
         Ok(())
     }
 
-    /// The σ the table gives for a (novel, low-competence) cell, clipped.
+    /// The σ the table gives for a (novel, low-competence) cell, clipped (paper Eq. 3).
     pub fn cell_sigma(&self, novel: bool, low: bool) -> f64 {
         let t = &self.table;
+        // M[n_i, ℓ_i] of Eq. 3, the cell of the 2×2 table the two flags of Eq. 1–2 index.
         let m = match (novel, low) {
             (true, true) => t.novel_low,
             (true, false) => t.novel_high,
             (false, true) => t.familiar_low,
             (false, false) => t.familiar_high,
         };
+        // Eq. 3: σ_i^(t+1) = clip(σ0 · M[n_i, ℓ_i], 0.1, 0.7).
         (self.sigma0 * m).clamp(self.clip_min, self.clip_max)
     }
 }

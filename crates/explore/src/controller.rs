@@ -16,14 +16,16 @@
 
 use std::collections::{BTreeMap, HashMap};
 
+use policy::Sigma;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Map, Value};
 use tch::{Device, Kind, Tensor};
 
-use crate::arm::{Arm, ArmError, SigmaPlan, StepView, UpdateView};
+use crate::arm::{Arm, ArmError, StepView, UpdateView};
 use crate::config::ControllerConfig;
 use crate::ensemble::{Ensemble, EnsembleFit};
+use crate::kind::ArmKind;
 use crate::novelty::{to_f64, Novelty, PredictorFit};
 use crate::rule::{self, Cell};
 use crate::saved::{self, ARM};
@@ -280,19 +282,19 @@ impl Controller {
 }
 
 impl Arm for Controller {
-    fn kind(&self) -> &'static str {
-        "K"
+    fn kind(&self) -> ArmKind {
+        ArmKind::K
     }
 
     /// σ0 for every slot at a buffer's first step; whatever the last step of the previous
     /// buffer computed is dropped (it was never applied).
-    fn begin_buffer(&mut self, iteration: u64, slots: usize) -> SigmaPlan {
+    fn begin_buffer(&mut self, iteration: u64, slots: usize) -> Sigma {
         self.iteration = iteration;
         self.pending = vec![self.cfg.sigma0 as f32; slots];
-        SigmaPlan::PerSlot(self.pending.clone())
+        Sigma::per_row(&self.pending)
     }
 
-    fn observe(&mut self, step: StepView) -> Result<SigmaPlan, ArmError> {
+    fn observe(&mut self, step: StepView) -> Result<Sigma, ArmError> {
         let n = self.pending.len();
         if n == 0 {
             return Err(other("observe: called before begin_buffer".into()));
@@ -352,7 +354,7 @@ impl Arm for Controller {
             l.spread_z += rec.spread_z[i];
         }
         self.pending = rec.sigma.clone();
-        let out = SigmaPlan::PerSlot(rec.sigma.clone());
+        let out = Sigma::per_row(&rec.sigma);
         self.last = Some(rec);
         Ok(out)
     }

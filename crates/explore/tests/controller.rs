@@ -5,7 +5,8 @@ use std::collections::HashMap;
 
 use explore::ensemble::spread_of;
 use explore::stats::{enter_then_standardize, standardize_then_enter_capped, Ema};
-use explore::{Arm, Controller, ControllerConfig, SigmaPlan, StepView, UpdateView};
+use explore::{Arm, Controller, ControllerConfig, StepView, UpdateView};
+use policy::Sigma;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -26,10 +27,10 @@ fn normals(rng: &mut ChaCha8Rng, shape: &[i64]) -> Tensor {
     Tensor::from_slice(&v).view(shape)
 }
 
-fn per_slot(p: SigmaPlan) -> Vec<f32> {
+fn per_slot(p: Sigma) -> Vec<f32> {
     match p {
-        SigmaPlan::PerSlot(v) => v,
-        SigmaPlan::Learned => panic!("arm K never routes to the learned head"),
+        Sigma::PerRow(v) => Vec::<f32>::try_from(&v).expect("f32 σ"),
+        Sigma::Learned => panic!("arm K never routes to the learned head"),
     }
 }
 
@@ -372,7 +373,7 @@ fn bits(t: &Tensor) -> Vec<u8> {
 
 #[test]
 fn no_gradient_from_the_controller_reaches_the_policy_or_its_critic() {
-    use policy::{FlowPolicy, PolicyConfig, Sigma};
+    use policy::{FlowPolicy, PolicyConfig};
     tch::set_num_threads(1);
     let pcfg = PolicyConfig {
         obs_dim: 6,
@@ -400,7 +401,7 @@ fn no_gradient_from_the_controller_reaches_the_policy_or_its_critic() {
         .sample(
             &normals(&mut rng, &[b, 6]),
             &instr,
-            Sigma::PerRow(&sigma),
+            &Sigma::PerRow(sigma.shallow_clone()),
             &normals(&mut rng, &[b, 11, 8, 4]),
             None,
         )
@@ -422,7 +423,7 @@ fn no_gradient_from_the_controller_reaches_the_policy_or_its_critic() {
             .sample(
                 &normals(&mut rng, &[b, 6]),
                 &instr,
-                Sigma::PerRow(&sigma),
+                &Sigma::PerRow(sigma.shallow_clone()),
                 &normals(&mut rng, &[b, 11, 8, 4]),
                 None,
             )

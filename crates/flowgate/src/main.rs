@@ -1,5 +1,8 @@
 //! `flowgate`: online RL fine-tuning of flow-matching policies, and the instruments that say
 //! whether each task was kept. Library errors carry their context; they are printed with `{:#}`.
+//!
+//! The binary owns argument parsing, printing and exit codes only; the work is in the library
+//! crates (docs/architecture.md), none of which depends on it.
 
 use clap::{Parser, Subcommand};
 

@@ -1,44 +1,24 @@
-//! Noise allocation across tasks (SPEC §6; paper appendix "Noise allocation across tasks: how
+//! Noise allocation across tasks (paper appendix "Noise allocation across tasks: how
 //! it was read").
 //!
-//! Reads `<run>/log.jsonl`: one JSON object per line with at least `"iteration": <int>`,
-//! `"sigma_mean": <float>` and `"sigma_per_task": [<float>, ...]` (indexed like the scans'
-//! tasks). Where a resumed run wrote several lines for one iteration the last is kept; nothing
-//! is interpolated across a missing iteration, and coverage says how many were present. Every
-//! mean is unweighted. The logged mean field and the per-task field are reported separately
+//! Reads `<run>/log.jsonl` through [`crate::log`]: of each [`crate::log::IterationLog`] it needs
+//! `iteration`, `sigma_mean` and `sigma_per_task` (indexed like the scans' tasks), the fields
+//! every trainer's log must have. Where a resumed run wrote several lines for one iteration the
+//! last is kept; nothing is interpolated across a missing iteration, and coverage says how many
+//! were present. Every mean is unweighted. The logged mean field and the per-task field are reported separately
 //! and never averaged together; their gap is reported so a reader can see they agree.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Serialize;
 
 use crate::collapse::{notes_text, series, series_instrument, series_tasks};
 use crate::error::{Error, Result};
-use crate::input::json::read_nonempty;
 use crate::input::{Dataset, Excluded, Run};
+pub use crate::log::{read_log, Log, LogLine};
 use crate::stats::spearman;
 use crate::table::{num, Table};
 use crate::tare::Tares;
-
-/// One kept log line.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct LogLine {
-    pub iteration: u64,
-    pub sigma_mean: f64,
-    pub sigma_per_task: Vec<f64>,
-    /// Line number in the file.
-    pub line: usize,
-}
-
-/// A parsed log: the last line of each iteration.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Log {
-    pub path: PathBuf,
-    pub lines: BTreeMap<u64, LogLine>,
-    /// Lines replaced by a later line of the same iteration.
-    pub superseded: usize,
-}
 
 fn field(path: &Path, line: usize, name: &str, reason: impl Into<String>) -> Error {
     Error::Field {
@@ -46,74 +26,6 @@ fn field(path: &Path, line: usize, name: &str, reason: impl Into<String>) -> Err
         field: format!("line {line}: {name}"),
         reason: reason.into(),
     }
-}
-
-/// Read a `log.jsonl`. Blank lines are allowed; any other malformed line is an error naming it.
-pub fn read_log(path: &Path) -> Result<Log> {
-    let text = read_nonempty(path)?;
-    let mut lines = BTreeMap::new();
-    let mut superseded = 0;
-    for (i, raw) in text.lines().enumerate() {
-        let n = i + 1;
-        if raw.trim().is_empty() {
-            continue;
-        }
-        let v: serde_json::Value = serde_json::from_str(raw)
-            .map_err(|e| field(path, n, "(line)", format!("not JSON: {e}")))?;
-        let obj = v
-            .as_object()
-            .ok_or_else(|| field(path, n, "(line)", "not a JSON object"))?;
-        let iteration = obj
-            .get("iteration")
-            .ok_or_else(|| field(path, n, "iteration", "missing"))?
-            .as_u64()
-            .ok_or_else(|| field(path, n, "iteration", "not a non-negative integer"))?;
-        let real = |name: &str, v: &serde_json::Value| -> Result<f64> {
-            match v.as_f64() {
-                Some(x) if x.is_finite() => Ok(x),
-                _ => Err(field(path, n, name, format!("{v} is not a finite number"))),
-            }
-        };
-        let sigma_mean = real(
-            "sigma_mean",
-            obj.get("sigma_mean")
-                .ok_or_else(|| field(path, n, "sigma_mean", "missing"))?,
-        )?;
-        let per = obj
-            .get("sigma_per_task")
-            .ok_or_else(|| field(path, n, "sigma_per_task", "missing"))?
-            .as_array()
-            .ok_or_else(|| field(path, n, "sigma_per_task", "not an array"))?;
-        let sigma_per_task = per
-            .iter()
-            .enumerate()
-            .map(|(k, x)| real(&format!("sigma_per_task[{k}]"), x))
-            .collect::<Result<Vec<f64>>>()?;
-        if lines
-            .insert(
-                iteration,
-                LogLine {
-                    iteration,
-                    sigma_mean,
-                    sigma_per_task,
-                    line: n,
-                },
-            )
-            .is_some()
-        {
-            superseded += 1;
-        }
-    }
-    if lines.is_empty() {
-        return Err(Error::EmptyFile {
-            path: path.to_path_buf(),
-        });
-    }
-    Ok(Log {
-        path: path.to_path_buf(),
-        lines,
-        superseded,
-    })
 }
 
 /// One task's allocation.
@@ -239,14 +151,14 @@ fn run_allocation(
     }
     let ntask = names.len();
     for l in log.lines.values() {
-        if l.sigma_per_task.len() != ntask {
+        if l.record.sigma_per_task.len() != ntask {
             return Err(field(
                 &log.path,
                 l.line,
                 "sigma_per_task",
                 format!(
                     "has {} values, the run has {ntask} tasks",
-                    l.sigma_per_task.len()
+                    l.record.sigma_per_task.len()
                 ),
             ));
         }
@@ -267,7 +179,7 @@ fn run_allocation(
         .collect();
     let kept: Vec<&LogLine> = log.lines.values().collect();
     let nk = kept.len() as f64;
-    let mean_sigma = kept.iter().map(|l| l.sigma_mean).sum::<f64>() / nk;
+    let mean_sigma = kept.iter().map(|l| l.record.sigma_mean).sum::<f64>() / nk;
     let mut per_task = Vec::new();
     for (i, name) in &names {
         let tare_rate = tu.tare.rate(name).ok_or_else(|| Error::TareMissingTask {
@@ -280,12 +192,18 @@ fn run_allocation(
             index: *i,
             name: name.clone(),
             tare_rate,
-            mean_sigma: kept.iter().map(|l| l.sigma_per_task[*i]).sum::<f64>() / nk,
+            mean_sigma: kept
+                .iter()
+                .map(|l| l.record.sigma_per_task[*i])
+                .sum::<f64>()
+                / nk,
         });
     }
     let max_iteration_gap = kept
         .iter()
-        .map(|l| (l.sigma_mean - l.sigma_per_task.iter().sum::<f64>() / ntask as f64).abs())
+        .map(|l| {
+            (l.record.sigma_mean - l.record.sigma_per_task.iter().sum::<f64>() / ntask as f64).abs()
+        })
         .fold(0.0, f64::max);
     let task_mean = per_task.iter().map(|t| t.mean_sigma).sum::<f64>() / ntask as f64;
     let mut order: Vec<&TaskAllocation> = per_task.iter().collect();

@@ -1,4 +1,4 @@
-//! The four collapse definitions per run, and the seed-level test between arms (SPEC §6, paper
+//! The four collapse definitions per run, and the seed-level test between arms (docs/measure.md, paper
 //! appendix "Collapse definitions").
 //!
 //! A run's series is its complete canonical scans after iteration 0 (the iteration-0 scan is the

@@ -74,6 +74,13 @@ pub enum Error {
     Domain { op: &'static str, reason: String },
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },
+    /// A run's checkpoints could not be read (the movement section).
+    #[error("checkpoints of {}: {source}", run.display())]
+    Checkpoint {
+        run: PathBuf,
+        #[source]
+        source: ckpt::CkptError,
+    },
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,4 +1,4 @@
-//! Run-to-run rescoring SD (SPEC §6 "rulers"): the sample SD of several scans of the same
+//! Run-to-run rescoring SD (paper appendix "Measurement protocol", the rulers): the sample SD of several scans of the same
 //! weights, changing only the noise seed, beside the Wilson half-width of one scan.
 //!
 //! A set is a checkpoint — (run, iteration, instrument) — with at least one complete repeat

@@ -1,4 +1,4 @@
-//! The scan record: one canonical, repeat or tare scan of one set of weights (SPEC §5, §8).
+//! The scan record: one canonical, repeat or tare scan of one set of weights (paper appendix "Measurement protocol"; docs/measure.md).
 //!
 //! This is the on-disk format of `runs/<run>/scans/iter_NNNNNN.json`. The trainer writes it and
 //! every instrument in this crate reads it; other trainers' results enter through the CSV

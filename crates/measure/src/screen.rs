@@ -1,4 +1,4 @@
-//! Seed-level screening for return-valued benchmarks (SPEC §6; paper appendix on the ReinFlow
+//! Seed-level screening for return-valued benchmarks (docs/measure.md; paper appendix on the ReinFlow
 //! benchmarks). Both readings are computed and printed; neither is a hypothesis test.
 //!
 //! For a family, an arm A other than the fixed arm F, with the other arms' seeds as reference:

@@ -1,4 +1,4 @@
-//! Time to first collapse (SPEC §6, paper Fig. "survival"): Kaplan–Meier curves of the fraction
+//! Time to first collapse (paper §5.3, Fig. "survival"): Kaplan–Meier curves of the fraction
 //! of tasks not yet collapsed under the single-scan definition.
 //!
 //! The unit is a task-seed pair. Its event is the first scan of the run's series below the

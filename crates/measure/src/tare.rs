@@ -1,4 +1,4 @@
-//! Tares and thresholds (SPEC §6): the tare of a task is its success rate under the pretrained
+//! Tares and thresholds (paper appendix "Collapse definitions"): the tare of a task is its success rate under the pretrained
 //! weights on the same instrument; a task is below when its rate is under half of it.
 //!
 //! A tare is a complete scan of kind `tare`, or a complete canonical scan at iteration 0. For a

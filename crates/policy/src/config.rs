@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{PolicyError, Result};
 
-/// Which denoising steps enter the log-density of an action (SPEC §2).
+/// Which denoising steps enter the log-density of an action (paper §3.1; docs/training.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LogProbMode {

@@ -38,7 +38,7 @@ impl ValueHead {
 
 /// ReinFlow-style noise network: σ per denoising step and per row from a two-layer tanh MLP
 /// over [learned step embedding ; pooled prefix embedding]; its output is a log-variance
-/// tanh-squashed into [ln σ_min², ln σ_max²] (SPEC §4, arm R).
+/// tanh-squashed into [ln σ_min², ln σ_max²] (paper §3.3, arm R).
 #[derive(Debug)]
 pub struct NoiseHead {
     pub step_embed: Tensor,

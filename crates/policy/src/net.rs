@@ -12,7 +12,7 @@ pub trait VelocityNet: Send + std::fmt::Debug {
     /// `x`: `[B, C, D]`, `t`: `[B]`, `prefix`: `[B, P]` (all f32) → (velocity `[B, C, D]`,
     /// features `[B, F]`), both f32. The features are the hidden vector at the input of the
     /// velocity output projection, averaged over chunk positions where the network has them:
-    /// the vector the value heads and the controller read (SPEC §2).
+    /// the vector the value heads and the controller read (paper §3.4: the last denoising step's feature vector).
     fn forward(&self, x: &Tensor, t: &Tensor, prefix: &Tensor) -> (Tensor, Tensor);
     /// Length F of the feature vector.
     fn feature_dim(&self) -> usize;

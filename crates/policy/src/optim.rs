@@ -1,4 +1,4 @@
-//! AdamW with saveable state, in the three precision regimes of SPEC §7.
+//! AdamW with saveable state, in the three precision regimes of the paper's appendix "Precision" (docs/training.md).
 //!
 //! tch's optimizer wraps libtorch's C++ one, whose moments cannot be read or restored, so exact
 //! resume needs our own. This is PyTorch's single-tensor AdamW, op for op:
@@ -51,7 +51,7 @@ impl Precision {
     }
 }
 
-/// AdamW hyper-parameters (SPEC §3 defaults: betas 0.9/0.95, eps 1e-8, weight decay 0.01).
+/// AdamW hyper-parameters (the reference recipe's defaults, paper §3.2: betas 0.9/0.95, eps 1e-8, weight decay 0.01).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AdamWConfig {
     pub lr: f64,
@@ -279,7 +279,7 @@ impl AdamW {
 mod tests {
     use super::*;
 
-    /// The paper's arithmetic (SPEC §7): a bf16 weight of 0.02 (stored 0.02001953125) is
+    /// The paper's arithmetic (appendix "Precision"): a bf16 weight of 0.02 (stored 0.02001953125) is
     /// 1.2207e-4 from its neighbours; twenty AdamW updates of size 5e-6 leave it unchanged in
     /// place and move an fp32 master by about 1e-4 — through this optimizer, not a copy of it.
     #[test]

@@ -16,14 +16,7 @@ use crate::instr::InstructionEncoder;
 use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
 use crate::sde::{gaussian_logp, ode_step, sde_transition, Grid};
-
-/// Where the per-row, per-step noise level comes from.
-pub enum Sigma<'a> {
-    /// One σ per row (`[B]`), the same at every denoising step (arms F and K).
-    PerRow(&'a Tensor),
-    /// σ per row and step from the learned noise head (arm R), with gradient.
-    Learned,
-}
+use crate::sigma::Sigma;
 
 /// A sampled action chunk with everything needed to recompute its log-density.
 #[derive(Debug)]
@@ -370,17 +363,17 @@ impl FlowPolicy {
         &self,
         obs: &Tensor,
         instr: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample> {
         let b = self.check_inputs("sample", obs, instr)?;
         expect_shape("sample noise", noise, &self.chunk_shape(b))?;
-        if let Sigma::PerRow(s) = &sigma {
+        if let Sigma::PerRow(s) = sigma {
             expect_shape("sample sigma", s, &[b])?;
         }
         let mask = self.step_mask("sample", b, stoch_step)?;
-        let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Draw(noise));
+        let o = self.blocked(obs, instr, sigma, &mask, ChainInput::Draw(noise));
         Ok(Sample {
             logprob: o
                 .step_logprob
@@ -399,16 +392,16 @@ impl FlowPolicy {
         obs: &Tensor,
         instr: &Tensor,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
         let b = self.check_inputs("evaluate", obs, instr)?;
         expect_shape("evaluate chain", chain, &self.chunk_shape(b))?;
-        if let Sigma::PerRow(s) = &sigma {
+        if let Sigma::PerRow(s) = sigma {
             expect_shape("evaluate sigma", s, &[b])?;
         }
         let mask = self.step_mask("evaluate", b, stoch_step)?;
-        let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Replay(chain));
+        let o = self.blocked(obs, instr, sigma, &mask, ChainInput::Replay(chain));
         Ok(Evaluation {
             logprob: o
                 .step_logprob

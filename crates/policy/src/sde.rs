@@ -1,4 +1,4 @@
-//! The Flow-SDE sampler's arithmetic (paper §3.1, SPEC §2), on plain tensors.
+//! The Flow-SDE sampler's arithmetic (paper §3.1), on plain tensors.
 //!
 //! Convention (LeRobot/openpi): `x_t = t·ε + (1−t)·a`, velocity target `u = ε − a`; `t = 1` is
 //! noise and `t = 0` the action. The grid is `t_i = 1 − i/K`, `i = 0..K−1`, step `Δ = 1/K`.
@@ -40,7 +40,7 @@ pub struct Transition {
     pub std: Tensor,
 }
 
-/// One Flow-SDE step at time `t` with noise level `sigma` (`[B]`, one per row), SPEC §2:
+/// One Flow-SDE step at time `t` with noise level `sigma` (`[B]`, one per row), paper §3.1:
 /// `x̂0 = x − t·v`, `x̂1 = x + (1−t)·v`, `s = σ·sqrt(t/(1−t))` with `t = 1` replaced by `1 − Δ`
 /// in the denominator, `mean = x̂0·(1−(t−Δ)) + x̂1·((t−Δ) − s²Δ/(2t))`, `std = s·sqrt(Δ)`.
 pub fn sde_transition(x: &Tensor, v: &Tensor, t: f64, delta: f64, sigma: &Tensor) -> Transition {

@@ -55,11 +55,23 @@ fn recomputed_logprob_equals_rollout_logprob_bit_for_bit() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
     let s = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
-            .unwrap()
+        p.sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
+        .unwrap()
     });
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&e.logprob));
     assert_eq!(bits(&s.value), bits(&e.value));
@@ -76,8 +88,14 @@ fn a_rows_sample_does_not_depend_on_the_other_rows() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
     let a = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
-            .unwrap()
+        p.sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
+        .unwrap()
     });
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let other_obs = normals(&mut rng, &[7, 6]);
@@ -106,8 +124,14 @@ fn a_rows_sample_does_not_depend_on_the_other_rows() {
     );
     let sigma2 = Tensor::from_slice(&[0.25f32; 8]);
     let b = tch::no_grad(|| {
-        p.sample(&obs2, &instr2, Sigma::PerRow(&sigma2), &noise2, None)
-            .unwrap()
+        p.sample(
+            &obs2,
+            &instr2,
+            &Sigma::PerRow(sigma2.shallow_clone()),
+            &noise2,
+            None,
+        )
+        .unwrap()
     });
     assert_eq!(
         bits(&a.chain.narrow(0, 9, 1)),
@@ -125,8 +149,14 @@ fn single_mode_has_one_stochastic_step_per_row() {
     let sigma = Tensor::from_slice(&[0.3f32; 5]);
     let step = Tensor::from_slice(&[0i64, 3, 9, 5, 5]);
     let s = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, Some(&step))
-            .unwrap()
+        p.sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            Some(&step),
+        )
+        .unwrap()
     });
     let nonzero = s
         .step_logprob
@@ -136,12 +166,24 @@ fn single_mode_has_one_stochastic_step_per_row() {
     let applied = s.sigma.gt(0.0).to_kind(Kind::Int64).argmax(1, false);
     assert_eq!(Vec::<i64>::try_from(applied).unwrap(), vec![0, 3, 9, 5, 5]);
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), Some(&step))
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            Some(&step),
+        )
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&e.logprob));
     // The missing stochastic step is an error, not a silent default.
     assert!(p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None
+        )
         .is_err());
 }
 
@@ -149,7 +191,7 @@ fn single_mode_has_one_stochastic_step_per_row() {
 fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 9);
     let s = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::Learned, &noise, None)
+        p.sample(&obs, &instr, &Sigma::Learned, &noise, None)
             .unwrap()
     });
     assert_eq!(s.sigma.size(), vec![9, 10]);
@@ -159,7 +201,7 @@ fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
     );
     assert!(lo >= 0.10 - 1e-6 && hi <= 0.24 + 1e-6, "{lo} {hi}");
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::Learned, None)
+        .evaluate(&obs, &instr, &s.chain, &Sigma::Learned, None)
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&e.logprob));
     // The log-density reaches the noise head (it is trained through it) …
@@ -173,7 +215,13 @@ fn the_value_loss_sends_no_gradient_into_the_policy() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 4);
     let sigma = Tensor::from_slice(&[0.25f32; 4]);
     let e = p
-        .evaluate(&obs, &instr, &noise, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &noise,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     e.value.square().sum(Kind::Float).backward();
     for l in p.obs_enc.layers.iter() {
@@ -214,7 +262,13 @@ fn bad_shapes_are_errors_naming_the_op() {
     let sigma = Tensor::from_slice(&[0.25f32; 4]);
     let wrong = Tensor::zeros([4, 11, 8, 3], (Kind::Float, Device::Cpu));
     let err = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &wrong, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &wrong,
+            None,
+        )
         .unwrap_err()
         .to_string();
     assert!(

@@ -98,6 +98,36 @@ pub fn obs_statistics(demos: &DemoSet) -> (Vec<f32>, Vec<f32>) {
     (mean, std)
 }
 
+/// AdamW over the actor's parameters, with the recipe's betas and eps.
+fn optimizer(model: &PolicyModel, cfg: &BcConfig) -> Result<AdamW> {
+    Ok(AdamW::new(
+        model.params(ACTOR_PREFIXES),
+        AdamWConfig {
+            lr: cfg.lr,
+            beta1: 0.9,
+            beta2: 0.95,
+            eps: 1e-8,
+            weight_decay: cfg.weight_decay,
+        },
+        Precision::Fp32,
+    )?)
+}
+
+fn epoch_bar(epochs: usize, progress: bool) -> ProgressBar {
+    let bar = if progress {
+        ProgressBar::new(epochs as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "bc  {bar:30} {pos}/{len} epochs  loss {msg}  [{elapsed}<{eta}]",
+        )
+        .expect("template"),
+    );
+    bar
+}
+
 /// Trains `model` (fp32) by behaviour cloning on `demos`; `instructions` are the suite's task
 /// instructions in task order.
 pub fn train(
@@ -126,33 +156,13 @@ pub fn train(
     let pc = model.policy.cfg.clone();
     let data = build_dataset(demos, pc.chunk, pc.pad_dim);
     let instr_table = model.policy.encode_instructions(instructions);
-    let mut opt = AdamW::new(
-        model.params(ACTOR_PREFIXES),
-        AdamWConfig {
-            lr: cfg.lr,
-            beta1: 0.9,
-            beta2: 0.95,
-            eps: 1e-8,
-            weight_decay: cfg.weight_decay,
-        },
-        Precision::Fp32,
-    )?;
+    let mut opt = optimizer(model, cfg)?;
     let beta = Beta::new(cfg.time_beta_alpha, cfg.time_beta_beta)
         .map_err(|e| TrainError::config("bc.time_beta_alpha", e.to_string()))?;
     let mut order: Vec<i64> = (0..data.rows as i64).collect();
     let mut shuffle = rng::stream(seed, "bc-shuffle", 0);
     let mut draws = rng::stream(seed, "bc-noise", 0);
-    let bar = if progress {
-        ProgressBar::new(cfg.epochs as u64)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "bc  {bar:30} {pos}/{len} epochs  loss {msg}  [{elapsed}<{eta}]",
-        )
-        .expect("template"),
-    );
+    let bar = epoch_bar(cfg.epochs, progress);
     let mut losses = Vec::with_capacity(cfg.epochs);
     let bs = cfg.batch_size;
     let shape = [pc.chunk as i64, pc.pad_dim as i64];

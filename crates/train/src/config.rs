@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, TrainError};
+pub use explore::{ArmConfig, ArmKind};
 pub use policy::optim::Precision;
 use policy::PolicyConfig;
 
@@ -74,7 +75,7 @@ impl Default for BcConfig {
     }
 }
 
-/// The canonical scan protocol (SPEC §5) and its numeric geometry.
+/// The canonical scan protocol (paper appendix "Measurement protocol") and its numeric geometry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ScanConfig {
@@ -130,7 +131,7 @@ impl Default for RolloutConfig {
     }
 }
 
-/// PPO with the reference operators (paper §3.2, SPEC §3).
+/// PPO with the reference operators (paper §3.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
@@ -191,28 +192,6 @@ impl Default for PpoConfig {
     }
 }
 
-/// The exploration-noise arm.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ArmConfig {
-    /// `F` (fixed), `R` (learned noise head) or `K` (uncertainty-gated controller).
-    pub kind: String,
-    /// σ of arm F (paper: 0.25; ablations 0.18, 0.15).
-    pub fixed_sigma: f64,
-    /// Settings of arm K.
-    pub controller: explore::ControllerConfig,
-}
-
-impl Default for ArmConfig {
-    fn default() -> Self {
-        ArmConfig {
-            kind: "F".into(),
-            fixed_sigma: 0.25,
-            controller: explore::ControllerConfig::default(),
-        }
-    }
-}
-
 /// Length and cadence of a training run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -248,7 +227,7 @@ pub struct Config {
     pub seed: u64,
     /// Intra-op threads of training forwards and backwards (fixed, so a run is reproducible).
     pub threads: usize,
-    /// `fp32`, `bf16-inplace` or `fp32-master` (SPEC §7).
+    /// `fp32`, `bf16-inplace` or `fp32-master` (paper appendix "Precision"; docs/training.md).
     pub precision: Precision,
     pub suite: SuiteConfig,
     pub policy: PolicyConfig,
@@ -333,7 +312,7 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 }
 
 /// Turns a toml parse error into one that names the source and line.
-pub(crate) fn toml_error(source: &str, text: &str, e: toml::de::Error) -> TrainError {
+pub fn toml_error(source: &str, text: &str, e: toml::de::Error) -> TrainError {
     let line = e
         .span()
         .map(|s| {
@@ -479,15 +458,6 @@ impl Config {
         if !(p.weight_decay.is_finite() && p.weight_decay >= 0.0) {
             return Err(TrainError::config("ppo.weight_decay", "must be ≥ 0"));
         }
-        match self.arm.kind.as_str() {
-            "F" | "R" | "K" => {}
-            other => {
-                return Err(TrainError::config(
-                    "arm.kind",
-                    format!("must be F, R or K, got {other:?}"),
-                ))
-            }
-        }
         sigma("arm.fixed_sigma", self.arm.fixed_sigma)?;
         sigma("arm.controller.sigma0", self.arm.controller.sigma0)?;
         sigma("arm.controller.clip_max", self.arm.controller.clip_max)?;
@@ -571,7 +541,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.ppo.actor_lr, 1e-4);
-        assert_eq!(c.arm.kind, "K");
+        assert_eq!(c.arm.kind, ArmKind::K);
         assert_eq!(c.run.iterations, 3);
     }
 

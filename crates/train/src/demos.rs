@@ -60,71 +60,11 @@ pub fn collect(suite: &dyn Suite, per_task: &[usize], noise: f64, seed: u64) -> 
         let mut next_index = 0u64;
         while kept[task] < want && (next_index as usize) < max_attempts {
             let wave = (want - kept[task]).min(max_attempts - next_index as usize);
-            let slots: Vec<usize> = (0..wave).collect();
-            let mut env = suite.make(&vec![task; wave])?;
-            let mut rngs: Vec<ChaCha8Rng> = Vec::with_capacity(wave);
-            let mut traces: Vec<Demo> = Vec::with_capacity(wave);
-            for (s, _) in slots.iter().enumerate() {
-                let episode = next_index + s as u64;
-                env.reset(
-                    s,
-                    EpisodeId {
-                        task,
-                        index: episode,
-                        seed,
-                    },
-                )?;
-                rngs.push(rng::stream(
-                    seed,
-                    "demo-noise",
-                    (task as u64) << 32 | episode,
-                ));
-                traces.push(Demo {
-                    task,
-                    episode,
-                    steps: 0,
-                    obs: Vec::new(),
-                    actions: Vec::new(),
-                });
-            }
+            let traces = run_wave(suite, task, next_index, wave, noise, seed)?;
             next_index += wave as u64;
             attempted[task] += wave;
-            let mut active: Vec<usize> = slots.clone();
-            let mut success = vec![false; wave];
-            let mut obs = vec![0f32; od];
-            let mut clean = vec![0f32; wave * ad];
-            let mut outs = vec![StepOut::default(); wave];
-            while !active.is_empty() {
-                let n = active.len();
-                env.expert(&active, &mut clean[..n * ad])?;
-                let mut exec = clean[..n * ad].to_vec();
-                for (j, &s) in active.iter().enumerate() {
-                    env.observe(s, &mut obs)?;
-                    let tr = &mut traces[s];
-                    tr.obs.extend_from_slice(&obs);
-                    tr.actions.extend_from_slice(&clean[j * ad..(j + 1) * ad]);
-                    tr.steps += 1;
-                    if noise > 0.0 {
-                        let z = rng::normals(&mut rngs[s], ad);
-                        for (a, z) in exec[j * ad..(j + 1) * ad].iter_mut().zip(z) {
-                            *a = (*a + noise as f32 * z).clamp(-1.0, 1.0);
-                        }
-                    }
-                }
-                env.step(&active, &exec, &mut outs[..n])?;
-                let mut still = Vec::with_capacity(n);
-                for (j, &s) in active.iter().enumerate() {
-                    if outs[j].terminated {
-                        success[s] = true;
-                    }
-                    if !outs[j].done() {
-                        still.push(s);
-                    }
-                }
-                active = still;
-            }
-            for (s, tr) in traces.into_iter().enumerate() {
-                if success[s] && kept[task] < want {
+            for (tr, success) in traces {
+                if success && kept[task] < want {
                     kept[task] += 1;
                     demos.push(tr);
                 }
@@ -138,4 +78,81 @@ pub fn collect(suite: &dyn Suite, per_task: &[usize], noise: f64, seed: u64) -> 
         attempted,
         kept,
     })
+}
+
+/// Runs episodes `first..first + wave` of `task` under the scripted expert, one per slot, with
+/// the executed action noised by each episode's own stream (labels stay clean); returns each
+/// trace and whether it succeeded.
+fn run_wave(
+    suite: &dyn Suite,
+    task: usize,
+    first: u64,
+    wave: usize,
+    noise: f64,
+    seed: u64,
+) -> Result<Vec<(Demo, bool)>> {
+    let spec = suite.spec();
+    let (od, ad) = (spec.obs_dim, spec.act_dim);
+    let slots: Vec<usize> = (0..wave).collect();
+    let mut env = suite.make(&vec![task; wave])?;
+    let mut rngs: Vec<ChaCha8Rng> = Vec::with_capacity(wave);
+    let mut traces: Vec<Demo> = Vec::with_capacity(wave);
+    for s in 0..wave {
+        let episode = first + s as u64;
+        env.reset(
+            s,
+            EpisodeId {
+                task,
+                index: episode,
+                seed,
+            },
+        )?;
+        rngs.push(rng::stream(
+            seed,
+            "demo-noise",
+            (task as u64) << 32 | episode,
+        ));
+        traces.push(Demo {
+            task,
+            episode,
+            steps: 0,
+            obs: Vec::new(),
+            actions: Vec::new(),
+        });
+    }
+    let mut active: Vec<usize> = slots;
+    let mut success = vec![false; wave];
+    let mut obs = vec![0f32; od];
+    let mut clean = vec![0f32; wave * ad];
+    let mut outs = vec![StepOut::default(); wave];
+    while !active.is_empty() {
+        let n = active.len();
+        env.expert(&active, &mut clean[..n * ad])?;
+        let mut exec = clean[..n * ad].to_vec();
+        for (j, &s) in active.iter().enumerate() {
+            env.observe(s, &mut obs)?;
+            let tr = &mut traces[s];
+            tr.obs.extend_from_slice(&obs);
+            tr.actions.extend_from_slice(&clean[j * ad..(j + 1) * ad]);
+            tr.steps += 1;
+            if noise > 0.0 {
+                let z = rng::normals(&mut rngs[s], ad);
+                for (a, z) in exec[j * ad..(j + 1) * ad].iter_mut().zip(z) {
+                    *a = (*a + noise as f32 * z).clamp(-1.0, 1.0);
+                }
+            }
+        }
+        env.step(&active, &exec, &mut outs[..n])?;
+        let mut still = Vec::with_capacity(n);
+        for (j, &s) in active.iter().enumerate() {
+            if outs[j].success() {
+                success[s] = true;
+            }
+            if !outs[j].done() {
+                still.push(s);
+            }
+        }
+        active = still;
+    }
+    Ok(traces.into_iter().zip(success).collect())
 }

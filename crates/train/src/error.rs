@@ -21,8 +21,17 @@ pub enum TrainError {
     Env(#[from] envs::EnvError),
     #[error(transparent)]
     Ckpt(#[from] ckpt::CkptError),
+    #[error(transparent)]
+    Measure(#[from] measure::Error),
     #[error("{op}: {reason}")]
     Run { op: &'static str, reason: String },
+    /// Another process holds the directory's lock: one writer per directory.
+    #[error("{}: this {what} is in use by {holder}; a second writer is refused (wait for it to end, or stop it)", path.display())]
+    Locked {
+        path: PathBuf,
+        what: String,
+        holder: String,
+    },
 }
 
 pub type Result<T, E = TrainError> = std::result::Result<T, E>;

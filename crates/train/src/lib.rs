@@ -1,9 +1,17 @@
-//! Behaviour cloning, rollout, PPO, canonical scans, run directories and campaigns.
+//! Training: behaviour cloning, rollouts, PPO, canonical scans, the trainer, and run directories.
+//!
+//! The crate owns the run configuration ([`Config`]), everything that runs tensors to make or
+//! score weights — [`pretrain`] (demonstrations → [`bc`]), [`rollout`] and [`chunk`] (one sample
+//! per slot and chunk step), [`ppo`], [`scan`], the [`trainer`] loop and its checkpoints — and the
+//! run directory ([`rundir`], its [`lock`]) and stop signals ([`stop`]). It builds on `policy`,
+//! `explore`, `envs`, `ckpt` and `measure` (whose record types it writes) and must not depend on
+//! `campaign` or the CLI. docs/architecture.md has the map, docs/training.md the details.
 pub mod bc;
-pub mod campaign;
+pub mod chunk;
 pub mod config;
 pub mod demos;
 pub mod error;
+pub mod lock;
 pub mod model;
 pub mod ppo;
 pub mod pretrain;
@@ -11,6 +19,7 @@ pub mod rng;
 pub mod rollout;
 pub mod rundir;
 pub mod scan;
+pub mod stop;
 pub mod suites;
 pub mod trainer;
 

@@ -1,4 +1,4 @@
-//! PPO on the two-layer MDP with the reference operators (paper §3.2, SPEC §3).
+//! PPO on the two-layer MDP with the reference operators (paper §3.2; docs/training.md).
 //!
 //! Each operator is a small function with its equation beside the line that implements it, and
 //! each is tested against hand-computed values below. The update itself ([`update`]) runs E
@@ -96,9 +96,8 @@ pub struct Batch {
     pub obs: Tensor,
     pub instr: Tensor,
     pub chain: Tensor,
-    /// `[S]` σ per row (arms F/K); unused by arm R.
-    pub sigma_rows: Tensor,
-    pub learned_sigma: bool,
+    /// σ of every row, as the arm gave it at collection.
+    pub sigma: Sigma,
     /// `[S]` stochastic step (logprob = single), else None.
     pub stoch_step: Option<Tensor>,
     pub old_logprob: Tensor,
@@ -174,18 +173,13 @@ pub fn update(
         while start < s {
             let n = mb.min(s - start);
             let sl = |t: &Tensor| t.narrow(0, start, n);
-            let sigma_rows = sl(&batch.sigma_rows);
-            let sigma = if batch.learned_sigma {
-                Sigma::Learned
-            } else {
-                Sigma::PerRow(&sigma_rows)
-            };
+            let sigma = batch.sigma.narrow(start, n);
             let step = batch.stoch_step.as_ref().map(sl);
             let ev = model.policy.evaluate(
                 &sl(&batch.obs),
                 &sl(&batch.instr),
                 &sl(&batch.chain),
-                sigma,
+                &sigma,
                 step.as_ref(),
             )?;
             let log_ratio = &ev.logprob - sl(&batch.old_logprob);

@@ -14,6 +14,7 @@ use crate::bc::{self, BcReport};
 use crate::config::Config;
 use crate::demos;
 use crate::error::{Result, TrainError};
+use crate::lock::{DirLock, RUN_LOCK_FILE};
 use crate::model::PolicyModel;
 use crate::rundir;
 use crate::scan::{self, code_version, ScanRequest};
@@ -88,28 +89,28 @@ pub fn demo_budgets(cfg: &Config, suite: &dyn envs::Suite) -> Result<Vec<usize>>
         .collect())
 }
 
+/// Makes the pretrained policy in `out`, holding the directory's lock. `out` must be new or
+/// empty, or hold an interrupted pretrain output (which is made again).
 pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutcome> {
     let start = std::time::Instant::now();
-    let ck = ckpt::checkpoint_dir(out, 0);
-    if ck.join(ckpt::MANIFEST_FILE).exists() {
-        return Err(TrainError::File {
-            path: out.into(),
-            reason: "already holds a pretrained checkpoint; choose another --out".into(),
-        });
-    }
+    let _lock = DirLock::take(out, RUN_LOCK_FILE, "pretrain output")?;
+    check_out(out)?;
     tch::set_num_threads(cfg.threads as i32);
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
     let pc = resolved_policy(cfg, &spec)?;
     let budgets = demo_budgets(cfg, suite.as_ref())?;
-    if progress {
-        eprintln!(
-            "pretrain: collecting {} demonstrations on {} ({} tasks)",
-            budgets.iter().sum::<usize>(),
-            spec.name,
-            spec.tasks.len()
-        );
-    }
+    let say = |m: String| {
+        if progress {
+            eprintln!("pretrain: {m}");
+        }
+    };
+    say(format!(
+        "collecting {} demonstrations on {} ({} tasks)",
+        budgets.iter().sum::<usize>(),
+        spec.name,
+        spec.tasks.len()
+    ));
     let demos = demos::collect(
         suite.as_ref(),
         &budgets,
@@ -118,13 +119,11 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     )?;
     let mut model = PolicyModel::new(&pc, Precision::Fp32, cfg.seed)?;
     let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
-    if progress {
-        eprintln!(
-            "pretrain: behaviour cloning on {} samples from {} demonstrations",
-            demos.samples(),
-            demos.demos.len()
-        );
-    }
+    say(format!(
+        "behaviour cloning on {} samples from {} demonstrations",
+        demos.samples(),
+        demos.demos.len()
+    ));
     let report = bc::train(
         &mut model,
         &demos,
@@ -136,49 +135,101 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let model_bytes = model.to_bytes(&[])?;
     let mut resolved = cfg.clone();
     resolved.policy = pc.clone();
-    rundir::write_json(
-        &out.join("config.json"),
-        &json!({
-            "kind": "pretrain",
-            "code_version": code_version(),
-            "config": resolved.to_json(),
-            "demos": { "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
-            "bc": report,
-        }),
+    let about = json!({
+        "demos": { "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
+        "bc": report,
+    });
+    rundir::write_info(
+        out,
+        &rundir::RunInfo {
+            kind: rundir::RunKind::Pretrain,
+            code_version: code_version(),
+            config: resolved,
+            pretrained: None,
+            about: about.as_object().cloned().unwrap_or_default(),
+        },
     )?;
+    let sha = write_checkpoint_0(out, &model_bytes, cfg.seed)?;
+    say(format!(
+        "tare scan ({} episodes per task)",
+        cfg.scan.episodes_per_task
+    ));
+    let tare = tare_scan(cfg, suite.as_ref(), out, &model_bytes, sha, progress)?;
+    rundir::write_scan(&rundir::scan_path(out, 0), &tare)?;
+    Ok(PretrainOutcome {
+        bc: report,
+        tare,
+        demos_kept: demos.kept,
+        demos_attempted: demos.attempted,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// `out` may be new or empty, or hold an interrupted pretrain output; not a complete one, a
+/// training run or anything else.
+fn check_out(out: &Path) -> Result<()> {
+    if ckpt::checkpoint_dir(out, 0)
+        .join(ckpt::MANIFEST_FILE)
+        .exists()
+    {
+        return Err(TrainError::File {
+            path: out.into(),
+            reason: "already holds a pretrained checkpoint; choose another --out".into(),
+        });
+    }
+    match rundir::read_info(out) {
+        Ok(info) if info.kind == rundir::RunKind::Pretrain => Ok(()),
+        Ok(_) => Err(TrainError::File {
+            path: out.into(),
+            reason: "holds a training run; choose another --out".into(),
+        }),
+        Err(_) => rundir::check_fresh(out),
+    }
+}
+
+/// Checkpoint 0 of a pretrain output: the model alone. Returns its sha256.
+fn write_checkpoint_0(out: &Path, model_bytes: &[u8], seed: u64) -> Result<String> {
     let manifest = ckpt::write_checkpoint(
-        &ck,
-        &[(ckpt::MODEL_FILE, &model_bytes)],
+        &ckpt::checkpoint_dir(out, 0),
+        &[(ckpt::MODEL_FILE, model_bytes)],
         &ckpt::CheckpointMeta {
             iteration: 0,
             precision: Precision::Fp32.as_str().into(),
             code_version: code_version(),
-            extra: json!({ "kind": "pretrained", "seed": cfg.seed }),
+            extra: json!({ "kind": "pretrained", "seed": seed }),
         },
     )?;
-    let sha = manifest
+    Ok(manifest
         .files
         .get(ckpt::MODEL_FILE)
         .map(|d| d.sha256.clone())
-        .unwrap_or_default();
-    if progress {
-        eprintln!(
-            "pretrain: tare scan ({} episodes per task)",
-            cfg.scan.episodes_per_task
-        );
-    }
+        .unwrap_or_default())
+}
+
+/// The tare: the canonical scan of the pretrained weights, arm `bc`.
+fn tare_scan(
+    cfg: &Config,
+    suite: &dyn envs::Suite,
+    out: &Path,
+    model_bytes: &[u8],
+    sha: String,
+    progress: bool,
+) -> Result<ScanRecord> {
     let run_name = out
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let label = ck.join(ckpt::MODEL_FILE).display().to_string();
-    let tare = scan::scan(
-        suite.as_ref(),
+    let label = ckpt::checkpoint_dir(out, 0)
+        .join(ckpt::MODEL_FILE)
+        .display()
+        .to_string();
+    scan::scan(
+        suite,
         &ScanRequest {
-            model_bytes: &model_bytes,
+            model_bytes,
             model_label: &label,
             precision: cfg.precision,
-            protocol: protocol(cfg, &spec, cfg.scan.noise_seed),
+            protocol: protocol(cfg, suite.spec(), cfg.scan.noise_seed),
             envs: cfg.scan.envs,
             threads: cfg.scan.threads,
             instrument: cfg.scan.instrument.clone(),
@@ -190,13 +241,5 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
             weights_sha256: sha,
             progress,
         },
-    )?;
-    rundir::write_scan(&rundir::scan_path(out, 0), &tare)?;
-    Ok(PretrainOutcome {
-        bc: report,
-        tare,
-        demos_kept: demos.kept,
-        demos_attempted: demos.attempted,
-        seconds: start.elapsed().as_secs_f64(),
-    })
+    )
 }

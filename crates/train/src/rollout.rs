@@ -7,23 +7,26 @@
 //!    drives `FlowPolicy::sample`, which returns the chain, its log-density, the critic value and
 //!    the controller features;
 //! 3. the arm observes the features and values and returns σ for step t+1;
-//! 4. the first H actions of the chunk run open loop; their rewards sum to r_t, and a time-limit
-//!    truncation adds γ·V(final observation) (truncation compensation);
-//! 5. the sample is stored as is (chain included) in [`BufferData`]; `ppo::gae` turns r and V
-//!    into advantages and returns; `ppo::update` replays the chain through `FlowPolicy::evaluate`
-//!    for the ratio (Eq. of the clipped surrogate) and the value loss.
+//! 4. the first H actions of the chunk run open loop ([`crate::chunk::execute`], shared with the
+//!    scans); their rewards sum to r_t, and a time-limit truncation adds γ·V(final observation)
+//!    (truncation compensation);
+//! 5. the sample is stored as is (chain and σ included) in [`BufferData`]; `ppo::gae` turns r and
+//!    V into advantages and returns; `ppo::update` replays the chain through
+//!    `FlowPolicy::evaluate` under the same σ for the ratio of the clipped surrogate and the value
+//!    loss.
 //!
 //! Episodes run across buffers and iterations: a slot is reset only when its episode ends. To
 //! resume a run exactly, each slot's current episode is kept as its identity plus the actions
 //! taken since its reset, and replayed on resume.
 
 use envs::{EpisodeId, StepOut, Suite, VecEnv};
-use explore::{Arm, SigmaPlan, StepView};
+use explore::{Arm, StepView};
 use policy::{LogProbMode, Sample, Sigma};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
+use crate::chunk::{self, ChunkLayout};
 use crate::error::{Result, TrainError};
 use crate::model::PolicyModel;
 use crate::rng;
@@ -40,8 +43,8 @@ pub struct BufferData {
     pub obs: Vec<Tensor>,
     pub slot_instr: Tensor,
     pub chain: Vec<Tensor>,
-    /// σ per row as given to the sampler (arms F/K); the learned head's mean σ for arm R.
-    pub sigma_level: Vec<Tensor>,
+    /// σ of each step's rows as the arm gave it (the update replays the chains under it).
+    pub sigma: Vec<Sigma>,
     /// `[N, S]` σ applied at each row's stochastic denoising steps (S = K in `joint` mode, 1 in
     /// `single` mode): constant per row for arms F/K, per step for arm R.
     pub sigma_steps: Vec<Tensor>,
@@ -57,6 +60,26 @@ pub struct BufferData {
     pub truncated: Vec<Vec<bool>>,
     /// V at the observation after the buffer's last step, per slot.
     pub last_values: Vec<f32>,
+}
+
+impl BufferData {
+    fn with_capacity(steps: usize, slot_instr: Tensor) -> BufferData {
+        BufferData {
+            obs: Vec::with_capacity(steps),
+            slot_instr,
+            chain: Vec::with_capacity(steps),
+            sigma: Vec::with_capacity(steps),
+            sigma_steps: Vec::with_capacity(steps),
+            stoch_step: Vec::with_capacity(steps),
+            logprob: Vec::with_capacity(steps),
+            value: Vec::with_capacity(steps),
+            features: Vec::with_capacity(steps),
+            rewards: Vec::with_capacity(steps),
+            dones: Vec::with_capacity(steps),
+            truncated: Vec::with_capacity(steps),
+            last_values: Vec::new(),
+        }
+    }
 }
 
 /// Counts of the episodes that ended during collection.
@@ -75,6 +98,25 @@ pub struct EpisodeStats {
     pub per_task_successes: Vec<usize>,
 }
 
+impl EpisodeStats {
+    /// Counts one ended episode of `task`.
+    fn count(&mut self, task: usize, o: &StepOut) {
+        self.finished += 1;
+        self.per_task_finished[task] += 1;
+        if o.success() {
+            self.successes += 1;
+            self.per_task_successes[task] += 1;
+        }
+        if o.failed {
+            self.failed += 1;
+        } else if o.env_terminal {
+            self.env_terminal += 1;
+        } else if o.truncated {
+            self.truncated += 1;
+        }
+    }
+}
+
 pub struct Collector {
     pub env: Box<dyn VecEnv>,
     pub slot_tasks: Vec<usize>,
@@ -87,14 +129,15 @@ pub struct Collector {
     pub rng: ChaCha8Rng,
 }
 
-/// Draws the noise of `n` chains (and stochastic steps in `single` mode) and samples them.
+/// Draws the noise of `n` chains (and stochastic steps in `single` mode) and samples them at
+/// `sigma`; returns the sample and each row's stochastic step (zeros in `joint` mode).
 pub fn sample_rows(
     model: &PolicyModel,
     obs: &Tensor,
     instr: &Tensor,
-    plan: &SigmaPlan,
+    sigma: &Sigma,
     rng: &mut ChaCha8Rng,
-) -> Result<(Sample, Tensor, Tensor)> {
+) -> Result<(Sample, Tensor)> {
     let c = &model.policy.cfg;
     let n = obs.size()[0];
     let noise = rng::normal_tensor(
@@ -113,42 +156,17 @@ pub fn sample_rows(
         LogProbMode::Joint => vec![0; n as usize],
     };
     let steps = Tensor::from_slice(&steps);
+    if let Sigma::PerRow(rows) = sigma {
+        if rows.size() != [n] {
+            return Err(TrainError::Run {
+                op: "rollout",
+                reason: format!("arm gave σ of shape {:?} for {n} rows", rows.size()),
+            });
+        }
+    }
     let stoch = (c.logprob == LogProbMode::Single).then_some(&steps);
-    let (sample, rows) = match plan {
-        SigmaPlan::PerSlot(v) => {
-            if v.len() as i64 != n {
-                return Err(TrainError::Run {
-                    op: "rollout",
-                    reason: format!("arm gave {} σ values for {n} rows", v.len()),
-                });
-            }
-            let rows = Tensor::from_slice(v);
-            (
-                tch::no_grad(|| {
-                    model
-                        .policy
-                        .sample(obs, instr, Sigma::PerRow(&rows), &noise, stoch)
-                })?,
-                rows,
-            )
-        }
-        SigmaPlan::Learned => {
-            let s = tch::no_grad(|| {
-                model
-                    .policy
-                    .sample(obs, instr, Sigma::Learned, &noise, stoch)
-            })?;
-            // The level of a learned row: mean σ over its stochastic steps.
-            let on = s.sigma.gt(0.0).to_kind(Kind::Float);
-            let level = s
-                .sigma
-                .sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
-                / on.sum_dim_intlist([1i64].as_slice(), false, Kind::Float)
-                    .clamp_min(1.0);
-            (s, level)
-        }
-    };
-    Ok((sample, rows, steps))
+    let sample = tch::no_grad(|| model.policy.sample(obs, instr, sigma, &noise, stoch))?;
+    Ok((sample, steps))
 }
 
 /// The slots whose episode ended at its time limit on this step: truncated, and neither a failed
@@ -245,7 +263,13 @@ impl Collector {
             for a in tr.actions.chunks(ad) {
                 env.step(&[slot], a, &mut out)?;
                 if out[0].done() {
-                    return Err(TrainError::Run { op: "resume", reason: format!("replaying slot {slot}'s episode ended it early: the env is not deterministic") });
+                    return Err(TrainError::Run {
+                        op: "resume",
+                        reason: format!(
+                            "replaying slot {slot}'s episode ended it early: the env is not \
+                             deterministic"
+                        ),
+                    });
                 }
             }
         }
@@ -269,6 +293,8 @@ impl Collector {
     }
 
     /// Collects one rollout buffer of `steps` chunk steps.
+    // Eight arguments: the loop's inputs are the model, the arm, and the three numbers of the
+    // rollout and PPO sections it reads; a struct for them would only rename them.
     #[allow(clippy::too_many_arguments)]
     pub fn collect(
         &mut self,
@@ -282,9 +308,6 @@ impl Collector {
         stats: &mut EpisodeStats,
     ) -> Result<BufferData> {
         let spec = self.env.spec().clone();
-        let (od, ad) = (spec.obs_dim, spec.act_dim);
-        let c = model.policy.cfg.clone();
-        let (ch, pd, h) = (c.chunk, c.pad_dim, c.exec_steps);
         let n = self.slot_tasks.len();
         let idx: Vec<i64> = self.slot_tasks.iter().map(|&t| t as i64).collect();
         let slot_instr = instr_table.index_select(0, &Tensor::from_slice(&idx));
@@ -292,28 +315,14 @@ impl Collector {
             stats.per_task_finished = vec![0; spec.tasks.len()];
             stats.per_task_successes = vec![0; spec.tasks.len()];
         }
-        let mut buf = BufferData {
-            obs: Vec::with_capacity(steps),
-            slot_instr: slot_instr.shallow_clone(),
-            chain: Vec::with_capacity(steps),
-            sigma_level: Vec::with_capacity(steps),
-            sigma_steps: Vec::with_capacity(steps),
-            stoch_step: Vec::with_capacity(steps),
-            logprob: Vec::with_capacity(steps),
-            value: Vec::with_capacity(steps),
-            features: Vec::with_capacity(steps),
-            rewards: Vec::with_capacity(steps),
-            dones: Vec::with_capacity(steps),
-            truncated: Vec::with_capacity(steps),
-            last_values: Vec::new(),
-        };
-        let mut plan = arm.begin_buffer(iteration, n);
-        let mut outs = vec![StepOut::default(); n];
+        let layout = ChunkLayout::of(&model.policy.cfg, spec.act_dim);
+        let mut buf = BufferData::with_capacity(steps, slot_instr.shallow_clone());
+        let mut sigma = arm.begin_buffer(iteration, n);
+        let slots: Vec<usize> = (0..n).collect();
         for _t in 0..steps {
-            let obs = self.observe_all(od)?;
-            let (sample, level, stoch) =
-                sample_rows(model, &obs, &slot_instr, &plan, &mut self.rng)?;
-            let next_plan = arm
+            let obs = self.observe_all(spec.obs_dim)?;
+            let (sample, stoch) = sample_rows(model, &obs, &slot_instr, &sigma, &mut self.rng)?;
+            let next_sigma = arm
                 .observe(StepView {
                     features: &sample.features,
                     values: &sample.value,
@@ -324,108 +333,91 @@ impl Collector {
                 })?;
             let action =
                 Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action");
-            // Execute the first H steps of each chunk open loop.
-            let mut reward = vec![0f32; n];
-            let mut ended: Vec<Option<StepOut>> = vec![None; n];
-            let mut running: Vec<usize> = (0..n).collect();
-            for hh in 0..h {
-                if running.is_empty() {
-                    break;
-                }
-                let mut acts = Vec::with_capacity(running.len() * ad);
-                for &s in &running {
-                    let base = (s * ch + hh) * pd;
-                    acts.extend(action[base..base + ad].iter().map(|a| a.clamp(-1.0, 1.0)));
-                }
-                let m = running.len();
-                self.env.step(&running, &acts, &mut outs[..m])?;
-                let mut still = Vec::with_capacity(m);
-                for (j, &s) in running.iter().enumerate() {
-                    self.tracks[s]
-                        .actions
-                        .extend_from_slice(&acts[j * ad..(j + 1) * ad]);
-                    reward[s] += outs[j].reward;
-                    if outs[j].done() {
-                        ended[s] = Some(outs[j]);
-                    } else {
-                        still.push(s);
-                    }
-                }
-                running = still;
-            }
+            let tracks = &mut self.tracks;
+            let mut ran = chunk::execute(self.env.as_mut(), &slots, &action, layout, |s, a| {
+                tracks[s].actions.extend_from_slice(a)
+            })?;
             // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation
             // (not when a worker died, nor at the env's own terminal state).
-            let truncated = time_limit_truncations(&ended);
+            let truncated = time_limit_truncations(&ran.ended);
             if truncation_compensation && !truncated.is_empty() {
-                let rows =
-                    Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>());
-                let final_obs = self.observe_all(od)?.index_select(0, &rows);
-                let sub_instr = slot_instr.index_select(0, &rows);
-                let sub_plan = match &plan {
-                    SigmaPlan::PerSlot(v) => {
-                        SigmaPlan::PerSlot(truncated.iter().map(|&s| v[s]).collect())
-                    }
-                    SigmaPlan::Learned => SigmaPlan::Learned,
-                };
-                let (fs, _, _) =
-                    sample_rows(model, &final_obs, &sub_instr, &sub_plan, &mut self.rng)?;
-                let fv = Vec::<f32>::try_from(&fs.value).expect("f32 values");
-                compensate_truncations(&mut reward, &truncated, &fv, gamma);
+                let fv = self.final_values(model, &slot_instr, &sigma, &truncated, spec.obs_dim)?;
+                compensate_truncations(&mut ran.reward, &truncated, &fv, gamma);
             }
             let mut trunc = vec![false; n];
             for &s in &truncated {
                 trunc[s] = true;
             }
-            let mut done = vec![false; n];
-            for s in 0..n {
-                if let Some(o) = ended[s] {
-                    done[s] = true;
-                    let task = self.slot_tasks[s];
-                    stats.finished += 1;
-                    stats.per_task_finished[task] += 1;
-                    if o.terminated && !o.failed {
-                        stats.successes += 1;
-                        stats.per_task_successes[task] += 1;
-                    }
-                    if o.failed {
-                        stats.failed += 1;
-                    } else if o.env_terminal {
-                        stats.env_terminal += 1;
-                    } else if o.truncated {
-                        stats.truncated += 1;
-                    }
-                    let episode = EpisodeId {
-                        task,
-                        index: self.next_episode[task],
-                        seed: self.episode_seed,
-                    };
-                    self.next_episode[task] += 1;
-                    self.env.reset(s, episode)?;
-                    self.tracks[s] = SlotTrack {
-                        episode,
-                        actions: Vec::new(),
-                    };
-                }
-            }
+            let done = self.end_episodes(&ran.ended, stats)?;
             buf.sigma_steps
-                .push(applied_sigma(&sample, c.logprob, &stoch));
+                .push(applied_sigma(&sample, model.policy.cfg.logprob, &stoch));
             buf.obs.push(obs);
             buf.chain.push(sample.chain);
-            buf.sigma_level.push(level);
+            buf.sigma.push(sigma);
             buf.stoch_step.push(stoch);
             buf.logprob.push(sample.logprob);
             buf.value.push(sample.value);
             buf.features.push(sample.features);
-            buf.rewards.push(reward);
+            buf.rewards.push(ran.reward);
             buf.dones.push(done);
             buf.truncated.push(trunc);
-            plan = next_plan;
+            sigma = next_sigma;
         }
         // Bootstrap: V at the observation after the last step.
-        let obs = self.observe_all(od)?;
-        let (last, _, _) = sample_rows(model, &obs, &slot_instr, &plan, &mut self.rng)?;
+        let obs = self.observe_all(spec.obs_dim)?;
+        let (last, _) = sample_rows(model, &obs, &slot_instr, &sigma, &mut self.rng)?;
         buf.last_values = Vec::<f32>::try_from(&last.value).expect("f32 values");
         Ok(buf)
+    }
+
+    /// V at the final observation of each slot of `truncated` (before their reset), sampled at
+    /// their σ from the rollout stream.
+    fn final_values(
+        &mut self,
+        model: &PolicyModel,
+        slot_instr: &Tensor,
+        sigma: &Sigma,
+        truncated: &[usize],
+        od: usize,
+    ) -> Result<Vec<f32>> {
+        let rows = Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>());
+        let final_obs = self.observe_all(od)?.index_select(0, &rows);
+        let sub_instr = slot_instr.index_select(0, &rows);
+        let (fs, _) = sample_rows(
+            model,
+            &final_obs,
+            &sub_instr,
+            &sigma.rows(&rows),
+            &mut self.rng,
+        )?;
+        Ok(Vec::<f32>::try_from(&fs.value).expect("f32 values"))
+    }
+
+    /// Counts the episodes that ended and starts each slot's next one; returns the done flags.
+    fn end_episodes(
+        &mut self,
+        ended: &[Option<StepOut>],
+        stats: &mut EpisodeStats,
+    ) -> Result<Vec<bool>> {
+        let mut done = vec![false; ended.len()];
+        for (s, o) in ended.iter().enumerate() {
+            let Some(o) = o else { continue };
+            done[s] = true;
+            let task = self.slot_tasks[s];
+            stats.count(task, o);
+            let episode = EpisodeId {
+                task,
+                index: self.next_episode[task],
+                seed: self.episode_seed,
+            };
+            self.next_episode[task] += 1;
+            self.env.reset(s, episode)?;
+            self.tracks[s] = SlotTrack {
+                episode,
+                actions: Vec::new(),
+            };
+        }
+        Ok(done)
     }
 }
 

@@ -1,4 +1,4 @@
-//! Canonical scans (paper §4, SPEC §5): E episodes per task with fixed identities, SDE sampling
+//! Canonical scans (paper §4 and appendix "Measurement protocol"): E episodes per task with fixed identities, SDE sampling
 //! at σ_eval, per-episode outcomes.
 //!
 //! What makes a scan repeatable:
@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 
-use envs::{EpisodeId, StepOut, Suite};
+use envs::{EpisodeId, Suite};
 use indicatif::{ProgressBar, ProgressStyle};
 use measure::scan::{
     EpisodeOutcome, Instrument, Protocol, ScanKind, ScanRecord, TaskOutcome, SCAN_FORMAT,
@@ -25,6 +25,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
+use crate::chunk::{self, ChunkLayout};
 use crate::error::{Result, TrainError};
 use crate::model::PolicyModel;
 use crate::rng;
@@ -139,6 +140,52 @@ impl Drop for ThreadGuard {
     }
 }
 
+/// Reads the model file once before starting workers, and checks it fits the suite.
+fn check_model(req: &ScanRequest, spec: &envs::SuiteSpec) -> Result<policy::PolicyConfig> {
+    let (probe, _) =
+        PolicyModel::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
+    let pcfg = probe.policy.cfg.clone();
+    if pcfg.obs_dim != spec.obs_dim || pcfg.act_dim != spec.act_dim {
+        return Err(TrainError::File {
+            path: req.model_label.into(),
+            reason: format!(
+                "policy is for obs {} / act {}, suite {} has {} / {}",
+                pcfg.obs_dim, pcfg.act_dim, spec.name, spec.obs_dim, spec.act_dim
+            ),
+        });
+    }
+    Ok(pcfg)
+}
+
+/// Every task's outcomes, in episode order; an episode never run is an error.
+fn task_outcomes(
+    results: Vec<Vec<Option<EpisodeOutcome>>>,
+    spec: &envs::SuiteSpec,
+) -> Result<Vec<TaskOutcome>> {
+    let mut out = Vec::with_capacity(results.len());
+    for (k, eps) in results.into_iter().enumerate() {
+        let outcomes: Vec<EpisodeOutcome> = eps
+            .into_iter()
+            .enumerate()
+            .map(|(e, o)| {
+                o.ok_or_else(|| TrainError::Run {
+                    op: "scan",
+                    reason: format!("episode {e} of task {k} was never run"),
+                })
+            })
+            .collect::<Result<_>>()?;
+        out.push(TaskOutcome {
+            task: k,
+            name: spec.tasks[k].name.clone(),
+            instruction: spec.tasks[k].instruction.clone(),
+            successes: outcomes.iter().filter(|o| o.success).count(),
+            episodes: outcomes.len(),
+            outcomes,
+        });
+    }
+    Ok(out)
+}
+
 /// Runs a scan and returns its record.
 pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
     let start = Instant::now();
@@ -154,20 +201,7 @@ pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
             ),
         ));
     }
-    // Check the model file once before starting workers.
-    let (probe, _) =
-        PolicyModel::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
-    let pcfg = probe.policy.cfg.clone();
-    drop(probe);
-    if pcfg.obs_dim != spec.obs_dim || pcfg.act_dim != spec.act_dim {
-        return Err(TrainError::File {
-            path: req.model_label.into(),
-            reason: format!(
-                "policy is for obs {} / act {}, suite {} has {} / {}",
-                pcfg.obs_dim, pcfg.act_dim, spec.name, spec.obs_dim, spec.act_dim
-            ),
-        });
-    }
+    let pcfg = check_model(req, &spec)?;
     let per_task_lanes = req.envs.div_ceil(tasks).max(1);
     let lanes_total = per_task_lanes * tasks;
     let workers = req.threads.clamp(1, lanes_total);
@@ -209,28 +243,7 @@ pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
     if let Some(e) = first_error.into_inner().expect("lock") {
         return Err(e);
     }
-    let results = results.into_inner().expect("lock");
-    let mut out_tasks = Vec::with_capacity(tasks);
-    for (k, eps) in results.into_iter().enumerate() {
-        let outcomes: Vec<EpisodeOutcome> = eps
-            .into_iter()
-            .enumerate()
-            .map(|(e, o)| {
-                o.ok_or_else(|| TrainError::Run {
-                    op: "scan",
-                    reason: format!("episode {e} of task {k} was never run"),
-                })
-            })
-            .collect::<Result<_>>()?;
-        out_tasks.push(TaskOutcome {
-            task: k,
-            name: spec.tasks[k].name.clone(),
-            instruction: spec.tasks[k].instruction.clone(),
-            successes: outcomes.iter().filter(|o| o.success).count(),
-            episodes: outcomes.len(),
-            outcomes,
-        });
-    }
+    let out_tasks = task_outcomes(results.into_inner().expect("lock"), &spec)?;
     Ok(ScanRecord {
         format: SCAN_FORMAT.into(),
         kind: req.kind,
@@ -247,6 +260,48 @@ pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
     })
 }
 
+/// Samples one chunk for each lane of `active` at σ_eval, each lane's noise (and stochastic
+/// step) drawn from its episode's own stream; returns the flat `[B, C, D]` actions.
+fn sample_lanes(
+    p: &policy::FlowPolicy,
+    instr_table: &Tensor,
+    env: &dyn envs::VecEnv,
+    lanes: &mut [Lane],
+    active: &[usize],
+    sigma_eval: f64,
+) -> Result<Vec<f32>> {
+    let c = &p.cfg;
+    let (k, ch, pd, od) = (c.denoise_steps, c.chunk, c.pad_dim, c.obs_dim);
+    let per_noise = (k + 1) * ch * pd;
+    let n = active.len();
+    let mut obs = vec![0f32; od];
+    let mut obs_rows = Vec::with_capacity(n * od);
+    let mut noise = Vec::with_capacity(n * per_noise);
+    let mut steps = Vec::with_capacity(n);
+    let mut tasks_idx = Vec::with_capacity(n);
+    for &l in active {
+        env.observe(l, &mut obs)?;
+        obs_rows.extend_from_slice(&obs);
+        let (_, rng, _) = lanes[l].episode.as_mut().expect("active");
+        noise.extend(rng::normals(rng, per_noise));
+        if c.logprob == LogProbMode::Single {
+            steps.push(rng.random_range(0..k as i64));
+        }
+        tasks_idx.push(lanes[l].task as i64);
+    }
+    let obs_t = Tensor::from_slice(&obs_rows).view([n as i64, od as i64]);
+    let noise_t = Tensor::from_slice(&noise).view([n as i64, (k + 1) as i64, ch as i64, pd as i64]);
+    let instr = instr_table.index_select(0, &Tensor::from_slice(&tasks_idx));
+    let sigma = Sigma::PerRow(Tensor::full(
+        [n as i64],
+        sigma_eval,
+        (Kind::Float, tch::Device::Cpu),
+    ));
+    let step_t = (!steps.is_empty()).then(|| Tensor::from_slice(&steps));
+    let sample = tch::no_grad(|| p.sample(&obs_t, &instr, &sigma, &noise_t, step_t.as_ref()))?;
+    Ok(Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action"))
+}
+
 fn run_worker(
     suite: &dyn Suite,
     req: &ScanRequest,
@@ -260,8 +315,7 @@ fn run_worker(
         PolicyModel::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
     let p = &model.policy;
     let c = p.cfg.clone();
-    let (od, ad) = (spec.obs_dim, spec.act_dim);
-    let (k, ch, pd, h) = (c.denoise_steps, c.chunk, c.pad_dim, c.exec_steps);
+    let layout = ChunkLayout::of(&c, spec.act_dim);
     let e_per = req.protocol.episodes_per_task as u64;
     let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
     let instr_table = p.encode_instructions(&instructions);
@@ -293,9 +347,7 @@ fn run_worker(
     for (slot, lane) in lanes.iter_mut().enumerate() {
         claim(lane, &mut env, slot)?;
     }
-    let mut obs = vec![0f32; od];
-    let mut outs = vec![StepOut::default(); lanes.len()];
-    let per_noise = (k + 1) * ch * pd;
+    let mut obs = vec![0f32; spec.obs_dim];
     loop {
         let active: Vec<usize> = (0..lanes.len())
             .filter(|&l| lanes[l].episode.is_some())
@@ -303,80 +355,31 @@ fn run_worker(
         if active.is_empty() {
             break;
         }
-        let n = active.len();
-        let mut obs_rows = Vec::with_capacity(n * od);
-        let mut noise = Vec::with_capacity(n * per_noise);
-        let mut steps = Vec::with_capacity(n);
-        let mut tasks_idx = Vec::with_capacity(n);
-        for &l in &active {
-            env.observe(l, &mut obs)?;
-            obs_rows.extend_from_slice(&obs);
-            let (_, rng, _) = lanes[l].episode.as_mut().expect("active");
-            noise.extend(rng::normals(rng, per_noise));
-            if c.logprob == LogProbMode::Single {
-                steps.push(rng.random_range(0..k as i64));
-            }
-            tasks_idx.push(lanes[l].task as i64);
-        }
-        let obs_t = Tensor::from_slice(&obs_rows).view([n as i64, od as i64]);
-        let noise_t =
-            Tensor::from_slice(&noise).view([n as i64, (k + 1) as i64, ch as i64, pd as i64]);
-        let instr = instr_table.index_select(0, &Tensor::from_slice(&tasks_idx));
-        let sigma = Tensor::full(
-            [n as i64],
+        let action = sample_lanes(
+            p,
+            &instr_table,
+            env.as_ref(),
+            &mut lanes,
+            &active,
             req.protocol.sigma_eval,
-            (Kind::Float, tch::Device::Cpu),
-        );
-        let step_t = (!steps.is_empty()).then(|| Tensor::from_slice(&steps));
-        let sample = tch::no_grad(|| {
-            p.sample(
-                &obs_t,
-                &instr,
-                Sigma::PerRow(&sigma),
-                &noise_t,
-                step_t.as_ref(),
-            )
-        })?;
-        let action: Vec<f32> =
-            Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action");
-        // Execute the first H steps open loop; lanes whose episode ends stop early.
-        let mut running: Vec<(usize, usize)> =
-            active.iter().enumerate().map(|(j, &l)| (j, l)).collect();
-        for hh in 0..h {
-            if running.is_empty() {
-                break;
-            }
-            let slots: Vec<usize> = running.iter().map(|&(_, l)| l).collect();
-            let mut acts = Vec::with_capacity(slots.len() * ad);
-            for &(j, _) in &running {
-                let base = (j * ch + hh) * pd;
-                acts.extend(action[base..base + ad].iter().map(|a| a.clamp(-1.0, 1.0)));
-            }
-            let m = slots.len();
-            env.step(&slots, &acts, &mut outs[..m])?;
-            let mut still = Vec::with_capacity(m);
-            for (i, &(j, l)) in running.iter().enumerate() {
-                let o = outs[i];
-                let lane = &mut lanes[l];
-                let (e, _, n_steps) = lane.episode.as_mut().expect("running");
-                *n_steps += 1;
-                if o.done() {
-                    env.observe(l, &mut obs)?;
-                    let outcome = EpisodeOutcome {
-                        episode: *e,
-                        success: o.terminated && !o.failed,
-                        steps: *n_steps,
-                        failed: o.failed,
-                        final_obs_digest: digest(&obs),
-                    };
-                    results.lock().expect("lock")[lane.task][*e as usize] = Some(outcome);
-                    bar.inc(1);
-                    claim(lane, &mut env, l)?;
-                } else {
-                    still.push((j, l));
-                }
-            }
-            running = still;
+        )?;
+        let ran = chunk::execute(env.as_mut(), &active, &action, layout, |_, _| {})?;
+        for (j, &l) in active.iter().enumerate() {
+            let lane = &mut lanes[l];
+            let (e, _, n_steps) = lane.episode.as_mut().expect("active");
+            *n_steps += ran.steps[j];
+            let Some(o) = ran.ended[j] else { continue };
+            env.observe(l, &mut obs)?;
+            let outcome = EpisodeOutcome {
+                episode: *e,
+                success: o.success(),
+                steps: *n_steps,
+                failed: o.failed,
+                final_obs_digest: digest(&obs),
+            };
+            results.lock().expect("lock")[lane.task][*e as usize] = Some(outcome);
+            bar.inc(1);
+            claim(lane, &mut env, l)?;
         }
     }
     Ok(())

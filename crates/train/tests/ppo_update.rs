@@ -1,8 +1,8 @@
 //! The PPO update on a real (small) policy: the first ratio is exactly 1, every epoch is one
 //! optimizer step over the whole buffer, and a non-finite loss never reaches the weights.
 
-use explore::SigmaPlan;
 use policy::optim::{AdamW, AdamWConfig, Precision};
+use policy::Sigma;
 use tch::{Kind, Tensor};
 use train::config::PpoConfig;
 use train::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
@@ -30,16 +30,15 @@ fn batch(model: &PolicyModel, rows: i64) -> Batch {
     let instr = model
         .policy
         .encode_instructions(&vec!["push the block".to_string(); rows as usize]);
-    let plan = SigmaPlan::PerSlot(vec![0.25; rows as usize]);
-    let (s, level, _) = sample_rows(model, &obs, &instr, &plan, &mut r).unwrap();
+    let plan = Sigma::constant(0.25, rows as usize);
+    let (s, _) = sample_rows(model, &obs, &instr, &plan, &mut r).unwrap();
     let adv = rng::normal_tensor(&mut r, &[rows]);
     Batch {
         obs,
         instr,
         returns: &s.value + &adv,
         chain: s.chain,
-        sigma_rows: level,
-        learned_sigma: false,
+        sigma: plan,
         stoch_step: None,
         old_logprob: s.logprob,
         old_value: s.value,

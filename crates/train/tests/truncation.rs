@@ -4,8 +4,8 @@
 //! episode counts add up.
 
 use envs::{BuiltinConfig, BuiltinSuite, StepOut, Suite};
-use explore::SigmaPlan;
 use policy::optim::Precision;
+use policy::Sigma;
 use tch::Tensor;
 use train::model::PolicyModel;
 use train::rng;
@@ -136,11 +136,11 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
             ],
         );
     }
-    let plan = SigmaPlan::PerSlot(vec![SIGMA as f32; n]);
+    let plan = Sigma::constant(SIGMA as f32, n);
     let idx: Vec<i64> = (0..n as i64).collect();
     let instr = table.index_select(0, &Tensor::from_slice(&idx));
     let obs = observe_all(&reference, od);
-    let (sample, _, _) = sample_rows(&model, &obs, &instr, &plan, &mut r).unwrap();
+    let (sample, _) = sample_rows(&model, &obs, &instr, &plan, &mut r).unwrap();
     assert_eq!(rng::state_of(&r), rng::state_of(&reference.rng));
     let action = Vec::<f32>::try_from(sample.action().contiguous().view([-1])).unwrap();
     let mut raw = vec![0f32; n];
@@ -171,11 +171,11 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
     );
     let rows = Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>());
     let final_obs = observe_all(&reference, od).index_select(0, &rows);
-    let (fs, _, _) = sample_rows(
+    let (fs, _) = sample_rows(
         &model,
         &final_obs,
         &instr.index_select(0, &rows),
-        &SigmaPlan::PerSlot(vec![SIGMA as f32; truncated.len()]),
+        &Sigma::constant(SIGMA as f32, truncated.len()),
         &mut r,
     )
     .unwrap();

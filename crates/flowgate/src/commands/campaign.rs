@@ -1,15 +1,15 @@
 //! `flowgate campaign FILE | --preset NAME [--executor local|slurm] [--jobs N]`: runs a campaign
-//! (library code in `train::campaign`) and ends with its report. Exits non-zero when any run or
+//! (library code in the `campaign` crate) and ends with its report. Exits non-zero when any run or
 //! repeat scan failed, after reporting what did finish.
 
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 
+use ::campaign::{plan, CampaignFile, Plan, RunState};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use measure::report::ReportOptions;
-use train::campaign::{self, plan, CampaignFile, Plan, RunState};
 
 #[derive(Args, Debug)]
 pub struct CampaignArgs {
@@ -102,7 +102,7 @@ fn append_timing(p: &Plan, line: serde_json::Value) -> Result<String> {
 /// Appends this invocation's wall time to `<output>/timings.jsonl` and returns the totals.
 fn record_time(
     p: &Plan,
-    s: &campaign::Summary,
+    s: &::campaign::Summary,
     executor: &str,
     started_unix: u64,
 ) -> Result<Timings> {
@@ -182,48 +182,15 @@ impl Timings {
     }
 }
 
-pub fn run(a: CampaignArgs) -> Result<()> {
-    let (file, dir, origin) = match (&a.file, &a.preset) {
-        (Some(f), _) => (
-            CampaignFile::read(f)?,
-            f.parent().map(|d| d.to_path_buf()),
-            f.display().to_string(),
-        ),
-        (None, Some(name)) => (CampaignFile::preset(name)?, None, format!("preset {name}")),
-        (None, None) => bail!("give a campaign FILE or --preset NAME"),
-    };
-    let plan = Plan::new(file, dir.as_deref(), a.out.as_deref())?;
-    if a.plan {
-        return print_plan(&plan);
-    }
-    let bin = std::env::current_exe().context("locating the flowgate executable")?;
-    let executor = a
-        .executor
-        .clone()
-        .unwrap_or_else(|| plan.file.executor.kind.clone());
-    let started_unix = record_start(&plan)?;
-    let summary = campaign::run(
-        &plan,
-        &campaign::Options {
-            executor: a.executor.clone(),
-            jobs: a.jobs,
-            bin,
-            show: !a.quiet,
-        },
-    );
-    let summary = match summary {
-        Ok(s) => s,
-        Err(e) => {
-            // Refused before or during its work (a held lock, a config conflict): not a killed run.
-            let _ = append_timing(
-                &plan,
-                serde_json::json!({"event": "aborted", "started_unix": started_unix}),
-            );
-            return Err(e.into());
-        }
-    };
-    let timings = record_time(&plan, &summary, &executor, started_unix)?;
-    print!("{}", summary.to_text());
+/// The campaign's report: every run and the pretrained weights' repeat scans, labelled by arm,
+/// in the file's arm order, with where the runs came from and the wall time so far.
+fn campaign_report(
+    plan: &Plan,
+    summary: &::campaign::Summary,
+    timings: &Timings,
+    origin: &str,
+    executor: &str,
+) -> Result<super::report::Written> {
     let labels: BTreeMap<String, String> = plan
         .runs
         .iter()
@@ -256,14 +223,69 @@ pub fn run(a: CampaignArgs) -> Result<()> {
     if plan.pretrained.join("scans").is_dir() {
         inputs.push(plan.pretrained.clone());
     }
-    let report = super::report::write_report(
+    super::report::write_report(
         &inputs,
         &plan.report_dir(),
         opts,
         None,
         &labels,
         Some(&plan.out),
+    )
+}
+
+pub fn run(a: CampaignArgs) -> Result<()> {
+    let (file, dir, origin) = match (&a.file, &a.preset) {
+        (Some(f), _) => (
+            CampaignFile::read(f)?,
+            f.parent().map(|d| d.to_path_buf()),
+            f.display().to_string(),
+        ),
+        (None, Some(name)) => (CampaignFile::preset(name)?, None, format!("preset {name}")),
+        (None, None) => bail!("give a campaign FILE or --preset NAME"),
+    };
+    let plan = Plan::new(file, dir.as_deref(), a.out.as_deref())?;
+    if a.plan {
+        return print_plan(&plan);
+    }
+    let bin = std::env::current_exe().context("locating the flowgate executable")?;
+    // A SIGTERM or SIGINT from here on stops the running processes at their next safe point and
+    // waits for them; a second one ends the campaign at once (its processes die with it).
+    let stop =
+        train::stop::StopSignal::install().context("installing the SIGTERM/SIGINT handlers")?;
+    let executor = a
+        .executor
+        .clone()
+        .unwrap_or_else(|| plan.file.executor.kind.clone());
+    let started_unix = record_start(&plan)?;
+    let summary = ::campaign::run(
+        &plan,
+        &::campaign::Options {
+            executor: a.executor.clone(),
+            jobs: a.jobs,
+            bin,
+            show: !a.quiet,
+            stop,
+        },
     );
+    let summary = match summary {
+        Ok(s) => s,
+        Err(::campaign::CampaignError::Stopped { signal, detail }) => {
+            // Stopped, every process waited for: an interrupted invocation, counted as such.
+            eprintln!("campaign stopped by {}: {detail}", signal.name());
+            std::process::exit(signal.exit_code());
+        }
+        Err(e) => {
+            // Refused before or during its work (a held lock, a config conflict): not a killed run.
+            let _ = append_timing(
+                &plan,
+                serde_json::json!({"event": "aborted", "started_unix": started_unix}),
+            );
+            return Err(e.into());
+        }
+    };
+    let timings = record_time(&plan, &summary, &executor, started_unix)?;
+    print!("{}", summary.to_text());
+    let report = campaign_report(&plan, &summary, &timings, &origin, &executor);
     match &report {
         Ok(w) => println!(
             "report: {} and report.html ({} figures)",

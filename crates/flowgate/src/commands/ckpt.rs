@@ -1,5 +1,5 @@
-//! `flowgate ckpt diff | movement | verify | export`: the checkpoint instruments (SPEC §6–§7,
-//! docs/checkpoints.md). All the work is in the `ckpt` crate; this module parses flags and prints.
+//! `flowgate ckpt diff | movement | verify | export`: the checkpoint instruments
+//! (docs/checkpoints.md). All the work is in the `ckpt` crate; this module parses flags and prints.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -153,7 +153,7 @@ fn movement(args: MovementArgs) -> anyhow::Result<()> {
     };
     let mut notes = String::new();
     if let (Some(png), Some(f)) = (&args.png, &from) {
-        let n = ckpt::plot::plot_from_base(f, png)?;
+        let n = measure::report::plot_from_base(f, png)?;
         notes += &format!("wrote {} (drawn: {})\n", png.display(), n.drawn.join(", "));
         if !n.omitted.is_empty() {
             notes += &format!("{}\n", n.omitted_line());

@@ -1,7 +1,6 @@
-//! `flowgate report RUNS... --out DIR`: the campaign report (docs/campaigns.md). The tables and
-//! figures over scans and logs come from `measure::report`; this module adds the arm labels read
-//! from the run directories and the parameter-movement table and figure, read from checkpoints
-//! through `ckpt`.
+//! `flowgate report RUNS... --out DIR`: the campaign report (docs/campaigns.md). Every table and
+//! figure comes from `measure::report`; this module adds the arm labels, read from each run
+//! directory's `campaign.json` or its configuration.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -9,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use measure::input::{load, Dataset, LoadOptions};
-use measure::report::{build, Document, ReportOptions, Section};
+use measure::report::{build, Document, ReportOptions};
 
 #[derive(Args, Debug)]
 pub struct ReportArgs {
@@ -49,32 +48,24 @@ pub fn labels(ds: &Dataset) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
     for r in &ds.runs {
         let Some(dir) = &r.dir else { continue };
-        if let Some(arm) = read_json(&dir.join(train::campaign::plan::RUN_LABEL_FILE))
+        if let Some(arm) = read_json(&dir.join(campaign::plan::RUN_LABEL_FILE))
             .and_then(|v| v.get("arm").and_then(|a| a.as_str()).map(str::to_string))
         {
             out.insert(r.name.clone(), arm);
             continue;
         }
-        let Some(stored) = read_json(&dir.join("config.json")) else {
+        let Ok(info) = train::rundir::read_info(dir) else {
             continue;
         };
-        let Some(cfg) = stored.get("config") else {
-            continue;
-        };
-        if stored.get("kind") != Some(&serde_json::json!("train")) {
+        if info.kind != train::rundir::RunKind::Train {
             continue;
         }
-        let kind = cfg["arm"]["kind"].as_str().unwrap_or(&r.arm).to_string();
-        let mut label = kind.clone();
-        if kind == "F" {
-            if let Some(s) = cfg["arm"]["fixed_sigma"].as_f64() {
-                if (s - 0.25).abs() > 1e-12 {
-                    label = format!("F{s}");
-                }
-            }
+        let arm = &info.config.arm;
+        let mut label = arm.kind.as_str().to_string();
+        if arm.kind == train::config::ArmKind::F && (arm.fixed_sigma - 0.25).abs() > 1e-12 {
+            label = format!("F{}", arm.fixed_sigma);
         }
-        let precision = cfg["precision"].as_str().unwrap_or("").to_string();
-        derived.push((r.name.clone(), label, precision));
+        derived.push((r.name.clone(), label, info.config.precision.as_str().into()));
     }
     let mut regimes: Vec<&str> = derived.iter().map(|d| d.2.as_str()).collect();
     regimes.sort();
@@ -88,185 +79,6 @@ pub fn labels(ds: &Dataset) -> BTreeMap<String, String> {
         out.insert(run.clone(), l);
     }
     out
-}
-
-/// Windows of two intervals between scanned checkpoints at the start, middle and end of a run
-/// (the paper's 40-iteration windows at a 20-iteration cadence).
-fn windows(kept: &[u64]) -> Vec<ckpt::Window> {
-    let n = kept.len();
-    let mut w: Vec<(u64, u64)> = match n {
-        0 | 1 => Vec::new(),
-        2 => vec![(kept[0], kept[1])],
-        _ => {
-            let m = (n / 2).clamp(1, n - 2);
-            vec![
-                (kept[0], kept[2]),
-                (kept[m - 1], kept[m + 1]),
-                (kept[n - 3], kept[n - 1]),
-            ]
-        }
-    };
-    w.dedup();
-    w.into_iter()
-        .map(|(start, end)| ckpt::Window { start, end })
-        .collect()
-}
-
-/// Groups that are trained (everything but the frozen null control, the fixed normaliser and the
-/// total row).
-fn trained(name: &str) -> bool {
-    !matches!(name, "frozen" | "norm" | "total")
-}
-
-/// The movement section: per run and window, relative Frobenius movement of each trained group,
-/// the frozen control's bit-identical elements and the share of trained tensors left
-/// bit-identical; plus a from-iteration-0 figure for the first run of each precision regime.
-pub fn movement_section(
-    ds: &Dataset,
-    labels: &BTreeMap<String, String>,
-    order: &[String],
-    out: &Path,
-) -> Result<Section> {
-    let mut s = Section::new("Parameter movement");
-    s.para(
-        "Read from the sha256-verified checkpoints of each run (`flowgate ckpt movement`): per \
-         window of two scan intervals (checkpoints kept without a scan are not window ends), the relative Frobenius movement ‖W1 − W0‖/‖W0‖ \
-         of each trained group of tensors, the fraction of the frozen group's elements that are \
-         bit-identical (the null control: it must read 100%), and the fraction of trained tensors \
-         that did not change in any element. A window whose end is missing or fails verification \
-         is listed as unmeasured, never as zero.",
-    );
-    let opts = ckpt::DiffOptions::default();
-    let mut runs: Vec<(&measure::input::Run, String)> = ds
-        .runs
-        .iter()
-        .filter(|r| {
-            r.dir
-                .as_ref()
-                .is_some_and(|d| d.join("ckpt").is_dir() && d.join("log.jsonl").is_file())
-        })
-        .map(|r| (r, labels.get(&r.name).cloned().unwrap_or(r.arm.clone())))
-        .collect();
-    let key = |l: &str| order.iter().position(|o| o == l).unwrap_or(usize::MAX);
-    runs.sort_by(|a, b| (key(&a.1), &a.1, a.0.seed).cmp(&(key(&b.1), &b.1, b.0.seed)));
-    let mut group_names: Vec<String> = Vec::new();
-    let mut measured = Vec::new();
-    let mut unmeasured = Vec::new();
-    let mut first_of_regime: BTreeMap<String, PathBuf> = BTreeMap::new();
-    for (r, label) in &runs {
-        let dir = r.dir.as_ref().expect("filtered");
-        // Windows follow the scan cadence: checkpoints kept only for other reasons (e.g.
-        // `run.extra_checkpoints`) would make one run's windows incomparable with another's.
-        let scanned: std::collections::BTreeSet<u64> =
-            r.scans.iter().map(|s| s.iteration).collect();
-        let kept: Vec<u64> = ckpt::list_checkpoints(dir)?
-            .into_iter()
-            .map(|(i, _)| i)
-            .filter(|i| scanned.contains(i))
-            .collect();
-        let rep = ckpt::movement(dir, &windows(&kept), &opts)
-            .with_context(|| format!("movement of {}", dir.display()))?;
-        for w in &rep.windows {
-            match w {
-                ckpt::movement::WindowResult::Measured { window, report } => {
-                    let precision = ckpt::read_manifest(&ckpt::checkpoint_dir(dir, window.end))
-                        .map(|m| m.precision)
-                        .unwrap_or_else(|_| "?".into());
-                    first_of_regime
-                        .entry(precision.clone())
-                        .or_insert_with(|| dir.clone());
-                    for g in &report.groups {
-                        if trained(&g.name) && g.tensors > 0 && !group_names.contains(&g.name) {
-                            group_names.push(g.name.clone());
-                        }
-                    }
-                    measured.push((
-                        r.name.clone(),
-                        label.clone(),
-                        r.seed,
-                        precision,
-                        *window,
-                        report.clone(),
-                    ));
-                }
-                ckpt::movement::WindowResult::Unmeasured { window, reason } => {
-                    unmeasured.push(format!(
-                        "`{}` {}-{}: UNMEASURED: {reason}",
-                        r.name, window.start, window.end
-                    ))
-                }
-            }
-        }
-    }
-    if measured.is_empty() && unmeasured.is_empty() {
-        s.para("No run directory with checkpoints among the inputs.");
-        return Ok(s);
-    }
-    let mut headers: Vec<String> = ["run", "arm", "seed", "precision", "window"]
-        .iter()
-        .map(|h| h.to_string())
-        .collect();
-    headers.extend(group_names.iter().map(|g| format!("{g} rel.")));
-    headers.push("frozen ident. %".into());
-    headers.push("trained tensors ident. %".into());
-    let rows = measured
-        .iter()
-        .map(|(run, label, seed, precision, w, rep)| {
-            let mut row = vec![
-                run.clone(),
-                label.clone(),
-                seed.to_string(),
-                precision.clone(),
-                format!("{}-{}", w.start, w.end),
-            ];
-            for g in &group_names {
-                row.push(
-                    rep.group(g)
-                        .map_or("—".into(), |x| measure::table::num(x.rel_frobenius, 5)),
-                );
-            }
-            row.push(rep.group("frozen").map_or("—".into(), |x| {
-                measure::table::num(x.identical_element_pct, 2)
-            }));
-            let (t, moved) = rep
-                .groups
-                .iter()
-                .filter(|g| trained(&g.name))
-                .fold((0u64, 0u64), |(t, m), g| {
-                    (t + g.tensors, m + g.tensors_moved)
-                });
-            row.push(if t == 0 {
-                "—".into()
-            } else {
-                format!("{:.1}", 100.0 * (t - moved) as f64 / t as f64)
-            });
-            row
-        })
-        .collect();
-    s.table(&headers, rows);
-    if !unmeasured.is_empty() {
-        s.list(unmeasured);
-    }
-    for (precision, dir) in &first_of_regime {
-        let rep = ckpt::movement_from(dir, 0, &opts)
-            .with_context(|| format!("movement of {} from iteration 0", dir.display()))?;
-        let name = dir
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let file = format!("movement_{name}.png");
-        let notes = ckpt::plot::plot_from_base(&rep, &out.join(&file))
-            .with_context(|| format!("drawing {file}"))?;
-        s.figure(
-            file,
-            format!(
-                "Relative Frobenius movement of each group of `{name}` ({precision}) from \
-                 iteration 0 at every kept checkpoint, log axis. {}",
-                notes.omitted_line()
-            ),
-        );
-    }
-    Ok(s)
 }
 
 /// Builds and writes the whole report from `inputs` into `out`.
@@ -284,10 +96,6 @@ pub fn write_report(
     opts.labels = l;
     let (mut doc, computed): (Document, _) =
         build(&ds, &opts, out).context("computing the report")?;
-    let mv = movement_section(&ds, &opts.labels, &opts.arm_order, out)?;
-    // Before the list of excluded scans, which stays last.
-    let at = doc.sections.len().saturating_sub(1);
-    doc.sections.insert(at, mv);
     // Name files relative to the base directory (a campaign's output root, else the current
     // directory), so that a report committed elsewhere names no path of this machine.
     let base = match base {
@@ -385,20 +193,5 @@ mod tests {
             (l["a"].as_str(), l["m"].as_str()),
             ("F-fp32", "K-fp32-master")
         );
-    }
-
-    #[test]
-    fn movement_windows_span_two_kept_intervals_at_start_middle_and_end() {
-        let w = |k: &[u64]| {
-            windows(k)
-                .iter()
-                .map(|w| (w.start, w.end))
-                .collect::<Vec<_>>()
-        };
-        let paper: Vec<u64> = (0..=200).step_by(20).collect();
-        assert_eq!(w(&paper), [(0, 40), (80, 120), (160, 200)]);
-        assert_eq!(w(&[0, 4, 8, 12, 16, 20]), [(0, 8), (8, 16), (12, 20)]);
-        assert_eq!(w(&[0, 2]), [(0, 2)]);
-        assert!(w(&[0]).is_empty());
     }
 }

@@ -6,8 +6,10 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use measure::scan::ScanKind;
 use train::config::Precision;
+use train::lock::{DirLock, RUN_LOCK_FILE};
 use train::pretrain::{protocol, resolved_policy};
 use train::scan::{scan, ScanRequest};
+use train::stop::StopSignal;
 use train::{rundir, Config};
 
 /// Configuration flags shared by the commands that build a run configuration.
@@ -141,36 +143,35 @@ pub struct EvalArgs {
 
 /// The run directory a checkpoint directory belongs to (`RUN/ckpt/iter_N` → `RUN`).
 fn run_of(ckpt_dir: &Path) -> Option<PathBuf> {
-    let parent = ckpt_dir.parent()?;
-    (parent.file_name()? == "ckpt")
+    in_run(ckpt_dir, "ckpt")
+}
+
+/// `RUN` for a path `RUN/<sub>/NAME`.
+fn in_run(path: &Path, sub: &str) -> Option<PathBuf> {
+    let parent = path.parent()?;
+    (parent.file_name()? == sub)
         .then(|| parent.parent().map(Path::to_path_buf))
         .flatten()
 }
 
 /// The stored configuration of a run, as TOML text, if the run has one.
 pub fn stored_config(run: &Path) -> Result<Option<(String, String)>> {
-    let path = run.join("config.json");
+    let path = run.join(rundir::CONFIG_FILE);
     if !path.exists() {
         return Ok(None);
     }
-    let v: serde_json::Value = rundir::read_json(&path)?;
-    let cfg = v
-        .get("config")
-        .with_context(|| format!("{}: no \"config\" field", path.display()))?;
-    let c: Config = serde_json::from_value(cfg.clone())
-        .with_context(|| format!("{}: config field", path.display()))?;
+    let info = rundir::read_info(run)?;
     Ok(Some((
         path.display().to_string(),
-        toml::to_string(&c).context("re-encoding stored config")?,
+        toml::to_string(&info.config).context("re-encoding stored config")?,
     )))
 }
 
 /// `bc` when the checkpoint is a pretrain output's (its tare carries that arm, and a repeat scan
 /// of the same weights must agree with it).
 fn pretrain_arm(ckpt_dir: &Path) -> Option<String> {
-    let run = run_of(ckpt_dir)?;
-    let v: serde_json::Value = rundir::read_json(&run.join("config.json")).ok()?;
-    (v.get("kind")?.as_str()? == "pretrain").then(|| "bc".to_string())
+    let info = rundir::read_info(&run_of(ckpt_dir)?).ok()?;
+    (info.kind == rundir::RunKind::Pretrain).then(|| "bc".to_string())
 }
 
 /// `--ckpt` as given, or, for a run or pretrain output directory (one holding `ckpt/`), its
@@ -197,18 +198,28 @@ fn checkpoint_of(path: &Path) -> Result<PathBuf> {
     Ok(dir)
 }
 
-pub fn eval(a: EvalArgs) -> Result<()> {
-    let kind = match a.kind.as_str() {
-        "canonical" => ScanKind::Canonical,
-        "repeat" => ScanKind::Repeat,
-        "tare" => ScanKind::Tare,
-        other => bail!("--kind {other:?}: must be canonical, repeat or tare"),
-    };
+/// `--kind`, with the flags checked that must be at least 1.
+fn scan_kind(a: &EvalArgs) -> Result<ScanKind> {
     for (flag, v) in [("--envs", a.envs), ("--threads", a.threads)] {
         if v == Some(0) {
             bail!("{flag} must be at least 1");
         }
     }
+    Ok(match a.kind.as_str() {
+        "canonical" => ScanKind::Canonical,
+        "repeat" => ScanKind::Repeat,
+        "tare" => ScanKind::Tare,
+        other => bail!("--kind {other:?}: must be canonical, repeat or tare"),
+    })
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let kind = scan_kind(&a)?;
+    // A scan written into a run directory (`RUN/scans/…`) is a write to that run: hold its lock.
+    let _lock = match in_run(&a.out, "scans").filter(|r| r.join(rundir::CONFIG_FILE).is_file()) {
+        Some(run) => Some(DirLock::take(&run, RUN_LOCK_FILE, "run directory")?),
+        None => None,
+    };
     let ckpt_path = checkpoint_of(&a.ckpt)?;
     // A checkpoint directory or an exported file, verified against its digests first.
     let model = ckpt::open_model(&ckpt_path)?;
@@ -255,7 +266,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
             instrument: cfg.scan.instrument.clone(),
             kind,
             run: run_name,
-            arm: pretrain_arm(&ckpt_path).unwrap_or_else(|| cfg.arm.kind.clone()),
+            arm: pretrain_arm(&ckpt_path).unwrap_or_else(|| cfg.arm.kind.as_str().into()),
             seed: cfg.seed,
             iteration,
             weights_sha256: sha,
@@ -263,11 +274,17 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         },
     )?;
     rundir::write_scan(&a.out, &record)?;
+    print_scan(&record, &a.out);
+    Ok(())
+}
+
+/// A scan's per-task rates and its total.
+fn print_scan(record: &measure::scan::ScanRecord, out: &Path) {
     let (s, n): (usize, usize) = record
         .tasks
         .iter()
         .fold((0, 0), |(s, n), t| (s + t.successes, n + t.episodes));
-    let w = name_width(&record);
+    let w = name_width(record);
     for t in &record.tasks {
         println!("{:<w$}  {:>13}  {}", t.name, rate_text(t), t.instruction);
     }
@@ -275,9 +292,8 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         "total {s}/{n} = {:.4} in {:.1} s; written to {}",
         s as f64 / n as f64,
         record.seconds,
-        a.out.display()
+        out.display()
     );
-    Ok(())
 }
 
 #[derive(Args, Debug)]
@@ -303,6 +319,8 @@ pub struct TrainArgs {
 }
 
 pub fn train(a: TrainArgs) -> Result<()> {
+    // Installed first: a SIGTERM or SIGINT from here on stops the run at its next safe point.
+    let stop = StopSignal::install().context("installing the SIGTERM/SIGINT handlers")?;
     let mut trainer = match (&a.resume, &a.out) {
         (Some(run), _) => {
             if a.config.config.is_some() || !a.config.set.is_empty() || a.pretrained.is_some() {
@@ -317,7 +335,20 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         (None, None) => bail!("give --out DIR for a new run or --resume DIR"),
     };
+    trainer.stop_on(stop);
     let out = trainer.run()?;
+    if let Some(sig) = out.stopped {
+        let run = trainer.run_dir().display().to_string();
+        eprintln!(
+            "stopped by {} at iteration {} (checkpoint {} is complete); continue with: flowgate \
+             train --resume {run}",
+            sig.name(),
+            out.iterations,
+            ckpt::checkpoint_dir(trainer.run_dir(), out.iterations).display()
+        );
+        drop(trainer);
+        std::process::exit(sig.exit_code());
+    }
     println!(
         "trained to iteration {} in {:.1} s",
         out.iterations, out.seconds

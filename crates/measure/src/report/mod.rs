@@ -9,6 +9,7 @@
 
 pub mod doc;
 mod figures;
+mod movement;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -25,6 +26,7 @@ use crate::stats::{wilson, Z95};
 use crate::survival::{survival_of, SurvivalReport};
 use crate::table::{iter_or_none, iters, names_or_none, num};
 use crate::tare::Tares;
+pub use movement::{plot_from_base, PlotNotes};
 
 /// What the report is about and how its runs are grouped.
 #[derive(Debug, Clone, PartialEq)]
@@ -189,6 +191,8 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         opts,
         out_dir,
     )?);
+    doc.sections
+        .push(movement::section(&ds, &opts.arm_order, out_dir)?);
     doc.sections.push(excluded_section(&computed.collapse));
     Ok((doc, computed))
 }
@@ -603,6 +607,6 @@ pub(crate) fn sigma_series(path: &Path) -> Result<Vec<(f64, f64)>> {
     Ok(log
         .lines
         .values()
-        .map(|l| (l.iteration as f64, l.sigma_mean))
+        .map(|l| (l.record.iteration as f64, l.record.sigma_mean))
         .collect())
 }

@@ -1,4 +1,4 @@
-//! Two-sided Fisher exact test for a 2×2 table (the seed-level test, SPEC §6).
+//! Two-sided Fisher exact test for a 2×2 table (the seed-level test, paper §5.4).
 //!
 //! The p-value is the total probability, under the hypergeometric null with all margins fixed,
 //! of the tables no more likely than the observed one. "No more likely" is read with a relative

@@ -1,4 +1,4 @@
-//! Spearman rank correlation with average ranks for ties (tare against allocated σ, SPEC §6).
+//! Spearman rank correlation with average ranks for ties (tare against allocated σ, paper appendix "Noise allocation").
 
 use crate::error::{Error, Result};
 

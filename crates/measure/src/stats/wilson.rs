@@ -1,4 +1,4 @@
-//! Wilson score interval for a binomial rate (the per-scan and pooled ruler, SPEC §6).
+//! Wilson score interval for a binomial rate (the per-scan and pooled ruler, paper §5.2).
 
 use serde::Serialize;
 

@@ -1,27 +1,36 @@
-//! Campaigns (SPEC §9): arms × seeds over one suite and one pretrained policy, each run an
-//! independent `flowgate train` process, on a local process pool or as a Slurm job array.
+//! Campaigns (docs/campaigns.md): arms × seeds over one suite and one pretrained policy, each
+//! run an independent `flowgate train` process, on a local process pool or as a Slurm job array.
+//!
+//! This crate owns the campaign file, the plan (what is done and what is left, judged from the
+//! run directories on disk), the processes and the Slurm job arrays. It runs `flowgate`
+//! processes and reads their files; it must not run any tensor code itself and depends on
+//! `tch` not at all: from `train` it uses only the run configuration ([`train::Config`], so that
+//! every run's configuration is checked before any process starts) and the run-directory layout
+//! ([`train::rundir`]). The report is assembled by the caller (the CLI) through `measure`.
 //!
 //! [`file`] reads the campaign file; [`plan`] resolves it and judges what is on disk; [`run`]
 //! makes the pretrained policy and its tare once, starts or resumes every unfinished run, then
 //! takes the repeat scans, through [`exec`] (local) or [`slurm`]. Running a campaign again redoes
-//! nothing that finished. The report is assembled by the caller (the CLI), which can also reach
-//! the checkpoint instruments.
+//! nothing that finished.
 
+pub mod error;
 pub mod exec;
 pub mod file;
 pub mod plan;
 pub mod slurm;
 
 use std::ffi::OsString;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+use train::lock::{DirLock, CAMPAIGN_LOCK_FILE, RUN_LOCK_FILE};
+use train::stop::StopSignal;
 
 pub use exec::{Job, JobOutcome};
 pub use file::CampaignFile;
 pub use plan::{Plan, RunPlan, RunState};
 
-use crate::error::{Result, TrainError};
+pub use error::{CampaignError, Result};
 
 /// Lines of a failed job's stderr shown in the summary.
 pub const TAIL_LINES: usize = 25;
@@ -37,6 +46,9 @@ pub struct Options {
     pub bin: PathBuf,
     /// Progress bars and event lines on stderr.
     pub show: bool,
+    /// A stop request (SIGTERM/SIGINT): running processes are asked to stop at their next safe
+    /// point and waited for, nothing new starts, and [`run`] returns [`CampaignError::Stopped`].
+    pub stop: StopSignal,
 }
 
 /// A job that did not end as it should.
@@ -67,67 +79,6 @@ pub struct Summary {
     pub seconds: f64,
 }
 
-/// Holds `<output>/.campaign.lock` while a campaign runs, so two invocations never drive the
-/// same runs at once. A lock left by a process that no longer exists is taken over.
-pub struct Lock {
-    path: PathBuf,
-}
-
-impl Lock {
-    pub fn take(out: &Path) -> Result<Lock> {
-        std::fs::create_dir_all(out).map_err(TrainError::io(out))?;
-        let path = out.join(".campaign.lock");
-        let host = std::fs::read_to_string("/etc/hostname")
-            .map(|s| s.trim().to_string())
-            .unwrap_or_default();
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(&path)
-            {
-                Ok(mut f) => {
-                    writeln!(f, "{} {host}", std::process::id()).map_err(TrainError::io(&path))?;
-                    return Ok(Lock { path });
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let text = std::fs::read_to_string(&path).unwrap_or_default();
-                    let mut it = text.split_whitespace();
-                    let pid = it.next().and_then(|p| p.parse::<u32>().ok());
-                    let lock_host = it.next().unwrap_or("");
-                    let alive = match pid {
-                        Some(p) => lock_host != host || Path::new(&format!("/proc/{p}")).exists(),
-                        None => false,
-                    };
-                    if alive {
-                        return Err(TrainError::File {
-                            path: path.clone(),
-                            reason: format!(
-                                "another campaign (pid {} on {}) is running in this output \
-                                 directory; wait for it, or remove the lock if it is gone",
-                                pid.map_or("?".into(), |p| p.to_string()),
-                                if lock_host.is_empty() { "?" } else { lock_host }
-                            ),
-                        });
-                    }
-                    std::fs::remove_file(&path).map_err(TrainError::io(&path))?;
-                }
-                Err(e) => return Err(TrainError::Io { path, source: e }),
-            }
-        }
-        Err(TrainError::File {
-            path,
-            reason: "could not take the campaign lock".into(),
-        })
-    }
-}
-
-impl Drop for Lock {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
-    }
-}
-
 fn os(v: &[String]) -> Vec<OsString> {
     v.iter().map(OsString::from).collect()
 }
@@ -145,10 +96,11 @@ fn config_args(file: &Option<PathBuf>, sets: &[String]) -> Vec<String> {
     a
 }
 
-/// Moves a directory whose start died before writing anything resumable into `<output>/attic/`.
+/// Moves a directory whose start died before writing anything resumable into `<output>/attic/`
+/// (the caller holds its lock).
 fn move_aside(plan: &Plan, dir: &Path, name: &str) -> Result<PathBuf> {
     let attic = plan.out.join("attic");
-    std::fs::create_dir_all(&attic).map_err(TrainError::io(&attic))?;
+    std::fs::create_dir_all(&attic).map_err(CampaignError::io(&attic))?;
     let mut n = 1;
     let to = loop {
         let c = attic.join(format!("{name}.{n}"));
@@ -157,7 +109,7 @@ fn move_aside(plan: &Plan, dir: &Path, name: &str) -> Result<PathBuf> {
         }
         n += 1;
     };
-    std::fs::rename(dir, &to).map_err(TrainError::io(dir))?;
+    std::fs::rename(dir, &to).map_err(CampaignError::io(dir))?;
     Ok(to)
 }
 
@@ -167,6 +119,7 @@ struct Executor<'a> {
     jobs: usize,
     bin: PathBuf,
     show: bool,
+    stop: &'a StopSignal,
 }
 
 impl Executor<'_> {
@@ -178,7 +131,7 @@ impl Executor<'_> {
             "slurm" => {
                 let s = &self.plan.file.executor.slurm;
                 let bin = s.binary.clone().unwrap_or_else(|| self.bin.clone());
-                let cwd = std::env::current_dir().map_err(TrainError::io("."))?;
+                let cwd = std::env::current_dir().map_err(CampaignError::io("."))?;
                 slurm::run_slurm(
                     jobs,
                     s,
@@ -190,9 +143,10 @@ impl Executor<'_> {
                         workdir: &cwd,
                     },
                     self.show,
+                    self.stop,
                 )
             }
-            _ => exec::run_local(jobs, self.jobs, &self.bin, phase, self.show),
+            _ => exec::run_local(jobs, self.jobs, &self.bin, phase, self.show, self.stop),
         }
     }
 }
@@ -206,7 +160,8 @@ fn failure(o: &JobOutcome, log: &Path, detail: String) -> Failure {
     }
 }
 
-/// Runs (or continues) a campaign: the pretrained policy, every run, the repeat scans.
+/// Runs (or continues) a campaign: the pretrained policy, every run, the repeat scans. The
+/// output root's lock is held throughout, so two invocations never drive the same runs.
 pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
     let start = Instant::now();
     let kind = opts
@@ -214,144 +169,178 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
         .clone()
         .unwrap_or_else(|| plan.file.executor.kind.clone());
     if kind != "local" && kind != "slurm" {
-        return Err(TrainError::config(
+        return Err(CampaignError::config(
             "--executor",
             format!("must be local or slurm, got {kind:?}"),
         ));
     }
     let jobs = opts.jobs.unwrap_or(plan.file.executor.jobs);
     if jobs == 0 {
-        return Err(TrainError::config("--jobs", "must be at least 1"));
+        return Err(CampaignError::config("--jobs", "must be at least 1"));
     }
-    let _lock = Lock::take(&plan.out)?;
+    let _lock = DirLock::take(&plan.out, CAMPAIGN_LOCK_FILE, "campaign output")?;
     let ex = Executor {
         plan,
         kind,
         jobs,
         bin: opts.bin.clone(),
         show: opts.show,
+        stop: &opts.stop,
     };
-    let logs = plan.out.join("logs");
     let mut sum = Summary {
         runs_total: plan.runs.len(),
         ..Summary::default()
     };
-    let say = |m: &str| {
-        if opts.show {
+    // 1. The pretrained policy and its tare, once.
+    pretrained_phase(&ex, &mut sum)?;
+    // 2. Every run that is not finished: start or resume.
+    let finished = runs_phase(&ex, &mut sum)?;
+    // 3. Repeat scans of the final checkpoints and of the BC weights.
+    repeats_phase(&ex, &finished, &mut sum)?;
+    sum.seconds = start.elapsed().as_secs_f64();
+    Ok(sum)
+}
+
+impl Executor<'_> {
+    fn say(&self, m: &str) {
+        if self.show {
             eprintln!("{m}");
         }
-    };
+    }
 
-    // 1. The pretrained policy and its tare, once.
+    fn logs(&self) -> PathBuf {
+        self.plan.out.join("logs")
+    }
+}
+
+/// Makes the pretrained policy unless a complete one is there (an incomplete one is moved aside).
+fn pretrained_phase(ex: &Executor, sum: &mut Summary) -> Result<()> {
+    let plan = ex.plan;
     if plan.pretrained_complete() {
-        say(&format!(
+        ex.say(&format!(
             "pretrained: {} is complete",
             plan.pretrained.display()
         ));
-    } else if !plan.make_pretrained {
-        return Err(TrainError::File {
+        return Ok(());
+    }
+    if !plan.make_pretrained {
+        return Err(CampaignError::File {
             path: plan.pretrained.clone(),
             reason: "pretrained.path does not hold a complete pretrain output (ckpt/iter_000000 \
                      and scans/iter_000000.json)"
                 .into(),
         });
+    }
+    if plan.pretrained.exists() {
+        let lock = DirLock::take(&plan.pretrained, RUN_LOCK_FILE, "pretrain output")?;
+        let to = move_aside(plan, &plan.pretrained, "pretrained")?;
+        drop(lock);
+        sum.moved_aside.push((plan.pretrained.clone(), to));
+    }
+    let mut args = vec!["pretrain".to_string()];
+    args.extend(config_args(&plan.config_file, &plan.pretrain_sets));
+    args.extend([
+        "--out".into(),
+        plan.pretrained.display().to_string(),
+        "--quiet".into(),
+    ]);
+    let logs = ex.logs();
+    let job = Job {
+        name: "pretrain".into(),
+        commands: vec![os(&args)],
+        stdout: logs.join("pretrain.stdout.log"),
+        stderr: logs.join("pretrain.stderr.log"),
+        progress: None,
+        writes: None,
+    };
+    ex.say(&format!(
+        "pretrained: making {} ({} executor)",
+        plan.pretrained.display(),
+        ex.kind
+    ));
+    let o = ex.run(std::slice::from_ref(&job), "pretrain")?;
+    if !(o[0].ok && plan.pretrained_complete()) {
+        let detail = if o[0].ok {
+            "exited 0 but left no complete checkpoint and tare".to_string()
+        } else {
+            o[0].detail.clone()
+        };
+        return Err(CampaignError::Run {
+            op: "campaign pretrain",
+            reason: format!(
+                "{detail}; last lines of {}:\n{}",
+                job.stderr.display(),
+                exec::log_tail(&job.stderr, TAIL_LINES)
+            ),
+        });
+    }
+    sum.pretrained_made = true;
+    Ok(())
+}
+
+/// The job that starts or resumes run `r`, or `None` when it is finished. The campaign's own
+/// writes into the run directory (moving a dead start aside, the label) happen under its lock.
+fn run_job(ex: &Executor, r: &RunPlan, sum: &mut Summary) -> Result<Option<Job>> {
+    let plan = ex.plan;
+    let state = plan::run_state(r)?;
+    if state == RunState::Finished {
+        sum.already_finished.push(r.name.clone());
+        return Ok(None);
+    }
+    let mut lock = DirLock::take(&r.dir, RUN_LOCK_FILE, "run directory")?;
+    let state = if state == RunState::NoCheckpoint {
+        let to = move_aside(plan, &r.dir, &r.name)?;
+        sum.moved_aside.push((r.dir.clone(), to));
+        lock = DirLock::take(&r.dir, RUN_LOCK_FILE, "run directory")?;
+        RunState::New
     } else {
-        if plan.pretrained.exists() {
-            let to = move_aside(plan, &plan.pretrained, "pretrained")?;
-            sum.moved_aside.push((plan.pretrained.clone(), to));
-        }
-        let mut args = vec!["pretrain".to_string()];
-        args.extend(config_args(&plan.config_file, &plan.pretrain_sets));
-        args.extend([
-            "--out".into(),
+        state
+    };
+    plan::write_run_label(plan, r)?;
+    drop(lock);
+    let args = if state == RunState::New {
+        sum.started.push(r.name.clone());
+        let mut a = vec!["train".to_string()];
+        a.extend(config_args(&plan.config_file, &r.sets));
+        a.extend([
+            "--pretrained".into(),
             plan.pretrained.display().to_string(),
+            "--out".into(),
+            r.dir.display().to_string(),
             "--quiet".into(),
         ]);
-        let job = Job {
-            name: "pretrain".into(),
-            commands: vec![os(&args)],
-            stdout: logs.join("pretrain.stdout.log"),
-            stderr: logs.join("pretrain.stderr.log"),
-            progress: None,
-        };
-        say(&format!(
-            "pretrained: making {} ({} executor)",
-            plan.pretrained.display(),
-            ex.kind
-        ));
-        let o = ex.run(std::slice::from_ref(&job), "pretrain")?;
-        if !(o[0].ok && plan.pretrained_complete()) {
-            let detail = if o[0].ok {
-                "exited 0 but left no complete checkpoint and tare".to_string()
-            } else {
-                o[0].detail.clone()
-            };
-            return Err(TrainError::Run {
-                op: "campaign pretrain",
-                reason: format!(
-                    "{detail}; last lines of {}:\n{}",
-                    job.stderr.display(),
-                    exec::log_tail(&job.stderr, TAIL_LINES)
-                ),
-            });
-        }
-        sum.pretrained_made = true;
-    }
+        a
+    } else {
+        sum.resumed.push(r.name.clone());
+        vec![
+            "train".into(),
+            "--resume".into(),
+            r.dir.display().to_string(),
+            "--quiet".into(),
+        ]
+    };
+    Ok(Some(Job {
+        name: r.name.clone(),
+        commands: vec![os(&args)],
+        stdout: r.dir.join("stdout.log"),
+        stderr: r.dir.join("stderr.log"),
+        progress: Some((r.dir.clone(), r.config.run.iterations)),
+        writes: Some(r.dir.clone()),
+    }))
+}
 
-    // 2. Every run that is not finished: start or resume.
-    let mut jobs_runs = Vec::new();
+/// Starts or resumes every unfinished run; returns the runs finished at the end.
+fn runs_phase<'p>(ex: &Executor<'p>, sum: &mut Summary) -> Result<Vec<&'p RunPlan>> {
+    let plan = ex.plan;
+    let mut jobs = Vec::new();
     let mut job_runs = Vec::new();
     for (i, r) in plan.runs.iter().enumerate() {
-        let state = plan::run_state(r)?;
-        let state = if state == RunState::NoCheckpoint {
-            let to = move_aside(plan, &r.dir, &r.name)?;
-            sum.moved_aside.push((r.dir.clone(), to));
-            RunState::New
-        } else {
-            state
-        };
-        let args = match state {
-            RunState::Finished => {
-                sum.already_finished.push(r.name.clone());
-                continue;
-            }
-            RunState::New => {
-                std::fs::create_dir_all(&r.dir).map_err(TrainError::io(&r.dir))?;
-                plan::write_run_label(plan, r)?;
-                sum.started.push(r.name.clone());
-                let mut a = vec!["train".to_string()];
-                a.extend(config_args(&plan.config_file, &r.sets));
-                a.extend([
-                    "--pretrained".into(),
-                    plan.pretrained.display().to_string(),
-                    "--out".into(),
-                    r.dir.display().to_string(),
-                    "--quiet".into(),
-                ]);
-                a
-            }
-            RunState::Partial(_) => {
-                plan::write_run_label(plan, r)?;
-                sum.resumed.push(r.name.clone());
-                vec![
-                    "train".into(),
-                    "--resume".into(),
-                    r.dir.display().to_string(),
-                    "--quiet".into(),
-                ]
-            }
-            RunState::NoCheckpoint => unreachable!("moved aside above"),
-        };
-        jobs_runs.push(Job {
-            name: r.name.clone(),
-            commands: vec![os(&args)],
-            stdout: r.dir.join("stdout.log"),
-            stderr: r.dir.join("stderr.log"),
-            progress: Some((r.dir.clone(), r.config.run.iterations)),
-        });
-        job_runs.push(i);
+        if let Some(job) = run_job(ex, r, sum)? {
+            jobs.push(job);
+            job_runs.push(i);
+        }
     }
-    say(&format!(
+    ex.say(&format!(
         "runs: {} of {} finished already; {} to start, {} to resume ({} executor{})",
         sum.already_finished.len(),
         plan.runs.len(),
@@ -364,7 +353,7 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
             String::new()
         }
     ));
-    let outcomes = ex.run(&jobs_runs, "runs")?;
+    let outcomes = ex.run(&jobs, "runs")?;
     // Every run judged once now (judging verifies its newest checkpoint): failures, finished
     // runs and repeat scans all read these states.
     let states = plan
@@ -372,7 +361,7 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
         .iter()
         .map(plan::run_state)
         .collect::<Result<Vec<_>>>()?;
-    for ((o, job), &i) in outcomes.iter().zip(&jobs_runs).zip(&job_runs) {
+    for ((o, job), &i) in outcomes.iter().zip(&jobs).zip(&job_runs) {
         match &states[i] {
             RunState::Finished if o.ok => {}
             st => {
@@ -393,12 +382,16 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
         .map(|(r, _)| r)
         .collect();
     sum.finished = finished.iter().map(|r| r.name.clone()).collect();
+    Ok(finished)
+}
 
-    // 3. Repeat scans of the final checkpoints and of the BC weights.
-    let pending = plan::missing_repeats(plan, &finished);
+/// Takes the repeat scans that are missing, one job per owner (a run or the pretrained weights).
+fn repeats_phase(ex: &Executor, finished: &[&RunPlan], sum: &mut Summary) -> Result<()> {
+    let pending = plan::missing_repeats(ex.plan, finished);
     let mut owners: Vec<String> = pending.iter().map(|p| p.owner.clone()).collect();
     owners.dedup();
-    let jobs_rep: Vec<Job> = owners
+    let logs = ex.logs();
+    let jobs: Vec<Job> = owners
         .iter()
         .map(|owner| Job {
             name: format!("repeats {owner}"),
@@ -423,25 +416,25 @@ pub fn run(plan: &Plan, opts: &Options) -> Result<Summary> {
             stdout: logs.join(format!("repeats-{owner}.stdout.log")),
             stderr: logs.join(format!("repeats-{owner}.stderr.log")),
             progress: None,
+            writes: None,
         })
         .collect();
     if !pending.is_empty() {
-        say(&format!(
+        ex.say(&format!(
             "repeat scans: {} to take over {} checkpoints",
             pending.len(),
-            jobs_rep.len()
+            jobs.len()
         ));
     }
-    let outcomes = ex.run(&jobs_rep, "repeat scans")?;
-    for (o, job) in outcomes.iter().zip(&jobs_rep) {
+    let outcomes = ex.run(&jobs, "repeat scans")?;
+    for (o, job) in outcomes.iter().zip(&jobs) {
         if !o.ok {
             sum.failures.push(failure(o, &job.stderr, o.detail.clone()));
         }
     }
-    let still = plan::missing_repeats(plan, &finished);
+    let still = plan::missing_repeats(ex.plan, finished);
     sum.repeats_taken = pending.len().saturating_sub(still.len());
-    sum.seconds = start.elapsed().as_secs_f64();
-    Ok(sum)
+    Ok(())
 }
 
 impl Summary {

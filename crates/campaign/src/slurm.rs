@@ -11,10 +11,12 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use super::exec::{command_line, shell_quote, Job, JobOutcome};
-use super::file::SlurmSection;
-use crate::error::{Result, TrainError};
-use crate::rundir;
+use crate::exec::{command_line, shell_quote, Job, JobOutcome};
+use crate::file::SlurmSection;
+use train::stop::StopSignal;
+
+use crate::error::{CampaignError, Result};
+use train::rundir;
 
 /// What was submitted for a phase, kept in `<output>/slurm/<phase>.submitted.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,8 +27,8 @@ pub struct Submitted {
     pub jobs: Vec<String>,
 }
 
-fn run_err(op: &'static str, reason: String) -> TrainError {
-    TrainError::Run { op, reason }
+fn run_err(op: &'static str, reason: String) -> CampaignError {
+    CampaignError::Run { op, reason }
 }
 
 /// The batch script for `jobs`: `#SBATCH` lines from the campaign, then a `case` over the array
@@ -168,27 +170,50 @@ pub struct Phase<'a> {
 }
 
 /// Submits `jobs` as one array (or finds the array an earlier invocation left queued for the
-/// same jobs), waits until it leaves the queue, and returns one outcome per job.
+/// same jobs), waits until it leaves the queue, and returns one outcome per job. A stop request
+/// ends the wait, not the array: it keeps running on the cluster, and running the campaign again
+/// waits for it.
 pub fn run_slurm(
     jobs: &[Job],
     s: &SlurmSection,
     bin: &Path,
     at: Phase<'_>,
     show: bool,
+    stop: &StopSignal,
 ) -> Result<Vec<JobOutcome>> {
+    std::fs::create_dir_all(at.slurm_dir).map_err(CampaignError::io(at.slurm_dir))?;
+    let sub = submit_or_find(jobs, s, bin, &at, show)?;
+    let start = Instant::now();
+    wait_for(&sub, jobs, s, &at, show, stop)?;
+    outcomes(&sub, jobs, &at, start.elapsed().as_secs_f64())
+}
+
+/// The array's Slurm job name (also in its task output files' names).
+fn job_name(at: &Phase<'_>) -> String {
+    format!("flowgate-{}-{}", at.campaign, at.phase.replace(' ', "-"))
+}
+
+/// The array of `jobs`: one an earlier invocation submitted and that is still queued, or a new
+/// submission, recorded in `<phase>.submitted.json`.
+fn submit_or_find(
+    jobs: &[Job],
+    s: &SlurmSection,
+    bin: &Path,
+    at: &Phase<'_>,
+    show: bool,
+) -> Result<Submitted> {
     let Phase {
-        campaign,
         phase,
         slurm_dir,
         workdir,
-    } = at;
-    std::fs::create_dir_all(slurm_dir).map_err(TrainError::io(slurm_dir))?;
-    let job_name = format!("flowgate-{campaign}-{}", phase.replace(' ', "-"));
+        ..
+    } = *at;
+    let job_name = job_name(at);
     let names: Vec<String> = jobs.iter().map(|j| j.name.clone()).collect();
     let record = submitted_path(slurm_dir, phase);
     let previous: Option<Submitted> = rundir::read_json(&record).ok();
-    let sub = match previous {
-        Some(p) if p.jobs == names && in_queue(&p.job_id)? => {
+    if let Some(p) = previous {
+        if p.jobs == names && in_queue(&p.job_id)? {
             if show {
                 eprintln!(
                     "slurm: array job {} for these {} {phase} jobs is still queued; waiting for it",
@@ -196,91 +221,123 @@ pub fn run_slurm(
                     names.len()
                 );
             }
-            p
+            return Ok(p);
         }
-        _ => {
-            let script = slurm_dir.join(format!("{}.sbatch", phase.replace(' ', "-")));
-            let text = batch_script(jobs, s, bin, &job_name, slurm_dir, workdir);
-            ckpt::atomic_write(&script, text.as_bytes())?;
-            let o = Command::new("sbatch")
-                .arg("--parsable")
-                .arg(&script)
-                .output()
-                .map_err(|e| run_err("sbatch", format!("cannot run sbatch: {e}")))?;
-            if !o.status.success() {
-                return Err(run_err(
-                    "sbatch",
-                    format!(
-                        "sbatch {} failed ({}): {}",
-                        script.display(),
-                        o.status,
-                        String::from_utf8_lossy(&o.stderr).trim()
-                    ),
-                ));
-            }
-            let out = String::from_utf8_lossy(&o.stdout);
-            let job_id = out
-                .trim()
-                .split(';')
-                .next()
-                .filter(|x| !x.is_empty() && x.chars().all(|c| c.is_ascii_digit()))
-                .ok_or_else(|| {
-                    run_err(
-                        "sbatch",
-                        format!("unexpected output of sbatch --parsable: {out:?}"),
-                    )
-                })?
-                .to_string();
-            let sub = Submitted {
-                job_id,
-                script,
-                jobs: names.clone(),
-            };
-            rundir::write_json(&record, &sub)?;
-            if show {
-                eprintln!(
-                    "slurm: submitted {} jobs of phase {phase} as array job {} ({})",
-                    names.len(),
-                    sub.job_id,
-                    sub.script.display()
-                );
-            }
-            sub
-        }
+    }
+    let script = slurm_dir.join(format!("{}.sbatch", phase.replace(' ', "-")));
+    let text = batch_script(jobs, s, bin, &job_name, slurm_dir, workdir);
+    ckpt::atomic_write(&script, text.as_bytes())?;
+    let o = Command::new("sbatch")
+        .arg("--parsable")
+        .arg(&script)
+        .output()
+        .map_err(|e| run_err("sbatch", format!("cannot run sbatch: {e}")))?;
+    if !o.status.success() {
+        return Err(run_err(
+            "sbatch",
+            format!(
+                "sbatch {} failed ({}): {}",
+                script.display(),
+                o.status,
+                String::from_utf8_lossy(&o.stderr).trim()
+            ),
+        ));
+    }
+    let out = String::from_utf8_lossy(&o.stdout);
+    let job_id = out
+        .trim()
+        .split(';')
+        .next()
+        .filter(|x| !x.is_empty() && x.chars().all(|c| c.is_ascii_digit()))
+        .ok_or_else(|| {
+            run_err(
+                "sbatch",
+                format!("unexpected output of sbatch --parsable: {out:?}"),
+            )
+        })?
+        .to_string();
+    let sub = Submitted {
+        job_id,
+        script,
+        jobs: names,
     };
+    rundir::write_json(&record, &sub)?;
+    if show {
+        eprintln!(
+            "slurm: submitted {} jobs of phase {phase} as array job {} ({})",
+            sub.jobs.len(),
+            sub.job_id,
+            sub.script.display()
+        );
+    }
+    Ok(sub)
+}
+
+/// Waits until the array leaves the queue, reporting progress every minute.
+fn wait_for(
+    sub: &Submitted,
+    jobs: &[Job],
+    s: &SlurmSection,
+    at: &Phase<'_>,
+    show: bool,
+    stop: &StopSignal,
+) -> Result<()> {
     let start = Instant::now();
     let mut last_report = 0u64;
     while in_queue(&sub.job_id)? {
-        std::thread::sleep(Duration::from_secs(s.poll_seconds));
+        // One-second naps, so that a stop request is seen at once.
+        for _ in 0..s.poll_seconds.max(1) {
+            if let Some(signal) = stop.requested() {
+                return Err(CampaignError::Stopped {
+                    signal,
+                    detail: format!(
+                        "no longer waiting for array job {} ({}), which keeps running on the \
+                         cluster (`scancel {}` stops it); run the campaign again to wait for it",
+                        sub.job_id, at.phase, sub.job_id
+                    ),
+                });
+            }
+            std::thread::sleep(Duration::from_secs(1));
+        }
         let el = start.elapsed().as_secs();
         if show && el >= last_report + 60 {
             last_report = el;
-            let ended = (0..jobs.len())
-                .filter(|&i| rc_path(slurm_dir, &sub.job_id, i).exists())
-                .count();
-            let progress: Vec<String> = jobs
-                .iter()
-                .filter_map(|j| {
-                    j.progress.as_ref().map(|(dir, target)| {
-                        format!(
-                            "{} {}/{target}",
-                            j.name,
-                            super::plan::logged_iterations(dir).min(*target)
-                        )
-                    })
-                })
-                .collect();
-            eprintln!(
-                "slurm: job {}: {ended}/{} {phase} tasks ended after {el} s{}{}",
-                sub.job_id,
-                jobs.len(),
-                if progress.is_empty() { "" } else { "; " },
-                progress.join(", ")
-            );
+            report_progress(sub, jobs, at, el);
         }
     }
+    Ok(())
+}
+
+fn report_progress(sub: &Submitted, jobs: &[Job], at: &Phase<'_>, el: u64) {
+    let ended = (0..jobs.len())
+        .filter(|&i| rc_path(at.slurm_dir, &sub.job_id, i).exists())
+        .count();
+    let progress: Vec<String> = jobs
+        .iter()
+        .filter_map(|j| {
+            j.progress.as_ref().map(|(dir, target)| {
+                format!(
+                    "{} {}/{target}",
+                    j.name,
+                    crate::plan::logged_iterations(dir).min(*target)
+                )
+            })
+        })
+        .collect();
+    eprintln!(
+        "slurm: job {}: {ended}/{} {} tasks ended after {el} s{}{}",
+        sub.job_id,
+        jobs.len(),
+        at.phase,
+        if progress.is_empty() { "" } else { "; " },
+        progress.join(", ")
+    );
+}
+
+/// Each job's outcome, from the exit-status file its array task wrote (or `sacct`'s state).
+fn outcomes(sub: &Submitted, jobs: &[Job], at: &Phase<'_>, secs: f64) -> Result<Vec<JobOutcome>> {
+    let (slurm_dir, job_name) = (at.slurm_dir, job_name(at));
     let states = sacct_states(&sub.job_id);
-    let secs = start.elapsed().as_secs_f64();
     Ok(jobs
         .iter()
         .enumerate()
@@ -337,6 +394,7 @@ mod tests {
                 stdout: PathBuf::from(format!("/shared/runs/{n}/stdout.log")),
                 stderr: PathBuf::from(format!("/shared/runs/{n}/stderr.log")),
                 progress: None,
+                writes: None,
             })
             .collect();
         let s = SlurmSection {

@@ -6,17 +6,17 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, TrainError};
+use crate::error::{CampaignError, Result};
 
 /// Presets shipped with flowgate, resolvable by name (`flowgate campaign --preset quick`).
 pub const PRESETS: &[(&str, &str)] = &[
     (
         "quick",
-        include_str!("../../../../configs/campaigns/quick.toml"),
+        include_str!("../../../configs/campaigns/quick.toml"),
     ),
     (
         "paper",
-        include_str!("../../../../configs/campaigns/paper.toml"),
+        include_str!("../../../configs/campaigns/paper.toml"),
     ),
 ];
 
@@ -199,16 +199,16 @@ impl CampaignFile {
     /// Parses a campaign; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<CampaignFile> {
         let c: CampaignFile =
-            toml::from_str(text).map_err(|e| crate::config::toml_error(origin, text, e))?;
+            toml::from_str(text).map_err(|e| train::config::toml_error(origin, text, e))?;
         c.validate(origin)?;
         Ok(c)
     }
 
     /// Reads and parses a campaign file.
     pub fn read(path: &Path) -> Result<CampaignFile> {
-        let text = std::fs::read_to_string(path).map_err(TrainError::io(path))?;
+        let text = std::fs::read_to_string(path).map_err(CampaignError::io(path))?;
         if text.trim().is_empty() {
-            return Err(TrainError::File {
+            return Err(CampaignError::File {
                 path: path.into(),
                 reason: "campaign file is empty".into(),
             });
@@ -219,7 +219,7 @@ impl CampaignFile {
     /// A shipped preset by name.
     pub fn preset(name: &str) -> Result<CampaignFile> {
         let (_, text) = PRESETS.iter().find(|(n, _)| *n == name).ok_or_else(|| {
-            TrainError::config(
+            CampaignError::config(
                 "--preset",
                 format!(
                     "no preset {name:?}; the presets are {}",
@@ -233,7 +233,7 @@ impl CampaignFile {
     /// Checks that every value makes sense, naming the key.
     pub fn validate(&self, origin: &str) -> Result<()> {
         let err =
-            |key: &str, reason: String| TrainError::config(format!("{origin}: {key}"), reason);
+            |key: &str, reason: String| CampaignError::config(format!("{origin}: {key}"), reason);
         if !valid_name(&self.name) {
             return Err(err(
                 "name",
@@ -252,6 +252,27 @@ impl CampaignFile {
         if self.arms.is_empty() {
             return Err(err("arms", "a campaign needs at least one arm".into()));
         }
+        self.validate_arms(origin)?;
+        for o in &self.base.set {
+            check_override(o, &format!("{origin}: base.set"))?;
+        }
+        if self.suite.is_some() {
+            let sets = self.base.set.iter().chain(&self.pretrained.set);
+            let sets = sets.chain(self.arms.iter().flat_map(|a| &a.set));
+            if let Some(o) = sets.into_iter().find(|o| key_of(o) == "suite.name") {
+                return Err(err(
+                    "suite",
+                    format!("the campaign names its suite, so {o:?} would contradict it"),
+                ));
+            }
+        }
+        self.validate_sections(origin)
+    }
+
+    /// The `[[arms]]`: names, seeds, overrides.
+    fn validate_arms(&self, origin: &str) -> Result<()> {
+        let err =
+            |key: &str, reason: String| CampaignError::config(format!("{origin}: {key}"), reason);
         let mut names: Vec<&str> = Vec::new();
         for (i, a) in self.arms.iter().enumerate() {
             let k = format!("arms[{i}]");
@@ -291,19 +312,13 @@ impl CampaignFile {
                 check_override(o, &format!("{origin}: {k}.set"))?;
             }
         }
-        for o in &self.base.set {
-            check_override(o, &format!("{origin}: base.set"))?;
-        }
-        if self.suite.is_some() {
-            let sets = self.base.set.iter().chain(&self.pretrained.set);
-            let sets = sets.chain(self.arms.iter().flat_map(|a| &a.set));
-            if let Some(o) = sets.into_iter().find(|o| key_of(o) == "suite.name") {
-                return Err(err(
-                    "suite",
-                    format!("the campaign names its suite, so {o:?} would contradict it"),
-                ));
-            }
-        }
+        Ok(())
+    }
+
+    /// `[pretrained]`, `[repeats]` and `[executor]`.
+    fn validate_sections(&self, origin: &str) -> Result<()> {
+        let err =
+            |key: &str, reason: String| CampaignError::config(format!("{origin}: {key}"), reason);
         for o in &self.pretrained.set {
             if !o.contains('=') {
                 return Err(err("pretrained.set", format!("{o:?} is not key=value")));
@@ -368,11 +383,14 @@ impl CampaignFile {
 
 fn check_override(o: &str, key: &str) -> Result<()> {
     if !o.contains('=') {
-        return Err(TrainError::config(key, format!("{o:?} is not key=value")));
+        return Err(CampaignError::config(
+            key,
+            format!("{o:?} is not key=value"),
+        ));
     }
     let k = key_of(o);
     if OWNED_KEYS.contains(&k) {
-        return Err(TrainError::config(
+        return Err(CampaignError::config(
             key,
             format!(
                 "{o:?}: {k} is set by the campaign itself (its `seeds`, `iterations` and \
@@ -434,7 +452,7 @@ seeds = [1]
             c.base_sets(),
             vec!["suite.name=\"gym:Pendulum-v1\"".to_string()]
         );
-        let cfg = crate::config::Config::resolve(None, &c.base_sets()).unwrap();
+        let cfg = train::Config::resolve(None, &c.base_sets()).unwrap();
         assert_eq!(cfg.suite.name, "gym:Pendulum-v1");
         assert!(CampaignFile::parse(MIN, "t.toml")
             .unwrap()

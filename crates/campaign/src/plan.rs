@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
-use super::file::CampaignFile;
-use crate::config::Config;
-use crate::error::{Result, TrainError};
-use crate::rundir;
+use crate::error::{CampaignError, Result};
+use crate::file::CampaignFile;
+use train::rundir;
+use train::Config;
 
 /// Written into each run directory by the campaign: which arm and seed it is, so that
 /// `flowgate report` labels an ablation as its own arm.
@@ -63,7 +63,7 @@ fn absolute(p: &Path) -> Result<PathBuf> {
     if p.is_absolute() {
         return Ok(p.to_path_buf());
     }
-    let cwd = std::env::current_dir().map_err(TrainError::io("."))?;
+    let cwd = std::env::current_dir().map_err(CampaignError::io("."))?;
     Ok(cwd.join(p))
 }
 
@@ -80,7 +80,7 @@ impl Plan {
                 };
                 let p = absolute(&p)?;
                 if !p.is_file() {
-                    return Err(TrainError::config(
+                    return Err(CampaignError::config(
                         "base.config",
                         format!("{} is not a file", p.display()),
                     ));
@@ -92,7 +92,7 @@ impl Plan {
         let config_text = match &config_file {
             Some(p) => Some((
                 p.display().to_string(),
-                std::fs::read_to_string(p).map_err(TrainError::io(p))?,
+                std::fs::read_to_string(p).map_err(CampaignError::io(p))?,
             )),
             None => None,
         };
@@ -101,7 +101,7 @@ impl Plan {
                 config_text.as_ref().map(|(n, t)| (n.as_str(), t.as_str())),
                 sets,
             )
-            .map_err(|e| TrainError::config(what, e.to_string()))
+            .map_err(|e| CampaignError::config(what, e.to_string()))
         };
         let (pretrained, make) = match &file.pretrained.path {
             Some(p) => (absolute(p)?, false),
@@ -157,29 +157,24 @@ impl Plan {
 }
 
 /// The keys where a stored run configuration differs from the planned one (`policy` is filled
-/// in from the checkpoint by the trainer, so only the sampler choices there are compared).
-pub fn config_differences(planned: &Config, stored: &Value) -> Vec<String> {
+/// in from the checkpoint by the trainer, so only the sampler choices there are compared). A key
+/// the stored configuration lacks (the run was made before the key existed) reads as its
+/// default.
+pub fn config_differences(planned: &Config, stored: &Config) -> Vec<String> {
     let mut want = planned.to_json();
-    let mut have = stored.clone();
+    let mut have = stored.to_json();
     for v in [&mut want, &mut have] {
         if let Some(p) = v.get_mut("policy").and_then(Value::as_object_mut) {
             p.retain(|k, _| k == "logprob" || k == "block_rows");
         }
     }
     let mut out = Vec::new();
-    let defaults = Config::default().to_json();
-    diff_json("", &want, &have, &defaults, &mut out);
+    diff_json("", &want, &have, &mut out);
     out
 }
 
-/// The value at a dotted path.
-fn at<'a>(v: &'a Value, path: &str) -> Option<&'a Value> {
-    path.split('.').try_fold(v, |v, k| v.get(k))
-}
-
-/// Differences of `a` (planned) from `b` (stored). A key the stored configuration lacks is no
-/// difference when the plan holds its default there: the run was made before the key existed.
-fn diff_json(prefix: &str, a: &Value, b: &Value, defaults: &Value, out: &mut Vec<String>) {
+/// Differences of `a` (planned) from `b` (stored), by dotted key.
+fn diff_json(prefix: &str, a: &Value, b: &Value, out: &mut Vec<String>) {
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
             let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
@@ -192,8 +187,7 @@ fn diff_json(prefix: &str, a: &Value, b: &Value, defaults: &Value, out: &mut Vec
                     format!("{prefix}.{k}")
                 };
                 match (x.get(k), y.get(k)) {
-                    (Some(va), Some(vb)) => diff_json(&p, va, vb, defaults, out),
-                    (Some(va), None) if at(defaults, &p) == Some(va) => {}
+                    (Some(va), Some(vb)) => diff_json(&p, va, vb, out),
                     (Some(va), None) => out.push(format!("{p}: campaign {va}, run has none")),
                     (None, Some(vb)) => out.push(format!("{p}: campaign has none, run {vb}")),
                     (None, None) => {}
@@ -209,18 +203,14 @@ fn diff_json(prefix: &str, a: &Value, b: &Value, defaults: &Value, out: &mut Vec
 /// Judges a run directory against its plan. A directory whose stored configuration differs from
 /// the campaign's is an error naming the keys: resuming it would silently run another experiment.
 pub fn run_state(r: &RunPlan) -> Result<RunState> {
-    let cfg_path = r.dir.join("config.json");
+    let cfg_path = r.dir.join(rundir::CONFIG_FILE);
     if !cfg_path.exists() {
         return Ok(RunState::New);
     }
-    let stored: Value = rundir::read_json(&cfg_path)?;
-    let stored_cfg = stored.get("config").ok_or_else(|| TrainError::File {
-        path: cfg_path.clone(),
-        reason: "no \"config\" field".into(),
-    })?;
-    let diffs = config_differences(&r.config, stored_cfg);
+    let stored = rundir::read_info(&r.dir)?;
+    let diffs = config_differences(&r.config, &stored.config);
     if !diffs.is_empty() {
-        return Err(TrainError::File {
+        return Err(CampaignError::File {
             path: cfg_path,
             reason: format!(
                 "run {} was made with another configuration than the campaign now asks for ({}); \
@@ -240,17 +230,9 @@ pub fn run_state(r: &RunPlan) -> Result<RunState> {
 
 /// Iterations a run has logged so far (for progress): the last `iteration` in `log.jsonl` + 1.
 pub fn logged_iterations(run: &Path) -> u64 {
-    let Ok(text) = std::fs::read_to_string(run.join("log.jsonl")) else {
-        return 0;
-    };
-    text.lines()
-        .rev()
-        .find_map(|l| {
-            serde_json::from_str::<Value>(l)
-                .ok()
-                .and_then(|v| v.get("iteration").and_then(Value::as_u64))
-        })
-        .map_or(0, |i| i + 1)
+    measure::log::read_wellformed(run)
+        .last()
+        .map_or(0, |r| r.iteration + 1)
 }
 
 /// One repeat scan: the weights of `ckpt` scored with `noise_seed` into `out`.
@@ -318,7 +300,8 @@ pub fn write_run_label(plan: &Plan, r: &RunPlan) -> Result<()> {
             "arm": r.arm,
             "seed": r.seed,
         }),
-    )
+    )?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -329,15 +312,17 @@ mod tests {
     #[test]
     fn config_differences_name_the_keys_and_ignore_the_filled_in_policy() {
         let planned = Config::resolve(None, &["run.iterations=20".into()]).unwrap();
+        let typed =
+            |v: &serde_json::Value| -> Config { serde_json::from_value(v.clone()).unwrap() };
         let mut stored = planned.to_json();
         stored["policy"]["obs_dim"] = json!(32);
-        assert!(config_differences(&planned, &stored).is_empty());
+        assert!(config_differences(&planned, &typed(&stored)).is_empty());
         // A key added to the code after the run was made, at its default: no difference.
         stored["suite"].as_object_mut().unwrap().remove("name");
-        assert!(config_differences(&planned, &stored).is_empty());
+        assert!(config_differences(&planned, &typed(&stored)).is_empty());
         stored["run"]["iterations"] = json!(10);
         stored["arm"]["fixed_sigma"] = json!(0.15);
-        let d = config_differences(&planned, &stored);
+        let d = config_differences(&planned, &typed(&stored));
         assert_eq!(d.len(), 2, "{d:?}");
         assert!(
             d[0].starts_with("arm.fixed_sigma: campaign 0.25, run 0.15"),
@@ -355,7 +340,8 @@ mod tests {
         assert_eq!(logged_iterations(d.path()), 0);
         std::fs::write(
             d.path().join("log.jsonl"),
-            "{\"iteration\": 0}\n{\"iteration\": 1}\n",
+            "{\"iteration\": 0, \"sigma_mean\": 0.25, \"sigma_per_task\": [0.25]}\n\
+             {\"iteration\": 1, \"sigma_mean\": 0.25, \"sigma_per_task\": [0.25]}\n",
         )
         .unwrap();
         assert_eq!(logged_iterations(d.path()), 2);

@@ -1,0 +1,126 @@
+//! Which arm a run uses and its settings, and the one place an arm is built.
+//!
+//! Adding an arm is a variant of [`ArmKind`] (its name and its case in [`ArmKind::build`]) plus
+//! the module that implements [`Arm`] for it; its settings, if it has any, are a field of
+//! [`ArmConfig`]. Nothing else in the workspace matches on the arm.
+
+use serde::{Deserialize, Serialize};
+
+use crate::arm::{Arm, ArmError, Fixed, Learned};
+use crate::config::ControllerConfig;
+use crate::controller::Controller;
+
+/// The exploration-noise arms of the paper (§3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum ArmKind {
+    /// One fixed σ everywhere (paper: 0.25; ablations 0.18 and 0.15).
+    F,
+    /// σ from the policy's learned noise head, in the style of ReinFlow.
+    R,
+    /// The uncertainty-gated controller (paper §3.4, Eq. 1–3).
+    K,
+}
+
+impl ArmKind {
+    pub const ALL: [ArmKind; 3] = [ArmKind::F, ArmKind::R, ArmKind::K];
+
+    /// The arm's name in configurations, scan records and reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ArmKind::F => "F",
+            ArmKind::R => "R",
+            ArmKind::K => "K",
+        }
+    }
+
+    /// Builds the arm. `feature_dim` is F of the policy's controller features, `value_hidden`
+    /// the PPO value head's hidden widths, `seed` the run's seed.
+    pub fn build(
+        self,
+        cfg: &ArmConfig,
+        feature_dim: usize,
+        value_hidden: &[usize],
+        seed: u64,
+    ) -> Result<Box<dyn Arm>, ArmError> {
+        Ok(match self {
+            ArmKind::F => Box::new(Fixed::new(cfg.fixed_sigma)),
+            ArmKind::R => Box::new(Learned),
+            ArmKind::K => Box::new(Controller::new(
+                &cfg.controller,
+                feature_dim,
+                value_hidden,
+                seed,
+            )?),
+        })
+    }
+}
+
+impl std::fmt::Display for ArmKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The `[arm]` section of a run configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmConfig {
+    /// `F` (fixed), `R` (learned noise head) or `K` (uncertainty-gated controller).
+    pub kind: ArmKind,
+    /// σ of arm F (paper: 0.25; ablations 0.18, 0.15).
+    pub fixed_sigma: f64,
+    /// Settings of arm K.
+    pub controller: ControllerConfig,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        ArmConfig {
+            kind: ArmKind::F,
+            fixed_sigma: 0.25,
+            controller: ControllerConfig::default(),
+        }
+    }
+}
+
+impl ArmConfig {
+    /// Builds the configured arm (see [`ArmKind::build`]).
+    pub fn build(
+        &self,
+        feature_dim: usize,
+        value_hidden: &[usize],
+        seed: u64,
+    ) -> Result<Box<dyn Arm>, ArmError> {
+        self.kind.build(self, feature_dim, value_hidden, seed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arm_kinds_read_and_write_as_their_letters() {
+        for k in ArmKind::ALL {
+            let json = serde_json::to_string(&k).unwrap();
+            assert_eq!(json, format!("\"{}\"", k.as_str()));
+            assert_eq!(serde_json::from_str::<ArmKind>(&json).unwrap(), k);
+        }
+        let e = serde_json::from_str::<ArmKind>("\"Z\"")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown variant") && e.contains("`K`"), "{e}");
+    }
+
+    #[test]
+    fn each_kind_builds_the_arm_that_names_itself_so() {
+        for k in ArmKind::ALL {
+            let cfg = ArmConfig {
+                kind: k,
+                ..ArmConfig::default()
+            };
+            let arm = cfg.build(8, &[16], 1).unwrap();
+            assert_eq!(arm.kind(), k);
+        }
+    }
+}

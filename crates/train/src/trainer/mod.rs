@@ -1,0 +1,198 @@
+//! `flowgate train`: PPO fine-tuning from a pretrained checkpoint, with logs, scans,
+//! checkpoints and exact resume (paper §3.2; docs/training.md).
+//!
+//! [`Trainer::outer_iteration`] is the loop, in CleanRL's order: collect → GAE → arm update →
+//! PPO update → record → checkpoint/scan. The parts: [`open`] starts or resumes a run, [`state`]
+//! holds what a checkpoint saves, [`batch`] turns rollout buffers into the update batch,
+//! [`record`] the iteration's log line, [`persist`] the scans and checkpoints.
+//!
+//! Iteration numbering: the weights after outer iterations 0..i−1 are "iteration i"; iteration 0
+//! is the pretrained policy (the tare), and with `scan_every = 20` the canonical scans are at
+//! 20, 40, …, and at the last iteration. A checkpoint is written at every scan iteration (and
+//! every `checkpoint_every`).
+//!
+//! A checkpoint's manifest is the last thing written for it: the scan of its weights and the log
+//! line of the iteration that produced them (for checkpoint 0: the tare) are on disk before it.
+//! A resume starts from the newest checkpoint that verifies and has its scan and every log line
+//! before it; with none, from the pretrained policy. So a run killed at any moment and resumed
+//! ends bit-identical to one done in one go.
+
+mod batch;
+mod open;
+mod persist;
+mod progress;
+mod record;
+mod state;
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use explore::UpdateView;
+use measure::log::{IterationLog, PhaseSeconds};
+use measure::scan::ScanRecord;
+use tch::Tensor;
+
+use crate::config::Config;
+use crate::error::{Result, TrainError};
+use crate::lock::DirLock;
+use crate::ppo::{self, Batch, UpdateStats};
+use crate::rollout::{BufferData, EpisodeStats};
+use crate::stop::{Signal, StopSignal};
+
+pub use open::{open_pretrained, Pretrained};
+pub use state::slot_tasks;
+
+/// A training run in progress. It holds the run directory's lock as long as it lives.
+pub struct Trainer {
+    cfg: Config,
+    run: PathBuf,
+    _lock: DirLock,
+    /// Checked before each iteration: a stop request ends the run at that safe point.
+    stop: StopSignal,
+    suite: Box<dyn envs::Suite>,
+    state: state::TrainState,
+    /// The frozen instruction embedding of every task.
+    instr_table: Tensor,
+    progress: bool,
+}
+
+/// What a finished (or stopped) run reports.
+pub struct TrainOutcome {
+    pub iterations: u64,
+    pub seconds: f64,
+    pub last_scan: Option<ScanRecord>,
+    /// The signal that stopped the run before its last iteration, if one did; the run then has a
+    /// complete checkpoint of `iterations` to resume from.
+    pub stopped: Option<Signal>,
+}
+
+/// Whether the weights of iteration `it` get a scan: the tare (0), every `run.scan_every`, and
+/// the last iteration.
+fn scan_due(cfg: &Config, it: u64) -> bool {
+    it.is_multiple_of(cfg.run.scan_every) || it == cfg.run.iterations
+}
+
+impl Trainer {
+    /// One outer iteration; returns its record and the scan of the new weights, if one was due.
+    fn outer_iteration(&mut self) -> Result<(IterationLog, Option<ScanRecord>)> {
+        let it = self.state.iteration;
+        let mut clock = Clock(Instant::now());
+        // 1. Collect `rollout.accumulation` buffers of `rollout.steps` chunk steps on every slot.
+        let (buffers, episodes) = self.collect(it)?;
+        let rollout = clock.lap();
+        // 2. GAE per buffer (advantages and returns), flattened into one update batch.
+        let mode = self.state.model.policy.cfg.logprob;
+        let batch = batch::gae_batch(&buffers, &self.cfg.ppo, mode)?;
+        // 3. The arm's own update (arm K: its novelty predictor and value ensemble).
+        let features = batch::features(&buffers);
+        let view = UpdateView {
+            iteration: it,
+            features: &features,
+            returns: &batch.returns,
+        };
+        self.state.arm.update(view).map_err(|e| TrainError::Run {
+            op: "arm update",
+            reason: e.to_string(),
+        })?;
+        let arm_update = clock.lap();
+        // 4. PPO: `ppo.epochs` optimizer steps, each over the whole batch.
+        let up = self.ppo_update(&batch)?;
+        let update = clock.lap();
+        // 5. The record. The arm's diagnostics belong to this iteration: taken before the
+        //    checkpoint stores the arm.
+        let mut rec = record::iteration_log(record::Iteration {
+            iteration: it,
+            buffers: &buffers,
+            batch: &batch,
+            update: &up,
+            episodes: &episodes,
+            slot_tasks: &self.state.collector.slot_tasks,
+            tasks: self.suite.spec().tasks.len(),
+            arm: self.state.arm.take_log(),
+            seconds: PhaseSeconds {
+                rollout,
+                arm_update,
+                update,
+                ..PhaseSeconds::default()
+            },
+        });
+        self.state.iteration += 1;
+        // 6. The new weights' scan and checkpoint when due, with the record written between.
+        let scan = self.persist(&mut rec)?;
+        Ok((rec, scan))
+    }
+
+    /// Step 1: the iteration's rollout buffers and the episodes that ended during them.
+    fn collect(&mut self, it: u64) -> Result<(Vec<BufferData>, EpisodeStats)> {
+        let (r, p) = (&self.cfg.rollout, &self.cfg.ppo);
+        let s = &mut self.state;
+        let mut episodes = EpisodeStats::default();
+        let buffers = (0..r.accumulation)
+            .map(|_| {
+                s.collector.collect(
+                    &s.model,
+                    &self.instr_table,
+                    s.arm.as_mut(),
+                    it,
+                    r.steps,
+                    p.gamma,
+                    p.truncation_compensation,
+                    &mut episodes,
+                )
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((buffers, episodes))
+    }
+
+    /// Step 4, with its geometry checked: every epoch one optimizer step over every sample.
+    fn ppo_update(&mut self, batch: &Batch) -> Result<UpdateStats> {
+        let s = &mut self.state;
+        let up = ppo::update(&s.model, &mut s.actor, &mut s.critic, batch, &self.cfg.ppo)?;
+        let samples = batch.len() as usize;
+        if up.nonfinite.is_none()
+            && (up.optimizer_steps != up.expected_optimizer_steps
+                || up.samples_per_step.iter().any(|&n| n != samples))
+        {
+            return Err(TrainError::Run {
+                op: "ppo",
+                reason: format!(
+                    "optimizer_steps_this_outer={} (expected {}) samples_per_step={:?} \
+                     (expected {samples} each)",
+                    up.optimizer_steps, up.expected_optimizer_steps, up.samples_per_step
+                ),
+            });
+        }
+        Ok(up)
+    }
+
+    /// Runs outer iterations until `run.iterations`; returns what it did.
+    pub fn run(&mut self) -> Result<TrainOutcome> {
+        self.run_until(self.cfg.run.iterations)
+    }
+
+    /// Iterations completed so far.
+    pub fn iteration(&self) -> u64 {
+        self.state.iteration
+    }
+
+    /// Stops the run at the next safe point once `stop` is set (see [`StopSignal`]).
+    pub fn stop_on(&mut self, stop: StopSignal) {
+        self.stop = stop;
+    }
+
+    /// The run directory.
+    pub fn run_dir(&self) -> &std::path::Path {
+        &self.run
+    }
+}
+
+/// Seconds since the last lap.
+struct Clock(Instant);
+
+impl Clock {
+    fn lap(&mut self) -> f64 {
+        let s = self.0.elapsed().as_secs_f64();
+        self.0 = Instant::now();
+        s
+    }
+}
