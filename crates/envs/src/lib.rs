@@ -5,6 +5,10 @@
 //! these two traits, so the built-in suite, MuJoCo tasks and Python gymnasium workers are
 //! interchangeable.
 //!
+//! Suites: [`builtin`] (the default tabletop suite), [`mujoco`] (gymnasium's locomotion envs on
+//! MuJoCo's C library, in process), [`bridge`] (Python simulators in worker processes:
+//! Meta-World, Franka Kitchen, robomimic Can, any gymnasium env).
+//!
 //! Episode identity (paper appendix "Measurement protocol"): `reset(slot, EpisodeId { task,
 //! index, seed })` puts the slot in the initial state that is a pure function of (suite, task,
 //! index, seed) — never of the number of slots, the thread count or when other episodes ended.
@@ -17,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod bridge;
 pub mod builtin;
+pub mod mujoco;
 
 pub use bridge::{BridgeConfig, BridgeEnv, BridgeSuite};
 pub use builtin::{BuiltinConfig, BuiltinSuite};
@@ -57,8 +62,11 @@ pub struct EpisodeId {
 /// What one environment step returned for one slot.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepOut {
-    /// Sparse reward: 1 on the step the episode succeeds, else 0.
-    pub reward: f32,
+    /// The step's reward: sparse suites (built-in, Meta-World) give 1 on the step the episode
+    /// succeeds, else 0; dense suites (the MuJoCo locomotion envs, gym envs) their own reward.
+    /// f64, because dense rewards and the returns summed from them are f64 in the reference
+    /// envs (gymnasium); a trainer that keeps f32 tensors converts where it stores them.
+    pub reward: f64,
     /// The episode ended because it succeeded (the predicate held `success_hold` steps).
     pub terminated: bool,
     /// The episode ended at the time limit (never set together with `terminated`).
@@ -328,9 +336,15 @@ impl StepCheck {
 }
 
 /// The suites that need no external files or processes, with their default configs (what
-/// `flowgate suite list` shows).
+/// `flowgate suite list` shows): the built-in suite and the MuJoCo locomotion suites.
 pub fn embedded_suites() -> Vec<Box<dyn Suite>> {
-    vec![Box::new(BuiltinSuite::default())]
+    let mut all: Vec<Box<dyn Suite>> = vec![Box::new(BuiltinSuite::default())];
+    // The models are embedded and SHA-pinned at build time and compiled by the tests, so a
+    // failure here is a broken build, not an input error.
+    for s in mujoco::MujocoSuite::all().expect("the embedded MuJoCo models compile") {
+        all.push(Box::new(s));
+    }
+    all
 }
 
 /// Deterministic 64-bit mixing of an episode identity into a generator seed (SplitMix64

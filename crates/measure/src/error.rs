@@ -81,6 +81,9 @@ pub enum Error {
         #[source]
         source: ckpt::CkptError,
     },
+    /// A return-valued instrument that cannot read a family (a task and the runs made on it).
+    #[error("family {family}: {reason}")]
+    Returns { family: String, reason: String },
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

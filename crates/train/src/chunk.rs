@@ -40,10 +40,10 @@ impl ChunkLayout {
 /// What executing one chunk did, per row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Executed {
-    /// Sum of the executed steps' rewards.
-    pub reward: Vec<f32>,
-    /// Environment steps executed: H, or fewer when the episode ended.
-    pub steps: Vec<usize>,
+    /// The reward of each executed step, in order: H of them, or fewer when the episode ended.
+    /// Each caller sums them in its own precision and order (a rollout's r_t in f32, a scan's
+    /// episode return in f64 from the episode's first step).
+    pub rewards: Vec<Vec<f64>>,
     /// The step output that ended the row's episode, if it ended.
     pub ended: Vec<Option<StepOut>>,
 }
@@ -61,8 +61,7 @@ pub fn execute(
     let n = slots.len();
     let (ch, pd, ad) = (layout.chunk, layout.pad_dim, layout.act_dim);
     let mut done = Executed {
-        reward: vec![0.0; n],
-        steps: vec![0; n],
+        rewards: vec![Vec::with_capacity(layout.exec_steps); n],
         ended: vec![None; n],
     };
     let mut outs = vec![StepOut::default(); n];
@@ -82,8 +81,7 @@ pub fn execute(
         let mut still = Vec::with_capacity(m);
         for (j, &r) in running.iter().enumerate() {
             on_action(r, &acts[j * ad..(j + 1) * ad]);
-            done.reward[r] += outs[j].reward;
-            done.steps[r] += 1;
+            done.rewards[r].push(outs[j].reward);
             if outs[j].done() {
                 done.ended[r] = Some(outs[j]);
             } else {

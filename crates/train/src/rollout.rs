@@ -334,15 +334,21 @@ impl Collector {
             let action =
                 Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action");
             let tracks = &mut self.tracks;
-            let mut ran = chunk::execute(self.env.as_mut(), &slots, &action, layout, |s, a| {
+            let ran = chunk::execute(self.env.as_mut(), &slots, &action, layout, |s, a| {
                 tracks[s].actions.extend_from_slice(a)
             })?;
+            // r_t: the executed steps' rewards summed in f32, step by step.
+            let mut reward: Vec<f32> = ran
+                .rewards
+                .iter()
+                .map(|r| r.iter().fold(0f32, |sum, &x| sum + x as f32))
+                .collect();
             // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation
             // (not when a worker died, nor at the env's own terminal state).
             let truncated = time_limit_truncations(&ran.ended);
             if truncation_compensation && !truncated.is_empty() {
                 let fv = self.final_values(model, &slot_instr, &sigma, &truncated, spec.obs_dim)?;
-                compensate_truncations(&mut ran.reward, &truncated, &fv, gamma);
+                compensate_truncations(&mut reward, &truncated, &fv, gamma);
             }
             let mut trunc = vec![false; n];
             for &s in &truncated {
@@ -358,7 +364,7 @@ impl Collector {
             buf.logprob.push(sample.logprob);
             buf.value.push(sample.value);
             buf.features.push(sample.features);
-            buf.rewards.push(ran.reward);
+            buf.rewards.push(reward);
             buf.dones.push(done);
             buf.truncated.push(trunc);
             sigma = next_sigma;

@@ -217,6 +217,11 @@ fn campaign_report(
         title: format!("flowgate campaign `{}`", plan.file.name),
         arm_order: plan.file.arms.iter().map(|a| a.name.clone()).collect(),
         notes,
+        // Seed-level counts include only runs that reached the campaign's iterations.
+        target: Some(measure::target::Target::given(
+            plan.file.iterations,
+            "the campaign's iterations",
+        )),
         ..ReportOptions::default()
     };
     let mut inputs = vec![plan.runs_dir()];
