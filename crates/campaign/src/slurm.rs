@@ -31,6 +31,24 @@ fn run_err(op: &'static str, reason: String) -> CampaignError {
     CampaignError::Run { op, reason }
 }
 
+/// Runs the task in its own process group and waits for it. Slurm's early warning (`sbatch
+/// --signal=B:TERM@SECONDS`, docs/campaigns.md) and `scancel --batch` signal only the batch
+/// shell, which would otherwise die at once and end the job under a run still writing: the shell
+/// passes the signal on to the task's group (the run stops at its next safe point) and waits,
+/// again after each interruption of `wait`, until the task has ended.
+const FORWARD_AND_WAIT: &str = "trap 'kill -TERM -- -\"$child\" 2>/dev/null' TERM INT
+set -m
+task \"$SLURM_ARRAY_TASK_ID\" &
+child=$!
+set +m
+wait \"$child\"
+rc=$?
+while kill -0 \"$child\" 2>/dev/null; do
+  wait \"$child\"
+  rc=$?
+done
+";
+
 /// The batch script for `jobs`: `#SBATCH` lines from the campaign, then a `case` over the array
 /// index. Each task appends its output to the job's own logs and writes its exit status to
 /// `<status_dir>/<array job id>_<index>.rc`.
@@ -74,7 +92,9 @@ pub fn batch_script(
         "cd {} || exit 1\n",
         shell_quote(&workdir.to_string_lossy())
     ));
-    out.push_str("task() {\n  case \"$1\" in\n");
+    // The task's subshell defers a signal until its command ends, so that it outlives the run
+    // and reports the run's own status.
+    out.push_str("task() {\n  trap : TERM INT\n  case \"$1\" in\n");
     for (i, j) in jobs.iter().enumerate() {
         let cmds: Vec<String> = j
             .commands
@@ -101,7 +121,7 @@ pub fn batch_script(
         ));
     }
     out.push_str("    *) echo \"no task $1 in this array\" >&2; return 2 ;;\n  esac\n}\n");
-    out.push_str("task \"$SLURM_ARRAY_TASK_ID\"\nrc=$?\n");
+    out.push_str(FORWARD_AND_WAIT);
     out.push_str(&format!(
         "echo \"$rc\" > {}/\"${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}.rc\"\nexit \"$rc\"\n",
         shell_quote(&slurm_dir.to_string_lossy())
@@ -430,5 +450,89 @@ mod tests {
         ] {
             assert!(t.contains(want), "missing {want:?} in\n{t}");
         }
+    }
+
+    /// A stand-in for `flowgate train`: records its start and any SIGTERM, takes a moment to
+    /// stop (as a run finishing its iteration does) and exits 143, or 0 after `steps` ticks.
+    fn fake_run(dir: &Path, steps: usize) -> PathBuf {
+        let bin = dir.join("fake-flowgate");
+        let log = dir.join("events");
+        std::fs::write(
+            &bin,
+            format!(
+                "#!/bin/bash\ntrap 'echo term >> {l}; sleep 0.5; echo stopped >> {l}; exit 143' TERM\n\
+                 echo start >> {l}\nfor i in $(seq {steps}); do sleep 0.1; done\nexit 0\n",
+                l = log.display()
+            ),
+        )
+        .unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&bin, std::fs::Permissions::from_mode(0o755)).unwrap();
+        bin
+    }
+
+    fn two_command_job(dir: &Path) -> Job {
+        Job {
+            name: "run a".into(),
+            commands: vec![vec!["train".into()], vec!["train".into()]],
+            stdout: dir.join("a/stdout.log"),
+            stderr: dir.join("a/stderr.log"),
+            progress: None,
+            writes: None,
+        }
+    }
+
+    fn run_script(dir: &Path, steps: usize, signal_after: Option<f64>) -> (i32, String, String) {
+        let bin = fake_run(dir, steps);
+        let script = batch_script(
+            &[two_command_job(dir)],
+            &SlurmSection::default(),
+            &bin,
+            "t",
+            dir,
+            dir,
+        );
+        let path = dir.join("t.sbatch");
+        std::fs::write(&path, script).unwrap();
+        let mut child = std::process::Command::new("bash")
+            .arg(&path)
+            .env("SLURM_ARRAY_TASK_ID", "0")
+            .env("SLURM_ARRAY_JOB_ID", "7")
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        if let Some(s) = signal_after {
+            std::thread::sleep(std::time::Duration::from_secs_f64(s));
+            // What `--signal=B:TERM@…` does: SIGTERM to the batch shell alone.
+            let st = std::process::Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status()
+                .unwrap();
+            assert!(st.success());
+        }
+        let code = child.wait().unwrap().code().unwrap_or(-1);
+        let rc = std::fs::read_to_string(dir.join("7_0.rc")).unwrap_or_default();
+        let events = std::fs::read_to_string(dir.join("events")).unwrap_or_default();
+        (code, rc, events)
+    }
+
+    #[test]
+    fn sigterm_to_the_batch_shell_reaches_the_run_and_the_shell_waits_for_its_status() {
+        let dir = tempfile::tempdir().unwrap();
+        let (code, rc, events) = run_script(dir.path(), 100, Some(1.0));
+        // The run got the signal once, finished stopping, and its status is the task's; the
+        // job's second command never started.
+        assert_eq!(events, "start\nterm\nstopped\n");
+        assert_eq!(rc.trim(), "143");
+        assert_eq!(code, 143);
+    }
+
+    #[test]
+    fn without_a_signal_the_batch_script_runs_every_command_and_records_success() {
+        let dir = tempfile::tempdir().unwrap();
+        let (code, rc, events) = run_script(dir.path(), 2, None);
+        assert_eq!(events, "start\nstart\n");
+        assert_eq!(rc.trim(), "0");
+        assert_eq!(code, 0);
     }
 }

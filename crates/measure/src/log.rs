@@ -63,11 +63,15 @@ pub struct IterationLog {
     #[serde(default, with = "nan_null_vec")]
     pub clip_frac_per_epoch: Vec<f64>,
     /// Mean and largest |r − 1| of the ratio on the first micro-batch of the first epoch (1 and
-    /// 0 up to rounding: the stored chain replays under the weights that sampled it).
+    /// 0 by construction: π_old is epoch 0's own forward, docs/training.md).
     #[serde(default = "nan", with = "nan_null")]
     pub ratio_first: f64,
     #[serde(default = "nan", with = "nan_null")]
     pub ratio_first_max_dev: f64,
+    /// Largest |log π_old − the rollout's log π| over the buffer: the same weights in the
+    /// update's geometry and the sampler's (rounding only).
+    #[serde(default = "nan", with = "nan_null")]
+    pub rollout_logprob_max_dev: f64,
     /// 1 − Var(R − V_old) / Var(R); NaN when the returns do not vary.
     #[serde(default = "nan", with = "nan_null")]
     pub explained_variance: f64,

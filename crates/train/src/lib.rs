@@ -7,6 +7,7 @@
 //! `explore`, `envs`, `ckpt` and `measure` (whose record types it writes) and must not depend on
 //! `campaign` or the CLI. docs/architecture.md has the map, docs/training.md the details.
 pub mod bc;
+pub mod bench;
 pub mod chunk;
 pub mod config;
 pub mod demos;

@@ -100,6 +100,8 @@ pub struct Batch {
     pub sigma: Sigma,
     /// `[S]` stochastic step (logprob = single), else None.
     pub stoch_step: Option<Tensor>,
+    /// `[S]` the log-density the rollout's sampler recorded (compared with π_old in the
+    /// update's geometry, [`UpdateStats::rollout_logprob_max_dev`]).
     pub old_logprob: Tensor,
     pub old_value: Tensor,
     pub advantages: Tensor,
@@ -124,9 +126,14 @@ pub struct UpdateStats {
     pub samples_per_step: Vec<usize>,
     pub policy_loss: f64,
     pub value_loss: f64,
-    /// Mean and largest |r − 1| of the ratio on the first micro-batch of the first epoch.
+    /// Mean and largest |r − 1| of the ratio on the first micro-batch of the first epoch
+    /// (1 and 0 by construction, see [`update`]).
     pub ratio_first_mean: f64,
     pub ratio_first_max_dev: f64,
+    /// Largest |log π_old − the rollout's log π| over the buffer: the behaviour log-density in
+    /// the update's geometry against the one the sampler recorded, the same weights in another
+    /// numeric geometry (rounding only; 0 would mean the same geometry).
+    pub rollout_logprob_max_dev: f64,
     pub approx_kl_per_epoch: Vec<f64>,
     pub clip_frac_per_epoch: Vec<f64>,
     pub actor_grad_norm: Vec<f64>,
@@ -139,6 +146,13 @@ pub struct UpdateStats {
 
 /// E epochs of PPO, each exactly one optimizer step over the whole batch (gradients accumulated
 /// over micro-batches of `cfg.micro_batch` rows).
+///
+/// The replay runs in the update's own geometry (each micro-batch, all K steps, as one pass of
+/// `FlowPolicy::evaluate`), not in the sampler's 16-row blocks. The behaviour log-density
+/// `log π_old` is therefore taken in that geometry too: epoch 0 runs before any optimizer step,
+/// under the weights that collected the buffer, so its forward *is* π_old, and its log-density,
+/// detached, is the ratio's denominator for every epoch. The ratio at the first epoch is
+/// exactly 1 by construction, with no extra forward.
 pub fn update(
     model: &PolicyModel,
     actor: &mut AdamW,
@@ -164,66 +178,24 @@ pub fn update(
         ..Default::default()
     };
     let mb = cfg.micro_batch as i64;
+    // log π_old per micro-batch, from epoch 0's forward (see above).
+    let mut old_logprob: Vec<Tensor> = Vec::with_capacity(((s + mb - 1) / mb) as usize);
     'epochs: for epoch in 0..cfg.epochs {
         actor.zero_grad();
         critic.zero_grad();
-        let (mut seen, mut pl_sum, mut vl_sum, mut kl_sum, mut cf_sum) =
-            (0usize, 0.0, 0.0, 0.0, 0.0);
+        let mut sums = Sums::default();
         let mut start = 0;
         while start < s {
             let n = mb.min(s - start);
-            let sl = |t: &Tensor| t.narrow(0, start, n);
-            let sigma = batch.sigma.narrow(start, n);
-            let step = batch.stoch_step.as_ref().map(sl);
-            let ev = model.policy.evaluate(
-                &sl(&batch.obs),
-                &sl(&batch.instr),
-                &sl(&batch.chain),
-                &sigma,
-                step.as_ref(),
-            )?;
-            let log_ratio = &ev.logprob - sl(&batch.old_logprob);
-            let ratio = log_ratio.exp(); // r = π_θ(a|s) / π_old(a|s)
-            if epoch == 0 && start == 0 {
-                st.ratio_first_mean = ratio.mean(Kind::Float).double_value(&[]);
-                st.ratio_first_max_dev = (&ratio - 1.0).abs().max().double_value(&[]);
-            }
-            let pl = policy_loss(&ratio, &sl(&adv), cfg.clip, cfg.dual_clip).sum(Kind::Float);
-            let vl = value_loss(
-                &ev.value,
-                &sl(&batch.old_value),
-                &sl(&batch.returns),
-                cfg.value_clip,
-                cfg.huber_delta,
-            )
-            .sum(Kind::Float);
-            let (plv, vlv) = (pl.double_value(&[]), vl.double_value(&[]));
-            if !plv.is_finite() || !vlv.is_finite() {
-                st.nonfinite = Some(format!(
-                    "epoch {epoch}: policy loss {plv}, value loss {vlv} on rows {start}..{}",
-                    start + n
-                ));
+            let rows = Rows { epoch, start, n };
+            let Some(m) = micro_batch(model, batch, &adv, cfg, rows, &mut old_logprob, &mut st)?
+            else {
                 break 'epochs;
-            }
-            // Mean over the whole buffer: each micro-batch contributes its sum / S.
-            ((pl + vl) / s as f64).backward();
-            tch::no_grad(|| {
-                // k3 estimator of KL(old ‖ new): (r − 1) − log r.
-                kl_sum += ((&ratio - 1.0) - &log_ratio)
-                    .sum(Kind::Float)
-                    .double_value(&[]);
-                cf_sum += (&ratio - 1.0)
-                    .abs()
-                    .gt(cfg.clip)
-                    .to_kind(Kind::Float)
-                    .sum(Kind::Float)
-                    .double_value(&[]);
-            });
-            pl_sum += plv;
-            vl_sum += vlv;
-            seen += n as usize;
+            };
+            sums.add(&m);
             start += n;
         }
+        let seen = sums.rows;
         let an = actor.clip_grad_norm(cfg.actor_max_grad_norm);
         let cn = critic.clip_grad_norm(cfg.critic_max_grad_norm);
         if !an.is_finite() || !cn.is_finite() {
@@ -238,16 +210,128 @@ pub fn update(
         st.samples_per_step.push(seen);
         st.actor_grad_norm.push(an);
         st.critic_grad_norm.push(cn);
-        st.approx_kl_per_epoch.push(kl_sum / seen as f64);
-        st.clip_frac_per_epoch.push(cf_sum / seen as f64);
-        st.policy_loss = pl_sum / seen as f64;
-        st.value_loss = vl_sum / seen as f64;
+        st.approx_kl_per_epoch.push(sums.kl / seen as f64);
+        st.clip_frac_per_epoch.push(sums.clipped / seen as f64);
+        st.policy_loss = sums.pl / seen as f64;
+        st.value_loss = sums.vl / seen as f64;
     }
     if st.nonfinite.is_some() {
         actor.zero_grad();
         critic.zero_grad();
     }
     Ok(st)
+}
+
+/// Which rows of which epoch a micro-batch is.
+#[derive(Clone, Copy)]
+struct Rows {
+    epoch: usize,
+    start: i64,
+    n: i64,
+}
+
+/// Sums over an epoch's micro-batches (each micro-batch's own are one `Sums` of its rows).
+#[derive(Default)]
+struct Sums {
+    rows: usize,
+    pl: f64,
+    vl: f64,
+    /// k3 estimates of KL(old ‖ new), summed over rows.
+    kl: f64,
+    /// Rows whose ratio lies outside the clip range.
+    clipped: f64,
+}
+
+impl Sums {
+    fn add(&mut self, m: &Sums) {
+        self.rows += m.rows;
+        self.pl += m.pl;
+        self.vl += m.vl;
+        self.kl += m.kl;
+        self.clipped += m.clipped;
+    }
+}
+
+/// One micro-batch of [`update`]: replays its rows, takes the ratio against π_old (recorded
+/// from this very forward at epoch 0), and back-propagates its share of the buffer-mean loss.
+/// `None` when a loss is not finite (then `st.nonfinite` says where and nothing was
+/// back-propagated).
+fn micro_batch(
+    model: &PolicyModel,
+    batch: &Batch,
+    adv: &Tensor,
+    cfg: &PpoConfig,
+    rows: Rows,
+    old_logprob: &mut Vec<Tensor>,
+    st: &mut UpdateStats,
+) -> Result<Option<Sums>> {
+    let Rows { epoch, start, n } = rows;
+    let s = batch.len();
+    let sl = |t: &Tensor| t.narrow(0, start, n);
+    let sigma = batch.sigma.narrow(start, n);
+    let step = batch.stoch_step.as_ref().map(sl);
+    let ev = model.policy.evaluate(
+        &sl(&batch.obs),
+        &sl(&batch.instr),
+        &sl(&batch.chain),
+        &sigma,
+        step.as_ref(),
+    )?;
+    let micro = (start / cfg.micro_batch as i64) as usize;
+    if epoch == 0 {
+        let old = ev.logprob.detach();
+        let dev = (&old - sl(&batch.old_logprob))
+            .abs()
+            .max()
+            .double_value(&[]);
+        st.rollout_logprob_max_dev = st.rollout_logprob_max_dev.max(dev);
+        old_logprob.push(old);
+    }
+    let log_ratio = &ev.logprob - &old_logprob[micro];
+    let ratio = log_ratio.exp(); // r = π_θ(a|s) / π_old(a|s)
+    if epoch == 0 && start == 0 {
+        st.ratio_first_mean = ratio.mean(Kind::Float).double_value(&[]);
+        st.ratio_first_max_dev = (&ratio - 1.0).abs().max().double_value(&[]);
+    }
+    let pl = policy_loss(&ratio, &sl(adv), cfg.clip, cfg.dual_clip).sum(Kind::Float);
+    let vl = value_loss(
+        &ev.value,
+        &sl(&batch.old_value),
+        &sl(&batch.returns),
+        cfg.value_clip,
+        cfg.huber_delta,
+    )
+    .sum(Kind::Float);
+    let (plv, vlv) = (pl.double_value(&[]), vl.double_value(&[]));
+    if !plv.is_finite() || !vlv.is_finite() {
+        st.nonfinite = Some(format!(
+            "epoch {epoch}: policy loss {plv}, value loss {vlv} on rows {start}..{}",
+            start + n
+        ));
+        return Ok(None);
+    }
+    // Mean over the whole buffer: each micro-batch contributes its sum / S.
+    ((pl + vl) / s as f64).backward();
+    let (kl, clipped) = tch::no_grad(|| {
+        // k3 estimator of KL(old ‖ new): (r − 1) − log r.
+        let kl = ((&ratio - 1.0) - &log_ratio)
+            .sum(Kind::Float)
+            .double_value(&[]);
+        let clipped = (&ratio - 1.0)
+            .abs()
+            .gt(cfg.clip)
+            .to_kind(Kind::Float)
+            .sum(Kind::Float)
+            .double_value(&[]);
+        (kl, clipped)
+    });
+    Ok(Some(Sums {
+        rows: n as usize,
+        pl: plv,
+        vl: vlv,
+        kl,
+        clipped,
+    }))
 }
 
 #[cfg(test)]

@@ -43,7 +43,7 @@ pub struct ScanRequest<'a> {
     pub envs: usize,
     /// Worker threads.
     pub threads: usize,
-    /// Instrument name; empty = `cpu-<precision>-b<block_rows>`.
+    /// Instrument name; empty = `cpu-<precision>-b<block_rows>-<policy::SAMPLER_REVISION>`.
     pub instrument: String,
     pub kind: ScanKind,
     pub run: String,
@@ -92,7 +92,11 @@ pub fn instrument(
     threads: usize,
 ) -> Instrument {
     let id = if name.is_empty() {
-        format!("cpu-{}-b{block_rows}", precision.as_str())
+        format!(
+            "cpu-{}-b{block_rows}-{}",
+            precision.as_str(),
+            policy::SAMPLER_REVISION
+        )
     } else {
         name.to_string()
     };
@@ -311,6 +315,37 @@ fn sample_lanes(
     Ok(Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action"))
 }
 
+/// Gives `lane` (env slot `slot`) the next unclaimed episode of its task and resets the slot to
+/// it, or leaves the lane idle when the task's episodes are all claimed.
+fn claim(
+    lane: &mut Lane,
+    env: &mut dyn envs::VecEnv,
+    slot: usize,
+    next: &[AtomicU64],
+    req: &ScanRequest,
+) -> Result<()> {
+    let e = next[lane.task].fetch_add(1, Ordering::SeqCst);
+    if e < req.protocol.episodes_per_task as u64 {
+        env.reset(
+            slot,
+            EpisodeId {
+                task: lane.task,
+                index: e,
+                seed: req.protocol.scan_seed,
+            },
+        )?;
+        lane.episode = Some(Running {
+            episode: e,
+            rng: episode_noise(req.protocol.noise_seed, lane.task, e),
+            steps: 0,
+            ret: 0.0,
+        });
+    } else {
+        lane.episode = None;
+    }
+    Ok(())
+}
+
 fn run_worker(
     suite: &dyn Suite,
     req: &ScanRequest,
@@ -325,7 +360,6 @@ fn run_worker(
     let p = &model.policy;
     let c = p.cfg.clone();
     let layout = ChunkLayout::of(&c, spec.act_dim);
-    let e_per = req.protocol.episodes_per_task as u64;
     let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
     let instr_table = p.encode_instructions(&instructions);
     let mut env = suite.make(lane_tasks)?;
@@ -336,30 +370,8 @@ fn run_worker(
             episode: None,
         })
         .collect();
-    let claim = |lane: &mut Lane, env: &mut Box<dyn envs::VecEnv>, slot: usize| -> Result<()> {
-        let e = next[lane.task].fetch_add(1, Ordering::SeqCst);
-        if e < e_per {
-            env.reset(
-                slot,
-                EpisodeId {
-                    task: lane.task,
-                    index: e,
-                    seed: req.protocol.scan_seed,
-                },
-            )?;
-            lane.episode = Some(Running {
-                episode: e,
-                rng: episode_noise(req.protocol.noise_seed, lane.task, e),
-                steps: 0,
-                ret: 0.0,
-            });
-        } else {
-            lane.episode = None;
-        }
-        Ok(())
-    };
     for (slot, lane) in lanes.iter_mut().enumerate() {
-        claim(lane, &mut env, slot)?;
+        claim(lane, env.as_mut(), slot, next, req)?;
     }
     let mut obs = vec![0f32; spec.obs_dim];
     loop {
@@ -395,7 +407,7 @@ fn run_worker(
             };
             results.lock().expect("lock")[lane.task][run.episode as usize] = Some(outcome);
             bar.inc(1);
-            claim(lane, &mut env, l)?;
+            claim(lane, env.as_mut(), l, next, req)?;
         }
     }
     Ok(())

@@ -64,6 +64,7 @@ pub fn iteration_log(it: Iteration) -> IterationLog {
         clip_frac_per_epoch: up.clip_frac_per_epoch.clone(),
         ratio_first: up.ratio_first_mean,
         ratio_first_max_dev: up.ratio_first_max_dev,
+        rollout_logprob_max_dev: up.rollout_logprob_max_dev,
         explained_variance: if ret_var > 0.0 {
             1.0 - resid_var / ret_var
         } else {
