@@ -38,6 +38,8 @@ fn row(out: &mut String, g: &GroupStats) {
 
 /// The group table, the total row, and every list of tensors that were not compared one to one.
 /// With `per_tensor`, also one line per compared tensor.
+///
+/// Long: the table's columns and each list after it, in printed order.
 pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "A: {}", r.a.display());

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{flowgate, ok, text};
+use common::{flowgate, logged, ok, text};
 
 const TINY_SETS: &str = r#"["bc.demos_per_task=2", "bc.epochs=2", "bc.batch_size=128",
   "scan.episodes_per_task=2", "scan.envs=8", "rollout.slots_per_task=1", "rollout.steps=6",
@@ -105,15 +105,6 @@ fn signal(pid: u32, sig: &str) {
         .args([&format!("-{sig}"), &pid.to_string()])
         .status()
         .unwrap();
-}
-
-fn logged(run: &Path) -> Vec<u64> {
-    std::fs::read_to_string(run.join("log.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["iteration"].as_u64())
-        .collect()
 }
 
 #[test]

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::text;
+use common::{logged, text};
 
 const SETS: &[&str] = &[
     "bc.demos_per_task=2",
@@ -79,16 +79,6 @@ fn resume(run: &Path) -> Command {
 
 fn iterations(n: u64) -> Vec<String> {
     vec![format!("run.iterations={n}")]
-}
-
-/// The iterations of `log.jsonl`, in file order.
-fn logged(run: &Path) -> Vec<u64> {
-    std::fs::read_to_string(run.join("log.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["iteration"].as_u64())
-        .collect()
 }
 
 fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {

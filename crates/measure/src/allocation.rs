@@ -298,6 +298,7 @@ pub fn allocation(ds: &Dataset, opts: &AllocationOptions) -> Result<AllocationRe
 }
 
 impl AllocationReport {
+    /// Long: the run table, then each run's notes and task table, in printed order.
     pub fn to_text(&self) -> String {
         let mut out = String::from("Noise allocation (unweighted means over logged iterations)\n");
         let mut t = Table::new(&[

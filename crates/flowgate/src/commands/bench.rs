@@ -417,6 +417,9 @@ fn table(
 
 /// One thread count: flowgate, the reference, flowgate again (interleaved), then real training
 /// iterations; prints the table and returns every number.
+///
+/// Long: the benchmark's phases in the interleaved order the ratios rely on (ours, the
+/// reference, ours again), each a few lines.
 fn bench_threads(
     a: &BenchArgs,
     s: &Setup,

@@ -28,3 +28,15 @@ pub fn ok(o: &Output) -> String {
     assert!(o.status.success(), "{t}");
     t
 }
+
+/// The iterations of a run's `log.jsonl`, in file order (lines that do not parse are skipped: a
+/// killed writer may leave a partial last line).
+#[allow(dead_code)] // not every test binary reads logs
+pub fn logged(run: &Path) -> Vec<u64> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["iteration"].as_u64())
+        .collect()
+}

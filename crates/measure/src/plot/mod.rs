@@ -391,6 +391,8 @@ fn draw_panel<DB: DrawingBackend>(
     }
 }
 
+/// Long: the panel's drawing steps (mesh, bands, lines, markers, legend) in plotters' order, each
+/// a few builder calls.
 fn fill<'a, DB, Y>(
     mut chart: ChartContext<'a, DB, Cartesian2d<RangedCoordf64, Y>>,
     p: &Panel,

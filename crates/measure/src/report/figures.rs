@@ -83,6 +83,8 @@ fn curve(ds: &Dataset, tares: &Tares, r: &RunCollapse) -> Result<Curve> {
     Ok(c)
 }
 
+/// Long: the section's paragraphs, figure and table in reading order, one step per printed
+/// element, so the text and the code that writes it read in the same order.
 pub(super) fn curves_section(
     ds: &Dataset,
     tares: &Tares,
@@ -267,6 +269,8 @@ pub(super) fn survival_section(
     Ok(s)
 }
 
+/// Long: the section's paragraphs, figures and tables in reading order (one step per printed
+/// element).
 pub(super) fn allocation_section(
     ds: &Dataset,
     a: &std::result::Result<AllocationReport, String>,

@@ -269,6 +269,7 @@ fn runs_section(
     Ok(s)
 }
 
+/// Long: one table's columns and the paragraphs around it, in printed order.
 fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Section {
     let mut s = Section::new("Plateau pool");
     s.para(format!(
@@ -357,6 +358,7 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
     s
 }
 
+/// Long: one table's columns and the paragraphs around it, in printed order.
 fn definitions_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
     let mut s = Section::new("Collapse definitions");
     s.para(
