@@ -232,7 +232,7 @@ pub fn run_state(r: &RunPlan) -> Result<RunState> {
 pub fn logged_iterations(run: &Path) -> u64 {
     measure::log::read_wellformed(run)
         .last()
-        .map_or(0, |r| r.iteration + 1)
+        .map_or(0, |r| r.iteration.saturating_add(1))
 }
 
 /// One repeat scan: the weights of `ckpt` scored with `noise_seed` into `out`.

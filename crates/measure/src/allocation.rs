@@ -8,6 +8,7 @@
 //! were present. Every mean is unweighted. The logged mean field and the per-task field are reported separately
 //! and never averaged together; their gap is reported so a reader can see they agree.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::Serialize;
@@ -105,15 +106,24 @@ pub struct AllocationOptions {
     pub iterations: Option<u64>,
 }
 
-fn ranges(missing: &[u64]) -> Vec<(u64, u64)> {
-    let mut out: Vec<(u64, u64)> = Vec::new();
-    for &m in missing {
-        match out.last_mut() {
-            Some(r) if r.1 + 1 == m => r.1 = m,
-            _ => out.push((m, m)),
+/// The iterations of `0..expected` that have no line, as inclusive ranges, and how many have one.
+/// Read from the gaps between logged iterations, so the work is the log's length, not
+/// `expected` (`--iterations 4000000000` once walked four billion iterations).
+fn missing_ranges(logged: &BTreeMap<u64, LogLine>, expected: u64) -> (Vec<(u64, u64)>, u64) {
+    let mut out = Vec::new();
+    let mut next = 0u64; // first iteration not yet accounted for
+    let mut present = 0u64;
+    for &i in logged.keys().take_while(|&&i| i < expected) {
+        if i > next {
+            out.push((next, i - 1));
         }
+        present += 1;
+        next = i + 1;
     }
-    out
+    if next < expected {
+        out.push((next, expected - 1));
+    }
+    (out, present)
 }
 
 fn run_allocation(
@@ -167,10 +177,7 @@ fn run_allocation(
         Some(n) => n,
         None => s.last().expect("series is not empty").iteration,
     };
-    let missing: Vec<u64> = (0..expected)
-        .filter(|i| !log.lines.contains_key(i))
-        .collect();
-    let present = expected - missing.len() as u64;
+    let (missing, present) = missing_ranges(&log.lines, expected);
     let beyond: Vec<u64> = log
         .lines
         .keys()
@@ -248,7 +255,7 @@ fn run_allocation(
         } else {
             present as f64 / expected as f64
         },
-        missing: ranges(&missing),
+        missing,
         beyond_expected: beyond,
         superseded_lines: log.superseded,
         mean_sigma,

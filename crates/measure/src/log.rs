@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::input::bounds;
 use crate::input::json::read_nonempty;
 
 /// The log's file name inside a run directory.
@@ -182,6 +183,12 @@ pub fn parse_line(raw: &str) -> std::result::Result<IterationLog, LineError> {
         serde_json::from_str(raw).map_err(|e| err("(line)", format!("not JSON: {e}")))?;
     if !value.is_object() {
         return Err(err("(line)", "not a JSON object".into()));
+    }
+    // Bounded before the typed read, so that a negative, fractional or huge iteration is named
+    // as such (docs/measure.md, "Limits").
+    if let Some(it) = value.get("iteration") {
+        bounds::json_uint(it, bounds::MAX_ITERATION, "an iteration")
+            .map_err(|r| err("iteration", r))?;
     }
     let rec: IterationLog = serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();

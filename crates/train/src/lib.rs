@@ -12,6 +12,7 @@ pub mod chunk;
 pub mod config;
 pub mod demos;
 pub mod error;
+pub mod limits;
 pub mod lock;
 pub mod model;
 pub mod ppo;

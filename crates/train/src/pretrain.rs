@@ -98,6 +98,7 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     tch::set_num_threads(cfg.threads as i32);
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
+    crate::limits::check_memory(cfg, &spec, crate::limits::Use::Pretrain)?;
     let pc = resolved_policy(cfg, &spec)?;
     let budgets = demo_budgets(cfg, suite.as_ref())?;
     let say = |m: String| {

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use measure::input::{load, Dataset, LoadOptions};
+use measure::report::stage::Staged;
 use measure::report::{build, Document, ReportOptions};
 
 #[derive(Args, Debug)]
@@ -98,8 +99,11 @@ pub fn write_report(
     let mut l = labels(&ds);
     l.extend(extra_labels.iter().map(|(a, b)| (a.clone(), b.clone())));
     opts.labels = l;
+    // Everything is written into a stage and moved into `out` once complete: a failed report
+    // leaves the previous one intact, and no empty `out` where there was none.
+    let stage = Staged::new(out)?;
     let (mut doc, computed): (Document, _) =
-        build(&ds, &opts, out).context("computing the report")?;
+        build(&ds, &opts, stage.dir()).context("computing the report")?;
     // Name files relative to the base directory (a campaign's output root, else the current
     // directory), so that a report committed elsewhere names no path of this machine.
     let base = match base {
@@ -107,7 +111,8 @@ pub fn write_report(
         None => std::env::current_dir().context("reading the current directory")?,
     };
     doc.replace_text(&format!("{}/", base.display()), "");
-    doc.write(out).context("writing the report")?;
+    doc.write(stage.dir()).context("writing the report")?;
+    stage.publish().context("writing the report")?;
     Ok(Written {
         dir: out.to_path_buf(),
         figures: doc.figures().iter().map(|s| s.to_string()).collect(),

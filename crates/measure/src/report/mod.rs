@@ -11,6 +11,7 @@ pub mod doc;
 mod figures;
 mod movement;
 mod seeds;
+pub mod stage;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -206,12 +207,7 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
 
 /// Successes and episodes of the whole tare `r` is read against (every task of the tare scan).
 fn tare_total(tares: &Tares, r: &RunCollapse) -> Result<(u64, u64)> {
-    Ok(tares
-        .lookup(&r.run, &r.instrument)?
-        .tare
-        .tasks
-        .values()
-        .fold((0, 0), |(a, b), &(s, e)| (a + s, b + e)))
+    tares.lookup(&r.run, &r.instrument)?.tare.totals()
 }
 
 fn runs_section(
@@ -336,11 +332,20 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
     // The two rulers, side by side and never merged.
     let mut rulers = Vec::new();
     if let Some(r) = runs.first() {
-        // An actual scan: the tare of the first run, the scan every threshold is read against.
-        let (k, n) = r.tasks.iter().fold((0, 0), |(a, b), t| {
-            (a + t.tare.successes, b + t.tare.episodes)
-        });
-        if let Ok(w) = wilson(k, n, Z95) {
+        // An actual scan: the tare of the first run, the scan every threshold is read against
+        // (its sums already passed the checks of collapse's tare lookup).
+        let totals = crate::input::bounds::add_counts(r.tasks.iter().map(|t| {
+            (
+                t.tare.successes,
+                t.tare.episodes,
+                t.name.as_str(),
+                r.tare.source.as_str(),
+            )
+        }));
+        if let Some((k, n, w)) = totals
+            .ok()
+            .and_then(|(k, n)| Some((k, n, wilson(k, n, Z95).ok()?)))
+        {
             rulers.push(format!(
                 "one scan: the tare of `{}`, {k}/{n} = {:.4}, has a Wilson 95% half-width of {:.4}",
                 r.run, w.rate, w.half_width

@@ -122,6 +122,7 @@ impl Trainer {
         let pre = open_pretrained(pretrained)?;
         let suite = build_suite(&cfg.suite)?;
         let spec = suite.spec().clone();
+        crate::limits::check_memory(&cfg, &spec, crate::limits::Use::Train)?;
         let (cfg, model) = starting_model(cfg, &pre, &spec)?;
         let state = TrainState::fresh(&cfg, suite.as_ref(), model)?;
         let trainer = Self::assemble(cfg, run, lock, suite, state, progress);
