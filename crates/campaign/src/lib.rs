@@ -15,6 +15,7 @@
 
 pub mod error;
 pub mod exec;
+pub mod families;
 pub mod file;
 pub mod plan;
 pub mod slurm;

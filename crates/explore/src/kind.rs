@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::arm::{Arm, ArmError, Fixed, Learned};
 use crate::config::ControllerConfig;
 use crate::controller::Controller;
+use crate::warmup::WarmUp;
 
 /// The exploration-noise arms of the paper (§3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -71,6 +72,10 @@ pub struct ArmConfig {
     pub fixed_sigma: f64,
     /// Settings of arm K.
     pub controller: ControllerConfig,
+    /// Arms F and K only: explore with the learned noise head (as R) for this many first outer
+    /// iterations, then take their constant (F's σ, K's σ0) from the mean σ it applied
+    /// (ReinFlow re-run, [`crate::warmup`]); 0 = off (the LIBERO campaign), 8 in `reinflow-gym`.
+    pub learned_warmup: u64,
 }
 
 impl Default for ArmConfig {
@@ -79,19 +84,27 @@ impl Default for ArmConfig {
             kind: ArmKind::F,
             fixed_sigma: 0.25,
             controller: ControllerConfig::default(),
+            learned_warmup: 0,
         }
     }
 }
 
 impl ArmConfig {
-    /// Builds the configured arm (see [`ArmKind::build`]).
+    /// Builds the configured arm (see [`ArmKind::build`]), behind the learned-noise warm-up
+    /// ([`WarmUp`]) when `learned_warmup` is set and the arm has a constant σ (F, K). The arm
+    /// it builds decides, step by step, whether σ is learned: nothing downstream reads this
+    /// setting.
     pub fn build(
         &self,
         feature_dim: usize,
         value_hidden: &[usize],
         seed: u64,
     ) -> Result<Box<dyn Arm>, ArmError> {
-        self.kind.build(self, feature_dim, value_hidden, seed)
+        let arm = self.kind.build(self, feature_dim, value_hidden, seed)?;
+        if self.learned_warmup == 0 || self.kind == ArmKind::R {
+            return Ok(arm);
+        }
+        Ok(Box::new(WarmUp::new(arm, self.learned_warmup)?))
     }
 }
 
@@ -121,6 +134,25 @@ mod tests {
             };
             let arm = cfg.build(8, &[16], 1).unwrap();
             assert_eq!(arm.kind(), k);
+        }
+    }
+
+    #[test]
+    fn the_learned_warm_up_wraps_f_and_k_and_leaves_r_alone() {
+        for k in ArmKind::ALL {
+            let cfg = ArmConfig {
+                kind: k,
+                learned_warmup: 2,
+                ..ArmConfig::default()
+            };
+            let mut arm = cfg.build(8, &[16], 1).unwrap();
+            assert_eq!(arm.kind(), k);
+            // Iterations 0 and 1 are the warm-up: every arm routes to the learned head.
+            assert!(arm.begin_buffer(0, 3).is_learned());
+            arm.applied_sigma(0, 0.2).unwrap();
+            arm.applied_sigma(1, 0.4).unwrap();
+            // Then F and K explore with their own σ again (its constant taken from 0.2, 0.4).
+            assert_eq!(arm.begin_buffer(2, 3).is_learned(), k == ArmKind::R, "{k}");
         }
     }
 }

@@ -10,6 +10,8 @@
 //! - [`FlowPolicy`]: instruction-conditioned velocity field ([`net::VelocityNet`], an MLP to
 //!   start), value head on detached features, learned noise head, `sample` over a fixed row-block
 //!   geometry, `evaluate` replaying stored chains as one pass, and the behaviour-cloning loss.
+//! - [`shortcut`]: the ShortCut flow (`policy.flow = "shortcut"`), a velocity field
+//!   conditioned on the step size, and its self-consistency loss.
 //! - [`weights`]: safetensors I/O with stable tensor names.
 //! - [`optim`]: AdamW with saveable state, in the three precision regimes.
 //!
@@ -23,10 +25,11 @@ pub mod net;
 pub mod optim;
 pub mod policy;
 pub mod sde;
+pub mod shortcut;
 pub mod sigma;
 pub mod weights;
 
-pub use config::{LogProbMode, NoiseHeadConfig, PolicyConfig};
+pub use config::{FlowKind, LogProbMode, NoiseHeadConfig, PolicyConfig, ShortcutConfig};
 
 /// The sampler's arithmetic, as part of a scan instrument's name: the same weights give the same
 /// per-episode outcomes only under the same sampler, so this changes whenever its operations do

@@ -17,13 +17,17 @@ use policy::PolicyConfig;
 #[serde(deny_unknown_fields, default)]
 pub struct SuiteConfig {
     /// `builtin` (the embedded default), `mujoco:<EnvId>` (Hopper-v5, Walker2d-v5,
-    /// HalfCheetah-v5, Ant-v5, Humanoid-v5, in process), `metaworld-mt10`, or `gym:<EnvId>`.
+    /// HalfCheetah-v5, Ant-v5, Humanoid-v5, in process), `metaworld-mt10`, `libero-10` (and
+    /// `libero-spatial`, `-object`, `-goal`, `-90`), or `gym:<EnvId>`.
     pub name: String,
     /// Options of the built-in suite.
     pub builtin: envs::builtin::BuiltinConfig,
-    /// Options of the Python worker bridge (`metaworld-mt10`, `gym:<EnvId>`): interpreter,
-    /// workers, horizon, hold, timeouts, restart limit (defaults in `envs::BridgeConfig`).
+    /// Options of the Python worker bridge (`metaworld-mt10`, `gym:<EnvId>`, `libero-*`):
+    /// interpreter, workers, horizon, hold, timeouts, restart limit (defaults in
+    /// `envs::BridgeConfig`).
     pub bridge: envs::BridgeConfig,
+    /// Options of the LIBERO suites (`libero-10`, …): tasks, cameras, image size.
+    pub libero: envs::bridge::libero::LiberoConfig,
     /// Options of the in-process MuJoCo locomotion suites (`mujoco:<EnvId>`): the horizon.
     pub mujoco: envs::mujoco::MujocoConfig,
 }
@@ -34,6 +38,7 @@ impl Default for SuiteConfig {
             name: "builtin".into(),
             builtin: envs::builtin::BuiltinConfig::default(),
             bridge: envs::BridgeConfig::default(),
+            libero: envs::bridge::libero::LiberoConfig::default(),
             mujoco: envs::mujoco::MujocoConfig::default(),
         }
     }
@@ -60,6 +65,13 @@ pub struct BcConfig {
     /// Beta(α, β) of the flow-matching time, scaled into [0.001, 1] as in SmolVLA.
     pub time_beta_alpha: f64,
     pub time_beta_beta: f64,
+    /// A dataset file to clone instead of the scripted experts' demonstrations (flowgate's
+    /// safetensors or a D4RL-style `.npz`, docs/datasets.md); empty = the experts.
+    pub dataset: String,
+    /// With no `dataset`: train a PPO teacher (`[teacher]`) into `<out>/teacher/`, roll
+    /// `teacher.rollout_episodes` of it into `<out>/teacher/dataset.safetensors` and clone
+    /// that (what `flowgate teacher train|rollout` do, in one step for a campaign).
+    pub teacher: bool,
 }
 
 impl Default for BcConfig {
@@ -75,6 +87,8 @@ impl Default for BcConfig {
             weight_decay: 1e-4,
             time_beta_alpha: 1.5,
             time_beta_beta: 1.0,
+            dataset: String::new(),
+            teacher: false,
         }
     }
 }
@@ -241,6 +255,8 @@ pub struct Config {
     pub ppo: PpoConfig,
     pub arm: ArmConfig,
     pub run: RunConfig,
+    /// The PPO teacher of `flowgate teacher train|rollout` (offline data for pretraining).
+    pub teacher: crate::teacher::TeacherConfig,
 }
 
 impl Default for Config {
@@ -257,6 +273,7 @@ impl Default for Config {
             ppo: PpoConfig::default(),
             arm: ArmConfig::default(),
             run: RunConfig::default(),
+            teacher: crate::teacher::TeacherConfig::default(),
         }
     }
 }
@@ -478,6 +495,7 @@ impl Config {
             .map_err(|(k, reason)| TrainError::config(format!("suite.bridge.{k}"), reason))?;
         nonzero("run.iterations", self.run.iterations)?;
         nonzero("run.scan_every", self.run.scan_every)?;
+        self.teacher.validate()?;
         let mut pc = self.policy.clone();
         // The suite fills these in; validate the rest with placeholders.
         if pc.obs_dim == 0 {

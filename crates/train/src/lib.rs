@@ -10,6 +10,7 @@ pub mod bc;
 pub mod bench;
 pub mod chunk;
 pub mod config;
+pub mod dataset;
 pub mod demos;
 pub mod error;
 pub mod limits;
@@ -23,6 +24,7 @@ pub mod rundir;
 pub mod scan;
 pub mod stop;
 pub mod suites;
+pub mod teacher;
 pub mod trainer;
 
 pub use config::Config;

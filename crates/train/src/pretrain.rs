@@ -1,4 +1,5 @@
-//! `flowgate pretrain`: demonstrations → behaviour cloning → checkpoint → tare scan.
+//! `flowgate pretrain`: demonstrations (the suite's scripted experts, or a dataset file with
+//! `bc.dataset`) → behaviour cloning → checkpoint → tare scan.
 //!
 //! The output directory is itself a run directory (iteration 0 only): `config.json`,
 //! `ckpt/iter_000000/`, and `scans/iter_000000.json`, the tare every fine-tuning run from these
@@ -89,6 +90,50 @@ pub fn demo_budgets(cfg: &Config, suite: &dyn envs::Suite) -> Result<Vec<usize>>
         .collect())
 }
 
+/// The demonstrations to clone and where they came from: a PPO teacher trained into
+/// `<out>/teacher/` and rolled out (`bc.teacher`), a dataset file (`bc.dataset`), or the suite's
+/// scripted experts.
+fn gather_demos(
+    cfg: &Config,
+    suite: &dyn envs::Suite,
+    out: &Path,
+    progress: bool,
+    say: &dyn Fn(String),
+) -> Result<(demos::DemoSet, serde_json::Value)> {
+    let spec = suite.spec();
+    if cfg.bc.teacher && cfg.bc.dataset.is_empty() {
+        let dir = out.join("teacher");
+        let t = crate::teacher::train(cfg, &dir, progress)?;
+        say(format!(
+            "teacher {} its target {:.0} after {} env steps (mean return {:.1})",
+            if t.reached {
+                "reached"
+            } else {
+                "did NOT reach"
+            },
+            t.target_return,
+            t.env_steps,
+            t.eval_mean
+        ));
+        let file = dir.join("dataset.safetensors");
+        let (n, seed) = (cfg.teacher.rollout_episodes, cfg.teacher.rollout_seed);
+        crate::teacher::rollout(&dir, suite, n, seed, &file)?;
+        return crate::dataset::demos_from_file(&file, spec, progress);
+    }
+    if !cfg.bc.dataset.is_empty() {
+        return crate::dataset::demos_from_file(Path::new(&cfg.bc.dataset), spec, progress);
+    }
+    let budgets = demo_budgets(cfg, suite)?;
+    say(format!(
+        "collecting {} demonstrations on {} ({} tasks)",
+        budgets.iter().sum::<usize>(),
+        spec.name,
+        spec.tasks.len()
+    ));
+    let d = demos::collect(suite, &budgets, cfg.bc.expert_noise, cfg.bc.demo_seed)?;
+    Ok((d, json!("scripted experts")))
+}
+
 /// Makes the pretrained policy in `out`, holding the directory's lock. `out` must be new or
 /// empty, or hold an interrupted pretrain output (which is made again).
 pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutcome> {
@@ -100,24 +145,12 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let spec = suite.spec().clone();
     crate::limits::check_memory(cfg, &spec, crate::limits::Use::Pretrain)?;
     let pc = resolved_policy(cfg, &spec)?;
-    let budgets = demo_budgets(cfg, suite.as_ref())?;
     let say = |m: String| {
         if progress {
             eprintln!("pretrain: {m}");
         }
     };
-    say(format!(
-        "collecting {} demonstrations on {} ({} tasks)",
-        budgets.iter().sum::<usize>(),
-        spec.name,
-        spec.tasks.len()
-    ));
-    let demos = demos::collect(
-        suite.as_ref(),
-        &budgets,
-        cfg.bc.expert_noise,
-        cfg.bc.demo_seed,
-    )?;
+    let (demos, source) = gather_demos(cfg, suite.as_ref(), out, progress, &say)?;
     let mut model = PolicyModel::new(&pc, Precision::Fp32, cfg.seed)?;
     let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
     say(format!(
@@ -137,7 +170,7 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let mut resolved = cfg.clone();
     resolved.policy = pc.clone();
     let about = json!({
-        "demos": { "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
+        "demos": { "source": source, "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
         "bc": report,
     });
     rundir::write_info(

@@ -14,6 +14,9 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
         "metaworld-mt10" => Ok(Box::new(envs::BridgeSuite::metaworld_mt10(
             cfg.bridge.clone(),
         )?)),
+        other if envs::bridge::libero::benchmark_of(other).is_some() => Ok(Box::new(
+            envs::BridgeSuite::libero(other, cfg.bridge.clone(), &cfg.libero)?,
+        )),
         "robomimic-can" => Ok(Box::new(envs::BridgeSuite::robomimic_can(
             cfg.bridge.clone(),
         )?)),
@@ -49,7 +52,8 @@ pub fn build_suite(cfg: &SuiteConfig) -> Result<Box<dyn Suite>> {
             "suite.name",
             format!(
                 "unknown suite {other:?} (known: builtin, metaworld-mt10, kitchen-complete, \
-                 kitchen-partial, kitchen-mixed, robomimic-can, {}, gym:<EnvId>[,<EnvId>…])",
+                 kitchen-partial, kitchen-mixed, robomimic-can, libero-10, libero-spatial, \
+                 libero-object, libero-goal, libero-90, {}, gym:<EnvId>[,<EnvId>…])",
                 mujoco_names()
             ),
         )),

@@ -1,46 +1,62 @@
-//! Shared by the envs integration tests: where the Meta-World venv's Python is, and the
-//! observe and step calls the tests make.
+//! Shared by the envs integration tests: where the venvs' Pythons are (Meta-World, LIBERO,
+//! gymnasium's MuJoCo envs), and the observe and step calls the tests make.
 
 use std::path::PathBuf;
 
 use envs::{EnvError, StepOut, VecEnv};
 
-/// `$FLOWGATE_METAWORLD_PYTHON`, else `<workspace>/.venv-metaworld/bin/python`; panics with
-/// the fix when it is missing (these tests never skip).
-#[allow(dead_code)]
-pub fn python() -> PathBuf {
-    let p = std::env::var_os("FLOWGATE_METAWORLD_PYTHON")
+/// `$var`, else `<workspace>/<venv>/bin/python`; panics with the set-up script to run when it
+/// is missing (these tests never skip: `scripts/test.sh` installs every venv).
+fn venv_python(var: &str, venv: &str, what: &str, setup: &str) -> PathBuf {
+    let p = std::env::var_os(var)
         .filter(|p| !p.is_empty())
         .map(PathBuf::from)
         .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-metaworld/bin/python")
+            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("../..")
+                .join(venv)
+                .join("bin/python")
         });
     assert!(
         p.exists(),
-        "the bridge tests need the Meta-World venv's Python at {} (run scripts/setup-metaworld.sh \
-         or set FLOWGATE_METAWORLD_PYTHON)",
+        "{what} {} (run {setup} or set {var})",
         p.display()
     );
     p
 }
 
-/// `$FLOWGATE_MUJOCO_PYTHON`, else `<workspace>/.venv-mujoco/bin/python` (gymnasium's MuJoCo
-/// envs, the locomotion oracle); panics with the fix when it is missing (never skips).
+/// The Meta-World venv's Python (`$FLOWGATE_METAWORLD_PYTHON`, else `.venv-metaworld`).
+#[allow(dead_code)]
+pub fn python() -> PathBuf {
+    venv_python(
+        "FLOWGATE_METAWORLD_PYTHON",
+        ".venv-metaworld",
+        "the bridge tests need the Meta-World venv's Python at",
+        "scripts/setup-metaworld.sh",
+    )
+}
+
+/// The LIBERO venv's Python (`$FLOWGATE_LIBERO_PYTHON`, else `.venv-libero`).
+#[allow(dead_code)]
+pub fn libero_python() -> PathBuf {
+    venv_python(
+        "FLOWGATE_LIBERO_PYTHON",
+        ".venv-libero",
+        "the LIBERO tests need the LIBERO venv's Python at",
+        "scripts/setup-libero.sh",
+    )
+}
+
+/// gymnasium's MuJoCo envs, the locomotion oracle (`$FLOWGATE_MUJOCO_PYTHON`, else
+/// `.venv-mujoco`).
 #[allow(dead_code)]
 pub fn mujoco_python() -> PathBuf {
-    let p = std::env::var_os("FLOWGATE_MUJOCO_PYTHON")
-        .filter(|p| !p.is_empty())
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-mujoco/bin/python")
-        });
-    assert!(
-        p.exists(),
-        "gymnasium's MuJoCo envs are needed at {} (run scripts/setup-mujoco.sh or set \
-         FLOWGATE_MUJOCO_PYTHON)",
-        p.display()
-    );
-    p
+    venv_python(
+        "FLOWGATE_MUJOCO_PYTHON",
+        ".venv-mujoco",
+        "gymnasium's MuJoCo envs are needed at",
+        "scripts/setup-mujoco.sh",
+    )
 }
 
 /// The folder of the tests' own gymnasium envs (`flowgate_test_envs.py`).

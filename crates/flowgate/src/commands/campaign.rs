@@ -182,37 +182,51 @@ impl Timings {
     }
 }
 
-/// The campaign's report: every run and the pretrained weights' repeat scans, labelled by arm,
-/// in the file's arm order, with where the runs came from and the wall time so far.
+/// The campaign's report: every run (of every family) and the pretrained weights' repeat scans,
+/// labelled by arm, in the file's arm order, with where the runs came from and the wall time so
+/// far. A campaign with families adds the return-valued section.
 fn campaign_report(
-    plan: &Plan,
-    summary: &::campaign::Summary,
+    file: &CampaignFile,
+    plans: &[Plan],
+    summaries: &[::campaign::Summary],
     timings: &Timings,
     origin: &str,
     executor: &str,
 ) -> Result<super::report::Written> {
-    let labels: BTreeMap<String, String> = plan
-        .runs
+    let plan = &plans[0];
+    let returns = !file.families.is_empty();
+    let runs: Vec<&::campaign::RunPlan> = plans.iter().flat_map(|p| &p.runs).collect();
+    let labels: BTreeMap<String, String> = runs
         .iter()
         .map(|r| (r.name.clone(), r.arm.clone()))
         .collect();
-    let notes = vec![
+    let finished: usize = summaries.iter().map(|s| s.finished.len()).sum();
+    let seconds: f64 = summaries.iter().map(|s| s.seconds).sum();
+    let mut notes = vec![
         format!("campaign `{}` from {origin}", plan.file.name),
         format!(
-            "{} runs ({} finished), {} iterations each, a canonical scan every {}; repeat-scan \
+            "{} runs ({finished} finished), {} iterations each, a canonical scan every {}; repeat-scan \
              noise seeds {:?}",
-            plan.runs.len(),
-            summary.finished.len(),
+            runs.len(),
             plan.file.iterations,
             plan.file.scan_every,
             plan.file.repeats.noise_seeds
         ),
         format!(
-            "{} (this one {:.0} s, {executor} executor; `timings.jsonl` in the output root)",
+            "{} (this one {seconds:.0} s, {executor} executor; `timings.jsonl` in the output root)",
             timings.describe(),
-            summary.seconds
         ),
     ];
+    if returns {
+        notes.push(format!(
+            "families: {}",
+            file.families
+                .iter()
+                .map(|f| format!("{} ({})", f.name, f.suite))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
     let opts = ReportOptions {
         title: format!("flowgate campaign `{}`", plan.file.name),
         arm_order: plan.file.arms.iter().map(|a| a.name.clone()).collect(),
@@ -222,11 +236,14 @@ fn campaign_report(
             plan.file.iterations,
             "the campaign's iterations",
         )),
+        returns,
         ..ReportOptions::default()
     };
     let mut inputs = vec![plan.runs_dir()];
-    if plan.pretrained.join("scans").is_dir() {
-        inputs.push(plan.pretrained.clone());
+    for p in plans {
+        if p.pretrained.join("scans").is_dir() {
+            inputs.push(p.pretrained.clone());
+        }
     }
     super::report::write_report(
         &inputs,
@@ -238,38 +255,24 @@ fn campaign_report(
     )
 }
 
-pub fn run(a: CampaignArgs) -> Result<()> {
-    let (file, dir, origin) = match (&a.file, &a.preset) {
-        (Some(f), _) => (
-            CampaignFile::read(f)?,
-            f.parent().map(|d| d.to_path_buf()),
-            f.display().to_string(),
-        ),
-        (None, Some(name)) => (CampaignFile::preset(name)?, None, format!("preset {name}")),
-        (None, None) => bail!("give a campaign FILE or --preset NAME"),
-    };
-    let plan = Plan::new(file, dir.as_deref(), a.out.as_deref())?;
-    if a.plan {
-        return print_plan(&plan);
-    }
-    let bin = std::env::current_exe().context("locating the flowgate executable")?;
-    // A SIGTERM or SIGINT from here on stops the running processes at their next safe point and
-    // waits for them; a second one ends the campaign at once (its processes die with it).
-    let stop =
-        train::stop::StopSignal::install().context("installing the SIGTERM/SIGINT handlers")?;
-    let executor = a
-        .executor
-        .clone()
-        .unwrap_or_else(|| plan.file.executor.kind.clone());
-    let started_unix = record_start(&plan)?;
+/// Runs one plan (a campaign, or one family of it) and records its invocation in
+/// `timings.jsonl`. A stop signal ends the process here, once every child has stopped.
+fn run_plan(
+    plan: &Plan,
+    a: &CampaignArgs,
+    bin: &std::path::Path,
+    stop: &train::stop::StopSignal,
+    executor: &str,
+) -> Result<(::campaign::Summary, Timings)> {
+    let started_unix = record_start(plan)?;
     let summary = ::campaign::run(
-        &plan,
+        plan,
         &::campaign::Options {
             executor: a.executor.clone(),
             jobs: a.jobs,
-            bin,
+            bin: bin.to_path_buf(),
             show: !a.quiet,
-            stop,
+            stop: stop.clone(),
         },
     );
     let summary = match summary {
@@ -282,15 +285,57 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         Err(e) => {
             // Refused before or during its work (a held lock, a config conflict): not a killed run.
             let _ = append_timing(
-                &plan,
+                plan,
                 serde_json::json!({"event": "aborted", "started_unix": started_unix}),
             );
             return Err(e.into());
         }
     };
-    let timings = record_time(&plan, &summary, &executor, started_unix)?;
-    print!("{}", summary.to_text());
-    let report = campaign_report(&plan, &summary, &timings, &origin, &executor);
+    let timings = record_time(plan, &summary, executor, started_unix)?;
+    Ok((summary, timings))
+}
+
+pub fn run(a: CampaignArgs) -> Result<()> {
+    let (file, dir, origin) = match (&a.file, &a.preset) {
+        (Some(f), _) => (
+            CampaignFile::read(f)?,
+            f.parent().map(|d| d.to_path_buf()),
+            f.display().to_string(),
+        ),
+        (None, Some(name)) => (CampaignFile::preset(name)?, None, format!("preset {name}")),
+        (None, None) => bail!("give a campaign FILE or --preset NAME"),
+    };
+    // A campaign with [[families]] runs as one one-suite campaign per family, sharing the output
+    // root and one report (campaign::families).
+    let plans = ::campaign::families::expand(&file)
+        .into_iter()
+        .map(|f| Plan::new(f, dir.as_deref(), a.out.as_deref()))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    if a.plan {
+        return plans.iter().try_for_each(print_plan);
+    }
+    let bin = std::env::current_exe().context("locating the flowgate executable")?;
+    // A SIGTERM or SIGINT from here on stops the running processes at their next safe point and
+    // waits for them; a second one ends the campaign at once (its processes die with it).
+    let stop =
+        train::stop::StopSignal::install().context("installing the SIGTERM/SIGINT handlers")?;
+    let executor = a
+        .executor
+        .clone()
+        .unwrap_or_else(|| plans[0].file.executor.kind.clone());
+    let mut summaries = Vec::new();
+    let mut timings = None;
+    for plan in &plans {
+        let (summary, t) = run_plan(plan, &a, &bin, &stop, &executor)?;
+        if let Some(f) = &plan.file.family {
+            println!("family {f}:");
+        }
+        print!("{}", summary.to_text());
+        summaries.push(summary);
+        timings = Some(t);
+    }
+    let timings = timings.expect("a campaign has at least one plan");
+    let report = campaign_report(&file, &plans, &summaries, &timings, &origin, &executor);
     match &report {
         Ok(w) => println!(
             "report: {} and report.html ({} figures)",
@@ -299,16 +344,16 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         ),
         Err(e) => eprintln!("error: the report could not be made: {e:#}"),
     }
-    if !summary.failures.is_empty() {
+    let failures: Vec<&str> = summaries
+        .iter()
+        .flat_map(|s| &s.failures)
+        .map(|f| f.name.as_str())
+        .collect();
+    if !failures.is_empty() {
         bail!(
             "{} of the campaign's jobs failed: {}",
-            summary.failures.len(),
-            summary
-                .failures
-                .iter()
-                .map(|f| f.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            failures.len(),
+            failures.join(", ")
         );
     }
     report.map(|_| ())

@@ -98,8 +98,9 @@ impl Trainer {
         // 4. PPO: `ppo.epochs` optimizer steps, each over the whole batch.
         let up = self.ppo_update(&batch)?;
         let update = clock.lap();
-        // 5. The record. The arm's diagnostics belong to this iteration: taken before the
-        //    checkpoint stores the arm.
+        // 5. The record. The arm hears the mean σ its samples were collected with (the
+        //    learned-noise warm-up takes its constant from it); its diagnostics, taken after
+        //    that, belong to this iteration and are taken before the checkpoint stores the arm.
         let mut rec = record::iteration_log(record::Iteration {
             iteration: it,
             buffers: &buffers,
@@ -108,7 +109,7 @@ impl Trainer {
             episodes: &episodes,
             slot_tasks: &self.state.collector.slot_tasks,
             tasks: self.suite.spec().tasks.len(),
-            arm: self.state.arm.take_log(),
+            arm: serde_json::Map::new(),
             seconds: PhaseSeconds {
                 rollout,
                 arm_update,
@@ -116,6 +117,13 @@ impl Trainer {
                 ..PhaseSeconds::default()
             },
         });
+        let arm = &mut self.state.arm;
+        arm.applied_sigma(it, rec.sigma_mean)
+            .map_err(|e| TrainError::Run {
+                op: "arm warm-up",
+                reason: e.to_string(),
+            })?;
+        rec.arm = arm.take_log();
         self.state.iteration += 1;
         // 6. The new weights' scan and checkpoint when due, with the record written between.
         let scan = self.persist(&mut rec)?;
