@@ -120,7 +120,7 @@ fn a_killed_campaign_takes_its_train_children_with_it() {
         panic!("children outlived the campaign: {left:?} (were {children:?})");
     }
     // An immediate rerun is the only writer of each run: no interleaved log.
-    let mut c = spawn_campaign(root);
+    let c = spawn_campaign(root);
     train_children(root, 2);
     signal(c.id(), "TERM");
     let o = c.wait_with_output().unwrap();

@@ -1,5 +1,7 @@
 //! Helpers shared by the flowgate integration tests: run the built binary in a directory, and
 //! read what it said.
+// Each test binary compiles this module and uses part of it.
+#![allow(dead_code)]
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -31,7 +33,6 @@ pub fn ok(o: &Output) -> String {
 
 /// The iterations of a run's `log.jsonl`, in file order (lines that do not parse are skipped: a
 /// killed writer may leave a partial last line).
-#[allow(dead_code)] // not every test binary reads logs
 pub fn logged(run: &Path) -> Vec<u64> {
     std::fs::read_to_string(run.join("log.jsonl"))
         .unwrap_or_default()
