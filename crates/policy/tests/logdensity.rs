@@ -169,15 +169,33 @@ fn shortcut_flow_log_densities_replay_like_the_reflow_ones() {
     let (_vs, p, obs, instr, noise) = setup_of(LogProbMode::Joint, 13, FlowKind::Shortcut);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
     let s = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
         .unwrap();
     let blocked = p
-        .replay_blocked(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .replay_blocked(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&blocked.logprob));
     assert_eq!(bits(&s.value), bits(&blocked.value));
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     let ratio = (&e.logprob - &s.logprob).exp();
     let dev = (ratio - 1.0).abs().max().double_value(&[]);
