@@ -246,9 +246,10 @@ fn a_second_signal_stops_train_at_once() {
     let x = d.path().join("x");
     let t = train_out(&pre, &x, &iterations(40)).spawn().unwrap();
     wait_for("the first log line", || !logged(&x).is_empty());
-    // Two different signals: two pending SIGTERMs would merge into one.
+    // Two different signals (two pending SIGTERMs would merge into one), back to back: a
+    // release build's tiny iteration can reach its safe point within 100 ms, which would make
+    // this a test of the first signal alone.
     signal(&t, "TERM");
-    std::thread::sleep(Duration::from_millis(100));
     signal(&t, "INT");
     let o = t.wait_with_output().unwrap();
     let said = text(&o);
