@@ -6,7 +6,7 @@
 //! The crate owns the arms: the [`Arm`] trait the rollout calls, [`ArmKind`] and [`ArmConfig`]
 //! (adding an arm is a variant there plus its module), and what each arm saves. It depends only on
 //! `policy` (for [`policy::Sigma`] and tensors) and must not depend on `envs` or `train`: an arm
-//! never sees a task label.
+//! never sees which benchmark problem a slot is bound to.
 //!
 //! - [`Fixed`] (F) and [`Learned`] (R) in [`arm`];
 //! - the uncertainty-gated controller (K), [`Controller`] in [`controller`]. Its rule is alone in
