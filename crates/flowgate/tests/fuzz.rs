@@ -381,8 +381,8 @@ fn fuzz_run_configurations_and_campaign_files() {
         // The same text as `--set` overrides, one per line.
         let sets: Vec<String> = text.lines().map(str::to_string).collect();
         let overridden = train::Config::resolve(None, &sets);
-        let planned = train::campaign::file::CampaignFile::parse(text, "fuzz.toml")
-            .and_then(|f| train::campaign::plan::Plan::new(f, None, Some(out.path())));
+        let planned = campaign::file::CampaignFile::parse(text, "fuzz.toml")
+            .and_then(|f| campaign::plan::Plan::new(f, None, Some(out.path())));
         resolved.is_ok() || overridden.is_ok() || planned.is_ok()
     });
 }

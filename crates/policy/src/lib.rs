@@ -1,4 +1,10 @@
-//! The flow-matching policy of flowgate (paper §3.1), over libtorch through `tch`.
+//! The flow-matching policy of flowgate (paper §3.1; docs/training.md), over libtorch through
+//! `tch`.
+//!
+//! It owns the model and its sampler — the policy's tensors, Flow-SDE sampling with exact
+//! log-densities, the noise level [`Sigma`] that arms hand it — and the optimizer; it depends on
+//! no other crate of the workspace (no environments, no arms, no run directories). See
+//! docs/architecture.md for the map.
 //!
 //! - [`sde`]: the grid, the ODE step and the Flow-SDE Gaussian transition with its log-density.
 //! - [`FlowPolicy`]: instruction-conditioned velocity field ([`net::VelocityNet`], an MLP to
@@ -20,6 +26,7 @@ pub mod optim;
 pub mod policy;
 pub mod sde;
 pub mod shortcut;
+pub mod sigma;
 pub mod weights;
 
 pub use config::{FlowKind, LogProbMode, NoiseHeadConfig, PolicyConfig, ShortcutConfig};
@@ -29,4 +36,5 @@ pub use config::{FlowKind, LogProbMode, NoiseHeadConfig, PolicyConfig, ShortcutC
 /// (`s2`: the hoisted first layer and the affine step form of issue 14).
 pub const SAMPLER_REVISION: &str = "s2";
 pub use error::{PolicyError, Result};
-pub use policy::{Evaluation, FlowPolicy, Sample, Sigma};
+pub use policy::{Evaluation, FlowPolicy, Sample};
+pub use sigma::Sigma;

@@ -17,14 +17,7 @@ use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
 use crate::sde::{gaussian_logp, ode_step, Grid, StepTable};
 use crate::shortcut::{self, ShortcutVelocity};
-
-/// Where the per-row, per-step noise level comes from.
-pub enum Sigma<'a> {
-    /// One σ per row (`[B]`), the same at every denoising step (arms F and K).
-    PerRow(&'a Tensor),
-    /// σ per row and step from the learned noise head (arm R), with gradient.
-    Learned,
-}
+use crate::sigma::Sigma;
 
 /// A sampled action chunk with everything needed to recompute its log-density.
 #[derive(Debug)]
@@ -468,7 +461,7 @@ impl FlowPolicy {
         &self,
         obs: &Tensor,
         instr: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample> {
@@ -477,10 +470,10 @@ impl FlowPolicy {
             obs,
             instr,
             noise,
-            &sigma,
+            sigma,
             stoch_step,
         )?;
-        let o = tch::no_grad(|| self.blocked(obs, instr, &sigma, &mask, ChainInput::Draw(noise)));
+        let o = tch::no_grad(|| self.blocked(obs, instr, sigma, &mask, ChainInput::Draw(noise)));
         let (chain, e) = o.split();
         Ok(Sample {
             chain,
@@ -501,7 +494,7 @@ impl FlowPolicy {
         obs: &Tensor,
         instr: &Tensor,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
         let (b, mask) = self.check_chain_inputs(
@@ -509,14 +502,14 @@ impl FlowPolicy {
             obs,
             instr,
             chain,
-            &sigma,
+            sigma,
             stoch_step,
         )?;
         let c = &self.cfg;
         let k = c.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
-        let rows = match &sigma {
-            Sigma::PerRow(s) => Some(*s),
+        let rows = match sigma {
+            Sigma::PerRow(s) => Some(s),
             Sigma::Learned => None,
         };
         let sigma = self.step_sigma(&prefix, rows, &mask);
@@ -547,7 +540,7 @@ impl FlowPolicy {
         obs: &Tensor,
         instr: &Tensor,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
         let (_, mask) = self.check_chain_inputs(
@@ -559,10 +552,10 @@ impl FlowPolicy {
             obs,
             instr,
             chain,
-            &sigma,
+            sigma,
             stoch_step,
         )?;
-        let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Replay(chain));
+        let o = self.blocked(obs, instr, sigma, &mask, ChainInput::Replay(chain));
         Ok(o.split().1)
     }
 

@@ -6,29 +6,29 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, TrainError};
+use crate::error::{CampaignError, Result};
 
 /// Presets shipped with flowgate, resolvable by name (`flowgate campaign --preset quick`).
 pub const PRESETS: &[(&str, &str)] = &[
     (
         "quick",
-        include_str!("../../../../configs/campaigns/quick.toml"),
+        include_str!("../../../configs/campaigns/quick.toml"),
     ),
     (
         "paper",
-        include_str!("../../../../configs/campaigns/paper.toml"),
+        include_str!("../../../configs/campaigns/paper.toml"),
     ),
     (
         "reinflow-gym",
-        include_str!("../../../../configs/campaigns/reinflow-gym.toml"),
+        include_str!("../../../configs/campaigns/reinflow-gym.toml"),
     ),
     (
         "reinflow-gym-quick",
-        include_str!("../../../../configs/campaigns/reinflow-gym-quick.toml"),
+        include_str!("../../../configs/campaigns/reinflow-gym-quick.toml"),
     ),
     (
         "libero10-paper",
-        include_str!("../../../../configs/campaigns/libero10-paper.toml"),
+        include_str!("../../../configs/campaigns/libero10-paper.toml"),
     ),
 ];
 
@@ -176,11 +176,11 @@ pub struct CampaignFile {
     pub repeats: RepeatsSection,
     #[serde(default)]
     pub executor: ExecutorSection,
-    /// Several tasks, each run with every arm and seed ([`super::families`]); empty = the one
+    /// Several tasks, each run with every arm and seed ([`crate::families`]); empty = the one
     /// suite above.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub families: Vec<super::families::FamilySection>,
-    /// Set by [`super::families::expand`] on the one-family campaign it derives: prefixes the
+    pub families: Vec<crate::families::FamilySection>,
+    /// Set by [`crate::families::expand`] on the one-family campaign it derives: prefixes the
     /// run names and names the pretrained directory. Never read from a file.
     #[serde(skip)]
     pub family: Option<String>,
@@ -219,16 +219,16 @@ impl CampaignFile {
     /// Parses a campaign; `origin` names it in errors.
     pub fn parse(text: &str, origin: &str) -> Result<CampaignFile> {
         let c: CampaignFile =
-            toml::from_str(text).map_err(|e| crate::config::toml_error(origin, text, e))?;
+            toml::from_str(text).map_err(|e| train::config::toml_error(origin, text, e))?;
         c.validate(origin)?;
         Ok(c)
     }
 
     /// Reads and parses a campaign file.
     pub fn read(path: &Path) -> Result<CampaignFile> {
-        let text = std::fs::read_to_string(path).map_err(TrainError::io(path))?;
+        let text = std::fs::read_to_string(path).map_err(CampaignError::io(path))?;
         if text.trim().is_empty() {
-            return Err(TrainError::File {
+            return Err(CampaignError::File {
                 path: path.into(),
                 reason: "campaign file is empty".into(),
             });
@@ -239,7 +239,7 @@ impl CampaignFile {
     /// A shipped preset by name.
     pub fn preset(name: &str) -> Result<CampaignFile> {
         let (_, text) = PRESETS.iter().find(|(n, _)| *n == name).ok_or_else(|| {
-            TrainError::config(
+            CampaignError::config(
                 "--preset",
                 format!(
                     "no preset {name:?}; the presets are {}",
@@ -253,7 +253,7 @@ impl CampaignFile {
     /// Checks that every value makes sense, naming the key.
     pub fn validate(&self, origin: &str) -> Result<()> {
         let err =
-            |key: &str, reason: String| TrainError::config(format!("{origin}: {key}"), reason);
+            |key: &str, reason: String| CampaignError::config(format!("{origin}: {key}"), reason);
         if !valid_name(&self.name) {
             return Err(err(
                 "name",
@@ -272,7 +272,28 @@ impl CampaignFile {
         if self.arms.is_empty() {
             return Err(err("arms", "a campaign needs at least one arm".into()));
         }
-        super::families::validate(self, origin)?;
+        crate::families::validate(self, origin)?;
+        self.validate_arms(origin)?;
+        for o in &self.base.set {
+            check_override(o, &format!("{origin}: base.set"))?;
+        }
+        if self.suite.is_some() {
+            let sets = self.base.set.iter().chain(&self.pretrained.set);
+            let sets = sets.chain(self.arms.iter().flat_map(|a| &a.set));
+            if let Some(o) = sets.into_iter().find(|o| key_of(o) == "suite.name") {
+                return Err(err(
+                    "suite",
+                    format!("the campaign names its suite, so {o:?} would contradict it"),
+                ));
+            }
+        }
+        self.validate_sections(origin)
+    }
+
+    /// The `[[arms]]`: names, seeds, overrides.
+    fn validate_arms(&self, origin: &str) -> Result<()> {
+        let err =
+            |key: &str, reason: String| CampaignError::config(format!("{origin}: {key}"), reason);
         let mut names: Vec<&str> = Vec::new();
         for (i, a) in self.arms.iter().enumerate() {
             let k = format!("arms[{i}]");
@@ -312,19 +333,13 @@ impl CampaignFile {
                 check_override(o, &format!("{origin}: {k}.set"))?;
             }
         }
-        for o in &self.base.set {
-            check_override(o, &format!("{origin}: base.set"))?;
-        }
-        if self.suite.is_some() {
-            let sets = self.base.set.iter().chain(&self.pretrained.set);
-            let sets = sets.chain(self.arms.iter().flat_map(|a| &a.set));
-            if let Some(o) = sets.into_iter().find(|o| key_of(o) == "suite.name") {
-                return Err(err(
-                    "suite",
-                    format!("the campaign names its suite, so {o:?} would contradict it"),
-                ));
-            }
-        }
+        Ok(())
+    }
+
+    /// `[pretrained]`, `[repeats]` and `[executor]`.
+    fn validate_sections(&self, origin: &str) -> Result<()> {
+        let err =
+            |key: &str, reason: String| CampaignError::config(format!("{origin}: {key}"), reason);
         for o in &self.pretrained.set {
             if !o.contains('=') {
                 return Err(err("pretrained.set", format!("{o:?} is not key=value")));
@@ -389,11 +404,14 @@ impl CampaignFile {
 
 fn check_override(o: &str, key: &str) -> Result<()> {
     if !o.contains('=') {
-        return Err(TrainError::config(key, format!("{o:?} is not key=value")));
+        return Err(CampaignError::config(
+            key,
+            format!("{o:?} is not key=value"),
+        ));
     }
     let k = key_of(o);
     if OWNED_KEYS.contains(&k) {
-        return Err(TrainError::config(
+        return Err(CampaignError::config(
             key,
             format!(
                 "{o:?}: {k} is set by the campaign itself (its `seeds`, `iterations` and \
@@ -455,7 +473,7 @@ seeds = [1]
             c.base_sets(),
             vec!["suite.name=\"gym:Pendulum-v1\"".to_string()]
         );
-        let cfg = crate::config::Config::resolve(None, &c.base_sets()).unwrap();
+        let cfg = train::Config::resolve(None, &c.base_sets()).unwrap();
         assert_eq!(cfg.suite.name, "gym:Pendulum-v1");
         assert!(CampaignFile::parse(MIN, "t.toml")
             .unwrap()
