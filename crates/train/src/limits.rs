@@ -58,6 +58,7 @@ pub const SIZE_LIMITS: &[(&str, u64)] = &[
     ("rollout.accumulation", 1024),
     ("ppo.epochs", 10_000),
     ("ppo.micro_batch", 1 << 20),
+    ("arm.learned_warmup", 10_000_000),
     ("arm.controller.novelty_min_count", 1 << 40),
     ("arm.controller.competence_warmup", 10_000_000),
     ("arm.controller.rnd_hidden", 65_536),
