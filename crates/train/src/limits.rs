@@ -26,7 +26,6 @@ pub const SIZE_LIMITS: &[(&str, u64)] = &[
     // Frames are also checked by their suites ([8, 1024] pixels); these keep the rule that
     // every integer key has a bound.
     ("suite.builtin.image_size[]", 1024),
-    ("suite.libero.tasks[]", 1024),
     ("suite.libero.image_size[]", 1024),
     ("suite.libero.settle_steps", 100_000),
     ("suite.robomimic.image_size[]", 1024),
@@ -46,6 +45,8 @@ pub const SIZE_LIMITS: &[(&str, u64)] = &[
     ("policy.noise.hidden", 65_536),
     ("policy.noise.step_embed", 65_536),
     ("policy.block_rows", 65_536),
+    ("policy.shortcut.levels", 16),
+    ("policy.shortcut.td_dim", 65_536),
     ("bc.demos_per_task", 1_000_000),
     ("bc.demos_override.*", 1_000_000),
     ("bc.epochs", 1_000_000),
@@ -67,6 +68,14 @@ pub const SIZE_LIMITS: &[(&str, u64)] = &[
     ("arm.controller.ensemble_size", 1024),
     ("arm.controller.ensemble_epochs", 1_000_000),
     ("arm.controller.ensemble_batch", 1 << 20),
+    ("teacher.hidden[]", 65_536),
+    ("teacher.envs", 4096),
+    ("teacher.steps", 1_000_000),
+    ("teacher.epochs", 10_000),
+    ("teacher.minibatches", 1 << 20),
+    ("teacher.max_steps", 1 << 40),
+    ("teacher.eval_episodes", 1_000_000),
+    ("teacher.rollout_episodes", 1_000_000),
     ("run.iterations", 10_000_000),
     ("run.scan_every", 10_000_000),
     ("run.checkpoint_every", 10_000_000),
@@ -80,6 +89,7 @@ pub const SEED_KEYS: &[&str] = &[
     "scan.scan_seed",
     "scan.noise_seed",
     "suite.bridge.variation_seed",
+    "teacher.rollout_seed",
 ];
 
 /// The bound of `key` (a dotted key as [`SIZE_LIMITS`] spells it).
