@@ -3,7 +3,6 @@
 //! answer), within a deadline — a hang is a failure, not a wait. Each test is named after the
 //! bug it pins.
 
-#[allow(dead_code)] // each test binary uses its own part of the helpers
 mod common;
 
 use std::path::{Path, PathBuf};
