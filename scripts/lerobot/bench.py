@@ -5,12 +5,14 @@ Rust benchmark wrote, and writes the per-repetition seconds and the last chunk.
 
 Usage: .venv-lerobot/bin/python scripts/lerobot/bench.py --dir DIR --inputs IN.safetensors
        --out OUT.safetensors --threads N --reps R --dtype fp32|bf16
+--mode update: one PPO update of the stored chains in the inputs (see `update`).
 bf16 is LeRobot's mixed setting: the VLM and the expert in bfloat16 (as `load_vlm_weights` loads
 them), the small projections in fp32 (their fp32 inputs would not run against bf16 weights).
 """
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -58,16 +60,23 @@ def main():
                 times.append(time.perf_counter() - t0)
     else:
         out = update(m, args, x, a.reps, times)
-    save_file({"actions": out.float().contiguous()}, a.out,
+    save_file({"actions" if a.mode == "sample" else "logprob": out.float().contiguous()}, a.out,
               metadata={"seconds": json.dumps(times[1:]), "warmup": str(times[0])})
 
 
 def update(m, args, x, reps, times):
-    """One update's geometry: the prefix once with gradients where parameters train (the
-    state projection), then K expert steps through a fresh cache, one backward."""
+    """One PPO update of the stored chains (`VlaPolicy::evaluate` + the clipped surrogate on the
+    Rust side): the prefix once with gradients where parameters train, then for each of the K
+    steps v(x_i, t_i) through the cache (LeRobot's `denoise_step`), the Flow-SDE mean
+    alpha*x + beta*v with the coefficients the Rust side wrote, the Gaussian log-density of
+    x_{i+1} over the executed slice, r = exp(log pi - log pi_old) with pi_old this forward,
+    the clipped surrogate, one backward. Returns log pi of the chains."""
     from lerobot.policies.common.vla_utils import make_att_2d_masks
 
+    chain, alpha, beta, std, adv = x["chain"], x["alpha"], x["beta"], x["std"], x["adv"]
     k = m.config.num_steps
+    h, d = int(x["exec_steps"].item()), int(x["act_dim"].item())
+    half_log_2pi = 0.5 * math.log(2 * math.pi)
     for _ in range(reps + 1):
         m.zero_grad(set_to_none=True)
         t0 = time.perf_counter()
@@ -77,17 +86,21 @@ def update(m, args, x, reps, times):
         _, kv = m.vlm_with_expert.forward(attention_mask=att2d, position_ids=pos,
                                           past_key_values=None, inputs_embeds=[embs, None],
                                           use_cache=True)
-        xt = x["noise"]
-        total = 0.0
+        logp = 0.0
         for i in range(k):
-            t = torch.full((xt.shape[0],), 1.0 - i / k)
-            # A fresh view of the prefix per step: denoise_step crops the cache in place.
-            v = m.denoise_step(prefix_pad_masks=pads, past_key_values=kv, x_t=xt, timestep=t)
-            total = total + v.float().square().mean()
-            xt = (xt - v.detach() / k).detach()
-        total.backward()
+            xi = chain[:, i]
+            t = torch.full((xi.shape[0],), 1.0 + i * (-1.0 / k))
+            v = m.denoise_step(prefix_pad_masks=pads, past_key_values=kv, x_t=xi, timestep=t)
+            col = lambda c: c[:, i].view(-1, 1, 1)
+            mean = v.float() * col(beta) + xi * col(alpha)
+            z = (chain[:, i + 1, :h, :d] - mean[:, :h, :d]) / col(std)
+            per = z.square() * -0.5 - col(std).log() - half_log_2pi
+            logp = logp + per.sum(dim=(1, 2))
+        ratio = (logp - logp.detach()).exp()
+        loss = -torch.minimum(ratio * adv, ratio.clamp(0.8, 1.2) * adv).mean()
+        loss.backward()
         times.append(time.perf_counter() - t0)
-    return v.detach()
+    return logp.detach()
 
 
 if __name__ == "__main__":

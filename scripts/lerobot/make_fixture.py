@@ -14,7 +14,7 @@ checked against:
                  without the cache, the flow-matching loss for given noise and time, the
                  unnormalised chunk)
 
-Usage: .venv-lerobot/bin/python scripts/lerobot/make_fixture.py --out DIR [--variant tiny|default]
+Usage: .venv-lerobot/bin/python scripts/lerobot/make_fixture.py --out DIR [--variant tiny|small|default]
        [--weights-only] (the default variant is for the benchmark: ~1.8 GB, no fixture tensors)
 Same arguments, same bytes (fixed seeds, one thread).
 """
@@ -55,6 +55,18 @@ VARIANTS = {
         vision=dict(hidden_size=768, num_hidden_layers=12, num_attention_heads=12,
                     intermediate_size=3072, image_size=512, patch_size=16),
         scale_factor=4, policy=dict(), state_dim=8, action_dim=7,
+    ),
+    # The update benchmark's size on a small CPU: the full widths (text 960/15/5/64/2560, SigLIP
+    # 768/12/3072/patch 16), 4 text layers kept and 4 expert layers, 2 SigLIP layers, 256² images
+    # (16 tokens per image), a 4096-token vocabulary.
+    "small": dict(
+        text=dict(hidden_size=960, num_hidden_layers=4, num_attention_heads=15,
+                  num_key_value_heads=5, head_dim=64, intermediate_size=2560,
+                  vocab_size=4096, rms_norm_eps=1e-5),
+        vision=dict(hidden_size=768, num_hidden_layers=2, num_attention_heads=12,
+                    intermediate_size=3072, image_size=256, patch_size=16),
+        scale_factor=4, policy=dict(resize_imgs_with_padding=(256, 256), num_vlm_layers=4), state_dim=8,
+        action_dim=7,
     ),
     # crates/smolvla's SmolVlaConfig::tiny (keep the two in step).
     "tiny": dict(

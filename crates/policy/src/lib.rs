@@ -4,10 +4,14 @@
 //! - [`FlowPolicy`]: instruction-conditioned velocity field ([`net::VelocityNet`], an MLP to
 //!   start), value head on detached features, learned noise head, `sample` over a fixed row-block
 //!   geometry, `evaluate` replaying stored chains as one pass, and the behaviour-cloning loss.
+//! - [`agent::ChunkPolicy`]: what the trainer calls on any policy class (this one, SmolVLA);
+//!   [`chain`]: the step masks, σ and log-densities every class shares.
 //! - [`weights`]: safetensors I/O with stable tensor names.
 //! - [`optim`]: AdamW with saveable state, in the three precision regimes.
 //!
 //! All initial values and all sampling noise come from generators the caller passes in.
+pub mod agent;
+pub mod chain;
 pub mod config;
 pub mod error;
 pub mod heads;
@@ -26,4 +30,5 @@ pub use config::{LogProbMode, NoiseHeadConfig, PolicyConfig};
 /// (`s2`: the hoisted first layer and the affine step form of issue 14).
 pub const SAMPLER_REVISION: &str = "s2";
 pub use error::{PolicyError, Result};
+pub use agent::{ChainGeometry, ChunkPolicy, Observation};
 pub use policy::{Evaluation, FlowPolicy, Sample, Sigma};

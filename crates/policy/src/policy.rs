@@ -9,21 +9,16 @@
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Kind, Tensor};
 
-use crate::config::{LogProbMode, PolicyConfig};
+use crate::chain::{pad_rows, step_logprob, step_mask, step_sigma, Mask};
+use crate::config::PolicyConfig;
 use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::{NoiseHead, ValueHead};
 use crate::instr::InstructionEncoder;
 use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
-use crate::sde::{gaussian_logp, ode_step, Grid, StepTable};
+use crate::sde::{ode_step, Grid, StepTable};
 
-/// Where the per-row, per-step noise level comes from.
-pub enum Sigma<'a> {
-    /// One σ per row (`[B]`), the same at every denoising step (arms F and K).
-    PerRow(&'a Tensor),
-    /// σ per row and step from the learned noise head (arm R), with gradient.
-    Learned,
-}
+pub use crate::chain::Sigma;
 
 /// A sampled action chunk with everything needed to recompute its log-density.
 #[derive(Debug)]
@@ -98,14 +93,6 @@ impl ChainInput<'_> {
     }
 }
 
-/// Which denoising steps are stochastic.
-enum Mask {
-    /// All K (`joint` mode).
-    All,
-    /// `[B, K]`, 1 at each row's stochastic step (`single` mode).
-    Steps(Tensor),
-}
-
 struct BlockOut {
     chain: Tensor,
     step_logprob: Tensor,
@@ -129,18 +116,6 @@ impl BlockOut {
         };
         (self.chain, e)
     }
-}
-
-/// Pads `t` along dim 0 to `rows` by repeating its last row.
-fn pad_rows(t: &Tensor, rows: i64) -> Tensor {
-    let n = t.size()[0];
-    if n == rows {
-        return t.shallow_clone();
-    }
-    let mut shape = t.size();
-    shape[0] = rows - n;
-    let last = t.narrow(0, n - 1, 1).expand(shape.as_slice(), false);
-    Tensor::cat(&[t.shallow_clone(), last], 0)
 }
 
 impl FlowPolicy {
@@ -264,61 +239,19 @@ impl FlowPolicy {
         Ok(b)
     }
 
-    /// The stochastic steps: all of them in `joint` mode, the one-hot `[B, K]` mask of
-    /// `stoch_step` in `single` mode.
+    /// The stochastic steps (`chain::step_mask` under this policy's mode).
     fn step_mask(&self, op: &'static str, b: i64, stoch_step: Option<&Tensor>) -> Result<Mask> {
-        let k = self.cfg.denoise_steps as i64;
-        match (self.cfg.logprob, stoch_step) {
-            (LogProbMode::Joint, _) => Ok(Mask::All),
-            (LogProbMode::Single, Some(idx)) => {
-                expect_shape(op, idx, &[b])?;
-                let idx = idx.to_kind(Kind::Int64);
-                let (lo, hi) = (idx.min().int64_value(&[]), idx.max().int64_value(&[]));
-                if lo < 0 || hi >= k {
-                    return Err(PolicyError::Invalid {
-                        op,
-                        reason: format!("stochastic step {lo}..{hi} outside 0..{k}"),
-                    });
-                }
-                Ok(Mask::Steps(idx.one_hot(k).to_kind(Kind::Float)))
-            }
-            (LogProbMode::Single, None) => Err(PolicyError::Invalid {
-                op,
-                reason: "logprob=single needs a stochastic step per row".into(),
-            }),
-        }
+        step_mask(op, self.cfg.logprob, self.cfg.denoise_steps as i64, b, stoch_step)
     }
 
-    /// σ `[B, K]` at each step (zero at deterministic steps): the rows' own level (arms F/K) or
-    /// the learned noise head's (arm R, with gradient).
     fn step_sigma(&self, prefix: &Tensor, sigma_rows: Option<&Tensor>, mask: &Mask) -> Tensor {
         let k = self.cfg.denoise_steps as i64;
-        let sigma = match sigma_rows {
-            Some(s) => s
-                .to_kind(Kind::Float)
-                .unsqueeze(1)
-                .expand([prefix.size()[0], k], false),
-            None => self.noise.forward(prefix),
-        };
-        match mask {
-            Mask::All => sigma.contiguous(),
-            Mask::Steps(m) => sigma * m,
-        }
+        step_sigma(&self.noise, k, prefix, sigma_rows, mask)
     }
 
-    /// Log-densities `[B, K]` of the steps `x_{i+1}` (`next`, `[B, K, C, D]`) under their means
-    /// `[B, K, C, D]` and stds `[B, K]`, over the executed slice; deterministic steps count 0.
     fn step_logprob(&self, next: &Tensor, mean: &Tensor, std: &Tensor, mask: &Mask) -> Tensor {
         let (h, d) = (self.cfg.exec_steps as i64, self.cfg.act_dim as i64);
-        let std4 = |s: &Tensor| s.unsqueeze(-1).unsqueeze(-1);
-        match mask {
-            Mask::All => gaussian_logp(next, mean, &std4(std), h, d),
-            Mask::Steps(m) => {
-                // Deterministic steps (σ = 0) carry no density: evaluate them at std 1 and mask.
-                let std = std.where_self(&m.gt(0.0), &std.ones_like());
-                gaussian_logp(next, mean, &std4(&std), h, d) * m
-            }
-        }
+        step_logprob(next, mean, std, mask, h, d)
     }
 
     /// One block of rows through the K transitions one after the other (the sampler's

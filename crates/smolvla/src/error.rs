@@ -25,6 +25,8 @@ pub enum SmolVlaError {
     Checkpoint { file: String, reason: String },
     #[error("{op}: {reason}")]
     Invalid { op: &'static str, reason: String },
+    #[error(transparent)]
+    Policy(#[from] policy::PolicyError),
     #[error("{file}: {source}")]
     Io {
         file: String,

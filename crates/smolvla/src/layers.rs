@@ -30,7 +30,7 @@ pub struct Params {
 
 /// Creates one variable at LeRobot's dotted `name` under `root` (tch joins path components with
 /// '.', so the name is rebuilt component by component).
-fn create(root: &nn::Path, name: &str, value: &Tensor, trainable: bool, shape: &[i64]) -> Tensor {
+pub(crate) fn create(root: &nn::Path, name: &str, value: &Tensor, trainable: bool, shape: &[i64]) -> Tensor {
     let parts: Vec<&str> = name.split('.').collect();
     let mut p = root.clone();
     for c in &parts[..parts.len() - 1] {
@@ -84,11 +84,13 @@ fn initial_value(s: &TensorSpec, init: Init, index: u64) -> Tensor {
     }
 }
 
-/// `y = x·Wᵀ (+ b)`; the input is cast to the weight's kind.
+/// `y = x·Wᵀ (+ b)`, plus a LoRA adapter's low-rank update when one is attached
+/// (`lora.rs`); the input is cast to the weight's kind.
 #[derive(Debug)]
 pub struct Linear {
     pub weight: Tensor,
     pub bias: Option<Tensor>,
+    pub lora: Option<crate::lora::Lora>,
 }
 
 impl Linear {
@@ -100,12 +102,17 @@ impl Linear {
             } else {
                 None
             },
+            lora: None,
         })
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.to_kind(self.weight.kind())
-            .linear(&self.weight, self.bias.as_ref())
+        let x = x.to_kind(self.weight.kind());
+        let y = x.linear(&self.weight, self.bias.as_ref());
+        match &self.lora {
+            Some(l) => y + l.delta(&x),
+            None => y,
+        }
     }
 }
 

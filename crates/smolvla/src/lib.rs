@@ -6,9 +6,10 @@
 //! - [`model::SmolVla`]: SigLIP → pixel shuffle → SmolLM2 prefix, encoded once into a
 //!   [`model::PrefixCache`]; the action expert's velocity `v(x_t, t | cache)`.
 //! - [`flow`]: Euler sampling and the flow-matching loss over any [`flow::PrefixVelocity`].
-//!
-//! The model is standalone: the flow policy, its PPO trainer and the environments (crates
-//! `policy`, `train`, `envs`) do not use it yet.
+//! - [`vla::VlaPolicy`]: the model as a policy PPO can train — Flow-SDE sampling with
+//!   log-densities (`policy::sde`, `policy::chain`), replay of stored chains, BC loss, value
+//!   and noise heads, LoRA adapters ([`lora`]) and the paper's trainable surface; it
+//!   implements `policy::ChunkPolicy`, the trait the trainer holds either policy class by.
 pub mod checkpoint;
 pub mod config;
 pub mod decoder;
@@ -16,6 +17,7 @@ pub mod error;
 pub mod flops;
 pub mod flow;
 pub mod layers;
+pub mod lora;
 pub mod model;
 pub mod normalize;
 pub mod pipeline;
@@ -24,9 +26,11 @@ pub mod sample;
 pub mod spec;
 pub mod tokenize;
 pub mod vision;
+pub mod vla;
 
 pub use config::SmolVlaConfig;
 pub use error::{Result, SmolVlaError};
 pub use flow::{PrefixVelocity, Trajectory};
 pub use layers::Init;
 pub use model::{PrefixCache, PrefixInputs, SmolVla, Velocity};
+pub use vla::{TrainGroup, ValueInput, VlaPolicy, VlaPolicyConfig};
