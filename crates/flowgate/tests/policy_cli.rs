@@ -30,10 +30,15 @@ fn info_counts_smolvla_like_lerobot() {
     assert_eq!(group("vision")["params"], 86_433_024);
     assert_eq!(group("expert")["trainable"], 98_245_840);
     assert_eq!(group("lm_head")["frozen"], 47_308_800);
-    // The model's own 450,046,176 plus the heads flowgate attaches.
+    // The paper's LoRA adapters: 16 layers × rank 8 × (1920 + 1280 + 1280 + 1920).
+    assert_eq!(group("lora")["trainable"], 819_200);
+    // The model's own 450,046,176 plus the adapters and the heads flowgate attaches.
     let heads = group("heads.value")["params"].as_i64().unwrap()
         + group("heads.noise")["params"].as_i64().unwrap();
-    assert_eq!(v["total"]["params"].as_i64().unwrap(), 450_046_176 + heads);
+    assert_eq!(
+        v["total"]["params"].as_i64().unwrap(),
+        450_046_176 + 819_200 + heads
+    );
     assert_eq!(v["total"]["frozen"].as_i64().unwrap(), 350_165_184);
 
     let t = ok(&flowgate(

@@ -347,3 +347,36 @@ fn bad_shapes_are_errors_naming_the_op() {
         "{err}"
     );
 }
+
+#[test]
+fn the_chunk_policy_trait_is_the_mlp_policy_bit_for_bit() {
+    use policy::{ChunkPolicy, Observation};
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 5);
+    let o = Observation::state_instr(&obs, &instr);
+    let sigma = Tensor::from_slice(&[0.2f32, 0.1, 0.3, 0.25, 0.15]);
+    let a = p
+        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .unwrap();
+    let b = ChunkPolicy::sample(&p, &o, Sigma::PerRow(&sigma), &noise, None).unwrap();
+    assert_eq!(bits(&a.chain), bits(&b.chain));
+    assert_eq!(bits(&a.logprob), bits(&b.logprob));
+    let ea = p
+        .evaluate(&obs, &instr, &a.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
+    let eb = ChunkPolicy::evaluate(&p, &o, &a.chain, Sigma::PerRow(&sigma), None).unwrap();
+    assert_eq!(bits(&ea.logprob), bits(&eb.logprob));
+    assert_eq!(bits(&ea.value), bits(&eb.value));
+    let g = ChunkPolicy::geometry(&p);
+    assert_eq!(g.chain_shape(5), [5, 11, 8, 4]);
+    assert_eq!(g.feature_dim, 64);
+    // Rows 1..3 of the observation are a micro-batch of both parts.
+    let part = o.narrow(1, 2);
+    assert_eq!(bits(&part.state), bits(&obs.narrow(0, 1, 2)));
+    // Without instruction embeddings the MLP policy says what it needs.
+    let bare = Observation {
+        instr: None,
+        ..Observation::state_instr(&obs, &instr)
+    };
+    let err = ChunkPolicy::sample(&p, &bare, Sigma::PerRow(&sigma), &noise, None).unwrap_err();
+    assert!(err.to_string().contains("instruction"), "{err}");
+}

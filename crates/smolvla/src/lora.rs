@@ -30,7 +30,9 @@ pub struct Lora {
 impl Lora {
     /// `x` (already in the weight's kind) → `(α/r)·B A x`.
     pub fn delta(&self, x: &Tensor) -> Tensor {
-        x.linear(&self.a, None).linear(&self.b, None) * self.scale
+        x.linear::<&Tensor>(&self.a, None)
+            .linear::<&Tensor>(&self.b, None)
+            * self.scale
     }
 
     /// The merged weight `W + (α/r)·B A` (for a LeRobot directory, which has no adapters).

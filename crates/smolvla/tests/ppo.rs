@@ -29,10 +29,10 @@ fn uniform(rng: &mut ChaCha8Rng, shape: &[i64], lo: f32, hi: f32) -> Tensor {
 fn observation(b: i64, seed: u64) -> Observation {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let ids: Vec<i64> = (0..b * 6).map(|i| (i * 7 + seed as i64) % 96).collect();
-    let mut mask = Tensor::ones([b, 6], (Kind::Bool, Device::Cpu));
-    let _ = mask.get(0).get(5).fill_(0);
-    let mut cam2 = Tensor::ones([b], (Kind::Bool, Device::Cpu));
-    let _ = cam2.get(b - 1).fill_(0);
+    let mask = Tensor::ones([b, 6], (Kind::Bool, Device::Cpu));
+    let _ = mask.get(0).get(5).fill_(0i64);
+    let cam2 = Tensor::ones([b], (Kind::Bool, Device::Cpu));
+    let _ = cam2.get(b - 1).fill_(0i64);
     Observation {
         state: randn(&mut rng, &[b, 5]),
         instr: None,
@@ -161,6 +161,17 @@ fn grads(vs: &VarStore) -> Vec<(String, Option<TrainGroup>, Option<f64>)> {
     out
 }
 
+/// The last kept text layer's query and output projections shape only that layer's output,
+/// which the expert never reads (it reads every layer's K/V) and the heads read detached: their
+/// adapters get no gradient (the paper's appendix counts 124 of 128 LoRA tensors moving — these
+/// 4 at full size).
+fn unreachable_lora(name: &str) -> bool {
+    let last = SmolVlaConfig::tiny().vlm_layers() - 1;
+    ["q_proj", "o_proj"]
+        .iter()
+        .any(|p| name.contains(&format!("layers.{last}.self_attn.{p}.lora_")))
+}
+
 #[test]
 fn gradients_reach_exactly_the_trainable_surface() {
     let (vs, p) = tiny(Precision::Fp32, &cfg());
@@ -179,14 +190,17 @@ fn gradients_reach_exactly_the_trainable_surface() {
                 assert!(name.starts_with("model.vlm_with_expert.vlm."), "{name}");
                 frozen += 1;
             }
+            Some(TrainGroup::Lora) if unreachable_lora(&name) => {
+                assert!(mag.is_none(), "{name}: nothing reads it");
+            }
             Some(TrainGroup::Lora) if name.contains("lora_A") => {
                 // B starts at zero, so A's gradient is zero at the first step — but present.
                 assert_eq!(mag, Some(0.0), "{name}");
             }
             Some(g) => {
                 let m = mag.unwrap_or_else(|| panic!("trainable {name} ({g:?}) got no gradient"));
-                // state_proj reaches the loss only through the text layers (LoRA path): it
-                // must still move, as must every expert tensor.
+                // state_proj reaches the loss only through the frozen text layers' K/V: it
+                // must still get a gradient, as must every expert tensor.
                 assert!(m > 0.0, "{name} ({g:?}) has a zero gradient");
                 match g {
                     TrainGroup::Expert => expert += 1,
@@ -196,7 +210,7 @@ fn gradients_reach_exactly_the_trainable_surface() {
             }
         }
     }
-    assert_eq!(lora_b, 2 * 4, "B of q/k/v/o in both kept text layers");
+    assert_eq!(lora_b, 2 * 4 - 2, "B of q/k/v/o in both kept text layers, less the last's q/o");
     assert!(expert > 20 && frozen > 40, "{expert} expert, {frozen} frozen tensors");
     assert_eq!(p.lora_params, smolvla::lora::param_count(&SmolVlaConfig::tiny(), 8));
 }
@@ -232,25 +246,28 @@ fn the_paper_s_lora_count_at_full_size() {
     );
 }
 
+/// A rollout batch: observations, stored chains, σ per row, advantages, returns.
+struct Batch {
+    obs: Observation,
+    chain: Tensor,
+    sigma: Tensor,
+    adv: Tensor,
+    ret: Tensor,
+}
+
 /// One PPO-style update epoch over the batch: clipped surrogate on the chain's log-density
-/// and a squared value loss, one optimizer step. Returns the first micro-batch's max |r − 1|.
-fn ppo_epoch(
-    p: &VlaPolicy,
-    opt: &mut AdamW,
-    obs: &Observation,
-    chain: &Tensor,
-    sigma: &Tensor,
-    adv: &Tensor,
-    ret: &Tensor,
-    old: &mut Option<Tensor>,
-) -> f64 {
+/// and a squared value loss, one optimizer step; π_old is the first epoch's forward (as in
+/// train::ppo). Returns max |r − 1|.
+fn ppo_epoch(p: &VlaPolicy, opt: &mut AdamW, b: &Batch, old: &mut Option<Tensor>) -> f64 {
     opt.zero_grad();
-    let e = ChunkPolicy::evaluate(p, obs, chain, Sigma::PerRow(sigma), None).unwrap();
+    let e = ChunkPolicy::evaluate(p, &b.obs, &b.chain, Sigma::PerRow(&b.sigma), None).unwrap();
     let old_lp = old.get_or_insert_with(|| e.logprob.detach()).shallow_clone();
     let ratio = (&e.logprob - &old_lp).exp(); // r = π_θ / π_old
     let clipped = ratio.clamp(0.8, 1.2);
-    let pl = -(&ratio * adv).minimum(&(&clipped * adv)).mean(Kind::Float);
-    let vl = (&e.value - ret).square().mean(Kind::Float);
+    let pl = -(&ratio * &b.adv)
+        .minimum(&(&clipped * &b.adv))
+        .mean(Kind::Float);
+    let vl = (&e.value - &b.ret).square().mean(Kind::Float);
     (pl + vl).backward();
     opt.clip_grad_norm(1.0);
     opt.step();
@@ -272,7 +289,11 @@ fn tiny_bc_step_and_ppo_updates_in_every_precision() {
             .map(|(n, t, _)| (n, t))
             .collect();
         let before: Vec<Tensor> = params.iter().map(|(_, t)| t.copy()).collect();
-        let mut opt = AdamW::new(params.clone(), AdamWConfig::new(1e-3), precision).unwrap();
+        let handles = params
+            .iter()
+            .map(|(n, t)| (n.clone(), t.shallow_clone()))
+            .collect();
+        let mut opt = AdamW::new(handles, AdamWConfig::new(1e-3), precision).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         let obs = observation(4, 3);
         // One behaviour-cloning step.
@@ -289,11 +310,16 @@ fn tiny_bc_step_and_ppo_updates_in_every_precision() {
         let sigma = Tensor::from_slice(&[0.2f32; 4]);
         let noise = randn(&mut rng, &p.chain_shape(4));
         let s = ChunkPolicy::sample(&p, &obs, Sigma::PerRow(&sigma), &noise, None).unwrap();
-        let adv = randn(&mut rng, &[4]);
-        let ret = randn(&mut rng, &[4]);
+        let batch = Batch {
+            obs,
+            chain: s.chain,
+            sigma,
+            adv: randn(&mut rng, &[4]),
+            ret: randn(&mut rng, &[4]),
+        };
         let mut old = None;
         let devs: Vec<f64> = (0..3)
-            .map(|_| ppo_epoch(&p, &mut opt, &obs, &s.chain, &sigma, &adv, &ret, &mut old))
+            .map(|_| ppo_epoch(&p, &mut opt, &batch, &mut old))
             .collect();
         let tag = precision.as_str();
         assert_eq!(devs[0], 0.0, "{tag}: first-epoch ratio");
@@ -303,11 +329,15 @@ fn tiny_bc_step_and_ppo_updates_in_every_precision() {
             assert!(now.equal(t), "{tag}: frozen {name} moved");
             assert_eq!(now.kind(), precision.param_kind(), "{tag}: {name}");
         }
-        let moved = params
-            .iter()
-            .zip(&before)
-            .filter(|((_, now), was)| !now.equal(was))
-            .count();
-        assert!(moved * 10 >= params.len() * 9, "{tag}: {moved}/{} moved", params.len());
+        for ((name, t), was) in params.iter().zip(&before) {
+            let reached = t.grad().defined();
+            let noise_or_dead = name.starts_with("noise.") || unreachable_lora(name);
+            assert_eq!(reached, !noise_or_dead, "{tag}: {name}");
+            // Under bf16 an update below half an ulp is lost (the paper's swallowed updates):
+            // norm weights at 1.0 may stay; every reached matrix moves.
+            if reached && (precision == Precision::Fp32 || t.dim() == 2) {
+                assert!(!t.equal(was), "{tag}: {name} did not move");
+            }
+        }
     }
 }

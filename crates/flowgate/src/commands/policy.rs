@@ -222,8 +222,17 @@ fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
             frozen: c.frozen,
         })
         .collect();
-    // The heads flowgate attaches: the value head on the expert's features, the learned noise
-    // head on the pooled VLM prefix (both trainable).
+    // The paper's LoRA adapters (rank 8 on q/k/v/o of the kept text layers, smolvla::vla's
+    // default), then the heads flowgate attaches: the value head on the expert's features, the
+    // learned noise head on the pooled VLM prefix (all trainable).
+    let lora = smolvla::lora::param_count(cfg, smolvla::VlaPolicyConfig::default().lora_rank);
+    groups.push(Row {
+        group: "lora".into(),
+        tensors: 8 * cfg.vlm_layers(),
+        params: lora,
+        trainable: lora,
+        frozen: 0,
+    });
     let vs = VarStore::new(Device::Cpu);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let nh = policy::NoiseHeadConfig::default();
