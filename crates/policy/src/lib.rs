@@ -29,6 +29,6 @@ pub use config::{LogProbMode, NoiseHeadConfig, PolicyConfig};
 /// per-episode outcomes only under the same sampler, so this changes whenever its operations do
 /// (`s2`: the hoisted first layer and the affine step form of issue 14).
 pub const SAMPLER_REVISION: &str = "s2";
-pub use error::{PolicyError, Result};
 pub use agent::{ChainGeometry, ChunkPolicy, Observation};
+pub use error::{PolicyError, Result};
 pub use policy::{Evaluation, FlowPolicy, Sample, Sigma};

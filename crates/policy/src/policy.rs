@@ -241,7 +241,13 @@ impl FlowPolicy {
 
     /// The stochastic steps (`chain::step_mask` under this policy's mode).
     fn step_mask(&self, op: &'static str, b: i64, stoch_step: Option<&Tensor>) -> Result<Mask> {
-        step_mask(op, self.cfg.logprob, self.cfg.denoise_steps as i64, b, stoch_step)
+        step_mask(
+            op,
+            self.cfg.logprob,
+            self.cfg.denoise_steps as i64,
+            b,
+            stoch_step,
+        )
     }
 
     fn step_sigma(&self, prefix: &Tensor, sigma_rows: Option<&Tensor>, mask: &Mask) -> Tensor {

@@ -19,12 +19,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use policy::sde::{Grid, StepTable};
+use policy::{Observation, Sigma};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal, Uniform};
 use smolvla::flops::sample_flops;
-use policy::sde::{Grid, StepTable};
-use policy::{Observation, Sigma};
 use smolvla::flow::sample_ode;
 use smolvla::model::PrefixInputs;
 use smolvla::pipeline::Loaded;
@@ -140,7 +140,10 @@ fn ppo_setup(dir: &Path, b: i64) -> (VlaPolicy, VarStore, Observation, Vec<(Stri
         instr: None,
         images: vec![img01.shallow_clone()],
         image_masks: vec![get(&x, "image_mask").to_kind(Kind::Bool)],
-        tokens: Some((get(&x, "lang_tokens"), get(&x, "lang_masks").to_kind(Kind::Bool))),
+        tokens: Some((
+            get(&x, "lang_tokens"),
+            get(&x, "lang_masks").to_kind(Kind::Bool),
+        )),
     };
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let noise = randn(&mut rng, &p.chain_shape(b));
@@ -260,7 +263,12 @@ fn main() {
     }
     for (name, kind, b, mode) in cases {
         let l = Loaded::from_dir(&lr, Device::Cpu, kind).expect("load");
-        let x = inputs(b, l.processors.cfg.vlm.text_config.vocab_size as i64, 7, 512);
+        let x = inputs(
+            b,
+            l.processors.cfg.vlm.text_config.vocab_size as i64,
+            7,
+            512,
+        );
         let inp_file = tmp.join(format!("in_{b}.safetensors"));
         std::fs::write(
             &inp_file,
@@ -301,7 +309,14 @@ fn main() {
         let (o, t) = (median(ours[1..].to_vec()), median(theirs));
         let cfg = smolvla::SmolVlaConfig { ..read_cfg(&lr) };
         let flops = sample_flops(&cfg, 1, 48) * b as f64;
-        row(name, o, t, flops / matmul_peak(kind), &chunk.expect("ran"), &their_chunk);
+        row(
+            name,
+            o,
+            t,
+            flops / matmul_peak(kind),
+            &chunk.expect("ran"),
+            &their_chunk,
+        );
     }
     if env("SMOLVLA_BENCH_UPDATE", 1) == 1 {
         let variant = std::env::var("SMOLVLA_BENCH_UPDATE_VARIANT").unwrap_or("small".into());
@@ -327,7 +342,14 @@ fn main() {
         let side = cfg.image_hw().0;
         let flops = 3.0 * sample_flops(&cfg, 1, 48) * 14.0;
         let name = format!("update×14 fp32 {variant}");
-        row(&name, o, t, flops / matmul_peak(Kind::Float), &lp.expect("ran"), &their_lp);
+        row(
+            &name,
+            o,
+            t,
+            flops / matmul_peak(Kind::Float),
+            &lp.expect("ran"),
+            &their_lp,
+        );
         println!(
             "  ({variant}: {} text / {} expert layers, {side}² image; Δ is of the 14 chains' log π)",
             cfg.vlm_layers(),
@@ -350,7 +372,10 @@ fn make_dir(py: &Path, root: &Path, variant: &str, dir: &Path) {
     if dir.join("lerobot/model.safetensors").exists() {
         return;
     }
-    eprintln!("making the {variant} random-weight LeRobot directory in {}", dir.display());
+    eprintln!(
+        "making the {variant} random-weight LeRobot directory in {}",
+        dir.display()
+    );
     let s = Command::new(py)
         .arg(root.join("scripts/lerobot/make_fixture.py"))
         .args(["--variant", variant, "--weights-only", "--out"])

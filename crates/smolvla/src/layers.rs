@@ -30,7 +30,13 @@ pub struct Params {
 
 /// Creates one variable at LeRobot's dotted `name` under `root` (tch joins path components with
 /// '.', so the name is rebuilt component by component).
-pub(crate) fn create(root: &nn::Path, name: &str, value: &Tensor, trainable: bool, shape: &[i64]) -> Tensor {
+pub(crate) fn create(
+    root: &nn::Path,
+    name: &str,
+    value: &Tensor,
+    trainable: bool,
+    shape: &[i64],
+) -> Tensor {
     let parts: Vec<&str> = name.split('.').collect();
     let mut p = root.clone();
     for c in &parts[..parts.len() - 1] {

@@ -229,7 +229,12 @@ impl VlaPolicy {
             .images
             .iter()
             .enumerate()
-            .map(|(i, img)| Some((img.shallow_clone(), obs.image_masks.get(i).map(|m| m.shallow_clone()))))
+            .map(|(i, img)| {
+                Some((
+                    img.shallow_clone(),
+                    obs.image_masks.get(i).map(|m| m.shallow_clone()),
+                ))
+            })
             .collect();
         let (images, image_masks) = prepare_images(&self.model.cfg, &present)?;
         let (lang_tokens, lang_masks) = obs.tokens.as_ref().ok_or_else(|| {
@@ -307,7 +312,11 @@ impl VlaPolicy {
         let (mut states, mut means) = (Vec::new(), Vec::new());
         let mut hidden = None;
         for i in 0..k {
-            let t = Tensor::full([b], step_time(i as usize, k as usize), (Kind::Float, x.device()));
+            let t = Tensor::full(
+                [b],
+                step_time(i as usize, k as usize),
+                (Kind::Float, x.device()),
+            );
             let out = self.model.velocity(&x, &t, &cache)?;
             // mean = α·x + β·v (the Flow-SDE step, policy::sde::StepTable)
             let mean = (out.v * beta.select(0, i)).addcmul(&x, &alpha.select(0, i));
@@ -445,7 +454,9 @@ impl VlaPolicy {
         let times: Vec<f32> = (0..k as usize)
             .map(|i| step_time(i, k as usize) as f32)
             .collect();
-        let t = Tensor::from_slice(&times).to_device(self.device()).repeat([b]);
+        let t = Tensor::from_slice(&times)
+            .to_device(self.device())
+            .repeat([b]);
         let x = chain.narrow(1, 0, k).to_kind(Kind::Float);
         let (c, d) = (chain.size()[2], chain.size()[3]);
         let out = self
@@ -484,7 +495,10 @@ impl VlaPolicy {
         let tb = t.to_kind(Kind::Float).view([-1, 1, 1]);
         let x_t = eps * &tb + actions * (1.0 - &tb);
         let u = eps - actions;
-        let v = self.model.velocity(&x_t, &t.to_kind(Kind::Float), &cache)?.v;
+        let v = self
+            .model
+            .velocity(&x_t, &t.to_kind(Kind::Float), &cache)?
+            .v;
         let per_step = (v - u)
             .square()
             .narrow(2, 0, self.cfg.act_dim as i64)

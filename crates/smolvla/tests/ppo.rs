@@ -87,9 +87,14 @@ fn sample_replays_bit_for_bit_and_the_first_epoch_ratio_is_exactly_one() {
     assert_eq!(max_abs(&r.logprob, &s.logprob), 0.0);
     assert_eq!(max_abs(&r.value, &s.value), 0.0);
     // The update's one-pass geometry agrees up to rounding.
-    let e = p.evaluate(&obs, &s.chain, Sigma::PerRow(&sigma), None).unwrap();
+    let e = p
+        .evaluate(&obs, &s.chain, Sigma::PerRow(&sigma), None)
+        .unwrap();
     let scale = s.logprob.abs().max().double_value(&[]);
-    assert!(max_abs(&e.logprob, &s.logprob) < 1e-4 * scale, "{e:?} vs {s:?}");
+    assert!(
+        max_abs(&e.logprob, &s.logprob) < 1e-4 * scale,
+        "{e:?} vs {s:?}"
+    );
     assert!(max_abs(&e.features, &s.features) < 1e-4);
     // π_old is this forward, detached (as train::ppo takes it): the ratio is exactly 1.
     let ratio = (&e.logprob - e.logprob.detach()).exp();
@@ -101,8 +106,7 @@ fn sample_replays_bit_for_bit_and_the_first_epoch_ratio_is_exactly_one() {
     let quad = (z.square() * -0.5).sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float);
     let rest = &s.step_logprob.select(1, 4) - quad; // = −70·(log std + 0.5·log 2π), per row
     let log_std = -(&rest / 70.0) - 0.5 * (2.0 * std::f64::consts::PI).ln();
-    let co = policy::sde::StepTable::of_grid(policy::sde::Grid::new(10))
-        .coefficients(&s.sigma);
+    let co = policy::sde::StepTable::of_grid(policy::sde::Grid::new(10)).coefficients(&s.sigma);
     assert!(max_abs(&log_std, &co.std.select(1, 4).log()) < 1e-4);
 }
 
@@ -135,7 +139,9 @@ fn single_mode_scores_only_each_rows_stochastic_step() {
         .unwrap();
     let scale = s.logprob.abs().max().double_value(&[]);
     assert!(max_abs(&e.logprob, &s.logprob) < 1e-4 * scale);
-    let err = p.sample(&obs, Sigma::PerRow(&sigma), &noise, None).unwrap_err();
+    let err = p
+        .sample(&obs, Sigma::PerRow(&sigma), &noise, None)
+        .unwrap_err();
     assert!(err.to_string().contains("single"), "{err}");
 }
 
@@ -210,9 +216,19 @@ fn gradients_reach_exactly_the_trainable_surface() {
             }
         }
     }
-    assert_eq!(lora_b, 2 * 4 - 2, "B of q/k/v/o in both kept text layers, less the last's q/o");
-    assert!(expert > 20 && frozen > 40, "{expert} expert, {frozen} frozen tensors");
-    assert_eq!(p.lora_params, smolvla::lora::param_count(&SmolVlaConfig::tiny(), 8));
+    assert_eq!(
+        lora_b,
+        2 * 4 - 2,
+        "B of q/k/v/o in both kept text layers, less the last's q/o"
+    );
+    assert!(
+        expert > 20 && frozen > 40,
+        "{expert} expert, {frozen} frozen tensors"
+    );
+    assert_eq!(
+        p.lora_params,
+        smolvla::lora::param_count(&SmolVlaConfig::tiny(), 8)
+    );
 }
 
 #[test]
@@ -261,7 +277,9 @@ struct Batch {
 fn ppo_epoch(p: &VlaPolicy, opt: &mut AdamW, b: &Batch, old: &mut Option<Tensor>) -> f64 {
     opt.zero_grad();
     let e = ChunkPolicy::evaluate(p, &b.obs, &b.chain, Sigma::PerRow(&b.sigma), None).unwrap();
-    let old_lp = old.get_or_insert_with(|| e.logprob.detach()).shallow_clone();
+    let old_lp = old
+        .get_or_insert_with(|| e.logprob.detach())
+        .shallow_clone();
     let ratio = (&e.logprob - &old_lp).exp(); // r = π_θ / π_old
     let clipped = ratio.clamp(0.8, 1.2);
     let pl = -(&ratio * &b.adv)
@@ -276,7 +294,11 @@ fn ppo_epoch(p: &VlaPolicy, opt: &mut AdamW, b: &Batch, old: &mut Option<Tensor>
 
 #[test]
 fn tiny_bc_step_and_ppo_updates_in_every_precision() {
-    for precision in [Precision::Fp32, Precision::Bf16Inplace, Precision::Fp32Master] {
+    for precision in [
+        Precision::Fp32,
+        Precision::Bf16Inplace,
+        Precision::Fp32Master,
+    ] {
         let (vs, p) = tiny(precision, &cfg());
         let frozen_before: Vec<(String, Tensor)> = vs
             .variables()
@@ -323,7 +345,10 @@ fn tiny_bc_step_and_ppo_updates_in_every_precision() {
             .collect();
         let tag = precision.as_str();
         assert_eq!(devs[0], 0.0, "{tag}: first-epoch ratio");
-        assert!(devs[1] > 0.0 && devs.iter().all(|d| d.is_finite()), "{tag}: {devs:?}");
+        assert!(
+            devs[1] > 0.0 && devs.iter().all(|d| d.is_finite()),
+            "{tag}: {devs:?}"
+        );
         for (name, t) in &frozen_before {
             let now = &vs.variables()[name];
             assert!(now.equal(t), "{tag}: frozen {name} moved");
