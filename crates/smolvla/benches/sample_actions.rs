@@ -121,8 +121,13 @@ fn get(x: &[(String, Tensor)], k: &str) -> Tensor {
 /// The PPO case's policy (LeRobot's trainable surface, no adapters, so that both sides train
 /// the same tensors) and its inputs: the observation, 14 chains sampled at σ = 0.2, their step
 /// coefficients and advantages, written for bench.py beside the sample case's inputs.
-fn ppo_setup(dir: &Path, b: i64) -> (VlaPolicy, VarStore, Observation, Vec<(String, Tensor)>) {
-    let vs = VarStore::new(Device::Cpu);
+fn ppo_setup(
+    dir: &Path,
+    b: i64,
+    kind: Kind,
+) -> (VlaPolicy, VarStore, Observation, Vec<(String, Tensor)>) {
+    let mut vs = VarStore::new(Device::Cpu);
+    vs.set_kind(kind); // bf16: the bf16-inplace / fp32-master regimes' forward
     let m_cfg = smolvla::checkpoint::read_config(dir).expect("config").0;
     let cfg = VlaPolicyConfig {
         lora_rank: 0,
@@ -249,7 +254,7 @@ fn main() {
     let lr = dir.join("lerobot");
     tch::set_num_threads(threads as i32);
     let load = uptime();
-    println!("SmolVLA full size, {threads} thread(s), load before: {load}");
+    println!("SmolVLA (sample: full size; update: SMOLVLA_BENCH_UPDATE_VARIANT), {threads} thread(s), load before: {load}");
     println!(
         "{:<22} {:>10} {:>10} {:>8} {:>10} {:>10} {:>10}",
         "case", "flowgate s", "lerobot s", "speedup", "ours %pk", "theirs %pk", "max|Δ|"
@@ -323,38 +328,9 @@ fn main() {
         let udir = root.join("target/smolvla-bench").join(&variant);
         make_dir(&py, &root, &variant, &udir);
         let lr = udir.join("lerobot");
-        let (p, vs, obs, x) = ppo_setup(&lr, 14);
-        let inp_file = tmp.join("in_ppo.safetensors");
-        let bytes = policy::weights::serialize(&x, &Default::default()).expect("ser");
-        std::fs::write(&inp_file, bytes).expect("write");
-        let mut ours = Vec::new();
-        let mut lp = None;
-        for _ in 0..=reps {
-            let t = Instant::now();
-            lp = Some(rust_ppo(&p, &vs, &obs, &x));
-            ours.push(t.elapsed().as_secs_f64());
+        for (kind, dtype) in [(Kind::Float, "fp32"), (Kind::BFloat16, "bf16")] {
+            update_case(&lr, &tmp, &variant, kind, dtype, threads, reps);
         }
-        drop((p, vs));
-        let out = tmp.join("out_ppo.safetensors");
-        let (theirs, their_lp) = python(&lr, &inp_file, &out, threads, reps, "fp32", "update");
-        let (o, t) = (median(ours[1..].to_vec()), median(theirs));
-        let cfg = read_cfg(&lr);
-        let side = cfg.image_hw().0;
-        let flops = 3.0 * sample_flops(&cfg, 1, 48) * 14.0;
-        let name = format!("update×14 fp32 {variant}");
-        row(
-            &name,
-            o,
-            t,
-            flops / matmul_peak(Kind::Float),
-            &lp.expect("ran"),
-            &their_lp,
-        );
-        println!(
-            "  ({variant}: {} text / {} expert layers, {side}² image; Δ is of the 14 chains' log π)",
-            cfg.vlm_layers(),
-            cfg.expert_layers()
-        );
     }
     println!(
         "matmul peak (2048³, this process): fp32 {:.0} GFLOP/s, bf16 {:.0} GFLOP/s; load after: {}",
@@ -365,6 +341,44 @@ fn main() {
     println!("update FLOPs counted as 3× the forward (forward + backward); %pk = matmul FLOPs / time / peak");
     println!("load after: {}", uptime());
     let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// One PPO update of 14 samples, ours then LeRobot's, in `kind` (`dtype` for bench.py).
+fn update_case(
+    lr: &Path,
+    tmp: &Path,
+    variant: &str,
+    kind: Kind,
+    dtype: &str,
+    threads: usize,
+    reps: usize,
+) {
+    let (p, vs, obs, x) = ppo_setup(lr, 14, kind);
+    let inp_file = tmp.join("in_ppo.safetensors");
+    let bytes = policy::weights::serialize(&x, &Default::default()).expect("ser");
+    std::fs::write(&inp_file, bytes).expect("write");
+    let mut ours = Vec::new();
+    let mut lp = None;
+    for _ in 0..=reps {
+        let t = Instant::now();
+        lp = Some(rust_ppo(&p, &vs, &obs, &x));
+        ours.push(t.elapsed().as_secs_f64());
+    }
+    drop((p, vs));
+    let out = tmp.join("out_ppo.safetensors");
+    let (theirs, their_lp) = python(lr, &inp_file, &out, threads, reps, dtype, "update");
+    let (o, t) = (median(ours[1..].to_vec()), median(theirs));
+    let cfg = read_cfg(lr);
+    let side = cfg.image_hw().0;
+    let flops = 3.0 * sample_flops(&cfg, 1, 48) * 14.0;
+    let name = format!("update×14 {dtype} {variant}");
+    let peak = flops / matmul_peak(kind);
+    row(&name, o, t, peak, &lp.expect("ran"), &their_lp);
+    println!(
+        "  ({variant}: {} text / {} expert layers, {side}² image; Δ is of the 14 chains' log π)",
+        cfg.vlm_layers(),
+        cfg.expert_layers()
+    );
 }
 
 /// Makes a random-weight LeRobot directory of `variant` under `dir` once.
