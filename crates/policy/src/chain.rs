@@ -9,6 +9,7 @@ use tch::{Kind, Tensor};
 use crate::config::LogProbMode;
 use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::NoiseHead;
+use crate::policy::Evaluation;
 use crate::sde::gaussian_logp;
 
 /// Where the per-row, per-step noise level comes from.
@@ -144,4 +145,59 @@ pub fn blocks(b: i64, rows: i64) -> Vec<(i64, i64)> {
         start += len;
     }
     out
+}
+
+/// What one block of rows (or a whole batch) yields: the chain and its scores.
+pub struct ChainOut {
+    pub chain: Tensor,
+    pub step_logprob: Tensor,
+    pub sigma: Tensor,
+    pub value: Tensor,
+    pub features: Tensor,
+}
+
+impl ChainOut {
+    /// The first `len` of a block's `rows` rows (a padded last block cut back).
+    pub fn cut(self, len: i64, rows: i64) -> ChainOut {
+        let cut = |t: Tensor| if len == rows { t } else { t.narrow(0, 0, len) };
+        ChainOut {
+            chain: cut(self.chain),
+            step_logprob: cut(self.step_logprob),
+            sigma: cut(self.sigma),
+            value: cut(self.value),
+            features: cut(self.features),
+        }
+    }
+
+    /// Blocks joined along the rows, in order.
+    pub fn cat(mut outs: Vec<ChainOut>) -> ChainOut {
+        if outs.len() == 1 {
+            return outs.pop().expect("one block");
+        }
+        let cat = |f: &dyn Fn(&ChainOut) -> &Tensor| {
+            Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0)
+        };
+        ChainOut {
+            chain: cat(&|o| &o.chain),
+            step_logprob: cat(&|o| &o.step_logprob),
+            sigma: cat(&|o| &o.sigma),
+            value: cat(&|o| &o.value),
+            features: cat(&|o| &o.features),
+        }
+    }
+
+    /// The chain, and its evaluation (the log-density summed over the steps).
+    pub fn split(self) -> (Tensor, Evaluation) {
+        let logprob = self
+            .step_logprob
+            .sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
+        let e = Evaluation {
+            logprob,
+            step_logprob: self.step_logprob,
+            sigma: self.sigma,
+            value: self.value,
+            features: self.features,
+        };
+        (self.chain, e)
+    }
 }

@@ -9,7 +9,7 @@
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Kind, Tensor};
 
-use crate::chain::{pad_rows, step_logprob, step_mask, step_sigma, Mask};
+use crate::chain::{pad_rows, step_logprob, step_mask, step_sigma, ChainOut, Mask};
 use crate::config::PolicyConfig;
 use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::{NoiseHead, ValueHead};
@@ -90,31 +90,6 @@ impl ChainInput<'_> {
             ChainInput::Draw(_) => ChainInput::Draw(t),
             ChainInput::Replay(_) => ChainInput::Replay(t),
         }
-    }
-}
-
-struct BlockOut {
-    chain: Tensor,
-    step_logprob: Tensor,
-    sigma: Tensor,
-    value: Tensor,
-    features: Tensor,
-}
-
-impl BlockOut {
-    /// The chain, and its evaluation (the log-density summed over the steps).
-    fn split(self) -> (Tensor, Evaluation) {
-        let logprob = self
-            .step_logprob
-            .sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
-        let e = Evaluation {
-            logprob,
-            step_logprob: self.step_logprob,
-            sigma: self.sigma,
-            value: self.value,
-            features: self.features,
-        };
-        (self.chain, e)
     }
 }
 
@@ -271,7 +246,7 @@ impl FlowPolicy {
         sigma_rows: Option<&Tensor>,
         mask: &Mask,
         input: ChainInput,
-    ) -> BlockOut {
+    ) -> ChainOut {
         let k = self.cfg.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
         let sigma = self.step_sigma(&prefix, sigma_rows, mask);
@@ -305,7 +280,7 @@ impl FlowPolicy {
         let mean = Tensor::stack(&means, 1);
         let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, mask);
         let features = feats.expect("K ≥ 2").to_kind(Kind::Float);
-        BlockOut {
+        ChainOut {
             value: self.value.forward(&features),
             chain,
             step_logprob,
@@ -322,7 +297,7 @@ impl FlowPolicy {
         sigma: &Sigma,
         mask: &Mask,
         input: ChainInput,
-    ) -> BlockOut {
+    ) -> ChainOut {
         let r = self.cfg.block_rows as i64;
         let b = obs.size()[0];
         let mut outs = Vec::with_capacity(((b + r - 1) / r) as usize);
@@ -340,29 +315,10 @@ impl FlowPolicy {
                 Mask::Steps(m) => Mask::Steps(sl(m)),
             };
             let o = self.run_block(&sl(obs), &sl(instr), s_rows.as_ref(), &m, input.with(&rows));
-            let cut = |t: Tensor| if len == r { t } else { t.narrow(0, 0, len) };
-            outs.push(BlockOut {
-                chain: cut(o.chain),
-                step_logprob: cut(o.step_logprob),
-                sigma: cut(o.sigma),
-                value: cut(o.value),
-                features: cut(o.features),
-            });
+            outs.push(o.cut(len, r));
             start += len;
         }
-        if outs.len() == 1 {
-            return outs.pop().expect("one block");
-        }
-        let cat = |f: &dyn Fn(&BlockOut) -> &Tensor| {
-            Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0)
-        };
-        BlockOut {
-            chain: cat(&|o| &o.chain),
-            step_logprob: cat(&|o| &o.step_logprob),
-            sigma: cat(&|o| &o.sigma),
-            value: cat(&|o| &o.value),
-            features: cat(&|o| &o.features),
-        }
+        ChainOut::cat(outs)
     }
 
     /// Checks the inputs shared by `sample` and the replays (`ops`: the op, then the names of

@@ -27,6 +27,7 @@ pub mod spec;
 pub mod tokenize;
 pub mod vision;
 pub mod vla;
+pub mod vla_config;
 
 pub use config::SmolVlaConfig;
 pub use error::{Result, SmolVlaError};

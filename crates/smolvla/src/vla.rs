@@ -9,13 +9,12 @@
 //! the update's replay (a fresh cache each time, with gradients wherever parameters train:
 //! LoRA on the text layers and the state projection).
 
-use policy::chain::{blocks, pad_rows, step_logprob, step_mask, step_sigma, Mask, Sigma};
+use policy::chain::{blocks, pad_rows, step_logprob, step_mask, step_sigma, ChainOut, Mask, Sigma};
 use policy::heads::{NoiseHead, ValueHead};
 use policy::sde::{Grid, StepTable};
-use policy::{Evaluation, LogProbMode, NoiseHeadConfig, Observation, Sample};
+use policy::{Evaluation, Observation, Sample};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use crate::config::SmolVlaConfig;
@@ -26,67 +25,7 @@ use crate::lora;
 use crate::model::{PrefixCache, PrefixInputs, SmolVla};
 use crate::normalize::Normalizer;
 use crate::preprocess::{pad_vector, prepare_images};
-
-/// What the PPO critic reads.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ValueInput {
-    /// The expert's 720-wide output at the last denoising step averaged over the chunk (the
-    /// paper's appendix, "Two critics": 434,944 parameters at widths 512, 128).
-    Features,
-    /// The pooled VLM prefix (960 wide).
-    Prefix,
-}
-
-/// The policy's own settings (the model's are LeRobot's [`SmolVlaConfig`]).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct VlaPolicyConfig {
-    /// Controlled action dims d ≤ max_action_dim (the log-density's and BC loss's slice).
-    pub act_dim: usize,
-    /// Executed steps H ≤ chunk_size (the log-density's slice).
-    pub exec_steps: usize,
-    /// LoRA rank on q/k/v/o of the kept text layers (0: none, LeRobot's surface).
-    pub lora_rank: usize,
-    pub lora_alpha: f64,
-    pub value_input: ValueInput,
-    pub value_hidden: Vec<usize>,
-    pub noise: NoiseHeadConfig,
-    pub logprob: LogProbMode,
-    /// Rows per sampler block (the numeric geometry of rollouts and scans).
-    pub block_rows: usize,
-}
-
-impl Default for VlaPolicyConfig {
-    fn default() -> Self {
-        VlaPolicyConfig {
-            act_dim: 7,
-            exec_steps: 50,
-            lora_rank: 8,
-            lora_alpha: 8.0,
-            value_input: ValueInput::Features,
-            value_hidden: vec![512, 128],
-            noise: NoiseHeadConfig::default(),
-            logprob: LogProbMode::Joint,
-            block_rows: 16,
-        }
-    }
-}
-
-/// Which optimizer group a trainable tensor belongs to (the paper's groups: action expert with
-/// its flow head, LoRA, value head; and arm R's noise head).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TrainGroup {
-    /// Expert layers and norm, state/action projections and the time MLP.
-    Expert,
-    /// The adapters on the text layers.
-    Lora,
-    /// VLM tensors LeRobot trains when `train_expert_only` / `freeze_vision_encoder` are off.
-    Vlm,
-    Value,
-    Noise,
-}
+pub use crate::vla_config::{group_of, TrainGroup, ValueInput, VlaPolicyConfig};
 
 /// The SmolVLA policy. Variables: the model's under LeRobot's names (`model.…`), the adapters
 /// under PEFT's (`….lora_A.weight`), `value.*` and `noise.*` as in the MLP policy.
@@ -105,14 +44,6 @@ pub struct VlaPolicy {
 enum ChainInput<'a> {
     Draw(&'a Tensor),
     Replay(&'a Tensor),
-}
-
-struct BlockOut {
-    chain: Tensor,
-    step_logprob: Tensor,
-    sigma: Tensor,
-    value: Tensor,
-    features: Tensor,
 }
 
 impl VlaPolicy {
@@ -297,7 +228,7 @@ impl VlaPolicy {
         sigma_rows: Option<&Tensor>,
         mask: &Mask,
         input: ChainInput,
-    ) -> Result<BlockOut> {
+    ) -> Result<ChainOut> {
         let k = self.k();
         let cache = self.model.encode_prefix(inp)?;
         let sigma = step_sigma(&self.noise, k, &cache.pooled, sigma_rows, mask);
@@ -335,7 +266,7 @@ impl VlaPolicy {
         let (h, d) = (self.cfg.exec_steps as i64, self.cfg.act_dim as i64);
         let step_logprob = step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, mask, h, d);
         let features = pool_chunk(&hidden.expect("K ≥ 2"));
-        Ok(BlockOut {
+        Ok(ChainOut {
             value: self.value_of(&features, &cache),
             chain,
             step_logprob,
@@ -353,7 +284,7 @@ impl VlaPolicy {
         mask: &Mask,
         chain: &Tensor,
         draw: bool,
-    ) -> Result<BlockOut> {
+    ) -> Result<ChainOut> {
         let r = self.cfg.block_rows as i64;
         let mut outs = Vec::new();
         for (start, len) in blocks(obs.rows(), r) {
@@ -378,25 +309,9 @@ impl VlaPolicy {
                 ChainInput::Replay(&rows)
             };
             let o = self.run_block(&inp, s_rows.as_ref(), &mask.block(start, len, r), input)?;
-            let cut = |t: Tensor| if len == r { t } else { t.narrow(0, 0, len) };
-            outs.push(BlockOut {
-                chain: cut(o.chain),
-                step_logprob: cut(o.step_logprob),
-                sigma: cut(o.sigma),
-                value: cut(o.value),
-                features: cut(o.features),
-            });
+            outs.push(o.cut(len, r));
         }
-        let cat = |f: &dyn Fn(&BlockOut) -> &Tensor| {
-            Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0)
-        };
-        Ok(BlockOut {
-            chain: cat(&|o| &o.chain),
-            step_logprob: cat(&|o| &o.step_logprob),
-            sigma: cat(&|o| &o.sigma),
-            value: cat(&|o| &o.value),
-            features: cat(&|o| &o.features),
-        })
+        Ok(ChainOut::cat(outs))
     }
 
     /// Flow-SDE sampling without gradient: `noise` `[B, K+1, 50, 32]` standard normals
@@ -410,13 +325,14 @@ impl VlaPolicy {
     ) -> Result<Sample> {
         let mask = self.check("sample", obs, noise, &sigma, stoch_step)?;
         let o = tch::no_grad(|| self.blocked(obs, &sigma, &mask, noise, true))?;
+        let (chain, e) = o.split();
         Ok(Sample {
-            logprob: sum_steps(&o.step_logprob),
-            chain: o.chain,
-            step_logprob: o.step_logprob,
-            sigma: o.sigma,
-            value: o.value,
-            features: o.features,
+            chain,
+            logprob: e.logprob,
+            step_logprob: e.step_logprob,
+            sigma: e.sigma,
+            value: e.value,
+            features: e.features,
         })
     }
 
@@ -431,7 +347,7 @@ impl VlaPolicy {
     ) -> Result<Evaluation> {
         let mask = self.check("replay_blocked", obs, chain, &sigma, stoch_step)?;
         let o = self.blocked(obs, &sigma, &mask, chain, false)?;
-        Ok(evaluation(o.step_logprob, o.sigma, o.value, o.features))
+        Ok(o.split().1)
     }
 
     /// Replays stored chains under the current weights in the update's geometry: the prefix
@@ -505,63 +421,6 @@ impl VlaPolicy {
             .mean_dim([2i64].as_slice(), false, Kind::Float);
         let mask = mask.to_kind(Kind::Float);
         Ok((per_step * &mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0))
-    }
-}
-
-impl VlaPolicyConfig {
-    /// Checks the settings against the model's geometry; every error names the field.
-    pub fn validate(&self, m: &SmolVlaConfig) -> Result<()> {
-        let bad = |field: &'static str, value: String, reason: &str| SmolVlaError::Config {
-            field,
-            value,
-            reason: reason.into(),
-        };
-        if self.act_dim == 0 || self.act_dim > m.max_action_dim {
-            return Err(bad(
-                "act_dim",
-                self.act_dim.to_string(),
-                "must be in 1..=max_action_dim",
-            ));
-        }
-        if self.exec_steps == 0 || self.exec_steps > m.chunk_size {
-            return Err(bad(
-                "exec_steps",
-                self.exec_steps.to_string(),
-                "must be in 1..=chunk_size",
-            ));
-        }
-        if m.num_steps < 2 {
-            return Err(bad(
-                "num_steps",
-                m.num_steps.to_string(),
-                "must be at least 2",
-            ));
-        }
-        if self.block_rows == 0 {
-            return Err(bad("block_rows", "0".into(), "must be positive"));
-        }
-        if self.value_hidden.is_empty() || self.value_hidden.contains(&0) {
-            return Err(bad(
-                "value_hidden",
-                format!("{:?}", self.value_hidden),
-                "needs positive widths",
-            ));
-        }
-        Ok(())
-    }
-}
-
-fn group_of(name: &str) -> TrainGroup {
-    if name.starts_with("value.") {
-        TrainGroup::Value
-    } else if name.starts_with("noise.") {
-        TrainGroup::Noise
-    } else if name.contains(".lora_") {
-        TrainGroup::Lora
-    } else if name.starts_with(crate::spec::EXPERT) || !name.starts_with("model.vlm_with_expert") {
-        TrainGroup::Expert
-    } else {
-        TrainGroup::Vlm
     }
 }
 
