@@ -76,8 +76,8 @@ pub fn seed_level(ds: &Dataset, runs: &[RunCollapse], given: Option<&Target>) ->
                     (na - a.collapsed) as u64,
                     b.collapsed as u64,
                     (nb - b.collapsed) as u64,
-                ),
-                min_attainable: fisher_min_attainable(na as u64, nb as u64),
+                )?,
+                min_attainable: fisher_min_attainable(na as u64, nb as u64)?,
             });
         }
     }

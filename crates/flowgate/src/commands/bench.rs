@@ -258,11 +258,16 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
             })
         })
         .collect::<anyhow::Result<_>>()?;
-    if a.threads.is_empty() || a.threads.contains(&0) {
-        bail!(
-            "--threads: needs positive thread counts, got {:?}",
-            a.threads
-        );
+    if a.threads.is_empty() {
+        bail!("--threads: needs at least one thread count");
+    }
+    // The same bounds as the configuration's sizes (docs/training.md, "Limits").
+    for &t in &a.threads {
+        train::limits::check_flag("--threads", "threads", t as u64)?;
+    }
+    // 0 is documented as "skip the whole-iteration timing", so only the upper bound applies.
+    if a.train_iterations > 0 {
+        train::limits::check_flag("--train-iterations", "run.iterations", a.train_iterations)?;
     }
     if !["all", "sample", "none"].contains(&a.compile.as_str()) {
         bail!(

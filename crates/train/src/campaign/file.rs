@@ -18,6 +18,18 @@ pub const PRESETS: &[(&str, &str)] = &[
         "paper",
         include_str!("../../../../configs/campaigns/paper.toml"),
     ),
+    (
+        "reinflow-gym",
+        include_str!("../../../../configs/campaigns/reinflow-gym.toml"),
+    ),
+    (
+        "reinflow-gym-quick",
+        include_str!("../../../../configs/campaigns/reinflow-gym-quick.toml"),
+    ),
+    (
+        "libero10-paper",
+        include_str!("../../../../configs/campaigns/libero10-paper.toml"),
+    ),
 ];
 
 /// Configuration applied to every run (and to pretraining).
@@ -164,6 +176,14 @@ pub struct CampaignFile {
     pub repeats: RepeatsSection,
     #[serde(default)]
     pub executor: ExecutorSection,
+    /// Several tasks, each run with every arm and seed ([`super::families`]); empty = the one
+    /// suite above.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub families: Vec<super::families::FamilySection>,
+    /// Set by [`super::families::expand`] on the one-family campaign it derives: prefixes the
+    /// run names and names the pretrained directory. Never read from a file.
+    #[serde(skip)]
+    pub family: Option<String>,
 }
 
 /// Keys the campaign sets itself; an override of them would contradict `seeds`, `iterations`
@@ -252,6 +272,7 @@ impl CampaignFile {
         if self.arms.is_empty() {
             return Err(err("arms", "a campaign needs at least one arm".into()));
         }
+        super::families::validate(self, origin)?;
         let mut names: Vec<&str> = Vec::new();
         for (i, a) in self.arms.iter().enumerate() {
             let k = format!("arms[{i}]");
@@ -514,6 +535,16 @@ seeds = [1]
                 "F0.15_s2337"
             ]
         );
+        // LIBERO-10's: the paper's pool and protocol through the run defaults, bf16 in place.
+        let l = CampaignFile::preset("libero10-paper").unwrap();
+        assert_eq!(l.suite.as_deref(), Some("libero-10"));
+        assert_eq!(
+            (l.iterations, l.scan_every, l.arm_seeds().len()),
+            (200, 20, 9)
+        );
+        assert!(l
+            .base_sets()
+            .contains(&"precision=bf16-inplace".to_string()));
         let q = CampaignFile::preset("quick").unwrap();
         let qa: Vec<&str> = q.arms.iter().map(|a| a.name.as_str()).collect();
         assert_eq!(qa, ["F", "R", "K", "F0.18", "F0.15"]);
