@@ -12,7 +12,10 @@ use std::collections::HashMap;
 
 use tch::Tensor;
 
-use crate::arm::{Arm, ArmError, SigmaPlan, StepView, UpdateView};
+use policy::Sigma;
+
+use crate::arm::{Arm, ArmError, StepView, UpdateView};
+use crate::kind::ArmKind;
 
 /// Arm F or K behind a learned-noise warm-up.
 pub struct WarmUp {
@@ -83,26 +86,26 @@ impl WarmUp {
 }
 
 impl Arm for WarmUp {
-    fn kind(&self) -> &'static str {
+    fn kind(&self) -> ArmKind {
         self.inner.kind()
     }
 
-    fn begin_buffer(&mut self, iteration: u64, slots: usize) -> SigmaPlan {
+    fn begin_buffer(&mut self, iteration: u64, slots: usize) -> Sigma {
         self.iteration = iteration;
-        let plan = self.inner.begin_buffer(iteration, slots);
+        let sigma = self.inner.begin_buffer(iteration, slots);
         if self.learned_at(iteration) {
-            SigmaPlan::Learned
+            Sigma::Learned
         } else {
-            plan
+            sigma
         }
     }
 
-    fn observe(&mut self, step: StepView) -> Result<SigmaPlan, ArmError> {
-        let plan = self.inner.observe(step)?;
+    fn observe(&mut self, step: StepView) -> Result<Sigma, ArmError> {
+        let sigma = self.inner.observe(step)?;
         Ok(if self.learned_at(self.iteration) {
-            SigmaPlan::Learned
+            Sigma::Learned
         } else {
-            plan
+            sigma
         })
     }
 
@@ -190,15 +193,23 @@ mod tests {
     use super::*;
     use crate::arm::Fixed;
 
+    /// σ per row, or `None` for the learned head.
+    fn rows(s: &Sigma) -> Option<Vec<f32>> {
+        match s {
+            Sigma::PerRow(t) => Some(Vec::<f32>::try_from(t).unwrap()),
+            Sigma::Learned => None,
+        }
+    }
+
     fn feed(w: &mut WarmUp, sigmas: &[f64]) {
         for (it, &s) in sigmas.iter().enumerate() {
             let it = it as u64;
             assert_eq!(
-                w.begin_buffer(it, 2),
+                rows(&w.begin_buffer(it, 2)),
                 if it < 8 {
-                    SigmaPlan::Learned
+                    None
                 } else {
-                    SigmaPlan::PerSlot(vec![w.constant().unwrap() as f32; 2])
+                    Some(vec![w.constant().unwrap() as f32; 2])
                 }
             );
             w.applied_sigma(it, s).unwrap();
@@ -212,7 +223,7 @@ mod tests {
         feed(&mut w, &s);
         // (0.1 + … + 0.8) / 8 = 3.6 / 8 = 0.45, not the configured 0.25.
         assert!((w.constant().unwrap() - 0.45).abs() < 1e-12);
-        assert_eq!(w.begin_buffer(8, 3), SigmaPlan::PerSlot(vec![0.45f32; 3]));
+        assert_eq!(rows(&w.begin_buffer(8, 3)), Some(vec![0.45f32; 3]));
         // Later iterations' σ does not move the constant.
         w.applied_sigma(8, 0.9).unwrap();
         assert!((w.constant().unwrap() - 0.45).abs() < 1e-12);
@@ -231,7 +242,10 @@ mod tests {
                 (back.sum, back.count, back.constant),
                 (w.sum, w.count, w.constant)
             );
-            assert_eq!(back.begin_buffer(n as u64, 1), w.begin_buffer(n as u64, 1));
+            assert_eq!(
+                rows(&back.begin_buffer(n as u64, 1)),
+                rows(&w.begin_buffer(n as u64, 1))
+            );
         }
     }
 

@@ -86,6 +86,13 @@ pub enum Error {
     Domain { op: &'static str, reason: String },
     #[error("plot {path}: {reason}")]
     Plot { path: PathBuf, reason: String },
+    /// A run's checkpoints could not be read (the movement section).
+    #[error("checkpoints of {}: {source}", run.display())]
+    Checkpoint {
+        run: PathBuf,
+        #[source]
+        source: ckpt::CkptError,
+    },
     /// A return-valued instrument that cannot read a family (a task and the runs made on it).
     #[error("family {family}: {reason}")]
     Returns { family: String, reason: String },

@@ -6,11 +6,11 @@
 
 use tch::Tensor;
 
-use crate::chain::Sigma;
 use crate::config::LogProbMode;
 use crate::error::{PolicyError, Result};
 use crate::heads::{NoiseHead, ValueHead};
 use crate::policy::{Evaluation, FlowPolicy, Sample};
+use crate::sigma::Sigma;
 
 /// One batch of observations. A policy reads the parts it needs and names the missing ones in
 /// its error.
@@ -97,7 +97,7 @@ pub trait ChunkPolicy {
     fn sample(
         &self,
         obs: &Observation,
-        sigma: Sigma,
+        sigma: &Sigma,
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample>;
@@ -107,7 +107,7 @@ pub trait ChunkPolicy {
         &self,
         obs: &Observation,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation>;
     /// The flow-matching loss for demonstrations `actions` `[B, C, D]` with chunk mask `[B, C]`,
@@ -150,7 +150,7 @@ impl ChunkPolicy for FlowPolicy {
     fn sample(
         &self,
         obs: &Observation,
-        sigma: Sigma,
+        sigma: &Sigma,
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample> {
@@ -162,7 +162,7 @@ impl ChunkPolicy for FlowPolicy {
         &self,
         obs: &Observation,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
         let i = instr("evaluate", obs)?;

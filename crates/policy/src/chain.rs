@@ -1,7 +1,7 @@
 //! The parts of a Flow-SDE chain that do not depend on the velocity network: which steps are
-//! stochastic (`joint`/`single`), σ per row and step (fixed or from the noise head), the
-//! per-step log-densities over the executed slice, and the row padding of the sampler's
-//! blocks. Every policy class (the MLP [`crate::FlowPolicy`], SmolVLA) samples and replays
+//! stochastic (`joint`/`single`), σ per row and step (a [`crate::Sigma`]'s levels or the noise
+//! head's), the per-step log-densities over the executed slice, and the row padding of the
+//! sampler's blocks. Every policy class (the MLP [`crate::FlowPolicy`], SmolVLA) samples and replays
 //! through these, over the step arithmetic of [`crate::sde`].
 
 use tch::{Kind, Tensor};
@@ -11,24 +11,6 @@ use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::NoiseHead;
 use crate::policy::Evaluation;
 use crate::sde::gaussian_logp;
-
-/// Where the per-row, per-step noise level comes from.
-pub enum Sigma<'a> {
-    /// One σ per row (`[B]`), the same at every denoising step (arms F and K).
-    PerRow(&'a Tensor),
-    /// σ per row and step from the learned noise head (arm R), with gradient.
-    Learned,
-}
-
-impl<'a> Sigma<'a> {
-    /// The per-row levels, if any.
-    pub fn rows(&self) -> Option<&'a Tensor> {
-        match self {
-            Sigma::PerRow(s) => Some(s),
-            Sigma::Learned => None,
-        }
-    }
-}
 
 /// Which denoising steps are stochastic.
 pub enum Mask {

@@ -40,7 +40,7 @@ pub trait VelocityNet: Send + std::fmt::Debug {
     /// `x`: `[B, C, D]`, `t`: `[B]`, `prefix`: `[B, P]` (all f32) → (velocity `[B, C, D]`,
     /// features `[B, F]`), both f32. The features are the hidden vector at the input of the
     /// velocity output projection, averaged over chunk positions where the network has them:
-    /// the vector the value heads and the controller read (paper §3.2).
+    /// the vector the value heads (paper §3.2) and the controller (§3.4) read.
     fn forward(&self, x: &Tensor, t: &Tensor, prefix: &Tensor) -> (Tensor, Tensor);
     /// The loop-invariant work of the K grid steps (`t_i = 1 − i/K`) for `prefix` `[B, P]` (f32).
     fn condition(&self, prefix: &Tensor) -> Conditioning;

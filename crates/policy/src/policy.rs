@@ -18,8 +18,7 @@ use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
 use crate::sde::{ode_step, Grid, StepTable};
 use crate::shortcut::{self, ShortcutVelocity};
-
-pub use crate::chain::Sigma;
+use crate::sigma::Sigma;
 
 /// A sampled action chunk with everything needed to recompute its log-density.
 #[derive(Debug)]
@@ -363,7 +362,7 @@ impl FlowPolicy {
         &self,
         obs: &Tensor,
         instr: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample> {
@@ -372,10 +371,10 @@ impl FlowPolicy {
             obs,
             instr,
             noise,
-            &sigma,
+            sigma,
             stoch_step,
         )?;
-        let o = tch::no_grad(|| self.blocked(obs, instr, &sigma, &mask, ChainInput::Draw(noise)));
+        let o = tch::no_grad(|| self.blocked(obs, instr, sigma, &mask, ChainInput::Draw(noise)));
         let (chain, e) = o.split();
         Ok(Sample {
             chain,
@@ -396,7 +395,7 @@ impl FlowPolicy {
         obs: &Tensor,
         instr: &Tensor,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
         let (b, mask) = self.check_chain_inputs(
@@ -404,14 +403,14 @@ impl FlowPolicy {
             obs,
             instr,
             chain,
-            &sigma,
+            sigma,
             stoch_step,
         )?;
         let c = &self.cfg;
         let k = c.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
-        let rows = match &sigma {
-            Sigma::PerRow(s) => Some(*s),
+        let rows = match sigma {
+            Sigma::PerRow(s) => Some(s),
             Sigma::Learned => None,
         };
         let sigma = self.step_sigma(&prefix, rows, &mask);
@@ -442,7 +441,7 @@ impl FlowPolicy {
         obs: &Tensor,
         instr: &Tensor,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
         let (_, mask) = self.check_chain_inputs(
@@ -454,10 +453,10 @@ impl FlowPolicy {
             obs,
             instr,
             chain,
-            &sigma,
+            sigma,
             stoch_step,
         )?;
-        let o = self.blocked(obs, instr, &sigma, &mask, ChainInput::Replay(chain));
+        let o = self.blocked(obs, instr, sigma, &mask, ChainInput::Replay(chain));
         Ok(o.split().1)
     }
 

@@ -75,10 +75,22 @@ fn the_sampler_geometry_replay_equals_the_rollout_bit_for_bit() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
     let s = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
         .unwrap();
     let e = p
-        .replay_blocked(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .replay_blocked(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&e.logprob));
     assert_eq!(bits(&s.value), bits(&e.value));
@@ -90,10 +102,22 @@ fn the_one_pass_replay_is_the_sampler_up_to_rounding() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
     let s = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
         .unwrap();
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     for (what, a, b) in [
         ("logprob", &s.logprob, &e.logprob),
@@ -145,15 +169,33 @@ fn shortcut_flow_log_densities_replay_like_the_reflow_ones() {
     let (_vs, p, obs, instr, noise) = setup_of(LogProbMode::Joint, 13, FlowKind::Shortcut);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
     let s = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
         .unwrap();
     let blocked = p
-        .replay_blocked(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .replay_blocked(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&blocked.logprob));
     assert_eq!(bits(&s.value), bits(&blocked.value));
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     let ratio = (&e.logprob - &s.logprob).exp();
     let dev = (ratio - 1.0).abs().max().double_value(&[]);
@@ -166,11 +208,23 @@ fn both_replays_equal_the_step_by_step_formulation_for(flow: FlowKind) {
     let (_vs, p, obs, instr, noise) = setup_of(LogProbMode::Joint, 10, flow);
     let sigma = Tensor::from_slice(&[0.2f32, 0.25, 0.3, 0.15, 0.25, 0.1, 0.4, 0.25, 0.2, 0.3]);
     let s = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
         .unwrap();
     let want = tch::no_grad(|| step_by_step_logprob(&p, &obs, &instr, &s.chain, &sigma));
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     assert!(max_rel_dev(&want, &s.logprob) < 1e-5);
     assert!(max_rel_dev(&want, &e.logprob) < 1e-5);
@@ -183,7 +237,13 @@ fn the_one_pass_replay_has_the_gradient_of_the_step_by_step_formulation() {
     let (vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 6);
     let sigma = Tensor::from_slice(&[0.25f32; 6]);
     let s = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
         .unwrap();
     let vars = vs.variables();
     let watched: Vec<&Tensor> = [
@@ -208,7 +268,13 @@ fn the_one_pass_replay_has_the_gradient_of_the_step_by_step_formulation() {
     };
     let a = grads(step_by_step_logprob(&p, &obs, &instr, &s.chain, &sigma).sum(Kind::Float));
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     let b = grads(e.logprob.sum(Kind::Float));
     for (ga, gb) in a.iter().zip(&b) {
@@ -225,8 +291,14 @@ fn a_rows_sample_does_not_depend_on_the_other_rows() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 13);
     let sigma = Tensor::from_slice(&[0.25f32; 13]);
     let a = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
-            .unwrap()
+        p.sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None,
+        )
+        .unwrap()
     });
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let other_obs = normals(&mut rng, &[7, 6]);
@@ -255,8 +327,14 @@ fn a_rows_sample_does_not_depend_on_the_other_rows() {
     );
     let sigma2 = Tensor::from_slice(&[0.25f32; 8]);
     let b = tch::no_grad(|| {
-        p.sample(&obs2, &instr2, Sigma::PerRow(&sigma2), &noise2, None)
-            .unwrap()
+        p.sample(
+            &obs2,
+            &instr2,
+            &Sigma::PerRow(sigma2.shallow_clone()),
+            &noise2,
+            None,
+        )
+        .unwrap()
     });
     assert_eq!(
         bits(&a.chain.narrow(0, 9, 1)),
@@ -274,8 +352,14 @@ fn single_mode_has_one_stochastic_step_per_row() {
     let sigma = Tensor::from_slice(&[0.3f32; 5]);
     let step = Tensor::from_slice(&[0i64, 3, 9, 5, 5]);
     let s = tch::no_grad(|| {
-        p.sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, Some(&step))
-            .unwrap()
+        p.sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            Some(&step),
+        )
+        .unwrap()
     });
     let nonzero = s
         .step_logprob
@@ -285,11 +369,23 @@ fn single_mode_has_one_stochastic_step_per_row() {
     let applied = s.sigma.gt(0.0).to_kind(Kind::Int64).argmax(1, false);
     assert_eq!(Vec::<i64>::try_from(applied).unwrap(), vec![0, 3, 9, 5, 5]);
     let e = p
-        .replay_blocked(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), Some(&step))
+        .replay_blocked(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            Some(&step),
+        )
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&e.logprob));
     let one_pass = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::PerRow(&sigma), Some(&step))
+        .evaluate(
+            &obs,
+            &instr,
+            &s.chain,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            Some(&step),
+        )
         .unwrap();
     assert!(max_rel_dev(&s.logprob, &one_pass.logprob) < 1e-5);
     assert_eq!(
@@ -303,7 +399,13 @@ fn single_mode_has_one_stochastic_step_per_row() {
     );
     // The missing stochastic step is an error, not a silent default.
     assert!(p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &noise,
+            None
+        )
         .is_err());
 }
 
@@ -311,7 +413,7 @@ fn single_mode_has_one_stochastic_step_per_row() {
 fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 9);
     let s = p
-        .sample(&obs, &instr, Sigma::Learned, &noise, None)
+        .sample(&obs, &instr, &Sigma::Learned, &noise, None)
         .unwrap();
     assert_eq!(s.sigma.size(), vec![9, 10]);
     let (lo, hi) = (
@@ -320,11 +422,11 @@ fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
     );
     assert!(lo >= 0.10 - 1e-6 && hi <= 0.24 + 1e-6, "{lo} {hi}");
     let r = p
-        .replay_blocked(&obs, &instr, &s.chain, Sigma::Learned, None)
+        .replay_blocked(&obs, &instr, &s.chain, &Sigma::Learned, None)
         .unwrap();
     assert_eq!(bits(&s.logprob), bits(&r.logprob));
     let e = p
-        .evaluate(&obs, &instr, &s.chain, Sigma::Learned, None)
+        .evaluate(&obs, &instr, &s.chain, &Sigma::Learned, None)
         .unwrap();
     assert!(max_rel_dev(&s.logprob, &e.logprob) < 1e-5);
     assert!(max_rel_dev(&s.sigma, &e.sigma) < 1e-6);
@@ -339,7 +441,13 @@ fn the_value_loss_sends_no_gradient_into_the_policy() {
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 4);
     let sigma = Tensor::from_slice(&[0.25f32; 4]);
     let e = p
-        .evaluate(&obs, &instr, &noise, Sigma::PerRow(&sigma), None)
+        .evaluate(
+            &obs,
+            &instr,
+            &noise,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            None,
+        )
         .unwrap();
     e.value.square().sum(Kind::Float).backward();
     for l in p.obs_enc.layers.iter() {
@@ -380,7 +488,13 @@ fn bad_shapes_are_errors_naming_the_op() {
     let sigma = Tensor::from_slice(&[0.25f32; 4]);
     let wrong = Tensor::zeros([4, 11, 8, 3], (Kind::Float, Device::Cpu));
     let err = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &wrong, None)
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(sigma.shallow_clone()),
+            &wrong,
+            None,
+        )
         .unwrap_err()
         .to_string();
     assert!(
@@ -394,17 +508,13 @@ fn the_chunk_policy_trait_is_the_mlp_policy_bit_for_bit() {
     use policy::{ChunkPolicy, Observation};
     let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 5);
     let o = Observation::state_instr(&obs, &instr);
-    let sigma = Tensor::from_slice(&[0.2f32, 0.1, 0.3, 0.25, 0.15]);
-    let a = p
-        .sample(&obs, &instr, Sigma::PerRow(&sigma), &noise, None)
-        .unwrap();
-    let b = ChunkPolicy::sample(&p, &o, Sigma::PerRow(&sigma), &noise, None).unwrap();
+    let sigma = Sigma::per_row(&[0.2f32, 0.1, 0.3, 0.25, 0.15]);
+    let a = p.sample(&obs, &instr, &sigma, &noise, None).unwrap();
+    let b = ChunkPolicy::sample(&p, &o, &sigma, &noise, None).unwrap();
     assert_eq!(bits(&a.chain), bits(&b.chain));
     assert_eq!(bits(&a.logprob), bits(&b.logprob));
-    let ea = p
-        .evaluate(&obs, &instr, &a.chain, Sigma::PerRow(&sigma), None)
-        .unwrap();
-    let eb = ChunkPolicy::evaluate(&p, &o, &a.chain, Sigma::PerRow(&sigma), None).unwrap();
+    let ea = p.evaluate(&obs, &instr, &a.chain, &sigma, None).unwrap();
+    let eb = ChunkPolicy::evaluate(&p, &o, &a.chain, &sigma, None).unwrap();
     assert_eq!(bits(&ea.logprob), bits(&eb.logprob));
     assert_eq!(bits(&ea.value), bits(&eb.value));
     let g = ChunkPolicy::geometry(&p);
@@ -418,6 +528,6 @@ fn the_chunk_policy_trait_is_the_mlp_policy_bit_for_bit() {
         instr: None,
         ..Observation::state_instr(&obs, &instr)
     };
-    let err = ChunkPolicy::sample(&p, &bare, Sigma::PerRow(&sigma), &noise, None).unwrap_err();
+    let err = ChunkPolicy::sample(&p, &bare, &sigma, &noise, None).unwrap_err();
     assert!(err.to_string().contains("instruction"), "{err}");
 }

@@ -154,7 +154,7 @@ fn ppo_setup(
     let noise = randn(&mut rng, &p.chain_shape(b));
     let sigma = Tensor::full([b], 0.2, (Kind::Float, Device::Cpu));
     let s = p
-        .sample(&obs, Sigma::PerRow(&sigma), &noise, None)
+        .sample(&obs, &Sigma::PerRow(sigma.shallow_clone()), &noise, None)
         .expect("sample");
     let co = StepTable::of_grid(Grid::new(m_cfg.num_steps)).coefficients(&s.sigma);
     // LeRobot's model gets the image as VlaPolicy::prepare makes it (x·2 − 1).
@@ -183,7 +183,7 @@ fn rust_ppo(p: &VlaPolicy, vs: &VarStore, obs: &Observation, x: &[(String, Tenso
     }
     let (chain, sigma, adv) = (get(x, "chain"), get(x, "sigma"), get(x, "adv"));
     let e = p
-        .evaluate(obs, &chain, Sigma::PerRow(&sigma), None)
+        .evaluate(obs, &chain, &Sigma::PerRow(sigma.shallow_clone()), None)
         .expect("evaluate");
     let ratio = (&e.logprob - e.logprob.detach()).exp();
     let loss = -(&ratio * &adv)

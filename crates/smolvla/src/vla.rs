@@ -9,9 +9,10 @@
 //! the update's replay (a fresh cache each time, with gradients wherever parameters train:
 //! LoRA on the text layers and the state projection).
 
-use policy::chain::{blocks, pad_rows, step_logprob, step_mask, step_sigma, ChainOut, Mask, Sigma};
+use policy::chain::{blocks, pad_rows, step_logprob, step_mask, step_sigma, ChainOut, Mask};
 use policy::heads::{NoiseHead, ValueHead};
 use policy::sde::{Grid, StepTable};
+use policy::Sigma;
 use policy::{Evaluation, Observation, Sample};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -207,7 +208,7 @@ impl VlaPolicy {
     ) -> Result<Mask> {
         let b = obs.rows();
         expect_shape(op, chain, &self.chain_shape(b))?;
-        if let Some(s) = sigma.rows() {
+        if let Some(s) = sigma.levels() {
             expect_shape(op, s, &[b])?;
         }
         Ok(step_mask(op, self.cfg.logprob, self.k(), b, stoch_step)?)
@@ -301,7 +302,7 @@ impl VlaPolicy {
                     .map(|(t, m)| (pad_rows(t, r), pad_rows(m, r))),
             };
             let inp = self.prepare(&padded)?;
-            let s_rows = sigma.rows().map(&sl);
+            let s_rows = sigma.levels().map(&sl);
             let rows = sl(chain);
             let input = if draw {
                 ChainInput::Draw(&rows)
@@ -319,12 +320,12 @@ impl VlaPolicy {
     pub fn sample(
         &self,
         obs: &Observation,
-        sigma: Sigma,
+        sigma: &Sigma,
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> Result<Sample> {
-        let mask = self.check("sample", obs, noise, &sigma, stoch_step)?;
-        let o = tch::no_grad(|| self.blocked(obs, &sigma, &mask, noise, true))?;
+        let mask = self.check("sample", obs, noise, sigma, stoch_step)?;
+        let o = tch::no_grad(|| self.blocked(obs, sigma, &mask, noise, true))?;
         let (chain, e) = o.split();
         Ok(Sample {
             chain,
@@ -342,11 +343,11 @@ impl VlaPolicy {
         &self,
         obs: &Observation,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
-        let mask = self.check("replay_blocked", obs, chain, &sigma, stoch_step)?;
-        let o = self.blocked(obs, &sigma, &mask, chain, false)?;
+        let mask = self.check("replay_blocked", obs, chain, sigma, stoch_step)?;
+        let o = self.blocked(obs, sigma, &mask, chain, false)?;
         Ok(o.split().1)
     }
 
@@ -359,13 +360,13 @@ impl VlaPolicy {
         &self,
         obs: &Observation,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> Result<Evaluation> {
-        let mask = self.check("evaluate", obs, chain, &sigma, stoch_step)?;
+        let mask = self.check("evaluate", obs, chain, sigma, stoch_step)?;
         let (b, k) = (obs.rows(), self.k());
         let cache = self.model.encode_prefix(&self.prepare(obs)?)?;
-        let sigma = step_sigma(&self.noise, k, &cache.pooled, sigma.rows(), &mask);
+        let sigma = step_sigma(&self.noise, k, &cache.pooled, sigma.levels(), &mask);
         let co = self.steps.coefficients(&sigma);
         let times: Vec<f32> = (0..k as usize)
             .map(|i| step_time(i, k as usize) as f32)
@@ -485,7 +486,7 @@ impl policy::ChunkPolicy for VlaPolicy {
     fn sample(
         &self,
         obs: &Observation,
-        sigma: Sigma,
+        sigma: &Sigma,
         noise: &Tensor,
         stoch_step: Option<&Tensor>,
     ) -> policy::Result<Sample> {
@@ -496,7 +497,7 @@ impl policy::ChunkPolicy for VlaPolicy {
         &self,
         obs: &Observation,
         chain: &Tensor,
-        sigma: Sigma,
+        sigma: &Sigma,
         stoch_step: Option<&Tensor>,
     ) -> policy::Result<Evaluation> {
         Ok(VlaPolicy::evaluate(self, obs, chain, sigma, stoch_step)?)

@@ -75,21 +75,17 @@ fn sample_replays_bit_for_bit_and_the_first_epoch_ratio_is_exactly_one() {
     let (_vs, p) = tiny(Precision::Fp32, &cfg());
     let obs = observation(3, 1);
     let noise = randn(&mut ChaCha8Rng::seed_from_u64(2), &p.chain_shape(3));
-    let sigma = Tensor::from_slice(&[0.2f32, 0.1, 0.3]);
-    let s = p.sample(&obs, Sigma::PerRow(&sigma), &noise, None).unwrap();
+    let sigma = Sigma::per_row(&[0.2f32, 0.1, 0.3]);
+    let s = p.sample(&obs, &sigma, &noise, None).unwrap();
     assert_eq!(s.chain.size(), vec![3, 11, 50, 32]);
     assert_eq!(max_abs(&s.chain.select(1, 0), &noise.select(1, 0)), 0.0);
     assert_eq!(s.features.size(), vec![3, 48]);
     // The sampler's geometry replays its own chain exactly.
-    let r = p
-        .replay_blocked(&obs, &s.chain, Sigma::PerRow(&sigma), None)
-        .unwrap();
+    let r = p.replay_blocked(&obs, &s.chain, &sigma, None).unwrap();
     assert_eq!(max_abs(&r.logprob, &s.logprob), 0.0);
     assert_eq!(max_abs(&r.value, &s.value), 0.0);
     // The update's one-pass geometry agrees up to rounding.
-    let e = p
-        .evaluate(&obs, &s.chain, Sigma::PerRow(&sigma), None)
-        .unwrap();
+    let e = p.evaluate(&obs, &s.chain, &sigma, None).unwrap();
     let scale = s.logprob.abs().max().double_value(&[]);
     assert!(
         max_abs(&e.logprob, &s.logprob) < 1e-4 * scale,
@@ -119,11 +115,9 @@ fn single_mode_scores_only_each_rows_stochastic_step() {
     let (_vs, p) = tiny(Precision::Fp32, &c);
     let obs = observation(3, 4);
     let noise = randn(&mut ChaCha8Rng::seed_from_u64(5), &p.chain_shape(3));
-    let sigma = Tensor::from_slice(&[0.2f32, 0.2, 0.2]);
+    let sigma = Sigma::per_row(&[0.2f32, 0.2, 0.2]);
     let step = Tensor::from_slice(&[0i64, 4, 9]);
-    let s = p
-        .sample(&obs, Sigma::PerRow(&sigma), &noise, Some(&step))
-        .unwrap();
+    let s = p.sample(&obs, &sigma, &noise, Some(&step)).unwrap();
     let nonzero = s.step_logprob.ne(0.0).to_kind(Kind::Int64);
     assert_eq!(
         Vec::<i64>::try_from(nonzero.sum_dim_intlist([1i64].as_slice(), false, Kind::Int64))
@@ -134,14 +128,10 @@ fn single_mode_scores_only_each_rows_stochastic_step() {
         Vec::<i64>::try_from(nonzero.argmax(1, false)).unwrap(),
         vec![0, 4, 9]
     );
-    let e = p
-        .evaluate(&obs, &s.chain, Sigma::PerRow(&sigma), Some(&step))
-        .unwrap();
+    let e = p.evaluate(&obs, &s.chain, &sigma, Some(&step)).unwrap();
     let scale = s.logprob.abs().max().double_value(&[]);
     assert!(max_abs(&e.logprob, &s.logprob) < 1e-4 * scale);
-    let err = p
-        .sample(&obs, Sigma::PerRow(&sigma), &noise, None)
-        .unwrap_err();
+    let err = p.sample(&obs, &sigma, &noise, None).unwrap_err();
     assert!(err.to_string().contains("single"), "{err}");
 }
 
@@ -184,8 +174,8 @@ fn gradients_reach_exactly_the_trainable_surface() {
     let obs = observation(3, 7);
     let noise = randn(&mut ChaCha8Rng::seed_from_u64(8), &p.chain_shape(3));
     // The chain comes from the learned noise head (arm R) so that the noise head trains too.
-    let s = p.sample(&obs, Sigma::Learned, &noise, None).unwrap();
-    let e = p.evaluate(&obs, &s.chain, Sigma::Learned, None).unwrap();
+    let s = p.sample(&obs, &Sigma::Learned, &noise, None).unwrap();
+    let e = p.evaluate(&obs, &s.chain, &Sigma::Learned, None).unwrap();
     (e.logprob.mean(Kind::Float) + e.value.square().mean(Kind::Float)).backward();
     let (mut expert, mut lora_b, mut frozen) = (0, 0, 0);
     for (name, group, mag) in grads(&vs) {
@@ -241,10 +231,8 @@ fn the_value_loss_reaches_only_the_value_head() {
         let (vs, p) = tiny(Precision::Fp32, &c);
         let obs = observation(3, 9);
         let noise = randn(&mut ChaCha8Rng::seed_from_u64(10), &p.chain_shape(3));
-        let sigma = Tensor::from_slice(&[0.2f32, 0.2, 0.2]);
-        let e = p
-            .evaluate(&obs, &noise, Sigma::PerRow(&sigma), None)
-            .unwrap();
+        let sigma = Sigma::per_row(&[0.2f32, 0.2, 0.2]);
+        let e = p.evaluate(&obs, &noise, &sigma, None).unwrap();
         e.value.square().sum(Kind::Float).backward();
         for (name, _, mag) in grads(&vs) {
             let reached = mag.is_some_and(|m| m > 0.0);
@@ -266,7 +254,7 @@ fn the_paper_s_lora_count_at_full_size() {
 struct Batch {
     obs: Observation,
     chain: Tensor,
-    sigma: Tensor,
+    sigma: Sigma,
     adv: Tensor,
     ret: Tensor,
 }
@@ -276,7 +264,7 @@ struct Batch {
 /// train::ppo). Returns max |r − 1|.
 fn ppo_epoch(p: &VlaPolicy, opt: &mut AdamW, b: &Batch, old: &mut Option<Tensor>) -> f64 {
     opt.zero_grad();
-    let e = ChunkPolicy::evaluate(p, &b.obs, &b.chain, Sigma::PerRow(&b.sigma), None).unwrap();
+    let e = ChunkPolicy::evaluate(p, &b.obs, &b.chain, &b.sigma, None).unwrap();
     let old_lp = old
         .get_or_insert_with(|| e.logprob.detach())
         .shallow_clone();
@@ -329,9 +317,9 @@ fn tiny_bc_step_and_ppo_updates_in_every_precision() {
         bc.backward();
         opt.step();
         // Three PPO epochs on one sampled batch.
-        let sigma = Tensor::from_slice(&[0.2f32; 4]);
+        let sigma = Sigma::per_row(&[0.2f32; 4]);
         let noise = randn(&mut rng, &p.chain_shape(4));
-        let s = ChunkPolicy::sample(&p, &obs, Sigma::PerRow(&sigma), &noise, None).unwrap();
+        let s = ChunkPolicy::sample(&p, &obs, &sigma, &noise, None).unwrap();
         let batch = Batch {
             obs,
             chain: s.chain,

@@ -8,7 +8,6 @@
 use std::path::Path;
 use std::time::Instant;
 
-use explore::SigmaPlan;
 use policy::optim::{AdamW, AdamWConfig, Precision};
 use policy::{PolicyConfig, Sigma};
 use serde_json::{json, Value};
@@ -88,17 +87,17 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
         .collect();
     let instr = model.policy.encode_instructions(&words);
     let mut r = rng::stream(cfg.seed, "bench", 0);
-    let plan = SigmaPlan::PerSlot(vec![SIGMA; slots]);
+    let plan = Sigma::constant(SIGMA, slots);
     let calls = cfg.rollout.steps * cfg.rollout.accumulation;
     let (mut obs, mut chain, mut lp, mut value, mut sig) = (vec![], vec![], vec![], vec![], vec![]);
     for _ in 0..calls {
         let o = rng::normal_tensor(&mut r, &[slots as i64, pc.obs_dim as i64]);
-        let (s, level, _) = sample_rows(&model, &o, &instr, &plan, &mut r)?;
+        let (s, _) = sample_rows(&model, &o, &instr, &plan, &mut r)?;
         obs.push(o);
         chain.push(s.chain);
         lp.push(s.logprob);
         value.push(s.value);
-        sig.push(level);
+        sig.push(plan.clone());
     }
     let n = (calls * slots) as i64;
     let adv = rng::normal_tensor(&mut r, &[n]);
@@ -107,8 +106,7 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
         obs: Tensor::cat(&obs, 0),
         instr: instr.repeat([calls as i64, 1]),
         chain: Tensor::cat(&chain, 0),
-        sigma_rows: Tensor::cat(&sig, 0),
-        learned_sigma: false,
+        sigma: Sigma::cat(&sig)?,
         stoch_step: None,
         old_logprob: Tensor::cat(&lp, 0),
         returns: &value + &adv,
@@ -181,9 +179,13 @@ pub fn time_update(
 
 fn sample_once(model: &PolicyModel, s: &Setup) -> Result<policy::Sample> {
     let [obs, instr, sigma, noise] = &s.sample;
-    Ok(model
-        .policy
-        .sample(obs, instr, Sigma::PerRow(sigma), noise, None)?)
+    Ok(model.policy.sample(
+        obs,
+        instr,
+        &Sigma::PerRow(sigma.shallow_clone()),
+        noise,
+        None,
+    )?)
 }
 
 /// Seconds per sampler call (batch = the rollout's slots), `reps` rounds of `calls` calls.
@@ -320,15 +322,11 @@ pub fn parity_values(s: &Setup) -> Result<ParityValues> {
     let b = &s.batch;
     let n = (s.cfg.ppo.micro_batch as i64).min(b.len());
     let sl = |t: &Tensor| t.narrow(0, 0, n);
-    let sig = sl(&b.sigma_rows);
+    let sig = b.sigma.narrow(0, n);
     let ev = tch::no_grad(|| {
-        model.policy.evaluate(
-            &sl(&b.obs),
-            &sl(&b.instr),
-            &sl(&b.chain),
-            Sigma::PerRow(&sig),
-            None,
-        )
+        model
+            .policy
+            .evaluate(&sl(&b.obs), &sl(&b.instr), &sl(&b.chain), &sig, None)
     })?;
     let smp = sample_once(&model, s)?;
     Ok(ParityValues {
@@ -354,11 +352,18 @@ pub fn export(
     std::fs::write(&model, &s.model_bytes).map_err(TrainError::io(&model))?;
     let b = &s.batch;
     let [obs, instr, sigma, noise] = &s.sample;
+    // The benchmark's chains are sampled at arm F's σ (see `setup`), never the learned head's.
+    let Sigma::PerRow(sigma_rows) = &b.sigma else {
+        return Err(TrainError::Run {
+            op: "bench export",
+            reason: "the reference reads σ per row; the batch's σ is learned".into(),
+        });
+    };
     let named: Vec<(String, Tensor)> = [
         ("obs", &b.obs),
         ("instr", &b.instr),
         ("chain", &b.chain),
-        ("sigma_rows", &b.sigma_rows),
+        ("sigma_rows", sigma_rows),
         ("old_logprob", &b.old_logprob),
         ("old_value", &b.old_value),
         ("advantages", &b.advantages),
@@ -381,7 +386,7 @@ pub fn export(
         "compiled_phases": compiled,
         "sample_calls": sample_calls,
         "iteration_sample_calls": s.iteration_sample_calls,
-        "learned_sigma": b.learned_sigma,
+        "learned_sigma": b.sigma.is_learned(),
         "policy": s.policy,
         "ppo": ppo_json(&s.cfg.ppo),
     });
@@ -431,24 +436,19 @@ pub fn time_training(
     let mut t = crate::trainer::Trainer::start(cfg, &pre, &run, false)?;
     t.run()?;
     let tare = crate::rundir::read_scan(&crate::rundir::scan_path(&run, 0))?;
-    let log = run.join("log.jsonl");
-    let text = std::fs::read_to_string(&log).map_err(TrainError::io(&log))?;
+    let log = measure::log::read_log(&run.join(measure::log::LOG_FILE))?;
     let mut out = TrainingTimes {
         iteration: vec![],
         rollout: vec![],
         update: vec![],
         scan: tare.seconds,
     };
-    for line in text.lines() {
-        let v: Value = serde_json::from_str(line).map_err(|e| TrainError::File {
-            path: log.clone(),
-            reason: e.to_string(),
-        })?;
-        let sec = |k: &str| v["seconds"][k].as_f64().unwrap_or(f64::NAN);
-        out.rollout.push(sec("rollout"));
-        out.update.push(sec("update"));
+    for l in log.lines.values() {
+        let sec = &l.record.seconds;
+        out.rollout.push(sec.rollout);
+        out.update.push(sec.update);
         out.iteration
-            .push(sec("rollout") + sec("arm_update") + sec("update"));
+            .push(sec.rollout + sec.arm_update + sec.update);
     }
     Ok(out)
 }

@@ -1,15 +1,15 @@
 //! `flowgate campaign FILE | --preset NAME [--executor local|slurm] [--jobs N]`: runs a campaign
-//! (library code in `train::campaign`) and ends with its report. Exits non-zero when any run or
+//! (library code in the `campaign` crate) and ends with its report. Exits non-zero when any run or
 //! repeat scan failed, after reporting what did finish.
 
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 
+use ::campaign::{plan, CampaignFile, Plan, RunState};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use measure::report::ReportOptions;
-use train::campaign::{self, plan, CampaignFile, Plan, RunState};
 
 #[derive(Args, Debug)]
 pub struct CampaignArgs {
@@ -102,7 +102,7 @@ fn append_timing(p: &Plan, line: serde_json::Value) -> Result<String> {
 /// Appends this invocation's wall time to `<output>/timings.jsonl` and returns the totals.
 fn record_time(
     p: &Plan,
-    s: &campaign::Summary,
+    s: &::campaign::Summary,
     executor: &str,
     started_unix: u64,
 ) -> Result<Timings> {
@@ -182,66 +182,20 @@ impl Timings {
     }
 }
 
-pub fn run(a: CampaignArgs) -> Result<()> {
-    let (file, dir, origin) = match (&a.file, &a.preset) {
-        (Some(f), _) => (
-            CampaignFile::read(f)?,
-            f.parent().map(|d| d.to_path_buf()),
-            f.display().to_string(),
-        ),
-        (None, Some(name)) => (CampaignFile::preset(name)?, None, format!("preset {name}")),
-        (None, None) => bail!("give a campaign FILE or --preset NAME"),
-    };
-    // A campaign with [[families]] runs as one one-suite campaign per family, sharing the output
-    // root and one report (train::campaign::families).
-    let returns = !file.families.is_empty();
-    let plans = campaign::families::expand(&file)
-        .into_iter()
-        .map(|f| Plan::new(f, dir.as_deref(), a.out.as_deref()))
-        .collect::<std::result::Result<Vec<_>, _>>()?;
-    if a.plan {
-        return plans.iter().try_for_each(print_plan);
-    }
+/// The campaign's report: every run (of every family) and the pretrained weights' repeat scans,
+/// labelled by arm, in the file's arm order, with where the runs came from and the wall time so
+/// far. A campaign with families adds the return-valued section.
+fn campaign_report(
+    file: &CampaignFile,
+    plans: &[Plan],
+    summaries: &[::campaign::Summary],
+    timings: &Timings,
+    origin: &str,
+    executor: &str,
+) -> Result<super::report::Written> {
     let plan = &plans[0];
-    let bin = std::env::current_exe().context("locating the flowgate executable")?;
-    let executor = a
-        .executor
-        .clone()
-        .unwrap_or_else(|| plan.file.executor.kind.clone());
-    let mut summaries = Vec::new();
-    let mut timings = None;
-    for plan in &plans {
-        let started_unix = record_start(plan)?;
-        let summary = campaign::run(
-            plan,
-            &campaign::Options {
-                executor: a.executor.clone(),
-                jobs: a.jobs,
-                bin: bin.clone(),
-                show: !a.quiet,
-            },
-        );
-        let summary = match summary {
-            Ok(s) => s,
-            Err(e) => {
-                // Refused before or during its work (a held lock, a config conflict): not a
-                // killed run.
-                let _ = append_timing(
-                    plan,
-                    serde_json::json!({"event": "aborted", "started_unix": started_unix}),
-                );
-                return Err(e.into());
-            }
-        };
-        timings = Some(record_time(plan, &summary, &executor, started_unix)?);
-        if let Some(f) = &plan.file.family {
-            println!("family {f}:");
-        }
-        print!("{}", summary.to_text());
-        summaries.push(summary);
-    }
-    let timings = timings.expect("a campaign has at least one plan");
-    let runs: Vec<&train::campaign::RunPlan> = plans.iter().flat_map(|p| &p.runs).collect();
+    let returns = !file.families.is_empty();
+    let runs: Vec<&::campaign::RunPlan> = plans.iter().flat_map(|p| &p.runs).collect();
     let labels: BTreeMap<String, String> = runs
         .iter()
         .map(|r| (r.name.clone(), r.arm.clone()))
@@ -286,19 +240,102 @@ pub fn run(a: CampaignArgs) -> Result<()> {
         ..ReportOptions::default()
     };
     let mut inputs = vec![plan.runs_dir()];
-    for p in &plans {
+    for p in plans {
         if p.pretrained.join("scans").is_dir() {
             inputs.push(p.pretrained.clone());
         }
     }
-    let report = super::report::write_report(
+    super::report::write_report(
         &inputs,
         &plan.report_dir(),
         opts,
         None,
         &labels,
         Some(&plan.out),
+    )
+}
+
+/// Runs one plan (a campaign, or one family of it) and records its invocation in
+/// `timings.jsonl`. A stop signal ends the process here, once every child has stopped.
+fn run_plan(
+    plan: &Plan,
+    a: &CampaignArgs,
+    bin: &std::path::Path,
+    stop: &train::stop::StopSignal,
+    executor: &str,
+) -> Result<(::campaign::Summary, Timings)> {
+    let started_unix = record_start(plan)?;
+    let summary = ::campaign::run(
+        plan,
+        &::campaign::Options {
+            executor: a.executor.clone(),
+            jobs: a.jobs,
+            bin: bin.to_path_buf(),
+            show: !a.quiet,
+            stop: stop.clone(),
+        },
     );
+    let summary = match summary {
+        Ok(s) => s,
+        Err(::campaign::CampaignError::Stopped { signal, detail }) => {
+            // Stopped, every process waited for: an interrupted invocation, counted as such.
+            eprintln!("campaign stopped by {}: {detail}", signal.name());
+            std::process::exit(signal.exit_code());
+        }
+        Err(e) => {
+            // Refused before or during its work (a held lock, a config conflict): not a killed run.
+            let _ = append_timing(
+                plan,
+                serde_json::json!({"event": "aborted", "started_unix": started_unix}),
+            );
+            return Err(e.into());
+        }
+    };
+    let timings = record_time(plan, &summary, executor, started_unix)?;
+    Ok((summary, timings))
+}
+
+pub fn run(a: CampaignArgs) -> Result<()> {
+    let (file, dir, origin) = match (&a.file, &a.preset) {
+        (Some(f), _) => (
+            CampaignFile::read(f)?,
+            f.parent().map(|d| d.to_path_buf()),
+            f.display().to_string(),
+        ),
+        (None, Some(name)) => (CampaignFile::preset(name)?, None, format!("preset {name}")),
+        (None, None) => bail!("give a campaign FILE or --preset NAME"),
+    };
+    // A campaign with [[families]] runs as one one-suite campaign per family, sharing the output
+    // root and one report (campaign::families).
+    let plans = ::campaign::families::expand(&file)
+        .into_iter()
+        .map(|f| Plan::new(f, dir.as_deref(), a.out.as_deref()))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    if a.plan {
+        return plans.iter().try_for_each(print_plan);
+    }
+    let bin = std::env::current_exe().context("locating the flowgate executable")?;
+    // A SIGTERM or SIGINT from here on stops the running processes at their next safe point and
+    // waits for them; a second one ends the campaign at once (its processes die with it).
+    let stop =
+        train::stop::StopSignal::install().context("installing the SIGTERM/SIGINT handlers")?;
+    let executor = a
+        .executor
+        .clone()
+        .unwrap_or_else(|| plans[0].file.executor.kind.clone());
+    let mut summaries = Vec::new();
+    let mut timings = None;
+    for plan in &plans {
+        let (summary, t) = run_plan(plan, &a, &bin, &stop, &executor)?;
+        if let Some(f) = &plan.file.family {
+            println!("family {f}:");
+        }
+        print!("{}", summary.to_text());
+        summaries.push(summary);
+        timings = Some(t);
+    }
+    let timings = timings.expect("a campaign has at least one plan");
+    let report = campaign_report(&file, &plans, &summaries, &timings, &origin, &executor);
     match &report {
         Ok(w) => println!(
             "report: {} and report.html ({} figures)",

@@ -9,6 +9,7 @@
 
 pub mod doc;
 mod figures;
+mod movement;
 pub mod returns;
 mod seeds;
 pub mod stage;
@@ -28,6 +29,7 @@ use crate::stats::{wilson, Z95};
 use crate::survival::{survival_of, SurvivalReport};
 use crate::table::{iter_or_none, iters, names_or_none, num};
 use crate::tare::Tares;
+pub use movement::{plot_from_base, PlotNotes};
 
 /// What the report is about and how its runs are grouped.
 #[derive(Debug, Clone, PartialEq)]
@@ -205,6 +207,8 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         opts,
         out_dir,
     )?);
+    doc.sections
+        .push(movement::section(&ds, &opts.arm_order, out_dir)?);
     doc.sections.push(excluded_section(&computed.collapse));
     Ok((doc, computed))
 }
@@ -269,6 +273,7 @@ fn runs_section(
     Ok(s)
 }
 
+/// Long: one table's columns and the paragraphs around it, in printed order.
 fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Section {
     let mut s = Section::new("Plateau pool");
     s.para(format!(
@@ -366,6 +371,7 @@ fn pool_section(c: &CollapseReport, opts: &ReportOptions, sd: Option<f64>) -> Se
     s
 }
 
+/// Long: one table's columns and the paragraphs around it, in printed order.
 fn definitions_section(c: &CollapseReport, opts: &ReportOptions) -> Section {
     let mut s = Section::new("Collapse definitions");
     s.para(
@@ -565,6 +571,6 @@ pub(crate) fn sigma_series(path: &Path) -> Result<Vec<(f64, f64)>> {
     Ok(log
         .lines
         .values()
-        .map(|l| (l.iteration as f64, l.sigma_mean))
+        .map(|l| (l.record.iteration as f64, l.record.sigma_mean))
         .collect())
 }

@@ -7,8 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::file::{valid_name, CampaignFile};
-use crate::error::{Result, TrainError};
+use crate::error::{CampaignError, Result};
+use crate::file::{valid_name, CampaignFile};
 
 /// One family: a name, the suite its runs use, and overrides for its pretraining and runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,7 +25,8 @@ pub struct FamilySection {
 
 /// Checks the families of `c`, naming the key.
 pub fn validate(c: &CampaignFile, origin: &str) -> Result<()> {
-    let err = |key: String, reason: String| TrainError::config(format!("{origin}: {key}"), reason);
+    let err =
+        |key: String, reason: String| CampaignError::config(format!("{origin}: {key}"), reason);
     if c.families.is_empty() {
         return Ok(());
     }
@@ -131,7 +132,7 @@ set = ["arm.kind=R"]
         assert_eq!(e[0].suite.as_deref(), Some("mujoco:Hopper-v5"));
         assert_eq!(e[0].base.set, ["suite.mujoco.horizon=40"]);
         assert!(e[1].base.set.is_empty());
-        let plan = super::super::Plan::new(e[1].clone(), None, Some("/tmp/x".as_ref())).unwrap();
+        let plan = crate::Plan::new(e[1].clone(), None, Some("/tmp/x".as_ref())).unwrap();
         let names: Vec<&str> = plan.runs.iter().map(|r| r.name.as_str()).collect();
         assert_eq!(
             names,
@@ -163,7 +164,7 @@ set = ["arm.kind=R"]
                 ]
             );
             for f in e {
-                let plan = super::super::Plan::new(f, None, Some("/tmp/x".as_ref())).unwrap();
+                let plan = crate::Plan::new(f, None, Some("/tmp/x".as_ref())).unwrap();
                 assert_eq!(plan.runs.len(), 9);
                 for r in &plan.runs {
                     let want = if r.arm == "R" { 0 } else { 8 };
@@ -176,8 +177,8 @@ set = ["arm.kind=R"]
         }
         // The run configuration the docs give for pretraining by hand resolves to the same
         // geometry.
-        let text = include_str!("../../../../configs/reinflow/locomotion.toml");
-        let cfg = crate::config::Config::resolve(Some(("locomotion.toml", text)), &[]).unwrap();
+        let text = include_str!("../../../configs/reinflow/locomotion.toml");
+        let cfg = train::Config::resolve(Some(("locomotion.toml", text)), &[]).unwrap();
         assert_eq!(
             (
                 cfg.policy.chunk,
