@@ -109,6 +109,9 @@ mod tests {
         let s = Sigma::per_row(&[0.1, 0.2, 0.3, 0.4]);
         assert_eq!(values(&s.rows(&Tensor::from_slice(&[3i64, 1]))), [0.4, 0.2]);
         assert_eq!(values(&s.narrow(1, 2)), [0.2, 0.3]);
+        let levels = Vec::<f32>::try_from(s.levels().unwrap()).unwrap();
+        assert_eq!(levels, [0.1, 0.2, 0.3, 0.4]);
+        assert!(Sigma::Learned.levels().is_none());
         let j = Sigma::cat(&[s.narrow(2, 2), Sigma::constant(0.25, 2)]).unwrap();
         assert_eq!(values(&j), [0.3, 0.4, 0.25, 0.25]);
     }
