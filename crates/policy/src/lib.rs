@@ -12,10 +12,14 @@
 //!   geometry, `evaluate` replaying stored chains as one pass, and the behaviour-cloning loss.
 //! - [`shortcut`]: the ShortCut flow (`policy.flow = "shortcut"`), a velocity field
 //!   conditioned on the step size, and its self-consistency loss.
+//! - [`agent::ChunkPolicy`]: what the trainer calls on any policy class (this one, SmolVLA);
+//!   [`chain`]: the step masks, σ and log-densities every class shares.
 //! - [`weights`]: safetensors I/O with stable tensor names.
 //! - [`optim`]: AdamW with saveable state, in the three precision regimes.
 //!
 //! All initial values and all sampling noise come from generators the caller passes in.
+pub mod agent;
+pub mod chain;
 pub mod config;
 pub mod error;
 pub mod heads;
@@ -35,6 +39,7 @@ pub use config::{FlowKind, LogProbMode, NoiseHeadConfig, PolicyConfig, ShortcutC
 /// per-episode outcomes only under the same sampler, so this changes whenever its operations do
 /// (`s2`: the hoisted first layer and the affine step form of issue 14).
 pub const SAMPLER_REVISION: &str = "s2";
+pub use agent::{ChainGeometry, ChunkPolicy, Observation};
 pub use error::{PolicyError, Result};
 pub use policy::{Evaluation, FlowPolicy, Sample};
 pub use sigma::Sigma;

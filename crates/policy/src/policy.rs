@@ -9,13 +9,14 @@
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Kind, Tensor};
 
-use crate::config::{FlowKind, LogProbMode, PolicyConfig};
+use crate::chain::{pad_rows, step_logprob, step_mask, step_sigma, ChainOut, Mask};
+use crate::config::{FlowKind, PolicyConfig};
 use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::{NoiseHead, ValueHead};
 use crate::instr::InstructionEncoder;
 use crate::layers::{frozen_from, Activation, Mlp};
 use crate::net::{MlpVelocity, VelocityNet};
-use crate::sde::{gaussian_logp, ode_step, Grid, StepTable};
+use crate::sde::{ode_step, Grid, StepTable};
 use crate::shortcut::{self, ShortcutVelocity};
 use crate::sigma::Sigma;
 
@@ -92,39 +93,6 @@ impl ChainInput<'_> {
     }
 }
 
-/// Which denoising steps are stochastic.
-enum Mask {
-    /// All K (`joint` mode).
-    All,
-    /// `[B, K]`, 1 at each row's stochastic step (`single` mode).
-    Steps(Tensor),
-}
-
-struct BlockOut {
-    chain: Tensor,
-    step_logprob: Tensor,
-    sigma: Tensor,
-    value: Tensor,
-    features: Tensor,
-}
-
-impl BlockOut {
-    /// The chain, and its evaluation (the log-density summed over the steps).
-    fn split(self) -> (Tensor, Evaluation) {
-        let logprob = self
-            .step_logprob
-            .sum_dim_intlist([1i64].as_slice(), false, Kind::Float);
-        let e = Evaluation {
-            logprob,
-            step_logprob: self.step_logprob,
-            sigma: self.sigma,
-            value: self.value,
-            features: self.features,
-        };
-        (self.chain, e)
-    }
-}
-
 /// Mean over the unpadded chunk steps (`mask` `[B, C]`) of the squared error averaged over
 /// the action width.
 fn masked_mse(v: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
@@ -132,18 +100,6 @@ fn masked_mse(v: &Tensor, target: &Tensor, mask: &Tensor) -> Tensor {
         .square()
         .mean_dim([2i64].as_slice(), false, Kind::Float);
     (per_step * mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
-}
-
-/// Pads `t` along dim 0 to `rows` by repeating its last row.
-fn pad_rows(t: &Tensor, rows: i64) -> Tensor {
-    let n = t.size()[0];
-    if n == rows {
-        return t.shallow_clone();
-    }
-    let mut shape = t.size();
-    shape[0] = rows - n;
-    let last = t.narrow(0, n - 1, 1).expand(shape.as_slice(), false);
-    Tensor::cat(&[t.shallow_clone(), last], 0)
 }
 
 impl FlowPolicy {
@@ -270,61 +226,25 @@ impl FlowPolicy {
         Ok(b)
     }
 
-    /// The stochastic steps: all of them in `joint` mode, the one-hot `[B, K]` mask of
-    /// `stoch_step` in `single` mode.
+    /// The stochastic steps (`chain::step_mask` under this policy's mode).
     fn step_mask(&self, op: &'static str, b: i64, stoch_step: Option<&Tensor>) -> Result<Mask> {
-        let k = self.cfg.denoise_steps as i64;
-        match (self.cfg.logprob, stoch_step) {
-            (LogProbMode::Joint, _) => Ok(Mask::All),
-            (LogProbMode::Single, Some(idx)) => {
-                expect_shape(op, idx, &[b])?;
-                let idx = idx.to_kind(Kind::Int64);
-                let (lo, hi) = (idx.min().int64_value(&[]), idx.max().int64_value(&[]));
-                if lo < 0 || hi >= k {
-                    return Err(PolicyError::Invalid {
-                        op,
-                        reason: format!("stochastic step {lo}..{hi} outside 0..{k}"),
-                    });
-                }
-                Ok(Mask::Steps(idx.one_hot(k).to_kind(Kind::Float)))
-            }
-            (LogProbMode::Single, None) => Err(PolicyError::Invalid {
-                op,
-                reason: "logprob=single needs a stochastic step per row".into(),
-            }),
-        }
+        step_mask(
+            op,
+            self.cfg.logprob,
+            self.cfg.denoise_steps as i64,
+            b,
+            stoch_step,
+        )
     }
 
-    /// σ `[B, K]` at each step (zero at deterministic steps): the rows' own level (arms F/K) or
-    /// the learned noise head's (arm R, with gradient).
     fn step_sigma(&self, prefix: &Tensor, sigma_rows: Option<&Tensor>, mask: &Mask) -> Tensor {
         let k = self.cfg.denoise_steps as i64;
-        let sigma = match sigma_rows {
-            Some(s) => s
-                .to_kind(Kind::Float)
-                .unsqueeze(1)
-                .expand([prefix.size()[0], k], false),
-            None => self.noise.forward(prefix),
-        };
-        match mask {
-            Mask::All => sigma.contiguous(),
-            Mask::Steps(m) => sigma * m,
-        }
+        step_sigma(&self.noise, k, prefix, sigma_rows, mask)
     }
 
-    /// Log-densities `[B, K]` of the steps `x_{i+1}` (`next`, `[B, K, C, D]`) under their means
-    /// `[B, K, C, D]` and stds `[B, K]`, over the executed slice; deterministic steps count 0.
     fn step_logprob(&self, next: &Tensor, mean: &Tensor, std: &Tensor, mask: &Mask) -> Tensor {
         let (h, d) = (self.cfg.exec_steps as i64, self.cfg.act_dim as i64);
-        let std4 = |s: &Tensor| s.unsqueeze(-1).unsqueeze(-1);
-        match mask {
-            Mask::All => gaussian_logp(next, mean, &std4(std), h, d),
-            Mask::Steps(m) => {
-                // Deterministic steps (σ = 0) carry no density: evaluate them at std 1 and mask.
-                let std = std.where_self(&m.gt(0.0), &std.ones_like());
-                gaussian_logp(next, mean, &std4(&std), h, d) * m
-            }
-        }
+        step_logprob(next, mean, std, mask, h, d)
     }
 
     /// One block of rows through the K transitions one after the other (the sampler's
@@ -338,7 +258,7 @@ impl FlowPolicy {
         sigma_rows: Option<&Tensor>,
         mask: &Mask,
         input: ChainInput,
-    ) -> BlockOut {
+    ) -> ChainOut {
         let k = self.cfg.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
         let sigma = self.step_sigma(&prefix, sigma_rows, mask);
@@ -372,7 +292,7 @@ impl FlowPolicy {
         let mean = Tensor::stack(&means, 1);
         let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, mask);
         let features = feats.expect("K ≥ 2").to_kind(Kind::Float);
-        BlockOut {
+        ChainOut {
             value: self.value.forward(&features),
             chain,
             step_logprob,
@@ -389,7 +309,7 @@ impl FlowPolicy {
         sigma: &Sigma,
         mask: &Mask,
         input: ChainInput,
-    ) -> BlockOut {
+    ) -> ChainOut {
         let r = self.cfg.block_rows as i64;
         let b = obs.size()[0];
         let mut outs = Vec::with_capacity(((b + r - 1) / r) as usize);
@@ -407,29 +327,10 @@ impl FlowPolicy {
                 Mask::Steps(m) => Mask::Steps(sl(m)),
             };
             let o = self.run_block(&sl(obs), &sl(instr), s_rows.as_ref(), &m, input.with(&rows));
-            let cut = |t: Tensor| if len == r { t } else { t.narrow(0, 0, len) };
-            outs.push(BlockOut {
-                chain: cut(o.chain),
-                step_logprob: cut(o.step_logprob),
-                sigma: cut(o.sigma),
-                value: cut(o.value),
-                features: cut(o.features),
-            });
+            outs.push(o.cut(len, r));
             start += len;
         }
-        if outs.len() == 1 {
-            return outs.pop().expect("one block");
-        }
-        let cat = |f: &dyn Fn(&BlockOut) -> &Tensor| {
-            Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0)
-        };
-        BlockOut {
-            chain: cat(&|o| &o.chain),
-            step_logprob: cat(&|o| &o.step_logprob),
-            sigma: cat(&|o| &o.sigma),
-            value: cat(&|o| &o.value),
-            features: cat(&|o| &o.features),
-        }
+        ChainOut::cat(outs)
     }
 
     /// Checks the inputs shared by `sample` and the replays (`ops`: the op, then the names of
