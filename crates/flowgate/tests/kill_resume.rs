@@ -129,3 +129,42 @@ fn killed_run_resumes_to_the_same_bits() {
     c.args(["ckpt", "verify"]).arg(&b);
     ok(c);
 }
+
+/// Issue 15 item 3: `flowgate train ... > train.log` without `--quiet` printed only its last line,
+/// because indicatif's `println` on a bar with no terminal prints nothing.
+#[test]
+fn train_without_a_terminal_still_prints_the_batch_line_of_every_iteration() {
+    let dir = tempfile::tempdir().unwrap();
+    let pre = dir.path().join("bc");
+    let mut c = with_sets(flowgate(), &["pretrain", "--quiet"]);
+    c.arg("--out").arg(&pre);
+    ok(c);
+    let a = dir.path().join("a");
+    let mut c = with_sets(flowgate(), &["train"]);
+    c.args(["--set", "run.iterations=2"])
+        .arg("--pretrained")
+        .arg(&pre)
+        .arg("--out")
+        .arg(&a);
+    let out = c.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("optimizer_steps_this_outer="))
+        .collect();
+    assert_eq!(lines.len(), 2, "stdout was:\n{text}");
+    // The counted values, equal to the configuration's geometry.
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(a.join("config.json")).unwrap()).unwrap();
+    let epochs = &info["config"]["ppo"]["epochs"];
+    let samples = &info["samples_per_iteration"];
+    let want = format!(
+        "optimizer_steps_this_outer={epochs} (expected {epochs}) samples_per_step={samples}"
+    );
+    assert!(lines.iter().all(|l| *l == want), "{lines:?} vs {want}");
+}

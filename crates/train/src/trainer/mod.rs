@@ -66,6 +66,43 @@ pub struct TrainOutcome {
     pub stopped: Option<Signal>,
 }
 
+/// What one outer iteration's update must have done, from the configuration alone: `ppo.epochs`
+/// optimizer steps, each over `samples_per_iteration` samples (the paper's trainer asserts this
+/// before the iteration closes; issue 15 item 3).
+struct Geometry {
+    optimizer_steps: usize,
+    samples_per_step: usize,
+}
+
+/// The update's counted steps and samples against the expected geometry. An update that skipped
+/// its steps for a non-finite loss is reported as such by the log, not as a mismatch.
+fn check_geometry(expected: &Geometry, up: &UpdateStats) -> Result<()> {
+    if up.nonfinite.is_some() {
+        return Ok(());
+    }
+    let counted_steps = up.samples_per_step.len();
+    if up.optimizer_steps != expected.optimizer_steps
+        || counted_steps != expected.optimizer_steps
+        || up
+            .samples_per_step
+            .iter()
+            .any(|&n| n != expected.samples_per_step)
+    {
+        return Err(TrainError::Run {
+            op: "ppo",
+            reason: format!(
+                "optimizer_steps_this_outer={} samples_per_step={:?}, but the configuration \
+                 expects {} steps (ppo.epochs) of {} samples (samples_per_iteration)",
+                up.optimizer_steps,
+                up.samples_per_step,
+                expected.optimizer_steps,
+                expected.samples_per_step
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Whether the weights of iteration `it` get a scan: the tare (0), every `run.scan_every`, and
 /// the last iteration.
 fn scan_due(cfg: &Config, it: u64) -> bool {
@@ -152,24 +189,17 @@ impl Trainer {
         Ok((buffers, episodes))
     }
 
-    /// Step 4, with its geometry checked: every epoch one optimizer step over every sample.
+    /// Step 4, with its geometry checked against the configuration (not against the batch).
     fn ppo_update(&mut self, batch: &Batch) -> Result<UpdateStats> {
         let s = &mut self.state;
         let up = ppo::update(&s.model, &mut s.actor, &mut s.critic, batch, &self.cfg.ppo)?;
-        let samples = batch.len() as usize;
-        if up.nonfinite.is_none()
-            && (up.optimizer_steps != up.expected_optimizer_steps
-                || up.samples_per_step.iter().any(|&n| n != samples))
-        {
-            return Err(TrainError::Run {
-                op: "ppo",
-                reason: format!(
-                    "optimizer_steps_this_outer={} (expected {}) samples_per_step={:?} \
-                     (expected {samples} each)",
-                    up.optimizer_steps, up.expected_optimizer_steps, up.samples_per_step
-                ),
-            });
-        }
+        let expected = Geometry {
+            optimizer_steps: self.cfg.ppo.epochs,
+            samples_per_step: self
+                .cfg
+                .samples_per_iteration(self.suite.spec().tasks.len()),
+        };
+        check_geometry(&expected, &up)?;
         Ok(up)
     }
 
@@ -202,5 +232,54 @@ impl Clock {
         let s = self.0.elapsed().as_secs_f64();
         self.0 = Instant::now();
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn update(steps: usize, samples: &[usize]) -> UpdateStats {
+        UpdateStats {
+            optimizer_steps: steps,
+            samples_per_step: samples.to_vec(),
+            ..UpdateStats::default()
+        }
+    }
+
+    const PAPER: Geometry = Geometry {
+        optimizer_steps: 2,
+        samples_per_step: 2044,
+    };
+
+    #[test]
+    fn batch_guard_passes_the_configured_geometry() {
+        check_geometry(&PAPER, &update(2, &[2044, 2044])).unwrap();
+    }
+
+    #[test]
+    fn batch_guard_stops_a_buffer_that_lost_a_slot() {
+        // One slot of 4 × 73 chunk steps missing from the batch: the counts come from the
+        // update itself, the expectation from the configuration, so the mismatch shows.
+        let e = check_geometry(&PAPER, &update(2, &[2044 - 73, 2044 - 73])).unwrap_err();
+        let m = e.to_string();
+        assert!(m.contains("samples_per_step=[1971, 1971]"), "{m}");
+        assert!(
+            m.contains("expects 2 steps (ppo.epochs) of 2044 samples"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn batch_guard_stops_a_missing_optimizer_step() {
+        assert!(check_geometry(&PAPER, &update(1, &[2044])).is_err());
+        assert!(check_geometry(&PAPER, &update(2, &[2044])).is_err());
+    }
+
+    #[test]
+    fn batch_guard_reports_a_non_finite_epoch_as_such_not_as_a_mismatch() {
+        let mut up = update(1, &[2044]);
+        up.nonfinite = Some("epoch 1: gradient norm actor NaN, critic 0.3".into());
+        check_geometry(&PAPER, &up).unwrap();
     }
 }

@@ -25,9 +25,11 @@ impl Trainer {
             .expect("template"),
         );
         bar.set_position(self.state.iteration);
-        let progress = self.progress;
+        // indicatif draws nothing, println included, when stderr is not a terminal (`train >
+        // log`): the lines then go to stdout as in quiet mode.
+        let drawn = self.progress && !bar.is_hidden();
         let say = |m: &str| {
-            if progress {
+            if drawn {
                 bar.println(m);
             } else {
                 println!("{m}");
