@@ -317,10 +317,7 @@ impl FlowPolicy {
         while start < b {
             let len = r.min(b - start);
             let sl = |t: &Tensor| pad_rows(&t.narrow(0, start, len), r);
-            let s_rows = match sigma {
-                Sigma::PerRow(s) => Some(sl(s)),
-                Sigma::Learned => None,
-            };
+            let s_rows = sigma.levels().map(sl);
             let rows = sl(input.rows());
             let m = match mask {
                 Mask::All => Mask::All,
@@ -409,11 +406,7 @@ impl FlowPolicy {
         let c = &self.cfg;
         let k = c.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
-        let rows = match sigma {
-            Sigma::PerRow(s) => Some(s),
-            Sigma::Learned => None,
-        };
-        let sigma = self.step_sigma(&prefix, rows, &mask);
+        let sigma = self.step_sigma(&prefix, sigma.levels(), &mask);
         let co = self.steps.coefficients(&sigma);
         let cond = self.net.condition(&prefix).row_major();
         let x = chain.narrow(1, 0, k);

@@ -8,14 +8,14 @@
 use std::path::Path;
 use std::time::Instant;
 
-use policy::optim::{AdamW, AdamWConfig, Precision};
+use policy::optim::{AdamW, Precision};
 use policy::{PolicyConfig, Sigma};
 use serde_json::{json, Value};
 use tch::{Kind, Tensor};
 
 use crate::config::{Config, PpoConfig};
 use crate::error::{Result, TrainError};
-use crate::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
+use crate::model::PolicyModel;
 use crate::ppo::{self, Batch, UpdateStats};
 use crate::pretrain::resolved_policy;
 use crate::rng;
@@ -140,16 +140,7 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
 /// A model in `precision` with the run's two optimizers, from the setup's starting weights.
 fn trainable(s: &Setup, precision: Precision) -> Result<(PolicyModel, AdamW, AdamW)> {
     let (model, _) = PolicyModel::from_bytes(&s.model_bytes, "bench model", Some(precision))?;
-    let p = &s.cfg.ppo;
-    let mk = |lr| AdamWConfig {
-        lr,
-        beta1: p.beta1,
-        beta2: p.beta2,
-        eps: p.adam_eps,
-        weight_decay: p.weight_decay,
-    };
-    let actor = AdamW::new(model.params(ACTOR_PREFIXES), mk(p.actor_lr), precision)?;
-    let critic = AdamW::new(model.params(CRITIC_PREFIXES), mk(p.critic_lr), precision)?;
+    let (actor, critic) = model.optimizers(&s.cfg.ppo, precision)?;
     Ok((model, actor, critic))
 }
 

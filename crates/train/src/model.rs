@@ -2,11 +2,12 @@
 
 use std::collections::BTreeMap;
 
-use policy::optim::Precision;
+use policy::optim::{AdamW, AdamWConfig, Precision};
 use policy::weights;
 use policy::{FlowPolicy, PolicyConfig};
 use tch::{nn, Device, Tensor};
 
+use crate::config::PpoConfig;
 use crate::error::{Result, TrainError};
 use crate::rng;
 
@@ -40,6 +41,21 @@ impl PolicyModel {
             policy,
             precision,
         })
+    }
+
+    /// The run's two optimizers (actor, critic) over this model's trainable variables, with
+    /// the `ppo` section's learning rates and AdamW settings, stepping in `precision`.
+    pub fn optimizers(&self, p: &PpoConfig, precision: Precision) -> Result<(AdamW, AdamW)> {
+        let mk = |lr| AdamWConfig {
+            lr,
+            beta1: p.beta1,
+            beta2: p.beta2,
+            eps: p.adam_eps,
+            weight_decay: p.weight_decay,
+        };
+        let actor = AdamW::new(self.params(ACTOR_PREFIXES), mk(p.actor_lr), precision)?;
+        let critic = AdamW::new(self.params(CRITIC_PREFIXES), mk(p.critic_lr), precision)?;
+        Ok((actor, critic))
     }
 
     /// Trainable variables whose names start with one of `prefixes`, sorted by name.

@@ -12,14 +12,14 @@ use std::path::Path;
 
 use envs::Suite;
 use explore::Arm;
-use policy::optim::{AdamW, AdamWConfig};
+use policy::optim::AdamW;
 use policy::weights;
 use rand_chacha::ChaCha8Rng;
 use tch::Tensor;
 
 use crate::config::Config;
 use crate::error::{Result, TrainError};
-use crate::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
+use crate::model::PolicyModel;
 use crate::rng;
 use crate::rollout::{Collector, SlotTrack};
 use crate::scan::code_version;
@@ -65,20 +65,7 @@ fn training_episode_seed(seed: u64) -> u64 {
 /// backwards at `threads` intra-op threads from here on (fixed, so that a run is reproducible).
 fn learners(cfg: &Config, model: &PolicyModel) -> Result<(AdamW, AdamW, Box<dyn Arm>)> {
     tch::set_num_threads(cfg.threads as i32);
-    let p = &cfg.ppo;
-    let mk = |lr| AdamWConfig {
-        lr,
-        beta1: p.beta1,
-        beta2: p.beta2,
-        eps: p.adam_eps,
-        weight_decay: p.weight_decay,
-    };
-    let actor = AdamW::new(model.params(ACTOR_PREFIXES), mk(p.actor_lr), cfg.precision)?;
-    let critic = AdamW::new(
-        model.params(CRITIC_PREFIXES),
-        mk(p.critic_lr),
-        cfg.precision,
-    )?;
+    let (actor, critic) = model.optimizers(&cfg.ppo, cfg.precision)?;
     let arm = cfg
         .arm
         .build(
