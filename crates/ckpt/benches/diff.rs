@@ -225,14 +225,22 @@ fn main() {
         }
     }
 
+    python_baseline(&pa, &pb, gb, d, report.total.identical_elements);
+    let _ = std::fs::remove_file(&pa);
+    let _ = std::fs::remove_file(&pb);
+}
+
+/// The numpy loop over the same pair (benches/diff_numpy.py), timed by Python: its speed
+/// against `diff_s` and whether its identical-element count is `identical`.
+fn python_baseline(pa: &Path, pb: &Path, gb: f64, diff_s: f64, identical: u64) {
     let py = std::env::var_os("FLOWGATE_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"));
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/diff_numpy.py");
     match std::process::Command::new(&py)
         .arg(&script)
-        .arg(&pa)
-        .arg(&pb)
+        .arg(pa)
+        .arg(pb)
         .output()
     {
         Ok(out) if out.status.success() => {
@@ -242,8 +250,8 @@ fn main() {
             println!(
                 "python numpy loop over tensors (warm): {s:.3} s = {:.2} GB/s; ckpt diff is {:.1}x faster; identical elements agree: {}",
                 gb / s,
-                s / d,
-                ident == report.total.identical_elements
+                s / diff_s,
+                ident == identical
             );
         }
         Ok(out) => println!(
@@ -256,6 +264,4 @@ fn main() {
         ),
         Err(e) => println!("python baseline not run: {}: {e}", py.display()),
     }
-    let _ = std::fs::remove_file(&pa);
-    let _ = std::fs::remove_file(&pb);
 }

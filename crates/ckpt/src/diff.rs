@@ -74,6 +74,8 @@ impl GroupStats {
         } else if acc.moved_sq == 0.0 {
             Some(0.0)
         } else {
+            // ‖B − A‖_F / ‖A‖_F (paper appendix "Per-task and per-seed results", the
+            // movement panel; appendix "Parameter movement, read from the weights").
             let r = (acc.moved_sq / acc.base_sq).sqrt();
             r.is_finite().then_some(r)
         };
@@ -92,7 +94,9 @@ impl GroupStats {
         }
     }
 
-    /// The absorption measure: the fraction (0..=1) of elements whose bits did not change.
+    /// The absorption measure: the fraction (0..=1) of elements whose bits did not change (paper
+    /// appendix "Precision: configuration evidence and the fp32 pilot", the element-level table:
+    /// 96.02% of the action-expert body over three iterations).
     pub fn absorbed(&self) -> Option<f64> {
         (self.elements > 0).then(|| self.identical_elements as f64 / self.elements as f64)
     }
@@ -192,56 +196,97 @@ fn same_data(f: &SafeTensorsFile, x: &TensorInfo, y: &TensorInfo) -> bool {
     x.dtype == y.dtype && x.shape == y.shape && f.data(x) == f.data(y)
 }
 
-/// Diffs two opened files.
+/// Diffs two opened files: split the names, set second names aside, compare in parallel, fold
+/// into groups.
 pub fn diff(a: &SafeTensorsFile, b: &SafeTensorsFile, opts: &DiffOptions) -> DiffReport {
     let groups = &opts.groups;
-    let group_of = |name: &str| groups.name(groups.assign(name)).to_string();
+    let Split {
+        only_in_a,
+        only_in_b,
+        mismatched,
+        mut comparable,
+    } = split(a, b, groups);
+    let (duplicates, divergent_duplicates) = second_names(a, b, &opts.aliases, &mut comparable);
+    let per_tensor = compare_tensors(a, b, &comparable);
+    let (rows, total, tensors) = fold_groups(groups, &comparable, &per_tensor);
+    DiffReport {
+        a: a.path().to_path_buf(),
+        b: b.path().to_path_buf(),
+        groups: rows,
+        total,
+        tensors,
+        only_in_a,
+        only_in_b,
+        mismatched,
+        duplicates,
+        divergent_duplicates,
+    }
+}
 
-    // Split names into one-sided, mismatched and comparable.
-    let mut only_in_a = Vec::new();
-    let mut only_in_b = Vec::new();
-    let mut mismatched = Vec::new();
-    let mut comparable: Vec<(&TensorInfo, &TensorInfo)> = Vec::new();
+/// The names of two files: in one only, in both with different dtype or shape, comparable.
+struct Split<'a> {
+    only_in_a: Vec<OneSided>,
+    only_in_b: Vec<OneSided>,
+    mismatched: Vec<Mismatch>,
+    comparable: Vec<(&'a TensorInfo, &'a TensorInfo)>,
+}
+
+fn split<'a>(a: &'a SafeTensorsFile, b: &'a SafeTensorsFile, groups: &Groups) -> Split<'a> {
+    let group_of = |name: &str| groups.name(groups.assign(name)).to_string();
+    let one_sided = |t: &TensorInfo| OneSided {
+        name: t.name.clone(),
+        group: group_of(&t.name),
+        dtype: t.dtype,
+        shape: t.shape.clone(),
+    };
+    let mut s = Split {
+        only_in_a: Vec::new(),
+        only_in_b: Vec::new(),
+        mismatched: Vec::new(),
+        comparable: Vec::new(),
+    };
     for ta in a.tensors() {
         match b.get(&ta.name) {
-            None => only_in_a.push(OneSided {
-                name: ta.name.clone(),
-                group: group_of(&ta.name),
-                dtype: ta.dtype,
-                shape: ta.shape.clone(),
-            }),
-            Some(tb) if tb.dtype != ta.dtype || tb.shape != ta.shape => mismatched.push(Mismatch {
-                name: ta.name.clone(),
-                group: group_of(&ta.name),
-                a_dtype: ta.dtype,
-                a_shape: ta.shape.clone(),
-                b_dtype: tb.dtype,
-                b_shape: tb.shape.clone(),
-            }),
-            Some(tb) => comparable.push((ta, tb)),
+            None => s.only_in_a.push(one_sided(ta)),
+            Some(tb) if tb.dtype != ta.dtype || tb.shape != ta.shape => {
+                s.mismatched.push(Mismatch {
+                    name: ta.name.clone(),
+                    group: group_of(&ta.name),
+                    a_dtype: ta.dtype,
+                    a_shape: ta.shape.clone(),
+                    b_dtype: tb.dtype,
+                    b_shape: tb.shape.clone(),
+                })
+            }
+            Some(tb) => s.comparable.push((ta, tb)),
         }
     }
     for tb in b.tensors() {
         if a.get(&tb.name).is_none() {
-            only_in_b.push(OneSided {
-                name: tb.name.clone(),
-                group: group_of(&tb.name),
-                dtype: tb.dtype,
-                shape: tb.shape.clone(),
-            });
+            s.only_in_b.push(one_sided(tb));
         }
     }
+    s
+}
 
-    // Second names: shared storage in either file, or a declared alias.
-    let comparable_names: std::collections::BTreeSet<&str> =
-        comparable.iter().map(|(t, _)| t.name.as_str()).collect();
+/// Second names (shared storage in either file, or a declared alias): a pair holding the same
+/// data in both files is counted once and leaves `comparable`; a pair that diverges in one file
+/// stays, as two tensors. Returns (duplicates, divergent duplicates).
+fn second_names<'a>(
+    a: &SafeTensorsFile,
+    b: &SafeTensorsFile,
+    aliases: &[Alias],
+    comparable: &mut Vec<(&'a TensorInfo, &'a TensorInfo)>,
+) -> (Vec<Duplicate>, Vec<Duplicate>) {
+    let comparable_names: std::collections::BTreeSet<&'a str> =
+        comparable.iter().map(|&(t, _)| t.name.as_str()).collect();
     let mut duplicates = Vec::new();
     let mut divergent_duplicates = Vec::new();
     comparable.retain(|(ta, tb)| {
         let name = ta.name.as_str();
         let shared_a = a.shares_storage_with(name).map(str::to_string);
         let shared_b = b.shares_storage_with(name).map(str::to_string);
-        let declared = opts.aliases.iter().find_map(|al| al.canonical_of(name));
+        let declared = aliases.iter().find_map(|al| al.canonical_of(name));
         let Some(canon) = shared_a.clone().or(shared_b.clone()).or(declared) else {
             return true;
         };
@@ -278,8 +323,17 @@ pub fn diff(a: &SafeTensorsFile, b: &SafeTensorsFile, opts: &DiffOptions) -> Dif
             true
         }
     });
+    (duplicates, divergent_duplicates)
+}
 
-    // Work items: (tensor index, byte range) in tensor order.
+/// One accumulator per comparable tensor: the tensors are cut into `CHUNK_BYTES` work items
+/// compared in parallel, and the chunk sums are added back in tensor order (thread-count free).
+fn compare_tensors(
+    a: &SafeTensorsFile,
+    b: &SafeTensorsFile,
+    comparable: &[(&TensorInfo, &TensorInfo)],
+) -> Vec<Acc> {
+    // Work items: (tensor index, byte offset, byte length) in tensor order.
     let mut work: Vec<(usize, usize, usize)> = Vec::new();
     for (i, (ta, _)) in comparable.iter().enumerate() {
         let len = ta.end - ta.begin;
@@ -305,13 +359,21 @@ pub fn diff(a: &SafeTensorsFile, b: &SafeTensorsFile, opts: &DiffOptions) -> Dif
     for (&(i, _, _), s) in work.iter().zip(&sums) {
         per_tensor[i].add(s);
     }
+    per_tensor
+}
 
-    // Fold tensors into groups in name order.
+/// Folds the tensors into their groups in name order, then the groups into the total. Returns
+/// (group rows ending with `other`, total row, tensor rows).
+fn fold_groups(
+    groups: &Groups,
+    comparable: &[(&TensorInfo, &TensorInfo)],
+    per_tensor: &[Acc],
+) -> (Vec<GroupStats>, GroupStats, Vec<TensorDiff>) {
     let ngroups = groups.groups().len() + 1;
     let mut gacc = vec![Acc::default(); ngroups];
     let mut gcount = vec![(0u64, 0u64); ngroups];
     let mut tensors = Vec::with_capacity(comparable.len());
-    for ((ta, _), acc) in comparable.iter().zip(&per_tensor) {
+    for ((ta, _), acc) in comparable.iter().zip(per_tensor) {
         let g = groups.assign(&ta.name);
         gacc[g].add(acc);
         gcount[g].0 += 1;
@@ -344,18 +406,8 @@ pub fn diff(a: &SafeTensorsFile, b: &SafeTensorsFile, opts: &DiffOptions) -> Dif
         ));
     }
     debug_assert_eq!(rows.last().map(|r| r.name.as_str()), Some(OTHER));
-    DiffReport {
-        a: a.path().to_path_buf(),
-        b: b.path().to_path_buf(),
-        groups: rows,
-        total: GroupStats::from_parts(TOTAL, None, &total, total_count.0, total_count.1),
-        tensors,
-        only_in_a,
-        only_in_b,
-        mismatched,
-        duplicates,
-        divergent_duplicates,
-    }
+    let total = GroupStats::from_parts(TOTAL, None, &total, total_count.0, total_count.1);
+    (rows, total, tensors)
 }
 
 /// JSON has no NaN or ∞: write them as `null` and read `null` back as NaN.

@@ -277,156 +277,9 @@ fn run<E: Elem>(a: &[u8], b: &[u8]) -> Acc {
     run_with::<E>(a, b, blocks::<E>)
 }
 
-/// Hand-vectorized block loops for the two dtypes that checkpoints are made of (bf16, f32).
-/// Same lanes, same operations (no FMA), same reduction as [`blocks`], so the sums are
-/// bit-identical to the portable path; a test checks that on random bits.
+// Hand-vectorized block loops for bf16 and f32, bit-identical to `blocks` (kernel/x86.rs).
 #[cfg(target_arch = "x86_64")]
-mod x86 {
-    use super::{Lanes, LANES};
-    use std::arch::x86_64::*;
-
-    /// Bytes ahead of the current position to prefetch.
-    const PREFETCH: usize = 2048;
-
-    #[target_feature(enable = "avx2")]
-    unsafe fn accumulate(
-        ia: __m256i,
-        ib: __m256i,
-        eq: __m256i,
-        m: &mut [__m256d; 2],
-        q: &mut [__m256d; 2],
-    ) {
-        // Zero both sides where the bits are equal, so such an element adds exactly 0.
-        let fa = _mm256_castsi256_ps(ia);
-        let fam = _mm256_castsi256_ps(_mm256_andnot_si256(eq, ia));
-        let fbm = _mm256_castsi256_ps(_mm256_andnot_si256(eq, ib));
-        let a_lo = _mm256_cvtps_pd(_mm256_castps256_ps128(fa));
-        let a_hi = _mm256_cvtps_pd(_mm256_extractf128_ps(fa, 1));
-        let d_lo = _mm256_sub_pd(
-            _mm256_cvtps_pd(_mm256_castps256_ps128(fbm)),
-            _mm256_cvtps_pd(_mm256_castps256_ps128(fam)),
-        );
-        let d_hi = _mm256_sub_pd(
-            _mm256_cvtps_pd(_mm256_extractf128_ps(fbm, 1)),
-            _mm256_cvtps_pd(_mm256_extractf128_ps(fam, 1)),
-        );
-        m[0] = _mm256_add_pd(m[0], _mm256_mul_pd(d_lo, d_lo));
-        m[1] = _mm256_add_pd(m[1], _mm256_mul_pd(d_hi, d_hi));
-        q[0] = _mm256_add_pd(q[0], _mm256_mul_pd(a_lo, a_lo));
-        q[1] = _mm256_add_pd(q[1], _mm256_mul_pd(a_hi, a_hi));
-    }
-
-    #[target_feature(enable = "avx2")]
-    unsafe fn lanes(identical: u64, m: [__m256d; 2], q: [__m256d; 2]) -> Lanes {
-        let mut msq = [0f64; LANES];
-        let mut bsq = [0f64; LANES];
-        _mm256_storeu_pd(msq.as_mut_ptr(), m[0]);
-        _mm256_storeu_pd(msq.as_mut_ptr().add(4), m[1]);
-        _mm256_storeu_pd(bsq.as_mut_ptr(), q[0]);
-        _mm256_storeu_pd(bsq.as_mut_ptr().add(4), q[1]);
-        Lanes {
-            identical,
-            msq,
-            bsq,
-        }
-    }
-
-    /// Safety: AVX2 must be available; `a.len() == b.len()`, a multiple of 16.
-    #[target_feature(enable = "avx2")]
-    pub unsafe fn bf16_blocks(a: &[u8], b: &[u8]) -> Lanes {
-        let mut m = [_mm256_setzero_pd(); 2];
-        let mut q = [_mm256_setzero_pd(); 2];
-        let mut eq_bits = 0u64;
-        for (xa, xb) in a.chunks_exact(16).zip(b.chunks_exact(16)) {
-            _mm_prefetch::<_MM_HINT_T0>(xa.as_ptr().wrapping_add(PREFETCH) as *const i8);
-            _mm_prefetch::<_MM_HINT_T0>(xb.as_ptr().wrapping_add(PREFETCH) as *const i8);
-            let va = _mm_loadu_si128(xa.as_ptr() as *const __m128i);
-            let vb = _mm_loadu_si128(xb.as_ptr() as *const __m128i);
-            let eq16 = _mm_cmpeq_epi16(va, vb);
-            eq_bits += (_mm_movemask_epi8(eq16) as u32).count_ones() as u64;
-            let ia = _mm256_slli_epi32(_mm256_cvtepu16_epi32(va), 16);
-            let ib = _mm256_slli_epi32(_mm256_cvtepu16_epi32(vb), 16);
-            accumulate(ia, ib, _mm256_cvtepi16_epi32(eq16), &mut m, &mut q);
-        }
-        // Two mask bits per 16-bit element.
-        lanes(eq_bits / 2, m, q)
-    }
-
-    /// 16 bf16 elements per step: elements 0–7 of a step and then 8–15 go into the same eight
-    /// f64 lanes one after the other, which is the portable loop's order exactly.
-    /// Safety: AVX-512 F+BW must be available; `a.len() == b.len()`, a multiple of 16.
-    #[target_feature(enable = "avx512f,avx512bw")]
-    pub unsafe fn bf16_blocks_avx512(a: &[u8], b: &[u8]) -> Lanes {
-        let mut m = _mm512_setzero_pd();
-        let mut q = _mm512_setzero_pd();
-        let mut identical = 0u64;
-        let mut ca = a.chunks_exact(32);
-        let mut cb = b.chunks_exact(32);
-        for (xa, xb) in (&mut ca).zip(&mut cb) {
-            // Prefetch ahead so memory and arithmetic overlap (a hint: no access happens).
-            _mm_prefetch::<_MM_HINT_T0>(xa.as_ptr().wrapping_add(PREFETCH) as *const i8);
-            _mm_prefetch::<_MM_HINT_T0>(xb.as_ptr().wrapping_add(PREFETCH) as *const i8);
-            let va = _mm256_loadu_si256(xa.as_ptr() as *const __m256i);
-            let vb = _mm256_loadu_si256(xb.as_ptr() as *const __m256i);
-            let ia = _mm512_slli_epi32(_mm512_cvtepu16_epi32(va), 16);
-            let ib = _mm512_slli_epi32(_mm512_cvtepu16_epi32(vb), 16);
-            let eq: __mmask16 = _mm512_cmpeq_epi32_mask(ia, ib);
-            identical += eq.count_ones() as u64;
-            let ne = !eq;
-            let iam = _mm512_maskz_mov_epi32(ne, ia);
-            let ibm = _mm512_maskz_mov_epi32(ne, ib);
-            let lo = |x: __m512i| _mm512_cvtps_pd(_mm256_castsi256_ps(_mm512_castsi512_si256(x)));
-            let hi = |x: __m512i| {
-                _mm512_cvtps_pd(_mm256_castsi256_ps(_mm512_extracti64x4_epi64::<1>(x)))
-            };
-            let (a_lo, a_hi) = (lo(ia), hi(ia));
-            let d_lo = _mm512_sub_pd(lo(ibm), lo(iam));
-            let d_hi = _mm512_sub_pd(hi(ibm), hi(iam));
-            m = _mm512_add_pd(m, _mm512_mul_pd(d_lo, d_lo));
-            m = _mm512_add_pd(m, _mm512_mul_pd(d_hi, d_hi));
-            q = _mm512_add_pd(q, _mm512_mul_pd(a_lo, a_lo));
-            q = _mm512_add_pd(q, _mm512_mul_pd(a_hi, a_hi));
-        }
-        let mut msq = [0f64; LANES];
-        let mut bsq = [0f64; LANES];
-        _mm512_storeu_pd(msq.as_mut_ptr(), m);
-        _mm512_storeu_pd(bsq.as_mut_ptr(), q);
-        let mut out = Lanes {
-            identical,
-            msq,
-            bsq,
-        };
-        // A last odd block of 8 elements, lane by lane as the portable loop does it.
-        let (ta, tb) = (ca.remainder(), cb.remainder());
-        if !ta.is_empty() {
-            let rest = super::blocks::<super::Bf16e>(ta, tb);
-            out.identical += rest.identical;
-            for j in 0..LANES {
-                out.msq[j] += rest.msq[j];
-                out.bsq[j] += rest.bsq[j];
-            }
-        }
-        out
-    }
-
-    /// Safety: AVX2 must be available; `a.len() == b.len()`, a multiple of 32.
-    #[target_feature(enable = "avx2")]
-    pub unsafe fn f32_blocks(a: &[u8], b: &[u8]) -> Lanes {
-        let mut m = [_mm256_setzero_pd(); 2];
-        let mut q = [_mm256_setzero_pd(); 2];
-        let mut identical = 0u64;
-        for (xa, xb) in a.chunks_exact(32).zip(b.chunks_exact(32)) {
-            _mm_prefetch::<_MM_HINT_T0>(xa.as_ptr().wrapping_add(PREFETCH) as *const i8);
-            _mm_prefetch::<_MM_HINT_T0>(xb.as_ptr().wrapping_add(PREFETCH) as *const i8);
-            let ia = _mm256_loadu_si256(xa.as_ptr() as *const __m256i);
-            let ib = _mm256_loadu_si256(xb.as_ptr() as *const __m256i);
-            let eq = _mm256_cmpeq_epi32(ia, ib);
-            identical += (_mm256_movemask_ps(_mm256_castsi256_ps(eq)) as u32).count_ones() as u64;
-            accumulate(ia, ib, eq, &mut m, &mut q);
-        }
-        lanes(identical, m, q)
-    }
-}
+mod x86;
 
 fn has_avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -543,6 +396,68 @@ mod tests {
         x ^ (x >> 31)
     }
 
+    /// Two byte runs of `len` `dtype` elements from random bits (NaN, ∞, subnormals, signed
+    /// zeros included) or, with `finite`, finite values over 2^-30..2^10; a quarter of the
+    /// elements equal in both.
+    #[cfg(target_arch = "x86_64")]
+    fn random_pair(case: usize, len: usize, dtype: Dtype, finite: bool) -> (Vec<u8>, Vec<u8>) {
+        let size = dtype.size();
+        let mut a = vec![0u8; len * size];
+        let mut b = vec![0u8; len * size];
+        for i in 0..len * size {
+            let h = splitmix((case as u64) << 32 | i as u64);
+            a[i] = h as u8;
+            b[i] = (h >> 8) as u8;
+        }
+        if finite {
+            // Finite values over 2^-30..2^10, so that even bf16 squares do not sum
+            // exactly in f64 and any change of summation order shows.
+            for e in 0..len {
+                let h = splitmix((case as u64) << 40 | e as u64);
+                let scale = 2f32.powi((splitmix(h) % 41) as i32 - 30);
+                for (buf, x) in [(&mut a, h as u32), (&mut b, (h >> 32) as u32)] {
+                    let v = ((x as f32 / u32::MAX as f32 - 0.5) * scale)
+                        .to_bits()
+                        .to_le_bytes();
+                    buf[e * size..(e + 1) * size].copy_from_slice(&v[4 - size..]);
+                }
+            }
+        }
+        for e in 0..len {
+            if splitmix(e as u64 + 99) & 3 == 0 {
+                let r = e * size..(e + 1) * size;
+                let copy = a[r.clone()].to_vec();
+                b[r].copy_from_slice(&copy);
+            }
+        }
+        (a, b)
+    }
+
+    /// The portable loop's sums and every hand-vectorized loop's this CPU has for `dtype`.
+    #[cfg(target_arch = "x86_64")]
+    fn portable_and_fast(dtype: Dtype, a: &[u8], b: &[u8]) -> (Acc, Vec<Acc>) {
+        // SAFETY: the caller asserted AVX2; AVX-512 only used where detected.
+        match dtype {
+            Dtype::BF16 => {
+                let mut fast = vec![run_with::<Bf16e>(a, b, |x, y| unsafe {
+                    x86::bf16_blocks(x, y)
+                })];
+                if has_avx512() {
+                    fast.push(run_with::<Bf16e>(a, b, |x, y| unsafe {
+                        x86::bf16_blocks_avx512(x, y)
+                    }));
+                }
+                (run::<Bf16e>(a, b), fast)
+            }
+            _ => (
+                run::<F32e>(a, b),
+                vec![run_with::<F32e>(a, b, |x, y| unsafe {
+                    x86::f32_blocks(x, y)
+                })],
+            ),
+        }
+    }
+
     /// The AVX2 loops must give the portable loop's sums bit for bit: random bits (NaN, ∞,
     /// subnormals, signed zeros included), a quarter of the elements equal, odd lengths.
     #[cfg(target_arch = "x86_64")]
@@ -559,55 +474,8 @@ mod tests {
                 (Dtype::F32, false),
                 (Dtype::F32, true),
             ] {
-                let size = dtype.size();
-                let mut a = vec![0u8; len * size];
-                let mut b = vec![0u8; len * size];
-                for i in 0..len * size {
-                    let h = splitmix((case as u64) << 32 | i as u64);
-                    a[i] = h as u8;
-                    b[i] = (h >> 8) as u8;
-                }
-                if finite {
-                    // Finite values over 2^-30..2^10, so that even bf16 squares do not sum
-                    // exactly in f64 and any change of summation order shows.
-                    for e in 0..len {
-                        let h = splitmix((case as u64) << 40 | e as u64);
-                        let scale = 2f32.powi((splitmix(h) % 41) as i32 - 30);
-                        for (buf, x) in [(&mut a, h as u32), (&mut b, (h >> 32) as u32)] {
-                            let v = ((x as f32 / u32::MAX as f32 - 0.5) * scale)
-                                .to_bits()
-                                .to_le_bytes();
-                            buf[e * size..(e + 1) * size].copy_from_slice(&v[4 - size..]);
-                        }
-                    }
-                }
-                for e in 0..len {
-                    if splitmix(e as u64 + 99) & 3 == 0 {
-                        let r = e * size..(e + 1) * size;
-                        let copy = a[r.clone()].to_vec();
-                        b[r].copy_from_slice(&copy);
-                    }
-                }
-                // SAFETY: AVX2 asserted above; AVX-512 only used where detected.
-                let (slow, fast) = match dtype {
-                    Dtype::BF16 => {
-                        let mut fast = vec![run_with::<Bf16e>(&a, &b, |x, y| unsafe {
-                            x86::bf16_blocks(x, y)
-                        })];
-                        if has_avx512() {
-                            fast.push(run_with::<Bf16e>(&a, &b, |x, y| unsafe {
-                                x86::bf16_blocks_avx512(x, y)
-                            }));
-                        }
-                        (run::<Bf16e>(&a, &b), fast)
-                    }
-                    _ => (
-                        run::<F32e>(&a, &b),
-                        vec![run_with::<F32e>(&a, &b, |x, y| unsafe {
-                            x86::f32_blocks(x, y)
-                        })],
-                    ),
-                };
+                let (a, b) = random_pair(case, len, dtype, finite);
+                let (slow, fast) = portable_and_fast(dtype, &a, &b);
                 fast.iter()
                     .chain([compare(dtype, &a, &b)].iter())
                     .for_each(|fast| {
@@ -630,8 +498,13 @@ mod tests {
                     });
             }
         }
-        // Summation order, pinned: lane 0 sees 1, 1, 1, 2^54 in element order. In that order the
-        // sum is 3 + 2^54 = 2^54 + 4 (rounded up); adding the last two first would give 2^54.
+    }
+
+    /// Summation order, pinned: lane 0 sees 1, 1, 1, 2^54 in element order. In that order the
+    /// sum is 3 + 2^54 = 2^54 + 4 (rounded up); adding the last two first would give 2^54.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn dispatched_kernels_sum_each_lane_in_element_order() {
         let mut v = [0f32; 32];
         (v[0], v[8], v[16], v[24]) = (1.0, 1.0, 1.0, 2f32.powi(27));
         let zeros = vec![0u8; 64];
@@ -646,8 +519,12 @@ mod tests {
         let f32s: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
         assert_eq!(compare(Dtype::F32, &f32s, &f32s).base_sq, want);
         assert_eq!(compare(Dtype::F32, &[0u8; 128], &f32s).moved_sq, want);
+    }
 
-        // Finite values, so the sums are numbers and must agree exactly.
+    /// Finite bf16 values, so the sums are numbers and the dispatched kernel must agree exactly.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn dispatched_bf16_kernel_equals_the_portable_loop_on_finite_values() {
         let a: Vec<u8> = (0..4099u64)
             .flat_map(|i| ((splitmix(i) as u16 & 0x3fff) | 0x3c00).to_le_bytes())
             .collect();

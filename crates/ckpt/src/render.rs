@@ -38,8 +38,6 @@ fn row(out: &mut String, g: &GroupStats) {
 
 /// The group table, the total row, and every list of tensors that were not compared one to one.
 /// With `per_tensor`, also one line per compared tensor.
-///
-/// Long: the table's columns and each list after it, in printed order.
 pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "A: {}", r.a.display());
@@ -64,6 +62,15 @@ pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
         out,
         "(ident. % = bit-identical elements, the absorbed fraction; ident. t. % = tensors with no element changed; rel. Frob. = ||B-A||/||A|| in f64)"
     );
+    uncompared(&mut out, r);
+    if per_tensor {
+        tensor_lines(&mut out, r);
+    }
+    out
+}
+
+/// The lists of tensors not compared one to one: one-sided, mismatched, second names.
+fn uncompared(out: &mut String, r: &DiffReport) {
     let list = |out: &mut String, title: &str, items: Vec<String>| {
         if items.is_empty() {
             let _ = writeln!(out, "{title}: none");
@@ -75,7 +82,7 @@ pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
         }
     };
     list(
-        &mut out,
+        out,
         "only in A",
         r.only_in_a
             .iter()
@@ -83,7 +90,7 @@ pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
             .collect(),
     );
     list(
-        &mut out,
+        out,
         "only in B",
         r.only_in_b
             .iter()
@@ -91,7 +98,7 @@ pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
             .collect(),
     );
     list(
-        &mut out,
+        out,
         "dtype/shape mismatch (not compared)",
         r.mismatched
             .iter()
@@ -104,7 +111,7 @@ pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
             .collect(),
     );
     list(
-        &mut out,
+        out,
         "duplicate names counted once",
         r.duplicates
             .iter()
@@ -112,37 +119,38 @@ pub fn render_diff(r: &DiffReport, per_tensor: bool) -> String {
             .collect(),
     );
     list(
-        &mut out,
+        out,
         "aliases that differ (counted separately)",
         r.divergent_duplicates
             .iter()
             .map(|d| format!("{} vs {} ({})", d.name, d.same_as, d.evidence))
             .collect(),
     );
-    if per_tensor {
+}
+
+/// One line per compared tensor.
+fn tensor_lines(out: &mut String, r: &DiffReport) {
+    let _ = writeln!(
+        out,
+        "{:<48} {:<12} {:>6} {:>12} {:>12} {:>12}",
+        "tensor", "group", "dtype", "elements", "identical", "rel. Frob."
+    );
+    for t in &r.tensors {
+        let rel = if t.identical_elements == t.elements {
+            Some(0.0)
+        } else {
+            let x = t.moved_norm / t.base_norm;
+            x.is_finite().then_some(x)
+        };
         let _ = writeln!(
             out,
             "{:<48} {:<12} {:>6} {:>12} {:>12} {:>12}",
-            "tensor", "group", "dtype", "elements", "identical", "rel. Frob."
+            t.name,
+            t.group,
+            t.dtype.name(),
+            t.elements,
+            t.identical_elements,
+            fmt_rel(rel)
         );
-        for t in &r.tensors {
-            let rel = if t.identical_elements == t.elements {
-                Some(0.0)
-            } else {
-                let x = t.moved_norm / t.base_norm;
-                x.is_finite().then_some(x)
-            };
-            let _ = writeln!(
-                out,
-                "{:<48} {:<12} {:>6} {:>12} {:>12} {:>12}",
-                t.name,
-                t.group,
-                t.dtype.name(),
-                t.elements,
-                t.identical_elements,
-                fmt_rel(rel)
-            );
-        }
     }
-    out
 }

@@ -61,6 +61,13 @@ fn python_written_files_diff_like_numpy_and_python_reads_our_export() {
     let o = run_oracle(run, &exported);
 
     // 1. Python-written pair against numpy's own count.
+    diff_agrees_with_numpy(run, &o);
+    // 2. Our export, read by Python.
+    export_reads_back_in_python(&o);
+}
+
+/// Our diff of the pair Python wrote, group by group against numpy's counts and norms.
+fn diff_agrees_with_numpy(run: &Path, o: &serde_json::Value) {
     let r = diff_files(
         &run.join("a.safetensors"),
         &run.join("b.safetensors"),
@@ -105,8 +112,10 @@ fn python_written_files_diff_like_numpy_and_python_reads_our_export() {
         (only_a.as_slice(), only_b.as_slice()),
         (&["unmatched.x"][..], &["only_b.y"][..])
     );
+}
 
-    // 2. Our export, read by Python.
+/// What Python read from our export: the metadata, dtypes, shapes and values.
+fn export_reads_back_in_python(o: &serde_json::Value) {
     let ex = &o["export"];
     assert_eq!(ex["metadata"]["flowgate.export.format"], "flowgate-export");
     assert_eq!(ex["metadata"]["flowgate.export.iteration"], "40");
