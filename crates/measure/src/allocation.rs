@@ -19,7 +19,7 @@ use crate::input::{Dataset, Excluded, Run};
 pub use crate::log::{read_log, Log, LogLine};
 use crate::stats::spearman;
 use crate::table::{num, Table};
-use crate::tare::Tares;
+use crate::tare::{TareUse, Tares};
 
 fn field(path: &Path, line: usize, name: &str, reason: impl Into<String>) -> Error {
     Error::Field {
@@ -126,6 +126,8 @@ fn missing_ranges(logged: &BTreeMap<u64, LogLine>, expected: u64) -> (Vec<(u64, 
     (out, present)
 }
 
+/// One run's allocation: its tasks and tares from the series, the log's coverage of the
+/// expected iterations, per-task mean σ, the tare groups and Spearman of tare against σ.
 fn run_allocation(
     run: &Run,
     log: &Log,
@@ -138,41 +140,9 @@ fn run_allocation(
     })?;
     let instrument = series_instrument(run, &s)?;
     let tu = tares.lookup(&run.name, &instrument)?;
-    let tasks = series_tasks(&s);
-    let mut names: Vec<(usize, String)> = Vec::new();
-    for (i, n) in &tasks {
-        let i = i.ok_or_else(|| Error::Inconsistent {
-            run: run.name.clone(),
-            reason: format!("task {n:?} has no index; allocation needs scan records"),
-        })?;
-        names.push((i, n.clone()));
-    }
-    names.sort();
-    for (k, (i, n)) in names.iter().enumerate() {
-        if *i != k {
-            return Err(Error::Inconsistent {
-                run: run.name.clone(),
-                reason: format!(
-                    "task indices are not 0..{}: task {n:?} has index {i}",
-                    names.len()
-                ),
-            });
-        }
-    }
+    let names = task_names(run, &series_tasks(&s))?;
     let ntask = names.len();
-    for l in log.lines.values() {
-        if l.record.sigma_per_task.len() != ntask {
-            return Err(field(
-                &log.path,
-                l.line,
-                "sigma_per_task",
-                format!(
-                    "has {} values, the run has {ntask} tasks",
-                    l.record.sigma_per_task.len()
-                ),
-            ));
-        }
-    }
+    check_widths(log, ntask)?;
     let expected = match opts.iterations {
         Some(n) => n,
         None => s.last().expect("series is not empty").iteration,
@@ -187,25 +157,9 @@ fn run_allocation(
     let kept: Vec<&LogLine> = log.lines.values().collect();
     let nk = kept.len() as f64;
     let mean_sigma = kept.iter().map(|l| l.record.sigma_mean).sum::<f64>() / nk;
-    let mut per_task = Vec::new();
-    for (i, name) in &names {
-        let tare_rate = tu.tare.rate(name).ok_or_else(|| Error::TareMissingTask {
-            run: run.name.clone(),
-            instrument: instrument.clone(),
-            tare: tu.tare.describe(),
-            task: name.clone(),
-        })?;
-        per_task.push(TaskAllocation {
-            index: *i,
-            name: name.clone(),
-            tare_rate,
-            mean_sigma: kept
-                .iter()
-                .map(|l| l.record.sigma_per_task[*i])
-                .sum::<f64>()
-                / nk,
-        });
-    }
+    let per_task = task_means(run, &names, &tu, &instrument, &kept)?;
+    // The two fields are compared, never averaged together (same appendix, "The two fields are
+    // not assumed to be one quantity").
     let max_iteration_gap = kept
         .iter()
         .map(|l| {
@@ -213,35 +167,8 @@ fn run_allocation(
         })
         .fold(0.0, f64::max);
     let task_mean = per_task.iter().map(|t| t.mean_sigma).sum::<f64>() / ntask as f64;
-    let mut order: Vec<&TaskAllocation> = per_task.iter().collect();
-    order.sort_by(|a, b| {
-        a.tare_rate
-            .total_cmp(&b.tare_rate)
-            .then(a.index.cmp(&b.index))
-    });
-    let k = 3.min(ntask / 2);
-    let group = |ts: &[&TaskAllocation]| Group {
-        tasks: ts.iter().map(|t| t.name.clone()).collect(),
-        mean_sigma: if ts.is_empty() {
-            f64::NAN
-        } else {
-            ts.iter().map(|t| t.mean_sigma).sum::<f64>() / ts.len() as f64
-        },
-    };
-    let tare_v: Vec<f64> = per_task.iter().map(|t| t.tare_rate).collect();
-    let sig_v: Vec<f64> = per_task.iter().map(|t| t.mean_sigma).collect();
-    let (rho, note) = match spearman(&tare_v, &sig_v) {
-        Ok(r) => (Some(r), None),
-        Err(Error::Domain { reason, .. }) => (
-            None,
-            Some(
-                reason
-                    .replace("x is", "tare is")
-                    .replace("y is", "mean σ is"),
-            ),
-        ),
-        Err(e) => return Err(e),
-    };
+    let (lower, higher, middle) = tare_groups(&per_task);
+    let (rho, note) = tare_sigma_spearman(&per_task)?;
     Ok(RunAllocation {
         run: run.name.clone(),
         arm: run.arm.clone(),
@@ -261,13 +188,133 @@ fn run_allocation(
         mean_sigma,
         max_iteration_gap,
         run_mean_gap: (mean_sigma - task_mean).abs(),
-        lower: group(&order[..k]),
-        higher: group(&order[ntask - k..]),
-        middle: order[k..ntask - k].iter().map(|t| t.name.clone()).collect(),
+        lower,
+        higher,
+        middle,
         spearman: rho,
         spearman_note: note,
         per_task,
     })
+}
+
+/// Each task's tare rate and unweighted mean σ over the kept log lines.
+fn task_means(
+    run: &Run,
+    names: &[(usize, String)],
+    tu: &TareUse,
+    instrument: &str,
+    kept: &[&LogLine],
+) -> Result<Vec<TaskAllocation>> {
+    let nk = kept.len() as f64;
+    let mut per_task = Vec::new();
+    for (i, name) in names {
+        let tare_rate = tu.tare.rate(name).ok_or_else(|| Error::TareMissingTask {
+            run: run.name.clone(),
+            instrument: instrument.to_string(),
+            tare: tu.tare.describe(),
+            task: name.clone(),
+        })?;
+        per_task.push(TaskAllocation {
+            index: *i,
+            name: name.clone(),
+            tare_rate,
+            mean_sigma: kept
+                .iter()
+                .map(|l| l.record.sigma_per_task[*i])
+                .sum::<f64>()
+                / nk,
+        });
+    }
+    Ok(per_task)
+}
+
+/// The series' tasks by index, which must be exactly 0..n (the log's `sigma_per_task` is
+/// indexed like them).
+fn task_names(run: &Run, tasks: &[(Option<usize>, String)]) -> Result<Vec<(usize, String)>> {
+    let mut names: Vec<(usize, String)> = Vec::new();
+    for (i, n) in tasks {
+        let i = i.ok_or_else(|| Error::Inconsistent {
+            run: run.name.clone(),
+            reason: format!("task {n:?} has no index; allocation needs scan records"),
+        })?;
+        names.push((i, n.clone()));
+    }
+    names.sort();
+    for (k, (i, n)) in names.iter().enumerate() {
+        if *i != k {
+            return Err(Error::Inconsistent {
+                run: run.name.clone(),
+                reason: format!(
+                    "task indices are not 0..{}: task {n:?} has index {i}",
+                    names.len()
+                ),
+            });
+        }
+    }
+    Ok(names)
+}
+
+/// Every kept log line has one `sigma_per_task` value per task.
+fn check_widths(log: &Log, ntask: usize) -> Result<()> {
+    for l in log.lines.values() {
+        if l.record.sigma_per_task.len() != ntask {
+            return Err(field(
+                &log.path,
+                l.line,
+                "sigma_per_task",
+                format!(
+                    "has {} values, the run has {ntask} tasks",
+                    l.record.sigma_per_task.len()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The three lowest- and three highest-tare tasks (fewer when the run has fewer than six;
+/// ties by index) with their unweighted mean σ, and the tasks in neither (paper appendix "Noise
+/// allocation across tasks", "How the groups were formed").
+fn tare_groups(per_task: &[TaskAllocation]) -> (Group, Group, Vec<String>) {
+    let ntask = per_task.len();
+    let mut order: Vec<&TaskAllocation> = per_task.iter().collect();
+    order.sort_by(|a, b| {
+        a.tare_rate
+            .total_cmp(&b.tare_rate)
+            .then(a.index.cmp(&b.index))
+    });
+    let k = 3.min(ntask / 2);
+    let group = |ts: &[&TaskAllocation]| Group {
+        tasks: ts.iter().map(|t| t.name.clone()).collect(),
+        mean_sigma: if ts.is_empty() {
+            f64::NAN
+        } else {
+            ts.iter().map(|t| t.mean_sigma).sum::<f64>() / ts.len() as f64
+        },
+    };
+    (
+        group(&order[..k]),
+        group(&order[ntask - k..]),
+        order[k..ntask - k].iter().map(|t| t.name.clone()).collect(),
+    )
+}
+
+/// Spearman ρ of tare against per-task mean σ, or why it is undefined (a constant side).
+fn tare_sigma_spearman(per_task: &[TaskAllocation]) -> Result<(Option<f64>, Option<String>)> {
+    let tare_v: Vec<f64> = per_task.iter().map(|t| t.tare_rate).collect();
+    let sig_v: Vec<f64> = per_task.iter().map(|t| t.mean_sigma).collect();
+    match spearman(&tare_v, &sig_v) {
+        Ok(r) => Ok((Some(r), None)),
+        Err(Error::Domain { reason, .. }) => Ok((
+            None,
+            Some(
+                reason
+                    .replace("x is", "tare is")
+                    .replace("y is", "mean σ is"),
+            ),
+        )),
+        Err(e) => Err(e),
+    }
 }
 
 /// Allocation of every run that has a `log.jsonl`; runs without one are listed (they serve as
@@ -305,9 +352,25 @@ pub fn allocation(ds: &Dataset, opts: &AllocationOptions) -> Result<AllocationRe
 }
 
 impl AllocationReport {
-    /// Long: the run table, then each run's notes and task table, in printed order.
+    /// The run table, then each run's groups, notes and task table, then the runs not read.
     pub fn to_text(&self) -> String {
         let mut out = String::from("Noise allocation (unweighted means over logged iterations)\n");
+        out.push_str(&self.run_table());
+        for r in &self.runs {
+            out.push_str(&run_detail(r));
+        }
+        for n in &self.without_log {
+            out.push_str(&format!(
+                "\nnot read for allocation: {}: {}\n",
+                n.run, n.reason
+            ));
+        }
+        out.push_str(&notes_text(&[], &self.excluded, &self.skipped));
+        out
+    }
+
+    /// One row per run: coverage, missing iterations, mean σ, the groups' σ, Spearman.
+    fn run_table(&self) -> String {
         let mut t = Table::new(&[
             "run",
             "arm",
@@ -349,54 +412,50 @@ impl AllocationReport {
                 format!("{:.4}", r.max_iteration_gap),
             ]);
         }
-        out.push_str(&t.render());
-        for r in &self.runs {
-            out.push_str(&format!(
-                "\n{} ({}): lower-tare {} · higher-tare {} · middle {}\n",
-                r.run,
-                r.log,
-                r.lower.tasks.join(","),
-                r.higher.tasks.join(","),
-                if r.middle.is_empty() {
-                    "none".into()
-                } else {
-                    r.middle.join(",")
-                }
-            ));
-            if let Some(n) = &r.spearman_note {
-                out.push_str(&format!("  spearman undefined: {n}\n"));
-            }
-            if r.superseded_lines > 0 {
-                out.push_str(&format!(
-                    "  {} log lines superseded by a later line of the same iteration (last kept)\n",
-                    r.superseded_lines
-                ));
-            }
-            if !r.beyond_expected.is_empty() {
-                out.push_str(&format!(
-                    "  {} lines at iterations ≥ {} (in the means)\n",
-                    r.beyond_expected.len(),
-                    r.expected
-                ));
-            }
-            let mut t = Table::new(&["  task", "index", "tare", "mean_sigma"]);
-            for k in &r.per_task {
-                t.row(vec![
-                    format!("  {}", k.name),
-                    k.index.to_string(),
-                    format!("{:.4}", k.tare_rate),
-                    format!("{:.4}", k.mean_sigma),
-                ]);
-            }
-            out.push_str(&t.render());
-        }
-        for n in &self.without_log {
-            out.push_str(&format!(
-                "\nnot read for allocation: {}: {}\n",
-                n.run, n.reason
-            ));
-        }
-        out.push_str(&notes_text(&[], &self.excluded, &self.skipped));
-        out
+        t.render()
     }
+}
+
+/// One run's tare groups, notes on its log, and its task table.
+fn run_detail(r: &RunAllocation) -> String {
+    let mut out = String::new();
+    out.push_str(&format!(
+        "\n{} ({}): lower-tare {} · higher-tare {} · middle {}\n",
+        r.run,
+        r.log,
+        r.lower.tasks.join(","),
+        r.higher.tasks.join(","),
+        if r.middle.is_empty() {
+            "none".into()
+        } else {
+            r.middle.join(",")
+        }
+    ));
+    if let Some(n) = &r.spearman_note {
+        out.push_str(&format!("  spearman undefined: {n}\n"));
+    }
+    if r.superseded_lines > 0 {
+        out.push_str(&format!(
+            "  {} log lines superseded by a later line of the same iteration (last kept)\n",
+            r.superseded_lines
+        ));
+    }
+    if !r.beyond_expected.is_empty() {
+        out.push_str(&format!(
+            "  {} lines at iterations ≥ {} (in the means)\n",
+            r.beyond_expected.len(),
+            r.expected
+        ));
+    }
+    let mut t = Table::new(&["  task", "index", "tare", "mean_sigma"]);
+    for k in &r.per_task {
+        t.row(vec![
+            format!("  {}", k.name),
+            k.index.to_string(),
+            format!("{:.4}", k.tare_rate),
+            format!("{:.4}", k.mean_sigma),
+        ]);
+    }
+    out.push_str(&t.render());
+    out
 }

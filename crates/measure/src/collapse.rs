@@ -238,6 +238,61 @@ pub(crate) fn series_tasks(s: &[&Scan]) -> Vec<(Option<usize>, String)> {
     v
 }
 
+/// One task of a series under the four definitions, against its tare `(successes, episodes)`;
+/// the pooled rate is over the last `window` scans.
+fn task_collapse(
+    s: &[&Scan],
+    window: usize,
+    name: String,
+    index: Option<usize>,
+    (ts, te): (u64, u64),
+) -> Result<TaskCollapse> {
+    let counts: Vec<(u64, u64, u64, &str)> = s
+        .iter()
+        .map(|sc| {
+            let t = sc
+                .task(&name)
+                .expect("complete scans hold every task of the run");
+            (sc.iteration, t.successes, t.episodes, sc.source.as_str())
+        })
+        .collect();
+    // Point-wise: each scan alone against the shared threshold (appendix "Collapse definitions").
+    let below: Vec<bool> = counts
+        .iter()
+        .map(|&(_, k, n, _)| below_exact(k, n, ts, te))
+        .collect();
+    let below_at: Vec<u64> = counts
+        .iter()
+        .zip(&below)
+        .filter(|(_, b)| **b)
+        .map(|(c, _)| c.0)
+        .collect();
+    // Sustained: two consecutive scans below; ever: any scan below (same appendix).
+    let first_sustained = (1..below.len())
+        .find(|&i| below[i - 1] && below[i])
+        .map(|i| counts[i - 1].0);
+    // Pooled (primary): the window's successes over its episodes, then thresholded (same
+    // appendix; paper §4: the last five canonical scans).
+    let w = &counts[counts.len() - window..];
+    let (pk, pn) = add_counts(w.iter().map(|c| (c.1, c.2, name.as_str(), c.3)))?;
+    let &(_, lk, ln, _) = counts.last().expect("series is not empty");
+    Ok(TaskCollapse {
+        name,
+        index,
+        tare: Rate::new(ts, te),
+        threshold: ts as f64 / te as f64 / 2.0,
+        pooled: Rate::new(pk, pn),
+        last: Rate::new(lk, ln),
+        below_pooled: below_exact(pk, pn, ts, te),
+        below_last: *below.last().expect("series is not empty"),
+        sustained: first_sustained.is_some(),
+        ever: !below_at.is_empty(),
+        first_crossing: below_at.first().copied(),
+        first_sustained,
+        below_at,
+    })
+}
+
 /// Read one run under the four definitions.
 pub fn run_collapse(
     run: &Run,
@@ -270,46 +325,7 @@ pub fn run_collapse(
                 tare: tu.tare.describe(),
                 task: name.clone(),
             })?;
-        let counts: Vec<(u64, u64, u64, &str)> = s
-            .iter()
-            .map(|sc| {
-                let t = sc
-                    .task(&name)
-                    .expect("complete scans hold every task of the run");
-                (sc.iteration, t.successes, t.episodes, sc.source.as_str())
-            })
-            .collect();
-        let below: Vec<bool> = counts
-            .iter()
-            .map(|&(_, k, n, _)| below_exact(k, n, ts, te))
-            .collect();
-        let below_at: Vec<u64> = counts
-            .iter()
-            .zip(&below)
-            .filter(|(_, b)| **b)
-            .map(|(c, _)| c.0)
-            .collect();
-        let first_sustained = (1..below.len())
-            .find(|&i| below[i - 1] && below[i])
-            .map(|i| counts[i - 1].0);
-        let w = &counts[counts.len() - window.len()..];
-        let (pk, pn) = add_counts(w.iter().map(|c| (c.1, c.2, name.as_str(), c.3)))?;
-        let &(_, lk, ln, _) = counts.last().expect("series is not empty");
-        tasks.push(TaskCollapse {
-            name: name.clone(),
-            index,
-            tare: Rate::new(ts, te),
-            threshold: ts as f64 / te as f64 / 2.0,
-            pooled: Rate::new(pk, pn),
-            last: Rate::new(lk, ln),
-            below_pooled: below_exact(pk, pn, ts, te),
-            below_last: *below.last().expect("series is not empty"),
-            sustained: first_sustained.is_some(),
-            ever: !below_at.is_empty(),
-            first_crossing: below_at.first().copied(),
-            first_sustained,
-            below_at,
-        });
+        tasks.push(task_collapse(&s, window.len(), name, index, (ts, te))?);
     }
     let (pk, pn) = add_counts(window.iter().flat_map(|sc| {
         sc.tasks
@@ -377,13 +393,34 @@ fn frac(d: &Definition, total: usize) -> String {
 }
 
 impl CollapseReport {
-    /// Aligned tables for people.
+    /// Aligned tables for people: the run table, each run's definitions and task table, the
+    /// seed-level tests, the notes.
     pub fn to_text(&self) -> String {
         let mut out = format!(
             "Collapse per run (threshold = tare/2, below = rate < threshold; pooled = last {} \
              complete canonical scans)\n",
             self.window_size
         );
+        out.push_str(&self.run_table());
+        for r in &self.runs {
+            out.push_str(&run_detail(r, self.window_size));
+        }
+        out.push_str(&crate::seeds::seed_text(
+            self.target.as_ref(),
+            &self.short_runs,
+            &self.arms,
+            &self.pairs,
+        ));
+        out.push_str(&notes_text(
+            &self.not_measured,
+            &self.excluded,
+            &self.skipped,
+        ));
+        out
+    }
+
+    /// One row per run: pooled window and rate, the four definitions' counts, first crossings.
+    fn run_table(&self) -> String {
         let mut t = Table::new(&[
             "run",
             "arm",
@@ -423,72 +460,64 @@ impl CollapseReport {
                 if r.tare.own { "own" } else { "shared" }.into(),
             ]);
         }
-        out.push_str(&t.render());
-        for r in &self.runs {
-            out.push_str(&format!(
-                "\n{} (arm {}, seed {}): tare {}\n",
-                r.run, r.arm, r.seed, r.tare.source
-            ));
-            if r.window.len() < self.window_size {
-                out.push_str(&format!(
-                    "  window holds {} of {} scans: the series is shorter\n",
-                    r.window.len(),
-                    self.window_size
-                ));
-            }
-            let d = &r.definitions;
-            for (name, def) in [
-                ("pooled", &d.pooled),
-                ("last scan", &d.last),
-                ("sustained", &d.sustained),
-                ("ever", &d.ever),
-            ] {
-                out.push_str(&format!("  {name:<10} {}\n", names_or_none(&def.tasks)));
-            }
-            let mut t = Table::new(&[
-                "  task",
-                "tare",
-                "threshold",
-                "pooled",
-                "last",
-                "P",
-                "L",
-                "S",
-                "E",
-                "first",
-                "first_sust",
-            ]);
-            let flag = |b: bool| if b { "x" } else { "." }.to_string();
-            for k in &r.tasks {
-                t.row(vec![
-                    format!("  {}", k.name),
-                    format!("{}/{}", k.tare.successes, k.tare.episodes),
-                    format!("{:.4}", k.threshold),
-                    format!("{:.4}", k.pooled.rate),
-                    format!("{:.4}", k.last.rate),
-                    flag(k.below_pooled),
-                    flag(k.below_last),
-                    flag(k.sustained),
-                    flag(k.ever),
-                    iter_or_none(k.first_crossing),
-                    iter_or_none(k.first_sustained),
-                ]);
-            }
-            out.push_str(&t.render());
-        }
-        out.push_str(&crate::seeds::seed_text(
-            self.target.as_ref(),
-            &self.short_runs,
-            &self.arms,
-            &self.pairs,
-        ));
-        out.push_str(&notes_text(
-            &self.not_measured,
-            &self.excluded,
-            &self.skipped,
-        ));
-        out
+        t.render()
     }
+}
+
+/// One run's tare, which tasks each definition counts, and its task table.
+fn run_detail(r: &RunCollapse, window_size: usize) -> String {
+    let mut out = String::new();
+    out.push_str(&format!(
+        "\n{} (arm {}, seed {}): tare {}\n",
+        r.run, r.arm, r.seed, r.tare.source
+    ));
+    if r.window.len() < window_size {
+        out.push_str(&format!(
+            "  window holds {} of {} scans: the series is shorter\n",
+            r.window.len(),
+            window_size
+        ));
+    }
+    let d = &r.definitions;
+    for (name, def) in [
+        ("pooled", &d.pooled),
+        ("last scan", &d.last),
+        ("sustained", &d.sustained),
+        ("ever", &d.ever),
+    ] {
+        out.push_str(&format!("  {name:<10} {}\n", names_or_none(&def.tasks)));
+    }
+    let mut t = Table::new(&[
+        "  task",
+        "tare",
+        "threshold",
+        "pooled",
+        "last",
+        "P",
+        "L",
+        "S",
+        "E",
+        "first",
+        "first_sust",
+    ]);
+    let flag = |b: bool| if b { "x" } else { "." }.to_string();
+    for k in &r.tasks {
+        t.row(vec![
+            format!("  {}", k.name),
+            format!("{}/{}", k.tare.successes, k.tare.episodes),
+            format!("{:.4}", k.threshold),
+            format!("{:.4}", k.pooled.rate),
+            format!("{:.4}", k.last.rate),
+            flag(k.below_pooled),
+            flag(k.below_last),
+            flag(k.sustained),
+            flag(k.ever),
+            iter_or_none(k.first_crossing),
+            iter_or_none(k.first_sustained),
+        ]);
+    }
+    out.push_str(&t.render());
+    out
 }
 
 /// The shared tail of every report: what was not measured, excluded or skipped.

@@ -16,7 +16,7 @@ use serde::Serialize;
 use crate::collapse::excluded_text;
 use crate::error::{Error, Result};
 use crate::input::bounds::add_counts;
-use crate::input::{Dataset, Excluded, Scan};
+use crate::input::{Dataset, Excluded, Run, Scan};
 use crate::scan::ScanKind;
 use crate::stats::{sample_sd, wilson_at_rate, Z95};
 use crate::table::{num, Table};
@@ -94,107 +94,145 @@ pub fn rescoring(ds: &Dataset) -> Result<RescoringReport> {
                 .push(s);
         }
         for ((iteration, instrument), repeats) in groups {
-            let mut digests: Vec<&str> = repeats
-                .iter()
-                .filter_map(|s| s.weights_sha256.as_deref())
-                .collect();
-            digests.sort();
-            digests.dedup();
-            if digests.len() > 1 {
-                let each: Vec<String> = repeats
-                    .iter()
-                    .filter_map(|s| {
-                        Some(format!("{} in {}", s.weights_sha256.as_deref()?, s.source))
-                    })
-                    .collect();
-                return Err(Error::Inconsistent {
-                    run: run.name.clone(),
-                    reason: format!(
-                        "repeat scans at iteration {iteration} on {instrument:?} scored different \
-                         weights (sha256 {})",
-                        each.join("; ")
-                    ),
-                });
-            }
-            let canon = run.scans.iter().find(|s| {
-                s.kind != ScanKind::Repeat && s.iteration == iteration && s.instrument == instrument
-            });
-            let mut note = None;
-            let canon = match canon {
-                Some(c) if !c.is_complete() => {
-                    note = Some(format!("{} is incomplete", c.source));
-                    None
-                }
-                Some(c) => match (c.weights_sha256.as_deref(), digests.first()) {
-                    (Some(a), Some(b)) if a != *b => {
-                        note = Some(format!(
-                            "{} scored other weights (sha256 {a}, repeats {b})",
-                            c.source
-                        ));
-                        None
-                    }
-                    _ => Some(c),
-                },
-                None => None,
-            };
-            let mut scans: Vec<RescoreScan> = canon.iter().map(|c| rs(c)).collect::<Result<_>>()?;
-            for s in &repeats {
-                scans.push(rs(s)?);
-            }
-            let totals: Vec<u64> = scans.iter().map(|s| s.episodes).collect();
-            if totals.iter().any(|&t| t != totals[0]) {
-                let each: Vec<String> = scans
-                    .iter()
-                    .map(|s| format!("{} episodes in {}", s.episodes, s.source))
-                    .collect();
-                return Err(Error::Inconsistent {
-                    run: run.name.clone(),
-                    reason: format!(
-                        "scans of iteration {iteration} on {instrument:?} have different episode \
-                         totals ({}); their rates are not one ruler",
-                        each.join("; ")
-                    ),
-                });
-            }
-            let rates: Vec<f64> = scans.iter().map(|s| s.rate).collect();
-            let rep_rates: Vec<f64> = scans[usize::from(canon.is_some())..]
-                .iter()
-                .map(|s| s.rate)
-                .collect();
-            let sd = (rates.len() >= 2).then(|| sample_sd(&rates)).transpose()?;
-            let sd_rep = (rep_rates.len() >= 2)
-                .then(|| sample_sd(&rep_rates))
-                .transpose()?;
-            let (k, n) = add_counts(
-                scans
-                    .iter()
-                    .map(|s| (s.successes, s.episodes, "(all tasks)", s.source.as_str())),
-            )?;
-            let pooled_rate = k as f64 / n as f64;
-            let hw = wilson_at_rate(pooled_rate, totals[0], Z95)?.half_width;
-            sets.push(RescoreSet {
-                run: run.name.clone(),
-                arm: run.arm.clone(),
-                seed: run.seed,
-                iteration,
-                instrument: instrument.to_string(),
-                canonical_included: canon.is_some(),
-                canonical_note: note,
-                mean_rate: rates.iter().sum::<f64>() / rates.len() as f64,
-                sd,
-                sd_repeats_only: sd_rep,
-                pooled_rate,
-                episodes_per_scan: totals[0],
-                half_width: hw,
-                sd_over_half_width: sd.map(|s| s / hw),
-                scans,
-            });
+            sets.push(rescore_set(run, iteration, instrument, &repeats)?);
         }
     }
     Ok(RescoringReport {
         sets,
         excluded: ds.excluded(),
     })
+}
+
+/// One checkpoint's set: its repeats (which must have scored one set of weights), the
+/// canonical scan of the same weights where it qualifies, both SDs and the one-scan ruler.
+fn rescore_set(
+    run: &Run,
+    iteration: u64,
+    instrument: &str,
+    repeats: &[&Scan],
+) -> Result<RescoreSet> {
+    let digest = repeats_digest(run, iteration, instrument, repeats)?;
+    let (canon, note) = canonical_of(run, iteration, instrument, digest);
+    let mut scans: Vec<RescoreScan> = canon.iter().map(|c| rs(c)).collect::<Result<_>>()?;
+    for s in repeats {
+        scans.push(rs(s)?);
+    }
+    let episodes = one_total(run, iteration, instrument, &scans)?;
+    let rates: Vec<f64> = scans.iter().map(|s| s.rate).collect();
+    let rep_rates: Vec<f64> = scans[usize::from(canon.is_some())..]
+        .iter()
+        .map(|s| s.rate)
+        .collect();
+    // The second ruler, the run-to-run SD of rescoring one set of weights (paper §4 "Two
+    // rulers": 0.0375 over four scans).
+    let sd = (rates.len() >= 2).then(|| sample_sd(&rates)).transpose()?;
+    let sd_rep = (rep_rates.len() >= 2)
+        .then(|| sample_sd(&rep_rates))
+        .transpose()?;
+    let (k, n) = add_counts(
+        scans
+            .iter()
+            .map(|s| (s.successes, s.episodes, "(all tasks)", s.source.as_str())),
+    )?;
+    let pooled_rate = k as f64 / n as f64;
+    // The first ruler beside it: one scan's Wilson half-width (§4 "Two rulers").
+    let hw = wilson_at_rate(pooled_rate, episodes, Z95)?.half_width;
+    Ok(RescoreSet {
+        run: run.name.clone(),
+        arm: run.arm.clone(),
+        seed: run.seed,
+        iteration,
+        instrument: instrument.to_string(),
+        canonical_included: canon.is_some(),
+        canonical_note: note,
+        mean_rate: rates.iter().sum::<f64>() / rates.len() as f64,
+        sd,
+        sd_repeats_only: sd_rep,
+        pooled_rate,
+        episodes_per_scan: episodes,
+        half_width: hw,
+        sd_over_half_width: sd.map(|s| s / hw),
+        scans,
+    })
+}
+
+/// The weights digest the repeats recorded (the first in sorted order; `None` when none
+/// recorded one); repeats that scored different weights are an error.
+fn repeats_digest<'a>(
+    run: &Run,
+    iteration: u64,
+    instrument: &str,
+    repeats: &[&'a Scan],
+) -> Result<Option<&'a str>> {
+    let mut digests: Vec<&str> = repeats
+        .iter()
+        .filter_map(|s| s.weights_sha256.as_deref())
+        .collect();
+    digests.sort();
+    digests.dedup();
+    if digests.len() > 1 {
+        let each: Vec<String> = repeats
+            .iter()
+            .filter_map(|s| Some(format!("{} in {}", s.weights_sha256.as_deref()?, s.source)))
+            .collect();
+        return Err(Error::Inconsistent {
+            run: run.name.clone(),
+            reason: format!(
+                "repeat scans at iteration {iteration} on {instrument:?} scored different \
+                 weights (sha256 {})",
+                each.join("; ")
+            ),
+        });
+    }
+    Ok(digests.first().copied())
+}
+
+/// The canonical (or tare) scan of the repeats' weights, or why a scan of that iteration was
+/// left out (incomplete, or another weights digest).
+fn canonical_of<'a>(
+    run: &'a Run,
+    iteration: u64,
+    instrument: &str,
+    digest: Option<&str>,
+) -> (Option<&'a Scan>, Option<String>) {
+    let canon = run.scans.iter().find(|s| {
+        s.kind != ScanKind::Repeat && s.iteration == iteration && s.instrument == instrument
+    });
+    match canon {
+        Some(c) if !c.is_complete() => (None, Some(format!("{} is incomplete", c.source))),
+        Some(c) => match (c.weights_sha256.as_deref(), digest) {
+            (Some(a), Some(b)) if a != b => (
+                None,
+                Some(format!(
+                    "{} scored other weights (sha256 {a}, repeats {b})",
+                    c.source
+                )),
+            ),
+            _ => (Some(c), None),
+        },
+        None => (None, None),
+    }
+}
+
+/// The episodes of one scan, which every scan of a set must share (else their rates are not
+/// one ruler).
+fn one_total(run: &Run, iteration: u64, instrument: &str, scans: &[RescoreScan]) -> Result<u64> {
+    let totals: Vec<u64> = scans.iter().map(|s| s.episodes).collect();
+    if totals.iter().any(|&t| t != totals[0]) {
+        let each: Vec<String> = scans
+            .iter()
+            .map(|s| format!("{} episodes in {}", s.episodes, s.source))
+            .collect();
+        return Err(Error::Inconsistent {
+            run: run.name.clone(),
+            reason: format!(
+                "scans of iteration {iteration} on {instrument:?} have different episode \
+                 totals ({}); their rates are not one ruler",
+                each.join("; ")
+            ),
+        });
+    }
+    Ok(totals[0])
 }
 
 impl RescoringReport {

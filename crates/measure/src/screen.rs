@@ -204,6 +204,39 @@ pub fn screen(rows: &[ReturnRow], fixed_arm: &str) -> Result<ScreenReport> {
     }
     let mut arms = Vec::new();
     for (family, by_arm) in &fams {
+        let fixed = FixedArm::of(family, by_arm, fixed_arm)?;
+        let largest_eval_sd = by_arm
+            .values()
+            .flatten()
+            .map(|r| r.eval_sd)
+            .fold(0.0, f64::max);
+        for (arm, rs) in by_arm.iter().filter(|(a, _)| **a != fixed_arm) {
+            arms.push(screen_arm(family, arm, rs, by_arm, &fixed, largest_eval_sd));
+        }
+    }
+    Ok(ScreenReport {
+        fixed_arm: fixed_arm.to_string(),
+        arms,
+        target: None,
+        not_counted: Vec::new(),
+    })
+}
+
+/// The fixed arm's seeds in one family: their mean and both SDs (the rules' seed rulers).
+struct FixedArm {
+    mean: f64,
+    /// Sample SD (n − 1): the owner rule's.
+    sample_sd: f64,
+    /// Population SD (n): the strict rule's.
+    population_sd: f64,
+}
+
+impl FixedArm {
+    fn of(
+        family: &str,
+        by_arm: &BTreeMap<&str, Vec<&ReturnRow>>,
+        fixed_arm: &str,
+    ) -> Result<FixedArm> {
         let fixed = by_arm.get(fixed_arm).ok_or_else(|| {
             Error::domain(
                 "screen",
@@ -223,81 +256,97 @@ pub fn screen(rows: &[ReturnRow], fixed_arm: &str) -> Result<ScreenReport> {
                 ),
             ));
         }
-        let fixed_mean = fixed_ret.iter().sum::<f64>() / fixed_ret.len() as f64;
-        let f_sample = sample_sd(&fixed_ret)?;
-        let f_pop = population_sd(&fixed_ret)?;
-        let largest_eval_sd = by_arm
-            .values()
-            .flatten()
-            .map(|r| r.eval_sd)
-            .fold(0.0, f64::max);
-        for (arm, rs) in by_arm.iter().filter(|(a, _)| **a != fixed_arm) {
-            let returns: Vec<f64> = rs.iter().map(|r| r.final_return).collect();
-            let mean = returns.iter().sum::<f64>() / returns.len() as f64;
-            let others: Vec<f64> = by_arm
-                .iter()
-                .filter(|(a, _)| *a != arm)
-                .flat_map(|(_, v)| v.iter().map(|r| r.final_return))
-                .collect();
-            let lo = others.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = others.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let difference = mean - fixed_mean;
-            let owner_ruler = f_sample.max(largest_eval_sd);
-            let outside = mean > hi || mean < lo;
-            let exceeds = difference.abs() > owner_ruler;
-            // The edge on mean(A)'s side of the range's midpoint is the seed it must clear.
-            let (nearest, margin) = if mean - hi >= lo - mean {
-                (hi, mean - hi)
-            } else {
-                (lo, lo - mean)
-            };
-            let strict_ruler = f_pop.max(largest_eval_sd);
-            arms.push(ArmScreen {
-                family: family.to_string(),
-                arm: arm.to_string(),
-                seeds: rs.iter().map(|r| r.seed).collect(),
-                returns,
-                mean,
-                fixed_mean,
-                difference,
-                others_min: lo,
-                others_max: hi,
-                largest_eval_sd,
-                owner: OwnerReading {
-                    outside_range: outside,
-                    seed_ruler: f_sample,
-                    ruler: owner_ruler,
-                    exceeds_ruler: exceeds,
-                    separates: outside && exceeds,
-                },
-                strict: StrictReading {
-                    nearest_seed: nearest,
-                    margin,
-                    seed_ruler: f_pop,
-                    ruler: strict_ruler,
-                    excess: margin - strict_ruler,
-                    separates: margin > strict_ruler,
-                },
-                direction: if difference >= 0.0 { "up" } else { "down" },
-            });
-        }
+        Ok(FixedArm {
+            mean: fixed_ret.iter().sum::<f64>() / fixed_ret.len() as f64,
+            sample_sd: sample_sd(&fixed_ret)?,
+            population_sd: population_sd(&fixed_ret)?,
+        })
     }
-    Ok(ScreenReport {
-        fixed_arm: fixed_arm.to_string(),
-        arms,
-        target: None,
-        not_counted: Vec::new(),
-    })
+}
+
+/// Arm `arm` (seeds `rs`) of one family under both rules, against the other arms' seeds.
+fn screen_arm(
+    family: &str,
+    arm: &str,
+    rs: &[&ReturnRow],
+    by_arm: &BTreeMap<&str, Vec<&ReturnRow>>,
+    fixed: &FixedArm,
+    largest_eval_sd: f64,
+) -> ArmScreen {
+    let returns: Vec<f64> = rs.iter().map(|r| r.final_return).collect();
+    let mean = returns.iter().sum::<f64>() / returns.len() as f64;
+    let others: Vec<f64> = by_arm
+        .iter()
+        .filter(|(a, _)| **a != arm)
+        .flat_map(|(_, v)| v.iter().map(|r| r.final_return))
+        .collect();
+    let lo = others.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = others.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let difference = mean - fixed.mean;
+    // Owner rule and strict rule (paper appendix "The reference mechanism re-run on its own
+    // benchmarks", "Why Kitchen complete is not counted").
+    let owner_ruler = fixed.sample_sd.max(largest_eval_sd);
+    let outside = mean > hi || mean < lo;
+    let exceeds = difference.abs() > owner_ruler;
+    // The edge on mean(A)'s side of the range's midpoint is the seed it must clear.
+    let (nearest, margin) = if mean - hi >= lo - mean {
+        (hi, mean - hi)
+    } else {
+        (lo, lo - mean)
+    };
+    let strict_ruler = fixed.population_sd.max(largest_eval_sd);
+    ArmScreen {
+        family: family.to_string(),
+        arm: arm.to_string(),
+        seeds: rs.iter().map(|r| r.seed).collect(),
+        returns,
+        mean,
+        fixed_mean: fixed.mean,
+        difference,
+        others_min: lo,
+        others_max: hi,
+        largest_eval_sd,
+        owner: OwnerReading {
+            outside_range: outside,
+            seed_ruler: fixed.sample_sd,
+            ruler: owner_ruler,
+            exceeds_ruler: exceeds,
+            separates: outside && exceeds,
+        },
+        strict: StrictReading {
+            nearest_seed: nearest,
+            margin,
+            seed_ruler: fixed.population_sd,
+            ruler: strict_ruler,
+            excess: margin - strict_ruler,
+            separates: margin > strict_ruler,
+        },
+        direction: if difference >= 0.0 { "up" } else { "down" },
+    }
 }
 
 impl ScreenReport {
+    /// The owner rule's table, the strict rule's, and the target the runs had to reach.
     pub fn to_text(&self) -> String {
         let mut out = format!(
             "Screening against fixed arm {:?}\n\nOwner rule: mean outside the other arms' seeds, and \
              |mean − fixed mean| > max(sample SD of fixed seeds, largest eval SD)\n",
             self.fixed_arm
         );
-        let yn = |b: bool| if b { "yes" } else { "no" }.to_string();
+        out.push_str(&self.owner_table());
+        out.push_str(
+            "\nStrict rule: mean clears the nearest seed of the other arms by more than \
+             max(population SD of fixed seeds, largest eval SD)\n",
+        );
+        out.push_str(&self.strict_table());
+        out.push_str(&crate::seeds::target_text(
+            self.target.as_ref(),
+            &self.not_counted,
+        ));
+        out
+    }
+
+    fn owner_table(&self) -> String {
         let mut t = Table::new(&[
             "family",
             "arm",
@@ -334,11 +383,10 @@ impl ScreenReport {
                 .to_string(),
             ]);
         }
-        out.push_str(&t.render());
-        out.push_str(
-            "\nStrict rule: mean clears the nearest seed of the other arms by more than \
-             max(population SD of fixed seeds, largest eval SD)\n",
-        );
+        t.render()
+    }
+
+    fn strict_table(&self) -> String {
         let mut t = Table::new(&[
             "family",
             "arm",
@@ -371,11 +419,10 @@ impl ScreenReport {
                 .to_string(),
             ]);
         }
-        out.push_str(&t.render());
-        out.push_str(&crate::seeds::target_text(
-            self.target.as_ref(),
-            &self.not_counted,
-        ));
-        out
+        t.render()
     }
+}
+
+fn yn(b: bool) -> String {
+    if b { "yes" } else { "no" }.to_string()
 }

@@ -55,9 +55,8 @@ fn oracle(req: &Value) -> Value {
     serde_json::from_slice(&out.stdout).expect("oracle output is JSON")
 }
 
-#[test]
-fn statistics_agree_with_scipy_and_lifelines() {
-    let mut rng = ChaCha8Rng::seed_from_u64(20260613);
+/// 300 random 2×2 tables (mostly seed-sized), a few hand-picked ones, and counts of 10^9.
+fn fisher_tables(rng: &mut ChaCha8Rng) -> Vec<[u64; 4]> {
     let mut fisher = Vec::new();
     for i in 0..300 {
         // Mostly seed-sized tables, some larger ones.
@@ -83,6 +82,11 @@ fn statistics_agree_with_scipy_and_lifelines() {
         [1000, 1 << 30, 1500, 1 << 30],
         [50_000, 50_000, 49_000, 51_000],
     ]);
+    fisher
+}
+
+/// 100 pairs of samples with many ties, neither side constant.
+fn spearman_pairs(rng: &mut ChaCha8Rng) -> Vec<(Vec<f64>, Vec<f64>)> {
     let mut sp = Vec::new();
     while sp.len() < 100 {
         let n = rng.random_range(3..15);
@@ -96,6 +100,11 @@ fn statistics_agree_with_scipy_and_lifelines() {
             sp.push((x, y));
         }
     }
+    sp
+}
+
+/// 60 samples of durations on a grid of 20 with event flags.
+fn km_samples(rng: &mut ChaCha8Rng) -> Vec<(Vec<f64>, Vec<bool>)> {
     let mut km = Vec::new();
     for _ in 0..60 {
         let n = rng.random_range(1..40);
@@ -106,6 +115,15 @@ fn statistics_agree_with_scipy_and_lifelines() {
         let e: Vec<bool> = (0..n).map(|_| rng.random_bool(0.6)).collect();
         km.push((d, e));
     }
+    km
+}
+
+#[test]
+fn statistics_agree_with_scipy_and_lifelines() {
+    let mut rng = ChaCha8Rng::seed_from_u64(20260613);
+    let fisher = fisher_tables(&mut rng);
+    let sp = spearman_pairs(&mut rng);
+    let km = km_samples(&mut rng);
     let req = json!({
         "fisher": fisher,
         "spearman": sp.iter().map(|(x, y)| json!([x, y])).collect::<Vec<_>>(),

@@ -50,12 +50,8 @@ impl CsvTable {
         let mut rdr = ::csv::ReaderBuilder::new()
             .trim(::csv::Trim::All)
             .from_reader(text.as_bytes());
-        let err = |row: usize, line: u64, column: &str, reason: String| Error::Csv {
-            path: path.to_path_buf(),
-            row,
-            line,
-            column: column.to_string(),
-            reason,
+        let err = |row: usize, line: u64, column: &str, reason: String| {
+            csv_error(path, row, line, column, reason)
         };
         let header = rdr
             .headers()
@@ -65,36 +61,8 @@ impl CsvTable {
             .iter()
             .map(|h| h.trim_start_matches('\u{feff}').to_string())
             .collect();
-        // A repeated name would leave it to chance which of the columns is read.
-        for (i, h) in names.iter().enumerate() {
-            if let Some(j) = names[..i].iter().position(|x| x == h) {
-                return Err(err(
-                    0,
-                    1,
-                    h,
-                    format!(
-                        "the header names this column twice (fields {} and {})",
-                        j + 1,
-                        i + 1
-                    ),
-                ));
-            }
-        }
+        let columns = required_columns(path, &names, required)?;
         let find = |c: &str| names.iter().position(|h| h == c);
-        let mut columns = Vec::new();
-        for c in required {
-            match find(c) {
-                Some(i) => columns.push(i),
-                None => {
-                    return Err(err(
-                        0,
-                        1,
-                        c,
-                        format!("missing column (the header has: {})", names.join(",")),
-                    ))
-                }
-            }
-        }
         let optional = optional.iter().map(|c| find(c)).collect();
         let mut rows = Vec::new();
         for (i, rec) in rdr.records().enumerate() {
@@ -129,14 +97,54 @@ impl CsvTable {
     }
 
     pub fn error(&self, row: usize, line: u64, column: &str, reason: impl Into<String>) -> Error {
-        Error::Csv {
-            path: self.path.clone(),
-            row,
-            line,
-            column: column.to_string(),
-            reason: reason.into(),
+        csv_error(&self.path, row, line, column, reason.into())
+    }
+}
+
+fn csv_error(path: &Path, row: usize, line: u64, column: &str, reason: String) -> Error {
+    Error::Csv {
+        path: path.to_path_buf(),
+        row,
+        line,
+        column: column.to_string(),
+        reason,
+    }
+}
+
+/// The field of each `required` column in the header `names`, which names no column twice (a
+/// repeated name would leave it to chance which of the columns is read).
+fn required_columns(path: &Path, names: &[String], required: &[&str]) -> Result<Vec<usize>> {
+    for (i, h) in names.iter().enumerate() {
+        if let Some(j) = names[..i].iter().position(|x| x == h) {
+            return Err(csv_error(
+                path,
+                0,
+                1,
+                h,
+                format!(
+                    "the header names this column twice (fields {} and {})",
+                    j + 1,
+                    i + 1
+                ),
+            ));
         }
     }
+    let mut columns = Vec::new();
+    for c in required {
+        match names.iter().position(|h| h == c) {
+            Some(i) => columns.push(i),
+            None => {
+                return Err(csv_error(
+                    path,
+                    0,
+                    1,
+                    c,
+                    format!("missing column (the header has: {})", names.join(",")),
+                ))
+            }
+        }
+    }
+    Ok(columns)
 }
 
 /// A located cell.
@@ -253,24 +261,52 @@ fn parse_kind(c: &Cell) -> Result<ScanKind> {
 /// Load an interchange CSV into scans.
 pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
     let t = CsvTable::read(path, &COLUMNS, &OPTIONAL)?;
-    let scan_col = t.optional[0];
-    // (run, iteration, kind, instrument, scan label) → scan under construction.
-    type Key = (String, u64, ScanKind, String, String);
-    struct Building {
-        arm: String,
-        seed: u64,
-        rows: Vec<usize>,
-        tasks: Vec<TaskCount>,
-        /// The `weights` cell of the scan's first row that has one, and that row.
-        weights: Option<(String, usize)>,
-    }
-    let mut scans: BTreeMap<Key, Building> = BTreeMap::new();
-    let mut order: Vec<Key> = Vec::new();
-    let mut run_meta: BTreeMap<String, (String, u64, usize)> = BTreeMap::new();
-    let mut occurrences: BTreeMap<(String, u64, ScanKind, String, String), usize> = BTreeMap::new();
+    let mut scans = Scans::default();
     for (row, line, rec) in &t.rows {
-        let (row, line) = (*row, *line);
-        let c = |i: usize| cell(&t, row, line, rec, i, COLUMNS[i]);
+        scans.add(&t, *row, *line, rec)?;
+    }
+    Ok(scans.finish(path, t.optional[0].is_some()))
+}
+
+/// (run, iteration, kind, instrument, scan label): one scan of the CSV.
+type Key = (String, u64, ScanKind, String, String);
+
+/// A scan under construction.
+struct Building {
+    arm: String,
+    seed: u64,
+    rows: Vec<usize>,
+    tasks: Vec<TaskCount>,
+    /// The `weights` cell of the scan's first row that has one, and that row.
+    weights: Option<(String, usize)>,
+}
+
+/// The scans of a CSV as its rows are read, in the order they first appear.
+#[derive(Default)]
+struct Scans {
+    scans: BTreeMap<Key, Building>,
+    order: Vec<Key>,
+    /// Run → (arm, seed, first row): one arm and seed per run.
+    run_meta: BTreeMap<String, (String, u64, usize)>,
+    /// Without a `scan` column: rows seen so far per (run, iteration, kind, instrument, task).
+    occurrences: BTreeMap<(String, u64, ScanKind, String, String), usize>,
+}
+
+/// The required cells of one data row, parsed.
+struct Row {
+    run: String,
+    arm: String,
+    seed: u64,
+    iteration: u64,
+    task: String,
+    successes: u64,
+    episodes: u64,
+    kind: ScanKind,
+    instrument: String,
+}
+
+impl Row {
+    fn parse<'a>(c: impl Fn(usize) -> Cell<'a>) -> Result<Row> {
         let run = c(0).nonempty()?;
         let arm = c(1).nonempty()?;
         let seed = c(2).whole()?;
@@ -281,102 +317,157 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
         if successes > episodes {
             return Err(c(5).fail(format!("{successes} successes exceed {episodes} episodes")));
         }
-        let kind = parse_kind(&c(7))?;
-        let instrument = c(8).nonempty()?;
-        match run_meta.get(&run) {
+        Ok(Row {
+            run,
+            arm,
+            seed,
+            iteration,
+            task,
+            successes,
+            episodes,
+            kind: parse_kind(&c(7))?,
+            instrument: c(8).nonempty()?,
+        })
+    }
+}
+
+impl Scans {
+    /// Reads one data row into its scan.
+    fn add(
+        &mut self,
+        t: &CsvTable,
+        row: usize,
+        line: u64,
+        rec: &::csv::StringRecord,
+    ) -> Result<()> {
+        let c = |i: usize| cell(t, row, line, rec, i, COLUMNS[i]);
+        let r = Row::parse(c)?;
+        self.check_run(&r, row, c)?;
+        let label = self.label(&r, t.optional[0].map(|i| rec.get(i).unwrap_or("")));
+        let key: Key = (
+            r.run.clone(),
+            r.iteration,
+            r.kind,
+            r.instrument.clone(),
+            label,
+        );
+        let order = &mut self.order;
+        let b = self.scans.entry(key.clone()).or_insert_with(|| {
+            order.push(key.clone());
+            Building {
+                arm: r.arm.clone(),
+                seed: r.seed,
+                rows: Vec::new(),
+                tasks: Vec::new(),
+                weights: None,
+            }
+        });
+        if b.tasks.iter().any(|x| x.name == r.task) {
+            return Err(c(4).fail(format!(
+                "task {:?} appears twice in the scan of run {:?} at iteration {} \
+                 (kind {}, scan label {:?}); label repeat scans with a `scan` column",
+                r.task,
+                r.run,
+                r.iteration,
+                r.kind.as_str(),
+                key.4
+            )));
+        }
+        let opt = |i: usize| optional_cell(t, row, line, rec, i, OPTIONAL[i]);
+        let returns = super::returns::of_cells(opt(1), opt(2))?;
+        scan_weights(&mut b.weights, opt(3), row)?;
+        b.rows.push(row);
+        b.tasks.push(TaskCount {
+            index: None,
+            name: r.task,
+            successes: r.successes,
+            episodes: r.episodes,
+            failed: 0,
+            returns,
+        });
+        Ok(())
+    }
+
+    /// Every row of a run names the arm and seed of its first row.
+    fn check_run<'a>(&mut self, r: &Row, row: usize, c: impl Fn(usize) -> Cell<'a>) -> Result<()> {
+        let Row { run, arm, seed, .. } = r;
+        match self.run_meta.get(run) {
             None => {
-                run_meta.insert(run.clone(), (arm.clone(), seed, row));
+                self.run_meta.insert(run.clone(), (arm.clone(), *seed, row));
             }
             Some((a, s, first)) => {
-                if *a != arm {
+                if a != arm {
                     return Err(c(1).fail(format!(
                         "run {run:?} has arm {a:?} at row {first}, {arm:?} here"
                     )));
                 }
-                if *s != seed {
+                if s != seed {
                     return Err(c(2).fail(format!(
                         "run {run:?} has seed {s} at row {first}, {seed} here"
                     )));
                 }
             }
         }
-        let label = match scan_col {
-            Some(i) => rec.get(i).unwrap_or("").to_string(),
+        Ok(())
+    }
+
+    /// The row's scan label: its `scan` cell, or without that column `#k` for the k-th row of
+    /// its task among the rows of the same run, iteration, kind and instrument.
+    fn label(&mut self, r: &Row, scan_cell: Option<&str>) -> String {
+        match scan_cell {
+            Some(text) => text.to_string(),
             None => {
-                let k = occurrences
+                let k = self
+                    .occurrences
                     .entry((
-                        run.clone(),
-                        iteration,
-                        kind,
-                        instrument.clone(),
-                        task.clone(),
+                        r.run.clone(),
+                        r.iteration,
+                        r.kind,
+                        r.instrument.clone(),
+                        r.task.clone(),
                     ))
                     .or_insert(0);
                 *k += 1;
                 format!("#{k}")
             }
-        };
-        let key: Key = (run.clone(), iteration, kind, instrument.clone(), label);
-        let b = scans.entry(key.clone()).or_insert_with(|| {
-            order.push(key.clone());
-            Building {
-                arm: arm.clone(),
-                seed,
-                rows: Vec::new(),
-                tasks: Vec::new(),
-                weights: None,
-            }
-        });
-        if b.tasks.iter().any(|x| x.name == task) {
-            return Err(c(4).fail(format!(
-                "task {task:?} appears twice in the scan of run {run:?} at iteration {iteration} \
-                 (kind {}, scan label {:?}); label repeat scans with a `scan` column",
-                kind.as_str(),
-                key.4
-            )));
         }
-        let opt = |i: usize| optional_cell(&t, row, line, rec, i, OPTIONAL[i]);
-        let returns = super::returns::of_cells(opt(1), opt(2))?;
-        scan_weights(&mut b.weights, opt(3), row)?;
-        b.rows.push(row);
-        b.tasks.push(TaskCount {
-            index: None,
-            name: task,
-            successes,
-            episodes,
-            failed: 0,
-            returns,
-        });
     }
-    let mut out = Vec::new();
-    for key in order {
-        let b = scans.remove(&key).expect("every key in order was inserted");
-        let (run, iteration, kind, instrument, label) = key;
-        let rows = describe_rows(&b.rows);
-        let source = if scan_col.is_some() && !label.is_empty() {
-            format!("{} {rows} (scan {label:?})", path.display())
-        } else {
-            format!("{} {rows}", path.display())
-        };
-        out.push(Loaded {
-            run,
-            arm: b.arm,
-            seed: b.seed,
-            dir: None,
-            scan: Scan {
-                iteration,
-                kind,
-                instrument,
-                source,
-                protocol_episodes: None,
-                noise_seed: None,
-                weights_sha256: b.weights.map(|w| w.0),
-                tasks: b.tasks,
-                incomplete: Vec::new(),
-            },
-        });
+
+    /// The scans in first-appearance order, each named by its file and rows.
+    fn finish(mut self, path: &Path, labelled: bool) -> Vec<Loaded> {
+        let mut out = Vec::new();
+        for key in self.order {
+            let b = self
+                .scans
+                .remove(&key)
+                .expect("every key in order was inserted");
+            let (run, iteration, kind, instrument, label) = key;
+            let rows = describe_rows(&b.rows);
+            let source = if labelled && !label.is_empty() {
+                format!("{} {rows} (scan {label:?})", path.display())
+            } else {
+                format!("{} {rows}", path.display())
+            };
+            out.push(Loaded {
+                run,
+                arm: b.arm,
+                seed: b.seed,
+                dir: None,
+                scan: Scan {
+                    iteration,
+                    kind,
+                    instrument,
+                    source,
+                    protocol_episodes: None,
+                    noise_seed: None,
+                    weights_sha256: b.weights.map(|w| w.0),
+                    tasks: b.tasks,
+                    incomplete: Vec::new(),
+                },
+            });
+        }
+        out
     }
-    Ok(out)
 }
 
 /// The rows of one scan name one set of weights (an empty cell names none).

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use super::{bounds, Loaded, Scan, TaskCount};
 use crate::error::{Error, Result};
-use crate::scan::{ScanRecord, SCAN_FORMAT};
+use crate::scan::{ScanRecord, TaskOutcome, SCAN_FORMAT};
 
 /// Read a whole file, refusing a zero-length (or all-whitespace) one. A leading UTF-8 byte-order
 /// mark (which some editors write) is dropped, for JSON as for CSV.
@@ -108,48 +108,55 @@ fn validate(path: &Path, rec: &ScanRecord) -> Result<()> {
                 format!("task index {} appears twice", t.task),
             ));
         }
-        for (name, v) in [("successes", t.successes), ("episodes", t.episodes)] {
-            bounds::check_count(v as u64).map_err(|r| field(path, at(name), r))?;
+        check_task_counts(path, i, t)?;
+    }
+    Ok(())
+}
+
+/// Task `i`'s counts are in bounds and agree with its outcomes, when it lists them.
+fn check_task_counts(path: &Path, i: usize, t: &TaskOutcome) -> Result<()> {
+    let at = |f: &str| format!("tasks[{i}].{f}");
+    for (name, v) in [("successes", t.successes), ("episodes", t.episodes)] {
+        bounds::check_count(v as u64).map_err(|r| field(path, at(name), r))?;
+    }
+    if t.successes > t.episodes {
+        return Err(field(
+            path,
+            at("successes"),
+            format!("{} successes exceed {} episodes", t.successes, t.episodes),
+        ));
+    }
+    if !t.outcomes.is_empty() {
+        if t.outcomes.len() != t.episodes {
+            return Err(field(
+                path,
+                at("outcomes"),
+                format!(
+                    "holds {} outcomes but episodes is {}",
+                    t.outcomes.len(),
+                    t.episodes
+                ),
+            ));
         }
-        if t.successes > t.episodes {
+        let wins = t.outcomes.iter().filter(|o| o.success).count();
+        if wins != t.successes {
             return Err(field(
                 path,
                 at("successes"),
-                format!("{} successes exceed {} episodes", t.successes, t.episodes),
+                format!("is {} but {} outcomes are successes", t.successes, wins),
             ));
         }
-        if !t.outcomes.is_empty() {
-            if t.outcomes.len() != t.episodes {
-                return Err(field(
-                    path,
-                    at("outcomes"),
-                    format!(
-                        "holds {} outcomes but episodes is {}",
-                        t.outcomes.len(),
-                        t.episodes
-                    ),
-                ));
-            }
-            let wins = t.outcomes.iter().filter(|o| o.success).count();
-            if wins != t.successes {
-                return Err(field(
-                    path,
-                    at("successes"),
-                    format!("is {} but {} outcomes are successes", t.successes, wins),
-                ));
-            }
-            if let Some((j, _)) = t
-                .outcomes
-                .iter()
-                .enumerate()
-                .find(|(_, o)| o.failed && o.success)
-            {
-                return Err(field(
-                    path,
-                    format!("tasks[{i}].outcomes[{j}]"),
-                    "an episode marked failed cannot be a success",
-                ));
-            }
+        if let Some((j, _)) = t
+            .outcomes
+            .iter()
+            .enumerate()
+            .find(|(_, o)| o.failed && o.success)
+        {
+            return Err(field(
+                path,
+                format!("tasks[{i}].outcomes[{j}]"),
+                "an episode marked failed cannot be a success",
+            ));
         }
     }
     Ok(())
