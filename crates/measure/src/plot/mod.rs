@@ -10,13 +10,13 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use plotters::coord::ranged1d::{Ranged, ValueFormatter};
-use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+mod draw;
 mod style;
 
-use style::{key_strokes, marker_vertices, BackendCoord};
+use draw::{draw_band, draw_hline, draw_line, draw_markers, Chart};
 pub use style::{seed_style, Dash, Marker, DASHES, MARKERS};
 
 use crate::error::{Error, Result};
@@ -391,10 +391,10 @@ fn draw_panel<DB: DrawingBackend>(
     }
 }
 
-/// Long: the panel's drawing steps (mesh, bands, lines, markers, legend) in plotters' order, each
-/// a few builder calls.
+/// Draws the panel in plotters' order: mesh, then per series its band, line and markers, then
+/// the horizontal lines, then the legend. Returns the points dropped (off a log axis).
 fn fill<'a, DB, Y>(
-    mut chart: ChartContext<'a, DB, Cartesian2d<RangedCoordf64, Y>>,
+    mut chart: Chart<'a, DB, Y>,
     p: &Panel,
     (x0, x1): (f64, f64),
     y_range: (f64, f64),
@@ -417,75 +417,10 @@ where
     let mut has_legend = false;
     for (i, s) in p.series.iter().enumerate() {
         let c = s.color.unwrap_or(PALETTE[i % PALETTE.len()]).color();
-        if !s.band.is_empty() {
-            let mut d = 0;
-            let lo: Vec<(f64, f64)> = s.band.iter().map(|b| (b.0, b.1)).collect();
-            let hi: Vec<(f64, f64)> = s.band.iter().map(|b| (b.0, b.2)).collect();
-            let (lo, hi) = if s.shape == Shape::Step {
-                (step_points(&lo), step_points(&hi))
-            } else {
-                (lo, hi)
-            };
-            let lo_runs = drawable_runs(&lo, p.log_y, &mut d);
-            let hi_runs = drawable_runs(&hi, p.log_y, &mut d);
-            dropped += d;
-            if lo_runs.len() == 1 && hi_runs.len() == 1 {
-                let mut poly = lo_runs[0].clone();
-                poly.extend(hi_runs[0].iter().rev());
-                chart
-                    .draw_series(std::iter::once(Polygon::new(poly, c.mix(0.18).filled())))
-                    .map_err(|e| e.to_string())?;
-            }
-        }
-        let pts = match s.shape {
-            Shape::Line => s.points.clone(),
-            Shape::Step => step_points(&s.points),
-        };
-        let width = if s.width == 0 { 2 } else { s.width };
-        let style = c.stroke_width(width);
-        let runs = drawable_runs(&pts, p.log_y, &mut dropped);
-        for (k, run) in runs.iter().enumerate() {
-            let anno = match s.dash.pattern() {
-                Some((on, off)) => chart
-                    .draw_series(DashedLineSeries::new(run.clone(), on, off, style))
-                    .map_err(|e| e.to_string())?,
-                None => chart
-                    .draw_series(LineSeries::new(run.clone(), style))
-                    .map_err(|e| e.to_string())?,
-            };
-            if k == 0 {
-                if let Some(l) = &s.label {
-                    // The key: the stroke pattern, with the marker in the middle (an empty
-                    // polygon, which draws nothing, when the series has none).
-                    let [a, b, d, e] = key_strokes(s.dash);
-                    let mark: Vec<BackendCoord> = match s.markers {
-                        true => marker_vertices(s.marker)
-                            .into_iter()
-                            .map(|(u, v)| (u + 12, v))
-                            .collect(),
-                        false => Vec::new(),
-                    };
-                    anno.label(l.clone()).legend(move |(x, y)| {
-                        EmptyElement::at((x, y))
-                            + PathElement::new(a.clone(), style)
-                            + PathElement::new(b.clone(), style)
-                            + PathElement::new(d.clone(), style)
-                            + PathElement::new(e.clone(), style)
-                            + Polygon::new(mark.clone(), c.filled())
-                    });
-                    has_legend = true;
-                }
-            }
-        }
+        dropped += draw_band(&mut chart, s, c, p.log_y)?;
+        has_legend |= draw_line(&mut chart, s, c, p.log_y, &mut dropped)?;
         if s.markers {
-            // On the data points, not on the corners a step function adds.
-            for run in drawable_runs(&s.points, p.log_y, &mut 0) {
-                chart
-                    .draw_series(run.into_iter().map(|q| {
-                        EmptyElement::at(q) + Polygon::new(marker_vertices(s.marker), c.filled())
-                    }))
-                    .map_err(|e| e.to_string())?;
-            }
+            draw_markers(&mut chart, s, c, p.log_y)?;
         }
     }
     for h in &p.hlines {
@@ -493,32 +428,7 @@ where
             dropped += 1;
             continue;
         }
-        let c = h.color.unwrap_or(Rgb(90, 90, 90)).color();
-        let style = c.stroke_width(1);
-        let line = vec![(x0, h.y), (x1, h.y)];
-        if h.dashed {
-            let anno = chart
-                .draw_series(DashedLineSeries::new(line, 6, 4, style))
-                .map_err(|e| e.to_string())?;
-            if let Some(l) = &h.label {
-                anno.label(l.clone()).legend(move |(x, y)| {
-                    // Two short segments, so the key reads as dashed.
-                    EmptyElement::at((x, y))
-                        + PathElement::new(vec![(0, 0), (7, 0)], style)
-                        + PathElement::new(vec![(12, 0), (19, 0)], style)
-                });
-                has_legend = true;
-            }
-        } else {
-            let anno = chart
-                .draw_series(LineSeries::new(line, style))
-                .map_err(|e| e.to_string())?;
-            if let Some(l) = &h.label {
-                anno.label(l.clone())
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
-                has_legend = true;
-            }
-        }
+        has_legend |= draw_hline(&mut chart, h, (x0, x1))?;
     }
     if p.legend && has_legend {
         chart

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use super::doc::Section;
 use super::{arm_key, ordered, run_key, sigma_series, tare_total, ReportOptions};
-use crate::allocation::AllocationReport;
+use crate::allocation::{AllocationReport, RunAllocation};
 use crate::collapse::{series, CollapseReport, RunCollapse};
 use crate::error::Result;
 use crate::input::Dataset;
@@ -81,8 +81,8 @@ fn curve(ds: &Dataset, tares: &Tares, r: &RunCollapse) -> Result<Curve> {
     Ok(c)
 }
 
-/// Long: the section's paragraphs, figure and table in reading order, one step per printed
-/// element, so the text and the code that writes it read in the same order.
+/// The learning-curve figures (`curves.png`, `curves_by_arm.png`) and the table of the
+/// numbers they draw.
 pub(super) fn curves_section(
     ds: &Dataset,
     tares: &Tares,
@@ -98,11 +98,53 @@ pub(super) fn curves_section(
         return Ok(s);
     }
     let arms = arms_in_order(runs.iter().map(|r| r.arm.as_str()), &opts.arm_order);
-    let color = arm_colors(&arms);
     let mut curves = Vec::new();
     for r in &runs {
         curves.push((*r, curve(ds, tares, r)?));
     }
+    let (all, mut per_arm) = curve_panels(&curves, &arms, sd_ruler);
+    Figure {
+        width: 1100,
+        height: 620,
+        cols: 1,
+        panels: vec![all],
+    }
+    .save_png(&out.join("curves.png"))?;
+    let panels: Vec<Panel> = arms.iter().filter_map(|a| per_arm.remove(a)).collect();
+    let cols = panels.len().clamp(1, 3);
+    let rows = panels.len().div_ceil(cols);
+    Figure {
+        width: 560 * cols as u32,
+        height: 460 * rows as u32,
+        cols,
+        panels,
+    }
+    .save_png(&out.join("curves_by_arm.png"))?;
+    s.figure(
+        "curves.png",
+        "Canonical success rate against outer iteration, one line per arm and seed (iteration 0 \
+         is the tare); dashed grey lines are the tares; the black bar at the right margin is the \
+         largest run-to-run rescoring SD, centred on the tare.",
+    );
+    s.figure(
+        "curves_by_arm.png",
+        "The same curves grouped by arm, each with the Wilson 95% interval of every single scan \
+         as a shaded band and the arm's tare as the dashed grey line.",
+    );
+    let (headers, rows) = curve_table(&curves);
+    s.para("Success rate per scan (iteration 0 = tare; — = no complete scan):")
+        .table(&headers, rows);
+    Ok(s)
+}
+
+/// The panel of every run, and one panel per arm with the Wilson bands; both with the tare
+/// lines and, given a rescoring SD, its bar at the right margin.
+fn curve_panels(
+    curves: &[(&RunCollapse, Curve)],
+    arms: &[String],
+    sd_ruler: Option<f64>,
+) -> (Panel, BTreeMap<String, Panel>) {
+    let color = arm_colors(arms);
     let x_max = curves
         .iter()
         .flat_map(|(_, c)| c.points.iter().map(|p| p.0))
@@ -112,7 +154,7 @@ pub(super) fn curves_section(
     let mut per_arm: BTreeMap<String, Panel> = BTreeMap::new();
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
     let mut tare_lines: Vec<f64> = Vec::new();
-    for (r, cv) in &curves {
+    for (r, cv) in curves {
         // Seeds of one arm share its colour and differ in line style and marker.
         let k = seen.entry(r.arm.clone()).or_insert(0);
         let line = Series {
@@ -151,35 +193,11 @@ pub(super) fn curves_section(
             });
         }
     }
-    Figure {
-        width: 1100,
-        height: 620,
-        cols: 1,
-        panels: vec![all],
-    }
-    .save_png(&out.join("curves.png"))?;
-    let panels: Vec<Panel> = arms.iter().filter_map(|a| per_arm.remove(a)).collect();
-    let cols = panels.len().clamp(1, 3);
-    let rows = panels.len().div_ceil(cols);
-    Figure {
-        width: 560 * cols as u32,
-        height: 460 * rows as u32,
-        cols,
-        panels,
-    }
-    .save_png(&out.join("curves_by_arm.png"))?;
-    s.figure(
-        "curves.png",
-        "Canonical success rate against outer iteration, one line per arm and seed (iteration 0 \
-         is the tare); dashed grey lines are the tares; the black bar at the right margin is the \
-         largest run-to-run rescoring SD, centred on the tare.",
-    );
-    s.figure(
-        "curves_by_arm.png",
-        "The same curves grouped by arm, each with the Wilson 95% interval of every single scan \
-         as a shaded band and the arm's tare as the dashed grey line.",
-    );
-    // The numbers the figure draws.
+    (all, per_arm)
+}
+
+/// The numbers the curves draw: one row per run, one column per scanned iteration.
+fn curve_table(curves: &[(&RunCollapse, Curve)]) -> (Vec<String>, Vec<Vec<String>>) {
     let mut iters: Vec<u64> = curves
         .iter()
         .flat_map(|(_, c)| c.points.iter().map(|p| p.0 as u64))
@@ -203,9 +221,7 @@ pub(super) fn curves_section(
             row
         })
         .collect();
-    s.para("Success rate per scan (iteration 0 = tare; — = no complete scan):")
-        .table(&headers, rows);
-    Ok(s)
+    (headers, rows)
 }
 
 pub(super) fn survival_section(
@@ -267,8 +283,8 @@ pub(super) fn survival_section(
     Ok(s)
 }
 
-/// Long: the section's paragraphs, figures and tables in reading order (one step per printed
-/// element).
+/// Applied noise: the run table, per-task mean σ, the σ figure (`sigma.png`) and the runs
+/// not read.
 pub(super) fn allocation_section(
     ds: &Dataset,
     a: &std::result::Result<AllocationReport, String>,
@@ -291,6 +307,27 @@ pub(super) fn allocation_section(
     };
     let mut runs: Vec<_> = a.runs.iter().collect();
     runs.sort_by_key(|r| run_key(&opts.arm_order, &r.arm, r.seed, &r.run));
+    allocation_tables(&mut s, &runs);
+    sigma_figure(ds, &runs, opts, &out.join("sigma.png"))?;
+    s.figure(
+        "sigma.png",
+        "Left: the logged mean applied σ of every outer iteration, per run. Right: each task's \
+         mean σ against its tare, per run (points joined in tare order).",
+    );
+    if !a.without_log.is_empty() {
+        s.list(
+            a.without_log
+                .iter()
+                .map(|n| format!("not read for allocation: `{}`: {}", n.run, n.reason))
+                .collect(),
+        );
+    }
+    Ok(s)
+}
+
+/// One row per run (coverage, mean σ, the tare groups' σ, Spearman), the notes on undefined
+/// Spearman, then per-task mean σ with one column per run.
+fn allocation_tables(s: &mut Section, runs: &[&RunAllocation]) {
     let rows = runs
         .iter()
         .map(|r| {
@@ -340,7 +377,7 @@ pub(super) fn allocation_section(
             .iter()
             .map(|t| {
                 let mut row = vec![t.name.clone(), format!("{:.4}", t.tare_rate)];
-                for r in &runs {
+                for r in runs {
                     row.push(
                         r.per_task
                             .iter()
@@ -353,6 +390,16 @@ pub(super) fn allocation_section(
             .collect();
         s.para("Per-task mean σ:").table(&headers, rows);
     }
+}
+
+/// Two panels into `file`: mean applied σ per logged iteration, and per-task mean σ against
+/// tare; one line per run, coloured by arm and styled by seed.
+fn sigma_figure(
+    ds: &Dataset,
+    runs: &[&RunAllocation],
+    opts: &ReportOptions,
+    file: &Path,
+) -> Result<()> {
     let arms = arms_in_order(runs.iter().map(|r| r.arm.as_str()), &opts.arm_order);
     let color = arm_colors(&arms);
     let mut over_time = Panel {
@@ -370,7 +417,7 @@ pub(super) fn allocation_section(
         ..Panel::default()
     };
     let mut seen: BTreeMap<String, usize> = BTreeMap::new();
-    for r in &runs {
+    for r in runs {
         let k = seen.entry(r.arm.clone()).or_insert(0);
         let seed = *k;
         *k += 1;
@@ -401,19 +448,6 @@ pub(super) fn allocation_section(
         cols: 2,
         panels: vec![over_time, by_tare],
     }
-    .save_png(&out.join("sigma.png"))?;
-    s.figure(
-        "sigma.png",
-        "Left: the logged mean applied σ of every outer iteration, per run. Right: each task's \
-         mean σ against its tare, per run (points joined in tare order).",
-    );
-    if !a.without_log.is_empty() {
-        s.list(
-            a.without_log
-                .iter()
-                .map(|n| format!("not read for allocation: `{}`: {}", n.run, n.reason))
-                .collect(),
-        );
-    }
-    Ok(s)
+    .save_png(file)?;
+    Ok(())
 }

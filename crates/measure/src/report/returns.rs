@@ -217,41 +217,7 @@ pub(super) fn section(ds: &Dataset, opts: &ReportOptions, out: &Path) -> Result<
         return Ok(s);
     }
     for f in &rep.families {
-        let file = format!("returns_{}.png", slug(&f.name));
-        family_figure(f, opts, &out.join(&file))?;
-        s.para(format!(
-            "**{}**: common tare {:.2} over {} runs from {}; level {}.",
-            f.name,
-            f.common_tare,
-            f.runs.len(),
-            f.base,
-            f.level.map_or("none".into(), |l| format!("{l:.2}"))
-        ));
-        if let Some(n) = &f.level_note {
-            s.para(n.clone());
-        }
-        s.figure(
-            file,
-            format!(
-                "{}: mean evaluation return by outer iteration, per arm and seed, with the seed \
-                 min–max band, the common tare and the half-tare level.",
-                f.name
-            ),
-        );
-        s.table(
-            &[
-                "run",
-                "arm",
-                "seed",
-                "last iteration",
-                "final return",
-                "within-eval SD",
-                "evaluations below",
-                "ever",
-                "tare return",
-            ],
-            owner_rows(f, opts),
-        );
+        family_block(&mut s, f, opts, out)?;
     }
     s.para(format!(
         "Screening of each arm against the fixed arm {FIXED_ARM} (runs that reached the target \
@@ -261,7 +227,53 @@ pub(super) fn section(ds: &Dataset, opts: &ReportOptions, out: &Path) -> Result<
          exceeds max(population SD of {FIXED_ARM}'s seeds, largest within-evaluation SD). \
          Neither is a hypothesis test."
     ));
-    match screen_families(&rep, FIXED_ARM) {
+    screening_block(&mut s, &rep, opts);
+    Ok(s)
+}
+
+/// One family: its figure (`returns_<family>.png` in `out`), tare and level, owner table.
+fn family_block(s: &mut Section, f: &Family, opts: &ReportOptions, out: &Path) -> Result<()> {
+    let file = format!("returns_{}.png", slug(&f.name));
+    family_figure(f, opts, &out.join(&file))?;
+    s.para(format!(
+        "**{}**: common tare {:.2} over {} runs from {}; level {}.",
+        f.name,
+        f.common_tare,
+        f.runs.len(),
+        f.base,
+        f.level.map_or("none".into(), |l| format!("{l:.2}"))
+    ));
+    if let Some(n) = &f.level_note {
+        s.para(n.clone());
+    }
+    s.figure(
+        file,
+        format!(
+            "{}: mean evaluation return by outer iteration, per arm and seed, with the seed \
+             min–max band, the common tare and the half-tare level.",
+            f.name
+        ),
+    );
+    s.table(
+        &[
+            "run",
+            "arm",
+            "seed",
+            "last iteration",
+            "final return",
+            "within-eval SD",
+            "evaluations below",
+            "ever",
+            "tare return",
+        ],
+        owner_rows(f, opts),
+    );
+    Ok(())
+}
+
+/// Both screening readings of each arm against the fixed arm, and the runs not counted.
+fn screening_block(s: &mut Section, rep: &ReturnReport, opts: &ReportOptions) {
+    match screen_families(rep, FIXED_ARM) {
         Ok(sc) => {
             let mut arms = sc.arms.clone();
             arms.sort_by_key(|a| (a.family.clone(), arm_key(&opts.arm_order, &a.arm)));
@@ -300,7 +312,6 @@ pub(super) fn section(ds: &Dataset, opts: &ReportOptions, out: &Path) -> Result<
             s.para(format!("The screening could not be read: {e}"));
         }
     }
-    Ok(s)
 }
 
 #[cfg(test)]
