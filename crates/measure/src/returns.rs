@@ -212,6 +212,8 @@ fn common_base(family: &str, runs: &[Pending]) -> Result<String> {
 fn family(name: &str, pending: Vec<Pending>) -> Result<Family> {
     let base = common_base(name, &pending)?;
     let mut runs: Vec<RunReturns> = pending.into_iter().map(|p| p.row).collect();
+    // Common tare and its half, the collapse level (paper appendix "The reference mechanism
+    // re-run on its own benchmarks").
     let common_tare = runs.iter().map(|r| r.tare_return).sum::<f64>() / runs.len() as f64;
     let (level, level_note) = if common_tare > 0.0 {
         (Some(common_tare / 2.0), None)

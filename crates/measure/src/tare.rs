@@ -55,7 +55,7 @@ impl Tare {
         self.tasks.get(task).map(|&(s, e)| s as f64 / e as f64)
     }
 
-    /// Threshold of a task: half its tare rate.
+    /// Threshold of a task: half its tare rate (paper §4 "Collapse metrics").
     pub fn threshold(&self, task: &str) -> Option<f64> {
         self.rate(task).map(|r| r / 2.0)
     }
@@ -75,7 +75,9 @@ impl Tare {
     }
 }
 
-/// s/e < (ts/te)/2, exactly.
+/// s/e < (ts/te)/2, exactly: below half of the task's own tare on the same instrument, the one
+/// threshold all four collapse definitions share (paper §4 "Collapse metrics"; appendix
+/// "Collapse definitions").
 pub fn below_exact(s: u64, e: u64, ts: u64, te: u64) -> bool {
     (2 * s as u128 * te as u128) < (ts as u128 * e as u128)
 }

@@ -1,5 +1,6 @@
 //! The target iteration of the seed-level counts. The paper excludes from every seed-level count
-//! a run that did not reach the target iteration (appendix "Exposure"; its nine LIBERO runs all
+//! a run that did not reach the target iteration (§8 Limitations, "Exposure", and in full in the
+//! appendix "Measurement protocol, instruments and reproducibility"; its nine LIBERO runs all
 //! reached 200, and of Square's eight runs none did, so Square enters no count). A run reaches
 //! the target when its last complete canonical scan is at or past it; a run that stopped early
 //! keeps its own per-run readings and is named, with the reason, wherever it is left out.

@@ -123,6 +123,7 @@ fn kahan(sum: &mut f64, comp: &mut f64, v: f64) {
 }
 
 /// Two-sided Fisher exact p for [[a, b], [c, d]]; refused when a + b + c + d > [`MAX_TOTAL`].
+/// The paper's seed-level test on the pooled definition (§5.3; appendix "Collapse definitions").
 pub fn fisher_two_sided(a: u64, b: u64, c: u64, d: u64) -> Result<f64> {
     let m = Margins::of(a, b, c, d)?;
     if m.lo == m.hi {
@@ -154,7 +155,7 @@ pub fn fisher_two_sided(a: u64, b: u64, c: u64, d: u64) -> Result<f64> {
 
 /// Smallest two-sided p attainable by any table whose rows hold `n1` and `n2` units (e.g. the
 /// seed counts of two arms), whatever the split into the two columns: the resolution limit of a
-/// seed-level test of that size. For each column margin the least likely table is at an end of
+/// seed-level test of that size (paper §5.3: 0.100 at three seeds per arm). For each column margin the least likely table is at an end of
 /// the support (the hypergeometric is unimodal), and its p is the smallest of that margin.
 ///
 /// It takes one exact test per column margin, so the rows are bounded by [`MAX_UNITS`] together

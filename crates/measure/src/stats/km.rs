@@ -34,6 +34,8 @@ pub struct KaplanMeier {
 }
 
 impl KaplanMeier {
+    /// The product-limit estimate S(t) = ∏_{t_i ≤ t} (1 − d_i / n_i) with right censoring: time
+    /// to first collapse (paper §4 "Collapse metrics"; §5.3, the survival figure).
     pub fn fit(obs: &[Observation]) -> Result<Self> {
         if obs.is_empty() {
             return Err(Error::domain("kaplan-meier", "no observations"));

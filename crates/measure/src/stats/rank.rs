@@ -66,7 +66,8 @@ pub fn pearson(x: &[f64], y: &[f64]) -> Result<f64> {
     Ok((sxy / (sxx * syy).sqrt()).clamp(-1.0, 1.0))
 }
 
-/// Spearman's ρ: Pearson correlation of the average ranks.
+/// Spearman's ρ: Pearson correlation of the average ranks (tare against mean allocated σ, paper
+/// appendix "Noise allocation across tasks: how it was read").
 pub fn spearman(x: &[f64], y: &[f64]) -> Result<f64> {
     check_pair("spearman", x, y)?;
     pearson(&average_ranks(x), &average_ranks(y)).map_err(|e| match e {

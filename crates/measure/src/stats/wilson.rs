@@ -1,4 +1,5 @@
-//! Wilson score interval for a binomial rate (the per-scan and pooled ruler, paper §5.2).
+//! Wilson score interval for a binomial rate: the one-scan ruler of paper §4 "Two rulers" and the
+//! pooled interval of the plateau-pool table (§5.2).
 
 use serde::Serialize;
 
@@ -52,6 +53,7 @@ pub fn wilson_at_rate(rate: f64, n: u64, z: f64) -> Result<Wilson> {
             format!("z must be positive and finite, got {z}"),
         ));
     }
+    // (p + z²/2n ± z·√(p(1−p)/n + z²/4n²)) / (1 + z²/n): the Wilson score interval (§4).
     let nf = n as f64;
     let z2 = z * z;
     let denom = 1.0 + z2 / nf;
