@@ -608,6 +608,39 @@ fn render_draws_the_scene_and_names_the_task() {
     ));
 }
 
+/// FNV-1a, 64 bit.
+fn fnv(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+#[test]
+fn expert_episodes_render_to_the_pinned_ascii_digest() {
+    // Every task's expert episode, each state drawn as ASCII and hashed: a change of what the
+    // picture or its legend shows changes the digest on purpose; update it after reading
+    // `render` on a few states.
+    let suite = BuiltinSuite::default();
+    let (mut h, mut frames) = (0u64, 0usize);
+    for task in 0..TASKS.len() {
+        let mut env = suite.make_env(&[task]).unwrap();
+        env.reset(0, ep(task, 0)).unwrap();
+        h = h.rotate_left(5) ^ fnv(env.render(0).unwrap().as_bytes());
+        let mut out = StepOut::default();
+        while !out.done() {
+            let a = expert1(&mut env, 0);
+            out = step1(&mut env, 0, a);
+            h = h.rotate_left(5) ^ fnv(env.render(0).unwrap().as_bytes());
+            frames += 1;
+        }
+    }
+    assert_eq!(
+        (h, frames),
+        (0x46c6_0e98_e2cd_a951, 792),
+        "digest {h:#018x} after {frames} steps"
+    );
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
 

@@ -206,7 +206,8 @@ impl Raster<'_> {
 }
 
 /// Draws `scene` as camera `view` sees it into `out` (`height * width * 3` bytes, which the
-/// caller has checked).
+/// caller has checked): floor, zone, drawer and cabinet, buttons, blocks, gripper, each over
+/// the last.
 pub fn draw(scene: &Scene, view: View, height: usize, width: usize, out: &mut [u8]) {
     debug_assert_eq!(out.len(), height * width * 3);
     let (left, top, span) = match view {
@@ -229,71 +230,86 @@ pub fn draw(scene: &Scene, view: View, height: usize, width: usize, out: &mut [u
     r.background();
     r.disc(scene.zone, ZONE_RADIUS, ZONE_RIM);
     r.disc(scene.zone, ZONE_RADIUS - 0.008, ZONE);
+    r.drawer(scene);
+    r.buttons(scene);
+    let grip = r.blocks_above_table(scene);
+    r.gripper(scene.ee, grip);
+}
 
-    // The open part of the drawer, what lies in it, then the cabinet over the closed part.
-    let (dx, front) = (scene.drawer_x, scene.drawer_front());
-    let (x0, x1) = (dx - DRAWER_HALF_WIDTH, dx + DRAWER_HALF_WIDTH);
-    if front < CABINET_FRONT {
-        r.rect(x0, x1, front, CABINET_FRONT, DRAWER_WALL);
-        r.rect(
-            x0 + 0.01,
-            x1 - 0.01,
-            front + 0.01,
-            CABINET_FRONT,
-            DRAWER_FLOOR,
+impl Raster<'_> {
+    /// The open part of the drawer, what lies in it, then the cabinet over the closed part.
+    fn drawer(&mut self, scene: &Scene) {
+        let (dx, front) = (scene.drawer_x, scene.drawer_front());
+        let (x0, x1) = (dx - DRAWER_HALF_WIDTH, dx + DRAWER_HALF_WIDTH);
+        if front < CABINET_FRONT {
+            self.rect(x0, x1, front, CABINET_FRONT, DRAWER_WALL);
+            self.rect(
+                x0 + 0.01,
+                x1 - 0.01,
+                front + 0.01,
+                CABINET_FRONT,
+                DRAWER_FLOOR,
+            );
+        }
+        for i in (0..NUM_BLOCKS).filter(|&i| scene.in_drawer[i]) {
+            self.block(i, scene.blocks[i], false);
+        }
+        self.rect(x0, x1, CABINET_FRONT, 1.0, CABINET);
+        self.rect(
+            x0 + 0.015,
+            x1 - 0.015,
+            CABINET_FRONT + 0.015,
+            0.985,
+            CABINET_TOP,
+        );
+        let h = scene.handle();
+        self.rect(
+            h[0] - 0.035,
+            h[0] + 0.035,
+            h[1] - 0.006,
+            h[1] + 0.006,
+            HANDLE,
         );
     }
-    for i in (0..NUM_BLOCKS).filter(|&i| scene.in_drawer[i]) {
-        r.block(i, scene.blocks[i], false);
-    }
-    r.rect(x0, x1, CABINET_FRONT, 1.0, CABINET);
-    r.rect(
-        x0 + 0.015,
-        x1 - 0.015,
-        CABINET_FRONT + 0.015,
-        0.985,
-        CABINET_TOP,
-    );
-    let h = scene.handle();
-    r.rect(
-        h[0] - 0.035,
-        h[0] + 0.035,
-        h[1] - 0.006,
-        h[1] + 0.006,
-        HANDLE,
-    );
 
-    for b in 0..NUM_BUTTONS {
-        let p = scene.buttons[b];
-        r.disc(p, 0.028, BUTTON_BASE);
-        r.disc(p, 0.02, BUTTON_CAP[b][usize::from(scene.lit[b])]);
-        if scene.lit[b] {
-            r.disc(p, 0.008, LIGHT);
+    fn buttons(&mut self, scene: &Scene) {
+        for b in 0..NUM_BUTTONS {
+            let p = scene.buttons[b];
+            self.disc(p, 0.028, BUTTON_BASE);
+            self.disc(p, 0.02, BUTTON_CAP[b][usize::from(scene.lit[b])]);
+            if scene.lit[b] {
+                self.disc(p, 0.008, LIGHT);
+            }
         }
     }
 
-    // Table blocks, then blocks resting on others, then the held one (all above the table).
-    let held = |i: usize| scene.held == Held::Block(i as u8);
-    for i in (0..NUM_BLOCKS).filter(|&i| scene.on_table(i)) {
-        r.block(i, scene.blocks[i], false);
-    }
-    for i in (0..NUM_BLOCKS).filter(|&i| scene.on[i].is_some() && !held(i)) {
-        r.block(i, scene.blocks[i], true);
-    }
-    let mut grip = if scene.closed { 0.012 } else { 0.03 };
-    if let Held::Block(i) = scene.held {
-        r.block(i as usize, scene.blocks[i as usize], true);
-        grip = BLOCK_RADIUS + 0.004;
+    /// Table blocks, then blocks resting on others, then the held one (all above the table).
+    /// Returns the fingers' half-opening: around the held block, else open or closed.
+    fn blocks_above_table(&mut self, scene: &Scene) -> f32 {
+        let held = |i: usize| scene.held == Held::Block(i as u8);
+        for i in (0..NUM_BLOCKS).filter(|&i| scene.on_table(i)) {
+            self.block(i, scene.blocks[i], false);
+        }
+        for i in (0..NUM_BLOCKS).filter(|&i| scene.on[i].is_some() && !held(i)) {
+            self.block(i, scene.blocks[i], true);
+        }
+        let mut grip = if scene.closed { 0.012 } else { 0.03 };
+        if let Held::Block(i) = scene.held {
+            self.block(i as usize, scene.blocks[i as usize], true);
+            grip = BLOCK_RADIUS + 0.004;
+        }
+        grip
     }
 
-    // The gripper from above: a palm bar between two fingers, the tool point on top.
-    let e = scene.ee;
-    r.rect(e[0] - grip, e[0] + grip, e[1] - 0.003, e[1] + 0.003, PALM);
-    for s in [-1.0f32, 1.0] {
-        let fx = e[0] + s * grip;
-        r.rect(fx - 0.006, fx + 0.006, e[1] - 0.014, e[1] + 0.014, FINGER);
+    /// The gripper from above: a palm bar between two fingers, the tool point on top.
+    fn gripper(&mut self, e: V2, grip: f32) {
+        self.rect(e[0] - grip, e[0] + grip, e[1] - 0.003, e[1] + 0.003, PALM);
+        for s in [-1.0f32, 1.0] {
+            let fx = e[0] + s * grip;
+            self.rect(fx - 0.006, fx + 0.006, e[1] - 0.014, e[1] + 0.014, FINGER);
+        }
+        self.disc(e, 0.005, TCP);
     }
-    r.disc(e, 0.005, TCP);
 }
 
 #[cfg(test)]

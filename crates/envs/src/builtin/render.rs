@@ -27,6 +27,22 @@ fn centre(r: usize, c: usize) -> V2 {
 /// Draws the table top-down (y up): `:` goal zone, `#` cabinet, `_` open drawer, `H` handle,
 /// `r`/`b` buttons, `R`/`G`/`B` blocks, `o`/`*` the open/closed effector; a legend follows.
 pub fn render(s: &Scene) -> String {
+    let g = grid(s);
+    let mut out = String::new();
+    let border = format!("+{}+\n", "-".repeat(COLS));
+    out.push_str(&border);
+    for row in g.iter() {
+        out.push('|');
+        out.extend(row.iter());
+        out.push_str("|\n");
+    }
+    out.push_str(&border);
+    legend(s, &mut out);
+    out
+}
+
+/// The picture: areas first (cabinet, open drawer, zone), then the objects over them.
+fn grid(s: &Scene) -> [[char; COLS]; ROWS] {
     let mut g = [[' '; COLS]; ROWS];
     let front = s.drawer_front();
     for (r, row) in g.iter_mut().enumerate() {
@@ -57,16 +73,11 @@ pub fn render(s: &Scene) -> String {
         put(s.blocks[i], BLOCK_CHARS[i]);
     }
     put(s.ee, if s.closed { '*' } else { 'o' });
+    g
+}
 
-    let mut out = String::new();
-    let border = format!("+{}+\n", "-".repeat(COLS));
-    out.push_str(&border);
-    for row in g.iter() {
-        out.push('|');
-        out.extend(row.iter());
-        out.push_str("|\n");
-    }
-    out.push_str(&border);
+/// The lines under the picture: effector, drawer, buttons, stacks.
+fn legend(s: &Scene, out: &mut String) {
     let held = match s.held {
         Held::Nothing => "nothing".to_string(),
         Held::Handle => "the drawer handle".to_string(),
@@ -117,5 +128,4 @@ pub fn render(s: &Scene) -> String {
             );
         }
     }
-    out
 }
