@@ -38,6 +38,8 @@ fn run_dir(root: &Path, name: &str) -> PathBuf {
     root.join("out/runs").join(name)
 }
 
+// Long: one campaign directory taken through a first run, a rerun, a resume and a failing run;
+// each step asserts on the state the step before left, so the steps cannot be separate tests.
 #[test]
 fn campaign_runs_resumes_and_redoes_nothing_finished() {
     let d = tempfile::tempdir().unwrap();

@@ -18,6 +18,8 @@ fn slurm_answers() -> bool {
         .unwrap_or(false)
 }
 
+// Long: one Slurm campaign run, its job-array scripts inspected, then run again to show nothing is
+// resubmitted; the second invocation asserts on the state the first left.
 #[test]
 fn slurm_executor_runs_a_campaign_as_job_arrays_and_resubmits_nothing() {
     if !slurm_answers() {

@@ -81,6 +81,8 @@ fn teacher(dir: &Path, out: &str) -> String {
     ))
 }
 
+// Long: one end-to-end story (teacher, dataset, pretrain, train, screen), each stage checked on
+// the files the stage before wrote; as separate tests each would have to rerun its predecessors.
 #[test]
 fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
     let d = tempfile::tempdir().unwrap();

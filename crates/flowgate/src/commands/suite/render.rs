@@ -61,48 +61,21 @@ pub fn run(a: RenderArgs) -> Result<()> {
             spec.name
         );
     }
-    let task = spec
-        .tasks
-        .iter()
-        .position(|t| t.name == a.task)
-        .with_context(|| {
-            let names: Vec<&str> = spec.tasks.iter().map(|t| t.name.as_str()).collect();
-            format!(
-                "--task {:?}: suite {} has no such task (its tasks: {})",
-                a.task,
-                spec.name,
-                names.join(", ")
-            )
-        })?;
+    let task = task_index(&spec, &a.task)?;
     let max_steps = a.steps.unwrap_or(spec.horizon).min(spec.horizon);
     let mut env = suite.make(&[task])?;
-    env.reset(
-        0,
-        EpisodeId {
-            task,
-            index: a.episode,
-            seed: a.seed,
-        },
-    )?;
-    let bytes = spec.image_bytes();
-    let mut frames = vec![0u8; bytes];
-    env.observe_images(0, &mut frames)?;
-    let (mut act, mut out) = (vec![0f32; spec.act_dim], [StepOut::default()]);
-    let mut steps = 0;
-    while steps < max_steps && !out[0].done() {
-        env.expert(&[0], &mut act)?;
-        env.step(&[0], &act, &mut out)?;
-        steps += 1;
-        let at = frames.len();
-        frames.resize(at + bytes, 0);
-        env.observe_images(0, &mut frames[at..])?;
-    }
+    let episode = EpisodeId {
+        task,
+        index: a.episode,
+        seed: a.seed,
+    };
+    let (frames, steps, last) = play(env.as_mut(), &spec, episode, max_steps)?;
     let picks = picks(steps + 1, a.frames);
     let (w, h, rgb) = strip(&spec, &frames, &picks);
     write_png(&a.out, w, h, &rgb)?;
-    let outcome = if out[0].terminated {
+    let outcome = if last.terminated {
         "success"
-    } else if out[0].done() {
+    } else if last.done() {
         "ended without success"
     } else {
         "stopped (--steps)"
@@ -122,6 +95,48 @@ pub fn run(a: RenderArgs) -> Result<()> {
         a.out.display()
     );
     Ok(())
+}
+
+/// The index of task `name` in the suite, or an error listing its tasks.
+fn task_index(spec: &SuiteSpec, name: &str) -> Result<usize> {
+    spec.tasks
+        .iter()
+        .position(|t| t.name == name)
+        .with_context(|| {
+            let names: Vec<&str> = spec.tasks.iter().map(|t| t.name.as_str()).collect();
+            format!(
+                "--task {:?}: suite {} has no such task (its tasks: {})",
+                name,
+                spec.name,
+                names.join(", ")
+            )
+        })
+}
+
+/// Plays `episode` in slot 0 with the scripted expert for at most `max_steps` steps. Returns
+/// every frame from the reset on (`image_bytes()` each), the steps played and the last step.
+fn play(
+    env: &mut dyn envs::VecEnv,
+    spec: &SuiteSpec,
+    episode: EpisodeId,
+    max_steps: usize,
+) -> Result<(Vec<u8>, usize, StepOut)> {
+    env.reset(0, episode)?;
+    let bytes = spec.image_bytes();
+    let mut frames = vec![0u8; bytes];
+    env.observe_images(0, &mut frames)?;
+    let (mut act, mut out) = (vec![0f32; spec.act_dim], [StepOut::default()]);
+    let mut steps = 0;
+    while steps < max_steps && !out[0].done() {
+        env.expert(&[0], &mut act)?;
+        env.step(&[0], &act, &mut out)?;
+        steps += 1;
+        let at = frames.len();
+        frames.resize(at + bytes, 0);
+        env.observe_images(0, &mut frames[at..])?;
+    }
+    let [last] = out;
+    Ok((frames, steps, last))
 }
 
 /// `k` indices spread evenly over `0..n`, first and last included (fewer when `n < k`).
