@@ -168,7 +168,7 @@ pub fn rows_of(r: &ReturnReport) -> Result<Vec<ReturnRow>> {
             let eval_sd = run.final_sd.ok_or_else(|| Error::Returns {
                 family: f.name.clone(),
                 reason: format!(
-                    "run {} iteration {}: no within-evaluation SD (a CSV needs a `return_sd`                      column for the screening)",
+                    "run {} iteration {}: no within-evaluation SD (a CSV needs a `return_sd` column for the screening)",
                     run.run, run.last_iteration
                 ),
             })?;

@@ -209,7 +209,7 @@ fn screen(a: &ScreenArgs) -> anyhow::Result<measure::screen::ScreenReport> {
         }
         if a.target_iteration.is_some() || a.input.episodes_per_task.is_some() {
             bail!(
-                "{}: a RETURNS.csv holds final returns only; --target-iteration and                  --episodes-per-task apply to scans",
+                "{}: a RETURNS.csv holds final returns only; --target-iteration and --episodes-per-task apply to scans",
                 t.display()
             );
         }
