@@ -166,7 +166,8 @@ class Scene:
 class Stage:
     """Drive the gripper to `target()` (None: hold) with `grip`, for at least `min_steps`
     and until within `tol` metres (or `until(scene)` holds, when given), at most `max_steps`;
-    `yaw()` (None: keep) is the wanted closing direction."""
+    `yaw()` (None: keep) is the wanted closing direction. When `lost(scene)` holds (e.g. the
+    object slipped out of the fingers) the expert starts over from its first stage."""
 
     def __init__(
         self,
@@ -179,8 +180,9 @@ class Stage:
         until=None,
         approach=DOWN,
         gain=POS_GAIN,
+        lost=None,
     ):
-        self.target, self.grip, self.tol, self.gain = target, grip, tol, gain
+        self.target, self.grip, self.tol, self.gain, self.lost = target, grip, tol, gain, lost
         self.max_steps, self.min_steps, self.yaw, self.until = max_steps, min_steps, yaw, until
         self.approach = np.asarray(approach, dtype=float) / np.linalg.norm(approach)
 
@@ -190,9 +192,13 @@ def hold(grip, steps, yaw=None):
 
 
 class Expert:
-    def __init__(self, slot, build):
+    """Runs a list of stages; `scene(slot)` gives the privileged reads each step (LIBERO's
+    Scene by default; any object with `eef()`, `gripper_axis()` and `closing_yaw()`)."""
+
+    def __init__(self, slot, build, scene=None):
         self.slot = slot
         self.build = build
+        self.scene = scene or Scene
         self.reset()
 
     def reset(self):
@@ -202,11 +208,14 @@ class Expert:
         self.anchor = None
 
     def act(self):
-        s = Scene(self.slot)
+        s = self.scene(self.slot)
         if self.stages is None:
             self.stages = self.build(s)
         while True:
             st = self.stages[min(self.k, len(self.stages) - 1)]
+            if st.lost is not None and st.lost(s):
+                self.k, self.t = 0, 0
+                continue
             if self.t == 0:
                 self.anchor = s.eef()
             target = st.target(s) if st.target is not None else self.anchor

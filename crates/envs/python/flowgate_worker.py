@@ -344,9 +344,10 @@ class RobosuiteSlot:
     observations: the `<camera>_image` frames, rows reversed as robomimic's
     `EnvRobosuite.get_observation` stores them in its image datasets (robosuite renders upside
     down). Without cameras the env has no renderer at all.
-    """
 
-    has_expert = False
+    `expert()` is the env's scripted expert from privileged state (flowgate_robotics_experts),
+    for the envs that have one (PickPlaceCan).
+    """
 
     def __init__(self, task, horizon, cameras=()):
         import robosuite
@@ -395,6 +396,10 @@ class RobosuiteSlot:
         self.obs_dim = int(self.flat(self.fresh(self.env.reset())).size)
         self.max_episode_steps = None
         self.obs = None
+        import flowgate_robotics_experts as experts
+
+        self.expert_policy = experts.robosuite_expert(env_name, self)
+        self.has_expert = self.expert_policy is not None
 
     def flat(self, obs):
         np = np_mod()
@@ -419,6 +424,8 @@ class RobosuiteSlot:
         self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
         obs = self.fresh(self.env.reset())
         self.obs = obs
+        if self.expert_policy is not None:
+            self.expert_policy.reset()
         return self.flat(obs)
 
     def step(self, a):
@@ -428,7 +435,9 @@ class RobosuiteSlot:
         return float(reward), flags, self.flat(obs)
 
     def expert(self):
-        raise WorkerError(f"{self.name}: no scripted expert")
+        if self.expert_policy is None:
+            raise WorkerError(f"{self.name}: flowgate has no scripted expert for this robosuite env")
+        return self.expert_policy.act()
 
     def close(self):
         self.env.close()

@@ -24,7 +24,13 @@
 //!
 //! Resets seed the env with the episode's seed (Kitchen: its observation noise, the initial
 //! state is fixed; Can: the object placement), so an episode is a pure function of its
-//! identity. There are no scripted experts.
+//! identity.
+//!
+//! **Scripted experts** (`crates/envs/python/flowgate_robotics_experts.py`, answering
+//! [`VecEnv::expert`](crate::VecEnv::expert) from privileged simulator state, so `flowgate
+//! pretrain` can make demonstrations): Can's picks the can (above it, down, close, up), carries
+//! it over its bin quadrant, sets it down and lets go, starting over when the can leaves the
+//! hand.
 
 use serde::{Deserialize, Serialize};
 
@@ -165,7 +171,7 @@ pub fn can_def(cfg: &BridgeConfig, robomimic: &RobomimicConfig) -> Result<SuiteD
         // robosuite env, then the object whose state is observed.
         worker_tasks: vec!["PickPlaceCan:Can".into()],
         reward: RewardMode::Sparse,
-        has_expert: false,
+        has_expert: true,
         uses_variations: false,
         fixed_states: 0,
         options: serde_json::Map::new(),

@@ -15,7 +15,7 @@ use std::path::PathBuf;
 pub const SOURCE: &str = include_str!("../../python/flowgate_worker.py");
 
 /// Every file of the worker: the script, then the modules it imports on demand.
-pub const FILES: [(&str, &str); 3] = [
+pub const FILES: [(&str, &str); 4] = [
     ("flowgate_worker.py", SOURCE),
     (
         "flowgate_libero.py",
@@ -24,6 +24,10 @@ pub const FILES: [(&str, &str); 3] = [
     (
         "flowgate_libero_experts.py",
         include_str!("../../python/flowgate_libero_experts.py"),
+    ),
+    (
+        "flowgate_robotics_experts.py",
+        include_str!("../../python/flowgate_robotics_experts.py"),
     ),
 ];
 
