@@ -313,6 +313,19 @@ class KitchenSlot(GymSlot):
         self.flat = self.d4rl_obs
         self.obs_dim = KITCHEN_OBS_DIM
         self.max_episode_steps = None
+        import flowgate_robotics_experts as experts
+
+        self.expert_policy = experts.KitchenExpert(self, self.tasks)
+
+    has_expert = True
+
+    def reset(self, seed, variation):
+        obs = super().reset(seed, variation)
+        self.expert_policy.reset()
+        return obs
+
+    def expert(self):
+        return self.expert_policy.act()
 
     def d4rl_obs(self, obs):
         np = np_mod()

@@ -30,7 +30,11 @@
 //! [`VecEnv::expert`](crate::VecEnv::expert) from privileged simulator state, so `flowgate
 //! pretrain` can make demonstrations): Can's picks the can (above it, down, close, up), carries
 //! it over its bin quadrant, sets it down and lets go, starting over when the can leaves the
-//! hand.
+//! hand. Kitchen's drives the end effector through Cartesian waypoints per subtask (the
+//! site's Jacobian turns them into the 9 joint velocities): grasp the kettle's handle, carry
+//! it to its burner; grasp the microwave's handle and pull the door round its hinge; grip the
+//! bottom burner's knob and twist; push the light switch's lever round; grasp the sliding
+//! door's handle and pull it along its rail.
 
 use serde::{Deserialize, Serialize};
 
@@ -137,7 +141,7 @@ pub fn kitchen_def(name: &str, cfg: &BridgeConfig) -> Option<SuiteDef> {
         kind: "kitchen".into(),
         worker_tasks: vec![tasks.into()],
         reward: RewardMode::Env,
-        has_expert: false,
+        has_expert: true,
         uses_variations: false,
         fixed_states: 0,
         options: serde_json::Map::new(),
