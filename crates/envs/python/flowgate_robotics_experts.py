@@ -56,6 +56,14 @@ class RobosuiteScene:
         v = self.body("gripper0_right_rightfinger") - self.body("gripper0_right_leftfinger")
         return np.arctan2(v[1], v[0])
 
+    def can_yaw(self):
+        """The closing direction for the can: any for a standing can (the current one), across
+        its axis for one lying on its side (knocked over)."""
+        axis = np.array(self.d.body_xmat[self.e.obj_body_id["Can"]]).reshape(3, 3)[:, 2]
+        if abs(axis[2]) > 0.7:
+            return self.closing_yaw()
+        return np.arctan2(axis[1], axis[0]) + np.pi / 2
+
     def target_bin(self):
         """Where the can is set down: inside the quadrant of the bin that counts for it (the
         env's `not_in_bin` box), `BIN_INSET` of the way in from its corner nearest the robot.
@@ -81,9 +89,10 @@ def can_stages(s0):
     )
     # Carrying stages start over from the approach when the can is no longer in the hand.
     lost = lambda s: np.linalg.norm(can(s) - s.eef()) > CAN_LOST
+    yaw = lambda s: s.can_yaw()
     return [
-        lx.Stage(above, lx.OPEN, tol=0.01, max_steps=80),
-        lx.Stage(grasp, lx.OPEN, tol=0.01, max_steps=40),
+        lx.Stage(above, lx.OPEN, tol=0.01, max_steps=80, yaw=yaw),
+        lx.Stage(grasp, lx.OPEN, tol=0.01, max_steps=40, yaw=yaw),
         lx.hold(lx.CLOSE, 10),
         lx.Stage(up, lx.CLOSE, tol=0.02, max_steps=60, lost=lost),
         lx.Stage(over, lx.CLOSE, tol=0.015, max_steps=100, lost=lost),
@@ -325,7 +334,9 @@ def light_switch_stages(s0, f):
     lead = lambda s: axis_at + rot_axis(axis, -0.35) @ (lever(s) - axis_at) + LIGHT_PUSHER * side(s)
     rot = lambda s: f.pointing(Y)
     return [
-        KStage(lambda s: contact(s) - 0.1 * Y, rot, KITCHEN_GRIP_CLOSE, tol=0.03, max_steps=60),
+        # Square in front of the lever before going in: a hand a few centimetres low or
+        # turned catches the lever with a finger from below.
+        KStage(lambda s: contact(s) - 0.1 * Y, rot, KITCHEN_GRIP_CLOSE, tol=0.01, max_steps=60),
         KStage(contact, rot, KITCHEN_GRIP_CLOSE, tol=0.012, max_steps=20),
         KStage(lead, rot, KITCHEN_GRIP_CLOSE, max_steps=60, until=lambda s: s.qpos("light_switch") < -0.6),
         KStage(lambda s: s.start - 0.1 * Y, rot, KITCHEN_GRIP_CLOSE, tol=0.03, max_steps=20),
@@ -379,6 +390,7 @@ def bottom_burner_stages(s0, f):
     ]
 
 
+# The subtasks with an expert (the kitchen's others, top burner and hinge cabinet, have none).
 KITCHEN_SUBTASKS = {
     "microwave": microwave_stages,
     "kettle": kettle_stages,
@@ -398,6 +410,9 @@ class KitchenExpert:
     counts as completed is skipped. `tasks` must all have an expert (KITCHEN_SUBTASKS)."""
 
     def __init__(self, slot, tasks):
+        missing = [t for t in tasks if t not in KITCHEN_SUBTASKS]
+        if missing:
+            raise ValueError(f"no scripted expert for the kitchen subtasks {missing}")
         self.slot = slot
         self.tasks = sorted(tasks, key=KITCHEN_ORDER.index)
         self.reset()

@@ -288,7 +288,8 @@ class KitchenSlot(GymSlot):
     succeeds (and the env terminates) once every subtask has been completed. The observation is
     D4RL's 60 floats built from the env's: its noisy robot and object joint positions, then the
     goal vector. Resets seed the env (its observation noise) with the episode's seed; the
-    initial state itself is fixed.
+    initial state itself is fixed. `expert()` is the scripted expert of the subtasks
+    (flowgate_robotics_experts.KitchenExpert), for subtask lists it covers.
     """
 
     def __init__(self, tasks, horizon):
@@ -315,16 +316,21 @@ class KitchenSlot(GymSlot):
         self.max_episode_steps = None
         import flowgate_robotics_experts as experts
 
-        self.expert_policy = experts.KitchenExpert(self, self.tasks)
-
-    has_expert = True
+        self.no_expert = [t for t in self.tasks if t not in experts.KITCHEN_SUBTASKS]
+        self.has_expert = not self.no_expert
+        self.expert_policy = experts.KitchenExpert(self, self.tasks) if self.has_expert else None
 
     def reset(self, seed, variation):
         obs = super().reset(seed, variation)
-        self.expert_policy.reset()
+        if self.expert_policy is not None:
+            self.expert_policy.reset()
         return obs
 
     def expert(self):
+        if self.expert_policy is None:
+            raise WorkerError(
+                f"{self.name}: flowgate has no scripted expert for the kitchen subtasks {self.no_expert}"
+            )
         return self.expert_policy.act()
 
     def d4rl_obs(self, obs):
