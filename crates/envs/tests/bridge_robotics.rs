@@ -2,7 +2,10 @@
 //! the fixed specs, D4RL's kitchen observation layout, episodes as pure functions of their
 //! identity (the same identity in another slot gives the same bits, also after replaying the
 //! same actions), sparse rewards under random actions, and Can's optional camera frames
-//! (robomimic's 84×84 `agentview` and `robot0_eye_in_hand`, rendered through EGL).
+//! (robomimic's 84×84 `agentview` and `robot0_eye_in_hand`, rendered through EGL); the
+//! scripted experts: Can's puts the can in its bin, Kitchen's completes a subtask, both
+//! deterministic (two slots on the same identity get the same expert actions at every step),
+//! and an expert request on kitchen subtasks without an expert is an error naming them.
 //!
 //! Needs `.venv-robotics` (scripts/setup-robotics.sh) or `FLOWGATE_ROBOTICS_PYTHON`; fails,
 //! never skips, when it is missing.
@@ -13,9 +16,11 @@ use std::path::PathBuf;
 
 use common::{obs, step};
 
-use envs::bridge::robotics::{RobomimicConfig, CAN_SUITE, KITCHEN, ROBOMIMIC_CAMERAS};
-use envs::bridge::{BridgeConfig, BridgeSuite};
-use envs::{CameraSpec, EpisodeId, Suite, VecEnv};
+use std::sync::Arc;
+
+use envs::bridge::robotics::{self, RobomimicConfig, CAN_SUITE, KITCHEN, ROBOMIMIC_CAMERAS};
+use envs::bridge::{python_launcher, BridgeConfig, BridgeSuite};
+use envs::{CameraSpec, EpisodeId, StepOut, Suite, VecEnv};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -269,4 +274,84 @@ fn red_row(frame: &[u8], width: usize) -> f32 {
         rows.len()
     );
     rows.iter().sum::<usize>() as f32 / rows.len() as f32
+}
+
+/// Runs the expert on slots 0 and 1, both reset to `id`, in lockstep until the episode ends
+/// or `until(step outcome, observation)` holds; asserts the two slots get the same expert
+/// actions and observations at every step. Returns the last outcome, observation and steps.
+fn expert_twice(
+    suite: &BridgeSuite,
+    id: EpisodeId,
+    max_steps: usize,
+    until: impl Fn(&StepOut, &[f32]) -> bool,
+) -> (StepOut, Vec<f32>, usize) {
+    let ad = suite.spec().act_dim;
+    let mut env = suite.make(&[0, 0]).unwrap();
+    env.reset(0, id).unwrap();
+    env.reset(1, id).unwrap();
+    let mut a = vec![0f32; 2 * ad];
+    for t in 1..=max_steps {
+        env.expert(&[0, 1], &mut a).unwrap();
+        assert_eq!(a[..ad], a[ad..], "step {t}: expert actions differ");
+        assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)), "{a:?}");
+        let out = step(env.as_mut(), &[0, 1], &a);
+        assert_eq!(out[0], out[1], "step {t}");
+        let o = obs(env.as_ref(), 0);
+        assert_eq!(o, obs(env.as_ref(), 1), "step {t}");
+        if out[0].done() || until(&out[0], &o) {
+            return (out[0], o, t);
+        }
+    }
+    panic!("the expert episode did not end in {max_steps} steps");
+}
+
+#[test]
+fn can_expert_puts_the_can_in_its_bin_deterministically() {
+    let suite = BridgeSuite::robomimic_can(cfg()).unwrap();
+    let (out, o, steps) = expert_twice(&suite, ep(3), 300, |_, _| false);
+    assert!(
+        out.terminated && out.reward == 1.0 && !out.failed,
+        "{out:?} after {steps} steps"
+    );
+    // The can (9..12) is in the target bin (robosuite's bin2 at x 0.1, y 0.28; the can's
+    // quadrant is x 0.1..0.295, y 0.28..0.525), standing on its floor (z 0.8).
+    let (x, y, z) = (o[9], o[10], o[11]);
+    assert!(
+        (0.1..0.295).contains(&x) && (0.28..0.525).contains(&y) && (0.8..0.9).contains(&z),
+        "the can is at {:?}",
+        &o[9..12]
+    );
+    assert!(steps < 250, "{steps} steps");
+}
+
+#[test]
+fn kitchen_expert_completes_the_kettle_deterministically() {
+    let suite = BridgeSuite::kitchen("kitchen-mixed", cfg())
+        .unwrap()
+        .unwrap();
+    // The expert does the kettle first: the first subtask reward is the kettle's, the kettle
+    // (qpos 23..26) within the env's 0.3 of its goal block entries.
+    let (out, o, steps) = expert_twice(&suite, ep(0), 120, |out, _| out.reward > 0.0);
+    assert_eq!(out.reward, 1.0, "{out:?} after {steps} steps");
+    let d: f32 = (23..30).map(|i| (o[i] - o[30 + i]).powi(2)).sum();
+    assert!(d.sqrt() < 0.3, "kettle {:?}, goal {:?}", &o[23..30], &o[53..60]);
+    // The microwave door (qpos 22) is still shut.
+    assert!(o[22].abs() < 0.05, "microwave at {}", o[22]);
+}
+
+#[test]
+fn an_expert_request_on_kitchen_subtasks_without_one_names_them() {
+    let cfg = cfg();
+    let mut def = robotics::kitchen_def("kitchen-complete", &cfg).unwrap();
+    def.worker_tasks = vec!["microwave,top burner".into()];
+    let launcher = python_launcher(std::path::Path::new(&cfg.python)).unwrap();
+    let suite = BridgeSuite::new(def, cfg, Arc::new(launcher)).unwrap();
+    let mut env = suite.make(&[0]).unwrap();
+    env.reset(0, ep(0)).unwrap();
+    let mut a = [0f32; 9];
+    let e = env.expert(&[0], &mut a).unwrap_err().to_string();
+    assert!(
+        e.contains("no scripted expert") && e.contains("top burner"),
+        "{e}"
+    );
 }
