@@ -131,6 +131,20 @@ fn gather_demos(
         spec.tasks.len()
     ));
     let d = demos::collect(suite, &budgets, cfg.bc.expert_noise, cfg.bc.demo_seed)?;
+    if d.demos.is_empty() {
+        // The usual cause: more executed-action noise than the experts recover from (the
+        // kitchen's stop succeeding above ~0.1).
+        return Err(crate::error::TrainError::config(
+            "bc.expert_noise",
+            format!(
+                "none of the {} expert episodes on {} succeeded with executed-action noise {}; \
+                 lower it (docs/suites.md gives each expert's success by noise)",
+                d.attempted.iter().sum::<usize>(),
+                spec.name,
+                cfg.bc.expert_noise
+            ),
+        ));
+    }
     Ok((d, json!("scripted experts")))
 }
 
