@@ -26,10 +26,7 @@ const SUBTASK_JOINTS: [(&str, std::ops::Range<usize>); 5] = [
 const BONUS_THRESH: f32 = 0.3;
 
 fn done_subtask(obs: &[f32], joints: &std::ops::Range<usize>) -> bool {
-    let d: f32 = joints
-        .clone()
-        .map(|i| (obs[i] - obs[30 + i]).powi(2))
-        .sum();
+    let d: f32 = joints.clone().map(|i| (obs[i] - obs[30 + i]).powi(2)).sum();
     d.sqrt() < BONUS_THRESH
 }
 
@@ -68,7 +65,13 @@ fn main() {
         .find(|k| k.0 == name)
         .map(|k| {
             k.1.split(',')
-                .map(|t| SUBTASK_JOINTS.iter().find(|j| j.0 == t).expect("known").clone())
+                .map(|t| {
+                    SUBTASK_JOINTS
+                        .iter()
+                        .find(|j| j.0 == t)
+                        .expect("known")
+                        .clone()
+                })
                 .collect()
         })
         .unwrap_or_default();
@@ -127,7 +130,9 @@ fn main() {
         out[0] = StepOut::default();
     }
     let mean = lengths.iter().sum::<usize>() as f64 / lengths.len().max(1) as f64;
-    println!("{name} scripted expert, episodes 0..{episodes} (seed 0), action noise {noise}, state only");
+    println!(
+        "{name} scripted expert, episodes 0..{episodes} (seed 0), action noise {noise}, state only"
+    );
     println!("  success {wins}/{episodes} (mean length of successes {mean:.0} steps)");
     for ((s, _), c) in subtasks.iter().zip(&counts) {
         println!("  {s:<14} {c}/{episodes}");

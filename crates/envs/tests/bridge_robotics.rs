@@ -334,7 +334,12 @@ fn kitchen_expert_completes_the_kettle_deterministically() {
     let (out, o, steps) = expert_twice(&suite, ep(0), 120, |out, _| out.reward > 0.0);
     assert_eq!(out.reward, 1.0, "{out:?} after {steps} steps");
     let d: f32 = (23..30).map(|i| (o[i] - o[30 + i]).powi(2)).sum();
-    assert!(d.sqrt() < 0.3, "kettle {:?}, goal {:?}", &o[23..30], &o[53..60]);
+    assert!(
+        d.sqrt() < 0.3,
+        "kettle {:?}, goal {:?}",
+        &o[23..30],
+        &o[53..60]
+    );
     // The microwave door (qpos 22) is still shut.
     assert!(o[22].abs() < 0.05, "microwave at {}", o[22]);
 }
