@@ -137,8 +137,9 @@ fn gather_demos(
         return Err(crate::error::TrainError::config(
             "bc.expert_noise",
             format!(
-                "none of the {} expert episodes on {} succeeded with executed-action noise {}; \
-                 lower it (docs/suites.md gives each expert's success by noise)",
+                "none of the {} expert episodes on {} succeeded with executed-action noise {} \
+                 (lower it where the experts cannot recover from that much: docs/suites.md \
+                 gives the bridge experts' success by noise)",
                 d.attempted.iter().sum::<usize>(),
                 spec.name,
                 cfg.bc.expert_noise
