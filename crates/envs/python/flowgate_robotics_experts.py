@@ -294,7 +294,7 @@ def microwave_stages(s0, f):
     lead = lambda s: hinge + rot_z(-0.4) @ (handle(s) - hinge)
     return [
         KStage(lambda s: handle(s) - 0.12 * normal(s), rot, KITCHEN_GRIP_OPEN, tol=0.03, max_steps=60),
-        KStage(handle, rot, KITCHEN_GRIP_OPEN, tol=0.012, max_steps=20),
+        KStage(handle, rot, KITCHEN_GRIP_OPEN, tol=0.02, max_steps=12),
         k_hold(rot, KITCHEN_GRIP_CLOSE, 5),
         KStage(lead, rot, KITCHEN_GRIP_CLOSE, max_steps=40, until=lambda s: s.done("microwave"), lost=slipped(handle)),
         *back_off(rot, normal),
@@ -313,7 +313,7 @@ def kettle_stages(s0, f):
     up = np.array([0.0, 0.0, 0.04])
     return [
         KStage(lambda s: s.site("kettle_site") - 0.12 * Y, rot, KITCHEN_GRIP_OPEN, tol=0.03, max_steps=60),
-        KStage(lambda s: s.site("kettle_site"), rot, KITCHEN_GRIP_OPEN, tol=0.012, max_steps=20),
+        KStage(lambda s: s.site("kettle_site"), rot, KITCHEN_GRIP_OPEN, tol=0.02, max_steps=12),
         k_hold(rot, KITCHEN_GRIP_CLOSE, 6),
         KStage(lambda s: handle0 + up, rot, KITCHEN_GRIP_CLOSE, tol=0.02, max_steps=40, lost=slipped(handle)),
         KStage(lambda s: goal + up, rot, KITCHEN_GRIP_CLOSE, tol=0.03, max_steps=60, lost=slipped(handle)),
@@ -353,7 +353,7 @@ def slide_cabinet_stages(s0, f):
     rot = lambda s: f.pointing(Y)
     return [
         KStage(lambda s: handle(s) - 0.12 * Y, rot, KITCHEN_GRIP_OPEN, tol=0.03, max_steps=60),
-        KStage(handle, rot, KITCHEN_GRIP_OPEN, tol=0.012, max_steps=20),
+        KStage(handle, rot, KITCHEN_GRIP_OPEN, tol=0.02, max_steps=12),
         k_hold(rot, KITCHEN_GRIP_CLOSE, 5),
         KStage(
             lambda s: handle(s) + 0.1 * axis,
