@@ -271,10 +271,20 @@ pub fn policy_weights(p: &policy::PolicyConfig, obs_dim: usize) -> f64 {
     value.extend(p.value_hidden.iter().map(|&w| f(w)));
     value.push(1.0);
     let nh = f(p.noise.hidden);
+    // The first trunk layer reads [x ; time input ; prefix]: the time embedding itself for a
+    // ReFlow field; for a ShortCut one the output of its `td` MLP over the (t, d) embeddings.
+    let (time_width, td_mlp) = match p.flow {
+        policy::FlowKind::Reflow => (2.0 * f(p.time_freqs), 0.0),
+        policy::FlowKind::Shortcut => {
+            let td = f(p.shortcut.td_dim);
+            (td, chain(&[4.0 * f(p.time_freqs), td, td]))
+        }
+    };
     f(p.instr_vocab) * f(p.instr_dim)
         + 2.0 * f(obs_dim)
         + chain(&[f(obs_dim + p.instr_dim), pre, pre])
-        + (cd + 2.0 * f(p.time_freqs) + pre) * h
+        + (cd + time_width + pre) * h
+        + td_mlp
         + f(p.depth.saturating_sub(1)) * h * h
         + h * cd
         + chain(&value)
@@ -400,11 +410,18 @@ mod tests {
     }
 
     /// The weights counted without building the policy are its variables' values less the
-    /// biases: never more than the policy really holds, and at least half of it.
+    /// biases: never more than the policy really holds, and at least half of it, for both
+    /// flows (the ShortCut field's `td` MLP once made the bound too high, and every ShortCut
+    /// checkpoint was refused when reloaded).
     #[test]
     fn policy_weights_bound_the_built_policy() {
-        for (hidden, depth) in [(16, 1), (32, 3), (8, 2)] {
+        let flows = [policy::FlowKind::Reflow, policy::FlowKind::Shortcut];
+        for ((hidden, depth), flow) in [(16, 1), (32, 3), (8, 2)]
+            .into_iter()
+            .flat_map(|g| flows.map(|f| (g, f)))
+        {
             let cfg = policy::PolicyConfig {
+                flow,
                 obs_dim: 5,
                 act_dim: 2,
                 hidden,
@@ -419,8 +436,11 @@ mod tests {
             let w = policy_weights(&cfg, 5);
             assert!(
                 w <= have && 2.0 * w >= have,
-                "{hidden}x{depth}: {w} vs {have}"
+                "{flow:?} {hidden}x{depth}: {w} vs {have}"
             );
+            // What the bound guards: the model file of this policy loads back.
+            let bytes = m.to_bytes(&[]).unwrap();
+            crate::model::PolicyModel::from_bytes(&bytes, "model.safetensors", None).unwrap();
         }
     }
 }
