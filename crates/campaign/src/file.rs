@@ -19,6 +19,10 @@ pub const PRESETS: &[(&str, &str)] = &[
         include_str!("../../../configs/campaigns/paper.toml"),
     ),
     (
+        "paper-fp32",
+        include_str!("../../../configs/campaigns/paper-fp32.toml"),
+    ),
+    (
         "reinflow-gym",
         include_str!("../../../configs/campaigns/reinflow-gym.toml"),
     ),
@@ -550,9 +554,29 @@ seeds = [1]
                 "K_s3337",
                 "F0.18_s1337",
                 "F0.15_s1337",
-                "F0.15_s2337"
+                "F0.15_s2337",
+                "F-fp32m_s1337",
+                "K-fp32m_s1337"
             ]
         );
+        // The paper's regime: bf16 in place for every run (and the BC tare), the pilot pair
+        // with an fp32 master on top.
+        assert_eq!(p.base.set, ["precision=bf16-inplace"]);
+        let pilot: Vec<(&str, &[String])> = p
+            .arms
+            .iter()
+            .filter(|a| a.name.ends_with("-fp32m"))
+            .map(|a| (a.name.as_str(), a.set.as_slice()))
+            .collect();
+        assert_eq!(pilot.len(), 2);
+        for (name, set) in pilot {
+            assert_eq!(set.last().map(String::as_str), Some("precision=fp32-master"), "{name}");
+        }
+        // `paper-fp32` is the same campaign in fp32 without the pilot.
+        let f = CampaignFile::preset("paper-fp32").unwrap();
+        assert_eq!((f.iterations, f.scan_every, f.arm_seeds().len()), (200, 20, 12));
+        assert!(f.base.set.iter().all(|s| !s.starts_with("precision")));
+        assert_eq!(f.output, std::path::PathBuf::from("runs/paper-fp32"));
         // LIBERO-10's: the paper's pool and protocol through the run defaults, bf16 in place.
         let l = CampaignFile::preset("libero10-paper").unwrap();
         assert_eq!(l.suite.as_deref(), Some("libero-10"));

@@ -32,6 +32,8 @@ fn info_counts_smolvla_like_lerobot() {
     assert_eq!(group("lm_head")["frozen"], 47_308_800);
     // The paper's LoRA adapters: 16 layers × rank 8 × (1920 + 1280 + 1280 + 1920).
     assert_eq!(group("lora")["trainable"], 819_200);
+    // Arm R's noise head at the paper's geometry (K = 10, prefix 960, chunk 50 × 32): its 170,848.
+    assert_eq!(group("heads.noise")["params"], 170_848);
     // The model's own 450,046,176 plus the adapters and the heads flowgate attaches.
     let heads = group("heads.value")["params"].as_i64().unwrap()
         + group("heads.noise")["params"].as_i64().unwrap();

@@ -342,6 +342,7 @@ fn counts_near_2_pow_62_are_refused_at_their_cell_and_in_every_sum() {
                 iteration,
                 kind,
                 instrument: "a".into(),
+                precision: None,
                 source: format!("mem:{iteration}"),
                 protocol_episodes: None,
                 noise_seed: None,

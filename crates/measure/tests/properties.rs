@@ -14,6 +14,7 @@ fn scan(iteration: u64, kind: ScanKind, counts: &[u64]) -> Scan {
         iteration,
         kind,
         instrument: "i".into(),
+        precision: None,
         source: format!("mem:{iteration}"),
         protocol_episodes: Some(30),
         noise_seed: None,

@@ -211,3 +211,44 @@ fn every_figure_is_a_png_and_the_html_embeds_it() {
         "{md}"
     );
 }
+
+#[test]
+fn the_opening_says_which_precision_regime_each_block_of_runs_used() {
+    let (md, _, _d) = report(&[("f015_s1", "F0.15")]);
+    assert!(
+        md.contains(
+            "Precision regime of each block of runs (the forward pass that scored its scans, from \
+             the scan records): `fp32` — F, F0.15, K."
+        ),
+        "{md}"
+    );
+    // A pilot block in another regime (as the paper preset's F-fp32m / K-fp32m beside its
+    // bf16 campaign): K's records say fp32-master.
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    campaign(&runs);
+    for run in ["k_s1", "k_s2"] {
+        for e in std::fs::read_dir(runs.join(run).join("scans")).unwrap() {
+            let p = e.unwrap().path();
+            let mut v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+            v["instrument"]["precision"] = "fp32-master".into();
+            std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
+        }
+    }
+    let ds = load(&[runs], &LoadOptions::default()).unwrap();
+    let opts = ReportOptions {
+        labels: [("f015_s1".to_string(), "F0.15".to_string())].into(),
+        arm_order: vec!["F".into(), "F0.15".into(), "K".into()],
+        ..Default::default()
+    };
+    let out = dir.path().join("report");
+    let (doc, _) = build(&ds, &opts, &out).unwrap();
+    doc.write(&out).unwrap();
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let opening = md.split("\n## ").next().unwrap();
+    assert!(
+        opening.contains("`fp32` — F, F0.15; `fp32-master` — K."),
+        "{opening}"
+    );
+}

@@ -1,8 +1,9 @@
-//! The parts of a Flow-SDE chain that do not depend on the velocity network: which steps are
-//! stochastic (`joint`/`single`), σ per row and step (a [`crate::Sigma`]'s levels or the noise
-//! head's), the per-step log-densities over the executed slice, and the row padding of the
-//! sampler's blocks. Every policy class (the MLP [`crate::FlowPolicy`], SmolVLA) samples and replays
-//! through these, over the step arithmetic of [`crate::sde`].
+//! The parts of a chain that do not depend on the velocity network: which steps are stochastic
+//! (`joint`/`single`), the K Gaussian transitions (Flow-SDE under a [`crate::Sigma`]'s per-row
+//! levels, ReinFlow's Euler mean with the noise head's per-element std under arm R), the
+//! per-step log-densities over the executed slice, and the row padding of the sampler's blocks.
+//! Every policy class (the MLP [`crate::FlowPolicy`], SmolVLA) samples and replays through
+//! these, over the step arithmetic of [`crate::sde`].
 
 use tch::{Kind, Tensor};
 
@@ -10,7 +11,7 @@ use crate::config::LogProbMode;
 use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::NoiseHead;
 use crate::policy::Evaluation;
-use crate::sde::gaussian_logp;
+use crate::sde::{gaussian_logp, StepTable};
 
 /// Which denoising steps are stochastic.
 pub enum Mask {
@@ -60,31 +61,69 @@ pub fn step_mask(
     }
 }
 
-/// σ `[B, K]` at each step (zero at deterministic steps): the rows' own level (arms F/K) or
-/// the learned noise head's on the pooled `prefix` `[B, P]` (arm R, with gradient).
-pub fn step_sigma(
+/// The K Gaussian transitions of a block of rows: step i maps `x_i` to
+/// `x_{i+1} ~ N(α·x_i + β·v_i, std²)`, coefficients `[B, K]` each.
+pub struct Transitions {
+    pub alpha: Tensor,
+    pub beta: Tensor,
+    /// `[B, K, 1, 1]` (one std per row and step, broadcast over the chunk: arms F/K) or
+    /// `[B, K, C, D]` (one per element: arm R). Zero at deterministic steps.
+    pub std: Tensor,
+    /// σ as applied, for the sample's record: the rows' Flow-SDE level `[B, K]` (arms F/K), or
+    /// the noise head's per-element std `[B, K, C, D]` (arm R). Zero at deterministic steps.
+    pub sigma: Tensor,
+}
+
+/// The transitions of `k` steps (zero std at deterministic steps, `mask`):
+/// - the rows' own level σ (`sigma_rows` `[B]`, arms F/K): the Flow-SDE step of
+///   [`StepTable::coefficients`] (paper §3.1), its std `σ·sqrt(t/(1−t))·sqrt(Δ)` per row;
+/// - none (arm R): ReinFlow's transition, the deterministic Euler step `x − Δ·v` as mean
+///   (α = 1, β = −Δ) and the learned noise head's σ on the pooled `prefix` `[B, P]`, one per
+///   step and chunk element, as the std itself (with gradient).
+pub fn transitions(
+    steps: &StepTable,
     noise: &NoiseHead,
     k: i64,
     prefix: &Tensor,
     sigma_rows: Option<&Tensor>,
     mask: &Mask,
-) -> Tensor {
-    let sigma = match sigma_rows {
-        Some(s) => s
-            .to_kind(Kind::Float)
-            .unsqueeze(1)
-            .expand([prefix.size()[0], k], false),
-        None => noise.forward(prefix),
-    };
-    match mask {
-        Mask::All => sigma.contiguous(),
-        Mask::Steps(m) => sigma * m,
+) -> Transitions {
+    let b = prefix.size()[0];
+    match sigma_rows {
+        Some(s) => {
+            let s = s.to_kind(Kind::Float).unsqueeze(1).expand([b, k], false);
+            let sigma = match mask {
+                Mask::All => s.contiguous(),
+                Mask::Steps(m) => s * m,
+            };
+            let co = steps.coefficients(&sigma);
+            Transitions {
+                alpha: co.alpha,
+                beta: co.beta,
+                std: co.std.unsqueeze(-1).unsqueeze(-1),
+                sigma,
+            }
+        }
+        None => {
+            let s = noise.forward(prefix);
+            let sigma = match mask {
+                Mask::All => s,
+                Mask::Steps(m) => s * m.unsqueeze(-1).unsqueeze(-1),
+            };
+            let opts = (Kind::Float, prefix.device());
+            Transitions {
+                alpha: Tensor::ones([b, k], opts),
+                beta: Tensor::full([b, k], -steps.delta(), opts),
+                std: sigma.shallow_clone(),
+                sigma,
+            }
+        }
     }
 }
 
 /// Log-densities `[B, K]` of the steps `x_{i+1}` (`next`, `[B, K, C, D]`) under their means
-/// `[B, K, C, D]` and stds `[B, K]`, over the executed slice `h × d`; deterministic steps
-/// count 0.
+/// `[B, K, C, D]` and stds (`[B, K, 1, 1]` or `[B, K, C, D]`, [`Transitions::std`]), over the
+/// executed slice `h × d`; deterministic steps count 0.
 pub fn step_logprob(
     next: &Tensor,
     mean: &Tensor,
@@ -93,13 +132,13 @@ pub fn step_logprob(
     h: i64,
     d: i64,
 ) -> Tensor {
-    let std4 = |s: &Tensor| s.unsqueeze(-1).unsqueeze(-1);
     match mask {
-        Mask::All => gaussian_logp(next, mean, &std4(std), h, d),
+        Mask::All => gaussian_logp(next, mean, std, h, d),
         Mask::Steps(m) => {
             // Deterministic steps (σ = 0) carry no density: evaluate them at std 1 and mask.
-            let std = std.where_self(&m.gt(0.0), &std.ones_like());
-            gaussian_logp(next, mean, &std4(&std), h, d) * m
+            let on = m.gt(0.0).unsqueeze(-1).unsqueeze(-1);
+            let std = std.where_self(&on, &std.ones_like());
+            gaussian_logp(next, mean, &std, h, d) * m
         }
     }
 }

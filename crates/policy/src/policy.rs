@@ -1,15 +1,16 @@
-//! The flow-matching policy: instruction-conditioned velocity field, Flow-SDE sampling with
-//! exact log-densities, value head on detached features, and the learned noise head.
+//! The flow-matching policy: instruction-conditioned velocity field, stochastic sampling with
+//! exact log-densities (Flow-SDE under a per-row σ, ReinFlow's learned per-element noise under
+//! arm R), value head on detached features, and the learned noise head.
 //!
 //! One sample, end to end: `prefix` embeds the (normalised) observation with the frozen
 //! instruction embedding; `sample` integrates the chunk from noise (t = 1) to action (t = 0) in
-//! K Flow-SDE steps, keeping the whole chain; `evaluate` replays a stored chain through the same
+//! K Gaussian steps (`chain::transitions`), keeping the whole chain; `evaluate` replays a stored chain through the same
 //! transitions to recompute its log-density with the current weights (the PPO ratio's numerator).
 
 use rand_chacha::ChaCha8Rng;
 use tch::{nn, Kind, Tensor};
 
-use crate::chain::{pad_rows, step_logprob, step_mask, step_sigma, ChainOut, Mask};
+use crate::chain::{pad_rows, step_logprob, step_mask, transitions, ChainOut, Mask, Transitions};
 use crate::config::{FlowKind, PolicyConfig};
 use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::{NoiseHead, ValueHead};
@@ -29,7 +30,8 @@ pub struct Sample {
     pub logprob: Tensor,
     /// `[B, K]`: per-step log-densities (zero at deterministic steps).
     pub step_logprob: Tensor,
-    /// `[B, K]`: σ applied at each step (zero at deterministic steps).
+    /// σ applied at each step (zero at deterministic steps): `[B, K]`, the rows' Flow-SDE level
+    /// (arms F/K), or `[B, K, C, D]`, the noise head's std per element (arm R).
     pub sigma: Tensor,
     /// `[B]`: PPO critic value.
     pub value: Tensor,
@@ -140,6 +142,8 @@ impl FlowPolicy {
             root / "noise",
             cfg.denoise_steps,
             cfg.prefix_dim,
+            cfg.chunk,
+            cfg.pad_dim,
             &cfg.noise,
             rng,
         );
@@ -237,9 +241,11 @@ impl FlowPolicy {
         )
     }
 
-    fn step_sigma(&self, prefix: &Tensor, sigma_rows: Option<&Tensor>, mask: &Mask) -> Tensor {
+    /// The K transitions of these rows (`chain::transitions`: Flow-SDE under per-row levels,
+    /// the noise head's per-element std around the Euler mean under arm R).
+    fn transitions(&self, prefix: &Tensor, sigma_rows: Option<&Tensor>, mask: &Mask) -> Transitions {
         let k = self.cfg.denoise_steps as i64;
-        step_sigma(&self.noise, k, prefix, sigma_rows, mask)
+        transitions(&self.steps, &self.noise, k, prefix, sigma_rows, mask)
     }
 
     fn step_logprob(&self, next: &Tensor, mean: &Tensor, std: &Tensor, mask: &Mask) -> Tensor {
@@ -261,11 +267,12 @@ impl FlowPolicy {
     ) -> ChainOut {
         let k = self.cfg.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
-        let sigma = self.step_sigma(&prefix, sigma_rows, mask);
-        let co = self.steps.coefficients(&sigma);
-        // Step-major `[K, B, 1, 1]` so that step i's coefficients are one contiguous slice.
+        let tr = self.transitions(&prefix, sigma_rows, mask);
+        // Step-major (`[K, B, 1, 1]`; the std `[K, B, C, D]` under arm R) so that step i's
+        // coefficients are one contiguous slice.
         let steps = |c: &Tensor| c.tr().contiguous().unsqueeze(-1).unsqueeze(-1);
-        let (alpha, beta, std) = (steps(&co.alpha), steps(&co.beta), steps(&co.std));
+        let (alpha, beta) = (steps(&tr.alpha), steps(&tr.beta));
+        let std = tr.std.transpose(0, 1).contiguous();
         let cond = self.net.condition(&prefix).step_major();
         let rows = input.rows();
         let mut states = Vec::with_capacity(k as usize + 1);
@@ -274,7 +281,7 @@ impl FlowPolicy {
         let mut feats = None;
         for i in 0..k {
             let (v, h) = self.net.forward_conditioned(&x, &cond.select(0, i));
-            // mean = α·x + β·v (the Flow-SDE step, sde::StepTable)
+            // mean = α·x + β·v (the Flow-SDE step, sde::StepTable; Euler under arm R)
             let mean = (v * beta.select(0, i)).addcmul(&x, &alpha.select(0, i));
             let next = match &input {
                 ChainInput::Draw(noise) => mean.addcmul(&std.select(0, i), &noise.select(1, i + 1)),
@@ -290,13 +297,13 @@ impl FlowPolicy {
         states.push(x);
         let chain = Tensor::stack(&states, 1);
         let mean = Tensor::stack(&means, 1);
-        let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, mask);
+        let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &tr.std, mask);
         let features = feats.expect("K ≥ 2").to_kind(Kind::Float);
         ChainOut {
             value: self.value.forward(&features),
             chain,
             step_logprob,
-            sigma,
+            sigma: tr.sigma,
             features,
         }
     }
@@ -406,22 +413,21 @@ impl FlowPolicy {
         let c = &self.cfg;
         let k = c.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
-        let sigma = self.step_sigma(&prefix, sigma.levels(), &mask);
-        let co = self.steps.coefficients(&sigma);
+        let tr = self.transitions(&prefix, sigma.levels(), &mask);
         let cond = self.net.condition(&prefix).row_major();
         let x = chain.narrow(1, 0, k);
         let (v, h) = self
             .net
             .forward_conditioned(&x.reshape([b * k, c.chunk as i64, -1]), &cond);
         let col = |t: &Tensor| t.unsqueeze(-1).unsqueeze(-1);
-        // mean = α·x + β·v for all K steps at once (sde::StepTable)
-        let mean = v.view([b, k, c.chunk as i64, -1]) * col(&co.beta) + x * col(&co.alpha);
-        let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, &mask);
+        // mean = α·x + β·v for all K steps at once (sde::StepTable; Euler under arm R)
+        let mean = v.view([b, k, c.chunk as i64, -1]) * col(&tr.beta) + x * col(&tr.alpha);
+        let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &tr.std, &mask);
         let features = h.view([b, k, -1]).select(1, k - 1).to_kind(Kind::Float);
         Ok(Evaluation {
             logprob: step_logprob.sum_dim_intlist([1i64].as_slice(), false, Kind::Float),
             step_logprob,
-            sigma,
+            sigma: tr.sigma,
             value: self.value.forward(&features),
             features,
         })

@@ -78,6 +78,7 @@ pub struct StepTable {
     one_minus_t: Tensor,
     beta0: Tensor,
     sqrt_delta: f64,
+    delta: f64,
 }
 
 impl StepTable {
@@ -95,7 +96,13 @@ impl StepTable {
             one_minus_t: col(&|t| 1.0 - t),
             beta0: col(&|t| t * (1.0 - (t - delta))),
             sqrt_delta: delta.sqrt(),
+            delta,
         }
+    }
+
+    /// The step Δ.
+    pub fn delta(&self) -> f64 {
+        self.delta
     }
 
     /// The table of a grid's K steps.
@@ -131,12 +138,18 @@ pub fn sde_transition(x: &Tensor, v: &Tensor, t: f64, delta: f64, sigma: &Tensor
 
 /// `log N(x; mean, std²)` summed over the executed slice `[.., :h, :d]` of the chunk (the last two
 /// dims): `[B, C, D]` → `[B]`, or `[B, K, C, D]` (a whole chain) → `[B, K]`. `std` broadcasts
-/// (`[B, 1, 1]` or `[B, K, 1, 1]`). Rows whose `std` is zero (a deterministic step) must be
-/// masked by the caller.
+/// (`[B, 1, 1]` or `[B, K, 1, 1]`) or holds one std per element (`[B, C, D]` or `[B, K, C, D]`,
+/// sliced like `x`). Rows whose `std` is zero (a deterministic step) must be masked by the caller.
 pub fn gaussian_logp(x: &Tensor, mean: &Tensor, std: &Tensor, h: i64, d: i64) -> Tensor {
-    let xs = x.narrow(-2, 0, h).narrow(-1, 0, d);
-    let ms = mean.narrow(-2, 0, h).narrow(-1, 0, d);
-    let z = (xs - ms) / std;
+    let slice = |t: &Tensor| t.narrow(-2, 0, h).narrow(-1, 0, d);
+    let (xs, ms) = (slice(x), slice(mean));
+    let per_element = std.size().iter().rev().take(2).any(|&n| n > 1);
+    let std = if per_element {
+        slice(std)
+    } else {
+        std.shallow_clone()
+    };
+    let z = (xs - ms) / &std;
     let per = z.square() * -0.5 - std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln();
     per.sum_dim_intlist([-2i64, -1].as_slice(), false, Kind::Float)
 }

@@ -415,7 +415,8 @@ fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
     let s = p
         .sample(&obs, &instr, &Sigma::Learned, &noise, None)
         .unwrap();
-    assert_eq!(s.sigma.size(), vec![9, 10]);
+    // One σ per row, step and chunk element (C × D = 8 × 4), inside [0.10, 0.24].
+    assert_eq!(s.sigma.size(), vec![9, 10, 8, 4]);
     let (lo, hi) = (
         s.sigma.min().double_value(&[]),
         s.sigma.max().double_value(&[]),
@@ -434,6 +435,68 @@ fn learned_sigma_lies_in_its_bounds_and_replays_exactly() {
     e.logprob.sum(Kind::Float).backward();
     let g = p.noise.mlp.layers[0].weight.grad();
     assert!(g.abs().sum(Kind::Float).double_value(&[]) > 0.0);
+}
+
+/// `log N(x; m, s²)` of one element, in f64.
+fn normal_logp(x: f64, m: f64, s: f64) -> f64 {
+    let z = (x - m) / s;
+    -0.5 * z * z - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln()
+}
+
+/// Arm R's transition by hand from the velocity net and the noise head, one step and element at
+/// a time in f64: mean = x − Δ·v (the Euler step, no Flow-SDE factor), std = the head's σ of
+/// that step and element; the step's log-density sums the H×d executed elements.
+fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
+    use policy::net::VelocityNet;
+    let (_vs, p, obs, instr, noise) = setup(mode, 3);
+    let step = stoch.map(Tensor::from_slice);
+    let s = tch::no_grad(|| {
+        p.sample(&obs, &instr, &Sigma::Learned, &noise, step.as_ref())
+            .unwrap()
+    });
+    let g = Grid::new(10);
+    let prefix = p.prefix(&obs, &instr);
+    let sig = tch::no_grad(|| p.noise.forward(&prefix));
+    let (h, d) = (5, 3);
+    for i in 0..10i64 {
+        let x = s.chain.select(1, i);
+        let t = Tensor::full([3], g.t(i as usize), (Kind::Float, Device::Cpu));
+        let (v, _) = tch::no_grad(|| p.net.forward(&x, &t, &prefix));
+        for row in 0..3i64 {
+            let stochastic = stoch.is_none_or(|st| st[row as usize] == i);
+            let mut lp = 0.0;
+            for c in 0..8i64 {
+                for j in 0..4i64 {
+                    let at = [row, c, j];
+                    let mean = x.double_value(&at) - 0.1 * v.double_value(&at);
+                    let std = if stochastic {
+                        sig.double_value(&[row, i, c, j])
+                    } else {
+                        0.0
+                    };
+                    let next = mean + std * noise.double_value(&[row, i + 1, c, j]);
+                    let got = s.chain.double_value(&[row, i + 1, c, j]);
+                    assert!((got - next).abs() < 1e-4, "step {i} {at:?}: {got} vs {next}");
+                    assert!((s.sigma.double_value(&[row, i, c, j]) - std).abs() < 1e-7);
+                    if stochastic && c < h && j < d {
+                        lp += normal_logp(got, mean, std);
+                    }
+                }
+            }
+            let rec = s.step_logprob.double_value(&[row, i]);
+            assert!((rec - lp).abs() < 2e-3 * lp.abs().max(1.0), "step {i}: {rec} vs {lp}");
+        }
+    }
+}
+
+#[test]
+fn the_learned_transition_is_the_euler_step_with_the_heads_std_per_element() {
+    check_learned_chain(LogProbMode::Joint, None);
+}
+
+#[test]
+fn single_mode_under_the_learned_head_has_one_stochastic_step_and_euler_steps_elsewhere() {
+    check_learned_chain(LogProbMode::Single, Some(&[0, 4, 9]));
 }
 
 #[test]

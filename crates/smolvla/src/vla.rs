@@ -9,7 +9,7 @@
 //! the update's replay (a fresh cache each time, with gradients wherever parameters train:
 //! LoRA on the text layers and the state projection).
 
-use policy::chain::{blocks, pad_rows, step_logprob, step_mask, step_sigma, ChainOut, Mask};
+use policy::chain::{blocks, pad_rows, step_logprob, step_mask, transitions, ChainOut, Mask};
 use policy::heads::{NoiseHead, ValueHead};
 use policy::sde::{Grid, StepTable};
 use policy::Sigma;
@@ -71,6 +71,8 @@ impl VlaPolicy {
             root / "noise",
             model_cfg.num_steps,
             model_cfg.vlm.text_config.hidden_size,
+            model_cfg.chunk_size,
+            model_cfg.max_action_dim,
             &cfg.noise,
             &mut rng,
         );
@@ -232,10 +234,10 @@ impl VlaPolicy {
     ) -> Result<ChainOut> {
         let k = self.k();
         let cache = self.model.encode_prefix(inp)?;
-        let sigma = step_sigma(&self.noise, k, &cache.pooled, sigma_rows, mask);
-        let co = self.steps.coefficients(&sigma);
+        let tr = transitions(&self.steps, &self.noise, k, &cache.pooled, sigma_rows, mask);
         let steps = |c: &Tensor| c.tr().contiguous().unsqueeze(-1).unsqueeze(-1);
-        let (alpha, beta, std) = (steps(&co.alpha), steps(&co.beta), steps(&co.std));
+        let (alpha, beta) = (steps(&tr.alpha), steps(&tr.beta));
+        let std = tr.std.transpose(0, 1).contiguous();
         let rows = match &input {
             ChainInput::Draw(t) | ChainInput::Replay(t) => t,
         };
@@ -250,7 +252,7 @@ impl VlaPolicy {
                 (Kind::Float, x.device()),
             );
             let out = self.model.velocity(&x, &t, &cache)?;
-            // mean = α·x + β·v (the Flow-SDE step, policy::sde::StepTable)
+            // mean = α·x + β·v (the Flow-SDE step, policy::sde::StepTable; Euler under arm R)
             let mean = (out.v * beta.select(0, i)).addcmul(&x, &alpha.select(0, i));
             let next = match &input {
                 ChainInput::Draw(noise) => mean.addcmul(&std.select(0, i), &noise.select(1, i + 1)),
@@ -265,13 +267,13 @@ impl VlaPolicy {
         let chain = Tensor::stack(&states, 1);
         let mean = Tensor::stack(&means, 1);
         let (h, d) = (self.cfg.exec_steps as i64, self.cfg.act_dim as i64);
-        let step_logprob = step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, mask, h, d);
+        let step_logprob = step_logprob(&chain.narrow(1, 1, k), &mean, &tr.std, mask, h, d);
         let features = pool_chunk(&hidden.expect("K ≥ 2"));
         Ok(ChainOut {
             value: self.value_of(&features, &cache),
             chain,
             step_logprob,
-            sigma,
+            sigma: tr.sigma,
             features,
         })
     }
@@ -366,8 +368,7 @@ impl VlaPolicy {
         let mask = self.check("evaluate", obs, chain, sigma, stoch_step)?;
         let (b, k) = (obs.rows(), self.k());
         let cache = self.model.encode_prefix(&self.prepare(obs)?)?;
-        let sigma = step_sigma(&self.noise, k, &cache.pooled, sigma.levels(), &mask);
-        let co = self.steps.coefficients(&sigma);
+        let tr = transitions(&self.steps, &self.noise, k, &cache.pooled, sigma.levels(), &mask);
         let times: Vec<f32> = (0..k as usize)
             .map(|i| step_time(i, k as usize) as f32)
             .collect();
@@ -380,14 +381,14 @@ impl VlaPolicy {
             .model
             .velocity(&x.reshape([b * k, c, d]), &t, &repeat_rows(&cache, k))?;
         let col = |t: &Tensor| t.unsqueeze(-1).unsqueeze(-1);
-        // mean = α·x + β·v for all K steps at once (policy::sde::StepTable)
-        let mean = out.v.view([b, k, c, d]) * col(&co.beta) + x * col(&co.alpha);
+        // mean = α·x + β·v for all K steps at once (policy::sde::StepTable; Euler under arm R)
+        let mean = out.v.view([b, k, c, d]) * col(&tr.beta) + x * col(&tr.alpha);
         let (h, ad) = (self.cfg.exec_steps as i64, self.cfg.act_dim as i64);
-        let step_logprob = step_logprob(&chain.narrow(1, 1, k), &mean, &co.std, &mask, h, ad);
+        let step_logprob = step_logprob(&chain.narrow(1, 1, k), &mean, &tr.std, &mask, h, ad);
         let hidden = out.hidden.view([b, k, c, -1]).select(1, k - 1);
         let features = pool_chunk(&hidden);
         let value = self.value_of(&features, &cache);
-        Ok(evaluation(step_logprob, sigma, value, features))
+        Ok(evaluation(step_logprob, tr.sigma, value, features))
     }
 
     /// Flow-matching loss for behaviour cloning: `x_t = t·ε + (1−t)·a`, target `u = ε − a`,

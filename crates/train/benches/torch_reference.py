@@ -30,8 +30,9 @@ def fetch(tensors, name):
 
 
 class Policy(torch.nn.Module):
-    """flowgate's FlowPolicy (MLP velocity field, value head, noise head), functional over
-    parameters named as in the model file ('.' → '__')."""
+    """flowgate's FlowPolicy at per-row σ (MLP velocity field, value head; the noise head's
+    tensors are held but unused), functional over parameters named as in the model file
+    ('.' → '__')."""
 
     def __init__(self, pc, tensors, kind):
         super().__init__()
@@ -94,24 +95,11 @@ class Policy(torch.nn.Module):
         h = F.silu(self.linear(h, "obs.l1"))
         return h.float()
 
-    def noise_sigma(self, prefix):
-        pc = self.pc
-        emb = self.p("noise.step_embed")
-        b, kk = prefix.shape[0], emb.shape[0]
-        steps = emb.unsqueeze(0).expand(b, kk, emb.shape[1])
-        pre = prefix.detach().to(self.kind).unsqueeze(1).expand(b, kk, prefix.shape[1])
-        h = torch.cat([steps, pre], 2)
-        h = torch.tanh(self.linear(h, "noise.l0"))
-        h = torch.tanh(self.linear(h, "noise.l1"))
-        out = self.linear(h, "noise.l2").float().squeeze(2)
-        lo = 2.0 * math.log(pc["noise"]["sigma_min"])
-        hi = 2.0 * math.log(pc["noise"]["sigma_max"])
-        logvar = (torch.tanh(out) + 1.0) * (0.5 * (hi - lo)) + lo
-        return (logvar * 0.5).exp()
-
     def step_sigma(self, prefix, sigma_rows):
+        # The bench samples at arm F's per-row σ (bench::export refuses a learned one); arm R's
+        # transition (Euler mean, the noise head's per-element std) is not mirrored here.
         if sigma_rows is None:
-            return self.noise_sigma(prefix)
+            raise ValueError("the reference replays per-row σ only")
         return sigma_rows.float().unsqueeze(1).expand(prefix.shape[0], len(self.times))
 
     def condition(self, prefix):

@@ -279,7 +279,7 @@ pub fn policy_weights(p: &policy::PolicyConfig, obs_dim: usize) -> f64 {
         + h * cd
         + chain(&value)
         + f(p.denoise_steps) * f(p.noise.step_embed)
-        + chain(&[f(p.noise.step_embed) + pre, nh, nh, 1.0])
+        + chain(&[f(p.noise.step_embed) + pre, nh, nh, cd])
 }
 
 /// Physical memory of this machine in bytes (`MemTotal` of /proc/meminfo), where known.

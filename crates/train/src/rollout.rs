@@ -46,7 +46,8 @@ pub struct BufferData {
     /// σ of each step's rows as the arm gave it (the update replays the chains under it).
     pub sigma: Vec<Sigma>,
     /// `[N, S]` σ applied at each row's stochastic denoising steps (S = K in `joint` mode, 1 in
-    /// `single` mode): constant per row for arms F/K, per step for arm R.
+    /// `single` mode; times C·D under arm R, whose std is per element): constant per row for
+    /// arms F/K, per step and element for arm R.
     pub sigma_steps: Vec<Tensor>,
     pub stoch_step: Vec<Tensor>,
     pub logprob: Vec<Tensor>,
@@ -198,16 +199,27 @@ pub fn compensate_truncations(
     }
 }
 
-/// `[N, S]` σ applied at each row's stochastic steps, from the sampler's `[N, K]` σ (zero at
+/// `[N, S]` σ applied at each row's stochastic steps, from the sampler's σ (zero at
 /// deterministic steps): all K steps in `joint` mode, the row's `stoch_step` in `single` mode.
-fn applied_sigma(sample: &Sample, mode: LogProbMode, stoch: &Tensor) -> Tensor {
+/// Per-row levels (`[N, K]`, arms F/K) give one value per step; arm R's per-element std
+/// (`[N, K, C, D]`) gives the C·D values of each step.
+fn applied_sigma(sigma: &Tensor, mode: LogProbMode, stoch: &Tensor) -> Tensor {
+    let s = sigma.to_kind(Kind::Float);
+    let n = s.size()[0];
     match mode {
-        LogProbMode::Joint => sample.sigma.to_kind(Kind::Float),
-        LogProbMode::Single => sample.sigma.to_kind(Kind::Float).gather(
-            1,
-            &stoch.to_kind(Kind::Int64).unsqueeze(1),
-            false,
-        ),
+        LogProbMode::Joint => s.reshape([n, -1]),
+        LogProbMode::Single => {
+            // The index `[N, 1, …]`, expanded over the elements of a per-element σ.
+            let mut shape = s.size();
+            shape[1] = 1;
+            let mut one = vec![1i64; shape.len()];
+            one[0] = n;
+            let idx = stoch
+                .to_kind(Kind::Int64)
+                .view(one.as_slice())
+                .expand(shape.as_slice(), false);
+            s.gather(1, &idx, false).reshape([n, -1])
+        }
     }
 }
 
@@ -356,7 +368,7 @@ impl Collector {
             }
             let done = self.end_episodes(&ran.ended, stats)?;
             buf.sigma_steps
-                .push(applied_sigma(&sample, model.policy.cfg.logprob, &stoch));
+                .push(applied_sigma(&sample.sigma, model.policy.cfg.logprob, &stoch));
             buf.obs.push(obs);
             buf.chain.push(sample.chain);
             buf.sigma.push(sigma);
@@ -439,6 +451,25 @@ mod tests {
             failed,
             env_terminal,
         }
+    }
+
+    #[test]
+    fn applied_sigma_keeps_each_rows_stochastic_steps_per_step_or_per_element() {
+        // Two rows, K = 3; per-row levels (arms F/K) and a per-element std over a 1 × 2 chunk.
+        let rows = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.4, 0.5, 0.6]).view([2, 3]);
+        let elems = Tensor::arange(12, (Kind::Float, tch::Device::Cpu)).view([2, 3, 1, 2]);
+        let stoch = Tensor::from_slice(&[2i64, 0]);
+        let vals = |t: Tensor| Vec::<f32>::try_from(t.flatten(0, -1)).unwrap();
+        let joint = applied_sigma(&rows, LogProbMode::Joint, &stoch);
+        assert_eq!(joint.size(), vec![2, 3]);
+        assert_eq!(vals(joint), [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]);
+        assert_eq!(vals(applied_sigma(&rows, LogProbMode::Single, &stoch)), [0.3, 0.4]);
+        let joint = applied_sigma(&elems, LogProbMode::Joint, &stoch);
+        assert_eq!(joint.size(), vec![2, 6]);
+        let single = applied_sigma(&elems, LogProbMode::Single, &stoch);
+        assert_eq!(single.size(), vec![2, 2]);
+        // Row 0's step 2 holds elements 4, 5; row 1's step 0 holds 6, 7.
+        assert_eq!(vals(single), [4.0, 5.0, 6.0, 7.0]);
     }
 
     #[test]

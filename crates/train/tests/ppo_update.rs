@@ -31,12 +31,15 @@ fn small_model_in(precision: Precision) -> PolicyModel {
 }
 
 fn batch(model: &PolicyModel, rows: i64) -> Batch {
+    batch_at(model, rows, Sigma::constant(0.25, rows as usize))
+}
+
+fn batch_at(model: &PolicyModel, rows: i64, plan: Sigma) -> Batch {
     let mut r = rng::stream(5, "test", 0);
     let obs = rng::normal_tensor(&mut r, &[rows, 5]);
     let instr = model
         .policy
         .encode_instructions(&vec!["push the block".to_string(); rows as usize]);
-    let plan = Sigma::constant(0.25, rows as usize);
     let (s, _) = sample_rows(model, &obs, &instr, &plan, &mut r).unwrap();
     let adv = rng::normal_tensor(&mut r, &[rows]);
     Batch {
@@ -163,6 +166,39 @@ fn first_ratio_is_exactly_one_in_both_bf16_regimes() {
         assert_eq!(st.approx_kl_per_epoch[0], 0.0, "{precision:?}");
         assert_eq!(st.optimizer_steps, 4);
         assert!(st.rollout_logprob_max_dev.is_finite());
+    }
+}
+
+#[test]
+fn first_ratio_is_exactly_one_under_the_learned_noise_head_and_the_head_trains() {
+    // Arm R: the chains come from the noise head's per-element std around the Euler mean; the
+    // update replays them under the same transition, in every precision regime.
+    tch::set_num_threads(1);
+    for precision in [Precision::Fp32, Precision::Bf16Inplace, Precision::Fp32Master] {
+        let model = small_model_in(precision);
+        let b = batch_at(&model, 23, Sigma::Learned);
+        let (mut a, mut c) = optimizers(&model);
+        let cfg = PpoConfig {
+            micro_batch: 8,
+            ..Default::default()
+        };
+        let before = weights(&model);
+        let st = update(&model, &mut a, &mut c, &b, &cfg).unwrap();
+        assert_eq!(st.ratio_first_mean, 1.0, "{precision:?}");
+        assert_eq!(st.ratio_first_max_dev, 0.0, "{precision:?}");
+        assert_eq!(st.approx_kl_per_epoch[0], 0.0, "{precision:?}");
+        assert_eq!(st.optimizer_steps, 4);
+        assert!(st.nonfinite.is_none());
+        let noise = |w: &[(String, Vec<u8>)]| -> Vec<Vec<u8>> {
+            w.iter()
+                .filter(|(n, _)| n.starts_with("noise."))
+                .map(|(_, b)| b.clone())
+                .collect()
+        };
+        // In fp32 every step moves it (bf16 may round a small step away).
+        if precision == Precision::Fp32 {
+            assert_ne!(noise(&before), noise(&weights(&model)), "the noise head trains");
+        }
     }
 }
 

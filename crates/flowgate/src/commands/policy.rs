@@ -246,6 +246,8 @@ fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
         vs.root() / "noise",
         cfg.num_steps,
         cfg.vlm.text_config.hidden_size,
+        cfg.chunk_size,
+        cfg.max_action_dim,
         &nh,
         &mut rng,
     );

@@ -367,6 +367,7 @@ pub(crate) fn load_csv(path: &Path) -> Result<Vec<Loaded>> {
                 iteration,
                 kind,
                 instrument,
+                precision: None,
                 source,
                 protocol_episodes: None,
                 noise_seed: None,

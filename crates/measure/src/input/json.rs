@@ -183,6 +183,7 @@ fn to_loaded(
         scan: Scan {
             iteration: rec.iteration,
             kind: rec.kind,
+            precision: (!rec.instrument.precision.is_empty()).then_some(rec.instrument.precision),
             instrument: rec.instrument.id,
             source: path.display().to_string(),
             protocol_episodes: Some(rec.protocol.episodes_per_task),

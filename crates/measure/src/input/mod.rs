@@ -47,6 +47,10 @@ pub struct Scan {
     pub iteration: u64,
     pub kind: ScanKind,
     pub instrument: String,
+    /// Precision regime of the forward pass that scored (`instrument.precision` of a scan
+    /// record; none from the CSV).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub precision: Option<String>,
     /// Where it was read from: a file, or a CSV file and its rows.
     pub source: String,
     /// Episodes per task the scan's own protocol asks for (scan records only; for CSV rows it is

@@ -161,6 +161,9 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
     if !opts.notes.is_empty() {
         doc.preamble.push(Block::List(opts.notes.clone()));
     }
+    if let Some(line) = regimes_line(&ds, &opts.arm_order) {
+        doc.preamble.push(Block::Para(line));
+    }
     doc.preamble.push(Block::Para(
         "Every number below is computed by flowgate's instruments from the scan records \
          (`scans/*.json`), logs (`log.jsonl`) and checkpoints of the run directories listed under \
@@ -211,6 +214,37 @@ pub fn build(ds: &Dataset, opts: &ReportOptions, out_dir: &Path) -> Result<(Docu
         .push(movement::section(&ds, &opts.arm_order, out_dir)?);
     doc.sections.push(excluded_section(&computed.collapse));
     Ok((doc, computed))
+}
+
+/// Which precision regime each block of runs (each arm label) was scored in, from the scan
+/// records' instruments, regimes in the order of their first arm; `None` when no scan records
+/// one (CSV input).
+fn regimes_line(ds: &Dataset, order: &[String]) -> Option<String> {
+    let mut by: BTreeMap<&str, std::collections::BTreeSet<(usize, String)>> = BTreeMap::new();
+    for r in &ds.runs {
+        for p in r.scans.iter().filter_map(|s| s.precision.as_deref()) {
+            by.entry(p).or_default().insert(arm_key(order, &r.arm));
+        }
+    }
+    let mut blocks: Vec<(&str, Vec<(usize, String)>)> = by
+        .into_iter()
+        .map(|(p, arms)| (p, arms.into_iter().collect()))
+        .collect();
+    blocks.sort_by(|a, b| a.1.first().cmp(&b.1.first()).then(a.0.cmp(b.0)));
+    let parts: Vec<String> = blocks
+        .iter()
+        .map(|(p, arms)| {
+            let names: Vec<&str> = arms.iter().map(|(_, a)| a.as_str()).collect();
+            format!("`{p}` — {}", names.join(", "))
+        })
+        .collect();
+    (!parts.is_empty()).then(|| {
+        format!(
+            "Precision regime of each block of runs (the forward pass that scored its scans, \
+             from the scan records): {}.",
+            parts.join("; ")
+        )
+    })
 }
 
 /// Successes and episodes of the whole tare `r` is read against (every task of the tare scan).

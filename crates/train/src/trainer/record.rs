@@ -1,7 +1,7 @@
 //! The iteration record: one [`IterationLog`] line of `log.jsonl` per outer iteration, and the
 //! log file's reading and writing on the trainer's side.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::io::Write;
 use std::path::Path;
 
@@ -142,7 +142,9 @@ pub(crate) fn sigma_summary(
     let rows = values.len() / per_row;
     let mut per_slot = vec![0f64; slots];
     let mut sum = 0f64;
-    let mut pairs: BTreeMap<String, usize> = BTreeMap::new();
+    // Counted by bit pattern, then binned once per distinct value (arm R's per-element σ gives
+    // K·C·D values per sample).
+    let mut by_bits: HashMap<u32, usize> = HashMap::new();
     for (r, row) in values.chunks(per_row).enumerate() {
         // The row's mean, exactly its value when σ is constant over its steps.
         let v0 = row[0] as f64;
@@ -150,8 +152,14 @@ pub(crate) fn sigma_summary(
         per_slot[r % slots] += m;
         sum += m;
         for &v in row {
-            *pairs.entry(format!("{v:.2}")).or_insert(0) += 1;
+            *by_bits.entry(v.to_bits()).or_insert(0) += 1;
         }
+    }
+    let mut pairs: BTreeMap<String, usize> = BTreeMap::new();
+    for (bits, c) in by_bits {
+        *pairs
+            .entry(format!("{:.2}", f32::from_bits(bits)))
+            .or_insert(0) += c;
     }
     let steps = (rows / slots.max(1)).max(1) as f64;
     per_slot.iter_mut().for_each(|x| *x /= steps);
