@@ -570,11 +570,18 @@ seeds = [1]
             .collect();
         assert_eq!(pilot.len(), 2);
         for (name, set) in pilot {
-            assert_eq!(set.last().map(String::as_str), Some("precision=fp32-master"), "{name}");
+            assert_eq!(
+                set.last().map(String::as_str),
+                Some("precision=fp32-master"),
+                "{name}"
+            );
         }
         // `paper-fp32` is the same campaign in fp32 without the pilot.
         let f = CampaignFile::preset("paper-fp32").unwrap();
-        assert_eq!((f.iterations, f.scan_every, f.arm_seeds().len()), (200, 20, 12));
+        assert_eq!(
+            (f.iterations, f.scan_every, f.arm_seeds().len()),
+            (200, 20, 12)
+        );
         assert!(f.base.set.iter().all(|s| !s.starts_with("precision")));
         assert_eq!(f.output, std::path::PathBuf::from("runs/paper-fp32"));
         // LIBERO-10's: the paper's pool and protocol through the run defaults, bf16 in place.

@@ -176,10 +176,20 @@ fn campaign_file_errors_name_the_key_before_anything_runs() {
     ));
     assert!(t.contains("F0.15_s2337") && t.contains("to start"), "{t}");
     // The paper's regime with its fp32-master pilot; today's fp32 campaign as `paper-fp32`.
-    assert!(t.contains("F-fp32m_s1337") && t.contains("K-fp32m_s1337"), "{t}");
+    assert!(
+        t.contains("F-fp32m_s1337") && t.contains("K-fp32m_s1337"),
+        "{t}"
+    );
     let t = ok(&flowgate(
         d.path(),
-        &["campaign", "--preset", "paper-fp32", "--plan", "--out", "p32"],
+        &[
+            "campaign",
+            "--preset",
+            "paper-fp32",
+            "--plan",
+            "--out",
+            "p32",
+        ],
     ));
     assert!(t.contains("F0.15_s2337") && !t.contains("fp32m"), "{t}");
 }

@@ -151,7 +151,10 @@ mod tests {
         assert_eq!(expected, 170_848);
         assert_eq!(h.num_params(), expected);
         let stored: i64 = vs.variables().values().map(|t| t.numel() as i64).sum();
-        assert_eq!(stored, expected, "every parameter is a variable of the store");
+        assert_eq!(
+            stored, expected,
+            "every parameter is a variable of the store"
+        );
     }
 
     #[test]
@@ -166,7 +169,10 @@ mod tests {
         let s = h.forward(&prefix);
         assert_eq!(s.size(), vec![5, 4, 3, 2]);
         let (lo, hi) = (s.min().double_value(&[]), s.max().double_value(&[]));
-        assert!(lo >= 0.10 * (1.0 - 1e-6) && hi <= 0.24 * (1.0 + 1e-6), "{lo} {hi}");
+        assert!(
+            lo >= 0.10 * (1.0 - 1e-6) && hi <= 0.24 * (1.0 + 1e-6),
+            "{lo} {hi}"
+        );
         // σ varies over the elements of one row and step (not one σ per row and step).
         let row = s.select(0, 0).select(0, 0);
         assert!(row.max().double_value(&[]) > row.min().double_value(&[]));
@@ -174,7 +180,10 @@ mod tests {
         let out = h
             .mlp
             .forward(&Tensor::cat(
-                &[h.step_embed.select(0, 2).unsqueeze(0), prefix.narrow(0, 1, 1)],
+                &[
+                    h.step_embed.select(0, 2).unsqueeze(0),
+                    prefix.narrow(0, 1, 1),
+                ],
                 1,
             ))
             .double_value(&[0, 3]);

@@ -243,7 +243,12 @@ impl FlowPolicy {
 
     /// The K transitions of these rows (`chain::transitions`: Flow-SDE under per-row levels,
     /// the noise head's per-element std around the Euler mean under arm R).
-    fn transitions(&self, prefix: &Tensor, sigma_rows: Option<&Tensor>, mask: &Mask) -> Transitions {
+    fn transitions(
+        &self,
+        prefix: &Tensor,
+        sigma_rows: Option<&Tensor>,
+        mask: &Mask,
+    ) -> Transitions {
         let k = self.cfg.denoise_steps as i64;
         transitions(&self.steps, &self.noise, k, prefix, sigma_rows, mask)
     }

@@ -447,7 +447,6 @@ fn normal_logp(x: f64, m: f64, s: f64) -> f64 {
 /// a time in f64: mean = x − Δ·v (the Euler step, no Flow-SDE factor), std = the head's σ of
 /// that step and element; the step's log-density sums the H×d executed elements.
 fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
-    use policy::net::VelocityNet;
     let (_vs, p, obs, instr, noise) = setup(mode, 3);
     let step = stoch.map(Tensor::from_slice);
     let s = tch::no_grad(|| {
@@ -476,7 +475,10 @@ fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
                     };
                     let next = mean + std * noise.double_value(&[row, i + 1, c, j]);
                     let got = s.chain.double_value(&[row, i + 1, c, j]);
-                    assert!((got - next).abs() < 1e-4, "step {i} {at:?}: {got} vs {next}");
+                    assert!(
+                        (got - next).abs() < 1e-4,
+                        "step {i} {at:?}: {got} vs {next}"
+                    );
                     assert!((s.sigma.double_value(&[row, i, c, j]) - std).abs() < 1e-7);
                     if stochastic && c < h && j < d {
                         lp += normal_logp(got, mean, std);
@@ -484,7 +486,10 @@ fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
                 }
             }
             let rec = s.step_logprob.double_value(&[row, i]);
-            assert!((rec - lp).abs() < 2e-3 * lp.abs().max(1.0), "step {i}: {rec} vs {lp}");
+            assert!(
+                (rec - lp).abs() < 2e-3 * lp.abs().max(1.0),
+                "step {i}: {rec} vs {lp}"
+            );
         }
     }
 }

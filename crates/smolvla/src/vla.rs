@@ -368,7 +368,14 @@ impl VlaPolicy {
         let mask = self.check("evaluate", obs, chain, sigma, stoch_step)?;
         let (b, k) = (obs.rows(), self.k());
         let cache = self.model.encode_prefix(&self.prepare(obs)?)?;
-        let tr = transitions(&self.steps, &self.noise, k, &cache.pooled, sigma.levels(), &mask);
+        let tr = transitions(
+            &self.steps,
+            &self.noise,
+            k,
+            &cache.pooled,
+            sigma.levels(),
+            &mask,
+        );
         let times: Vec<f32> = (0..k as usize)
             .map(|i| step_time(i, k as usize) as f32)
             .collect();

@@ -367,8 +367,11 @@ impl Collector {
                 trunc[s] = true;
             }
             let done = self.end_episodes(&ran.ended, stats)?;
-            buf.sigma_steps
-                .push(applied_sigma(&sample.sigma, model.policy.cfg.logprob, &stoch));
+            buf.sigma_steps.push(applied_sigma(
+                &sample.sigma,
+                model.policy.cfg.logprob,
+                &stoch,
+            ));
             buf.obs.push(obs);
             buf.chain.push(sample.chain);
             buf.sigma.push(sigma);
@@ -463,7 +466,10 @@ mod tests {
         let joint = applied_sigma(&rows, LogProbMode::Joint, &stoch);
         assert_eq!(joint.size(), vec![2, 3]);
         assert_eq!(vals(joint), [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]);
-        assert_eq!(vals(applied_sigma(&rows, LogProbMode::Single, &stoch)), [0.3, 0.4]);
+        assert_eq!(
+            vals(applied_sigma(&rows, LogProbMode::Single, &stoch)),
+            [0.3, 0.4]
+        );
         let joint = applied_sigma(&elems, LogProbMode::Joint, &stoch);
         assert_eq!(joint.size(), vec![2, 6]);
         let single = applied_sigma(&elems, LogProbMode::Single, &stoch);

@@ -174,7 +174,11 @@ fn first_ratio_is_exactly_one_under_the_learned_noise_head_and_the_head_trains()
     // Arm R: the chains come from the noise head's per-element std around the Euler mean; the
     // update replays them under the same transition, in every precision regime.
     tch::set_num_threads(1);
-    for precision in [Precision::Fp32, Precision::Bf16Inplace, Precision::Fp32Master] {
+    for precision in [
+        Precision::Fp32,
+        Precision::Bf16Inplace,
+        Precision::Fp32Master,
+    ] {
         let model = small_model_in(precision);
         let b = batch_at(&model, 23, Sigma::Learned);
         let (mut a, mut c) = optimizers(&model);
@@ -197,7 +201,11 @@ fn first_ratio_is_exactly_one_under_the_learned_noise_head_and_the_head_trains()
         };
         // In fp32 every step moves it (bf16 may round a small step away).
         if precision == Precision::Fp32 {
-            assert_ne!(noise(&before), noise(&weights(&model)), "the noise head trains");
+            assert_ne!(
+                noise(&before),
+                noise(&weights(&model)),
+                "the noise head trains"
+            );
         }
     }
 }
