@@ -457,6 +457,7 @@ impl Scans {
                     iteration,
                     kind,
                     instrument,
+                    precision: None,
                     source,
                     protocol_episodes: None,
                     noise_seed: None,
