@@ -32,15 +32,15 @@ pub struct BcReport {
 }
 
 /// Flattened training set: one row per (demo, step).
-struct Dataset {
-    obs: Tensor,
-    actions: Tensor,
-    mask: Tensor,
-    task: Tensor,
-    rows: usize,
+pub(crate) struct Dataset {
+    pub(crate) obs: Tensor,
+    pub(crate) actions: Tensor,
+    pub(crate) mask: Tensor,
+    pub(crate) task: Tensor,
+    pub(crate) rows: usize,
 }
 
-fn build_dataset(demos: &DemoSet, chunk: usize, pad: usize) -> Dataset {
+pub(crate) fn build_dataset(demos: &DemoSet, chunk: usize, pad: usize) -> Dataset {
     let (od, ad) = (demos.obs_dim, demos.act_dim);
     let rows = demos.samples();
     let mut obs = Vec::with_capacity(rows * od);
@@ -116,7 +116,7 @@ fn optimizer(model: &PolicyModel, cfg: &BcConfig) -> Result<AdamW> {
     )?)
 }
 
-fn epoch_bar(epochs: usize, progress: bool) -> ProgressBar {
+pub(crate) fn epoch_bar(epochs: usize, progress: bool) -> ProgressBar {
     let bar = if progress {
         ProgressBar::new(epochs as u64)
     } else {

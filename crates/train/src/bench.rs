@@ -19,6 +19,7 @@ use crate::model::PolicyModel;
 use crate::ppo::{self, Batch, UpdateStats};
 use crate::pretrain::resolved_policy;
 use crate::rng;
+use crate::agent::{Cond, ObsRows};
 use crate::rollout::sample_rows;
 use crate::suites::build_suite;
 
@@ -92,7 +93,7 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
     let (mut obs, mut chain, mut lp, mut value, mut sig) = (vec![], vec![], vec![], vec![], vec![]);
     for _ in 0..calls {
         let o = rng::normal_tensor(&mut r, &[slots as i64, pc.obs_dim as i64]);
-        let (s, _) = sample_rows(&model, &o, &instr, &plan, &mut r)?;
+        let (s, _) = sample_rows(&model, &ObsRows::state_instr(&o, &instr), &[], &plan, &mut r)?;
         obs.push(o);
         chain.push(s.chain);
         lp.push(s.logprob);
@@ -104,7 +105,9 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
     let value = Tensor::cat(&value, 0);
     let batch = Batch {
         obs: Tensor::cat(&obs, 0),
-        instr: instr.repeat([calls as i64, 1]),
+        images: None,
+        cond: Cond::instr(&instr.repeat([calls as i64, 1])),
+        cameras: Vec::new(),
         chain: Tensor::cat(&chain, 0),
         sigma: Sigma::cat(&sig)?,
         stoch_step: None,
@@ -308,6 +311,11 @@ fn f64s(t: &Tensor) -> Vec<f64> {
     Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).expect("f64 values")
 }
 
+/// The instruction embeddings of the benchmark's (MLP) batch.
+fn batch_instr(b: &Batch) -> &Tensor {
+    b.cond.instr.as_ref().expect("the benchmark's batch is the MLP's")
+}
+
 pub fn parity_values(s: &Setup) -> Result<ParityValues> {
     let (model, _) = PolicyModel::from_bytes(&s.model_bytes, "bench model", Some(Precision::Fp32))?;
     let b = &s.batch;
@@ -317,7 +325,7 @@ pub fn parity_values(s: &Setup) -> Result<ParityValues> {
     let ev = tch::no_grad(|| {
         model
             .policy
-            .evaluate(&sl(&b.obs), &sl(&b.instr), &sl(&b.chain), &sig, None)
+            .evaluate(&sl(&b.obs), &sl(batch_instr(b)), &sl(&b.chain), &sig, None)
     })?;
     let smp = sample_once(&model, s)?;
     Ok(ParityValues {
@@ -352,7 +360,7 @@ pub fn export(
     };
     let named: Vec<(String, Tensor)> = [
         ("obs", &b.obs),
-        ("instr", &b.instr),
+        ("instr", batch_instr(b)),
         ("chain", &b.chain),
         ("sigma_rows", sigma_rows),
         ("old_logprob", &b.old_logprob),

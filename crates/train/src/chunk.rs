@@ -35,6 +35,16 @@ impl ChunkLayout {
             exec_steps: policy.exec_steps,
         }
     }
+
+    /// The layout of a policy of any class's chunks on an env.
+    pub fn of_geometry(g: &policy::ChainGeometry, act_dim: usize) -> ChunkLayout {
+        ChunkLayout {
+            chunk: g.chunk,
+            pad_dim: g.pad_dim,
+            act_dim,
+            exec_steps: g.exec_steps,
+        }
+    }
 }
 
 /// What executing one chunk did, per row.

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Result, TrainError};
 pub use explore::{ArmConfig, ArmKind};
 pub use policy::optim::Precision;
-use policy::PolicyConfig;
+pub use crate::policy_section::{PolicyKind, PolicySection, SmolvlaPreset, SmolvlaSection};
 
 /// Which benchmark suite, and its options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -251,7 +251,8 @@ pub struct Config {
     /// `fp32`, `bf16-inplace` or `fp32-master` (paper appendix "Precision"; docs/training.md).
     pub precision: Precision,
     pub suite: SuiteConfig,
-    pub policy: PolicyConfig,
+    /// The policy class (`kind`: `mlp` or `smolvla`) and its settings.
+    pub policy: PolicySection,
     pub bc: BcConfig,
     pub scan: ScanConfig,
     pub rollout: RolloutConfig,
@@ -269,7 +270,7 @@ impl Default for Config {
             threads: 1,
             precision: Precision::Fp32,
             suite: SuiteConfig::default(),
-            policy: PolicyConfig::default(),
+            policy: PolicySection::default(),
             bc: BcConfig::default(),
             scan: ScanConfig::default(),
             rollout: RolloutConfig::default(),
@@ -357,6 +358,12 @@ fn deserialize_tree(source: &str, tree: toml::Table) -> Result<Config> {
         let msg = e.into_inner().message().trim().to_string();
         if path.is_empty() || path == "." {
             TrainError::config(source, msg)
+        } else if let Some((key, rest)) = msg
+            .split_once(": ")
+            .filter(|(k, _)| path == "policy" && !k.contains(' '))
+        {
+            // `policy::PolicySection` names the key below `policy` itself.
+            TrainError::config(source, format!("policy.{key}: {rest}"))
         } else {
             TrainError::config(source, format!("{path}: {msg}"))
         }
@@ -499,7 +506,8 @@ impl Config {
         nonzero("run.iterations", self.run.iterations)?;
         nonzero("run.scan_every", self.run.scan_every)?;
         self.teacher.validate()?;
-        let mut pc = self.policy.clone();
+        self.validate_policy_class()?;
+        let mut pc = self.policy.mlp.clone();
         // The suite fills these in; validate the rest with placeholders.
         if pc.obs_dim == 0 {
             pc.obs_dim = 1;
@@ -516,6 +524,36 @@ impl Config {
             other => TrainError::config("policy", other.to_string()),
         })?;
         Ok(())
+    }
+
+    /// `policy.kind` against the keys only one class reads.
+    fn validate_policy_class(&self) -> Result<()> {
+        let p = &self.policy;
+        match p.kind {
+            PolicyKind::Mlp if !p.checkpoint.is_empty() => Err(TrainError::config(
+                "policy.checkpoint",
+                "a LeRobot directory needs policy.kind = \"smolvla\"",
+            )),
+            PolicyKind::Mlp => Ok(()),
+            PolicyKind::Smolvla => {
+                if p.flow != policy::FlowKind::Reflow {
+                    return Err(TrainError::config(
+                        "policy.flow",
+                        "SmolVLA is a ReFlow policy (the ShortCut flow is the MLP's)",
+                    ));
+                }
+                let s = &p.smolvla;
+                if s.lora_rank > 0 && !(s.lora_alpha.is_finite() && s.lora_alpha > 0.0) {
+                    return Err(TrainError::config(
+                        "policy.smolvla.lora_alpha",
+                        format!("must be a positive finite number, got {}", s.lora_alpha),
+                    ));
+                }
+                // The directory itself is read when the policy is made (a campaign's plan
+                // resolves its configurations before the checkpoint need exist).
+                Ok(())
+            }
+        }
     }
 
     /// Samples per outer iteration: slots × steps × accumulation rounds.
@@ -610,6 +648,41 @@ mod tests {
             ("arm.controller.sigma0=5", "arm.controller.sigma0"),
             ("arm.controller.clip_max=3", "arm.controller.clip_max"),
             ("ppo.clip=5", "ppo.clip"),
+        ] {
+            let e = Config::resolve(None, &[set.into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{set}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_policy_class_and_its_keys_resolve_and_bad_ones_are_named() {
+        let c = Config::resolve(
+            None,
+            &[
+                "policy.kind=smolvla".into(),
+                "policy.smolvla.lora_rank=4".into(),
+                "policy.smolvla.train_expert_only=false".into(),
+                "policy.exec_steps=3".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(c.policy.kind, PolicyKind::Smolvla);
+        assert_eq!(c.policy.smolvla.lora_rank, 4);
+        assert_eq!(c.policy.smolvla.train_expert_only, Some(false));
+        assert_eq!(c.policy.exec_steps, 3);
+        assert_eq!(c.policy.smolvla.preset, SmolvlaPreset::Tiny);
+        // config.json round-trips the section.
+        let back: Config = serde_json::from_value(c.to_json()).unwrap();
+        assert_eq!(back, c);
+        assert_eq!(Config::resolve(None, &[]).unwrap().policy.kind, PolicyKind::Mlp);
+        for (set, key) in [
+            ("policy.kind=vla", "policy.kind"),
+            ("policy.checkpoint=some/dir", "policy.checkpoint"),
+            ("policy.smolvla.lora_rnk=3", "lora_rnk"),
+            ("policy.exec_steps=four", "policy.exec_steps"),
+            ("policy.hiden=3", "hiden"),
         ] {
             let e = Config::resolve(None, &[set.into()])
                 .unwrap_err()

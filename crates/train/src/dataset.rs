@@ -158,6 +158,7 @@ impl Dataset {
                 steps: r.len(),
                 obs: self.observations[r.start * od..r.end * od].to_vec(),
                 actions: self.actions[r.start * ad..r.end * ad].to_vec(),
+                images: Vec::new(),
             })
             .collect();
         let n = demos.len();

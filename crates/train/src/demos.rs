@@ -20,6 +20,9 @@ pub struct Demo {
     pub obs: Vec<f32>,
     /// `[steps, act_dim]` row-major, in [-1, 1].
     pub actions: Vec<f32>,
+    /// `[steps, image_bytes]` camera frames at the observations (`SuiteSpec::cameras` in
+    /// order), recorded only for a policy that reads them ([`collect_with_images`]).
+    pub images: Vec<u8>,
 }
 
 #[derive(Debug, Clone)]
@@ -33,6 +36,17 @@ pub struct DemoSet {
 }
 
 impl DemoSet {
+    /// No demonstrations of any task of `spec`.
+    pub fn empty(spec: &envs::SuiteSpec) -> DemoSet {
+        DemoSet {
+            obs_dim: spec.obs_dim,
+            act_dim: spec.act_dim,
+            demos: Vec::new(),
+            attempted: vec![0; spec.tasks.len()],
+            kept: vec![0; spec.tasks.len()],
+        }
+    }
+
     pub fn samples(&self) -> usize {
         self.demos.iter().map(|d| d.steps).sum()
     }
@@ -42,6 +56,18 @@ impl DemoSet {
 /// `3·per_task[k]` episodes. Episode `e` of task `k` has identity (k, e, `seed`); the action noise of
 /// that episode is its own stream, so the set does not depend on how slots are batched.
 pub fn collect(suite: &dyn Suite, per_task: &[usize], noise: f64, seed: u64) -> Result<DemoSet> {
+    collect_with_images(suite, per_task, noise, seed, false)
+}
+
+/// [`collect`], recording each observation's camera frames too when `images` is set (the
+/// episodes and actions are the same either way: rendering reads the state, never changes it).
+pub fn collect_with_images(
+    suite: &dyn Suite,
+    per_task: &[usize],
+    noise: f64,
+    seed: u64,
+    images: bool,
+) -> Result<DemoSet> {
     let spec = suite.spec().clone();
     let (od, ad) = (spec.obs_dim, spec.act_dim);
     let mut demos = Vec::new();
@@ -60,7 +86,7 @@ pub fn collect(suite: &dyn Suite, per_task: &[usize], noise: f64, seed: u64) -> 
         let mut next_index = 0u64;
         while kept[task] < want && (next_index as usize) < max_attempts {
             let wave = (want - kept[task]).min(max_attempts - next_index as usize);
-            let traces = run_wave(suite, task, next_index, wave, noise, seed)?;
+            let traces = run_wave(suite, task, next_index, wave, (noise, seed), images)?;
             next_index += wave as u64;
             attempted[task] += wave;
             for (tr, success) in traces {
@@ -88,8 +114,8 @@ fn run_wave(
     task: usize,
     first: u64,
     wave: usize,
-    noise: f64,
-    seed: u64,
+    (noise, seed): (f64, u64),
+    images: bool,
 ) -> Result<Vec<(Demo, bool)>> {
     let spec = suite.spec();
     let (od, ad) = (spec.obs_dim, spec.act_dim);
@@ -118,11 +144,13 @@ fn run_wave(
             steps: 0,
             obs: Vec::new(),
             actions: Vec::new(),
+            images: Vec::new(),
         });
     }
     let mut active: Vec<usize> = slots;
     let mut success = vec![false; wave];
     let mut obs = vec![0f32; od];
+    let mut frame = vec![0u8; if images { spec.image_bytes() } else { 0 }];
     let mut clean = vec![0f32; wave * ad];
     let mut outs = vec![StepOut::default(); wave];
     while !active.is_empty() {
@@ -133,6 +161,10 @@ fn run_wave(
             env.observe(s, &mut obs)?;
             let tr = &mut traces[s];
             tr.obs.extend_from_slice(&obs);
+            if images {
+                env.observe_images(s, &mut frame)?;
+                tr.images.extend_from_slice(&frame);
+            }
             tr.actions.extend_from_slice(&clean[j * ad..(j + 1) * ad]);
             tr.steps += 1;
             if noise > 0.0 {

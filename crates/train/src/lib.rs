@@ -4,8 +4,10 @@
 //! score weights — [`pretrain`] (demonstrations → [`bc`]), [`rollout`] and [`chunk`] (one sample
 //! per slot and chunk step), [`ppo`], [`scan`], the [`trainer`] loop and its checkpoints — and the
 //! run directory ([`rundir`], its [`lock`]) and stop signals ([`stop`]). It builds on `policy`,
-//! `explore`, `envs`, `ckpt` and `measure` (whose record types it writes) and must not depend on
+//! `smolvla` (the second policy class, [`vla`]; [`agent`] holds either class), `explore`,
+//! `envs`, `ckpt` and `measure` (whose record types it writes) and must not depend on
 //! `campaign` or the CLI. docs/architecture.md has the map, docs/training.md the details.
+pub mod agent;
 pub mod bc;
 pub mod bench;
 pub mod chunk;
@@ -17,6 +19,7 @@ pub mod limits;
 pub mod lock;
 pub mod model;
 pub mod ppo;
+pub mod policy_section;
 pub mod pretrain;
 pub mod rng;
 pub mod rollout;
@@ -26,6 +29,7 @@ pub mod stop;
 pub mod suites;
 pub mod teacher;
 pub mod trainer;
+pub mod vla;
 
 pub use config::Config;
 pub use error::{Result, TrainError};

@@ -47,6 +47,7 @@ pub const SIZE_LIMITS: &[(&str, u64)] = &[
     ("policy.block_rows", 65_536),
     ("policy.shortcut.levels", 16),
     ("policy.shortcut.td_dim", 65_536),
+    ("policy.smolvla.lora_rank", 65_536),
     ("bc.demos_per_task", 1_000_000),
     ("bc.demos_override.*", 1_000_000),
     ("bc.epochs", 1_000_000),

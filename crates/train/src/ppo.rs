@@ -10,9 +10,9 @@ use policy::Sigma;
 use serde::Serialize;
 use tch::{Kind, Tensor};
 
+use crate::agent::{self, Acting, Cond, ObsRows};
 use crate::config::PpoConfig;
 use crate::error::{Result, TrainError};
-use crate::model::PolicyModel;
 
 /// Generalized advantage estimation over one buffer of chunk steps, per slot.
 ///
@@ -93,8 +93,14 @@ pub fn value_loss(
 
 /// Everything the update needs per sample, flattened over the buffer (`S` rows).
 pub struct Batch {
+    /// `[S, obs_dim]` state.
     pub obs: Tensor,
-    pub instr: Tensor,
+    /// `[S, image_bytes]` u8 camera frames, for a policy that reads them.
+    pub images: Option<Tensor>,
+    /// Each row's task conditioning (instruction embeddings or token ids).
+    pub cond: Cond,
+    /// The cameras the frames hold, in order (empty without frames).
+    pub cameras: Vec<envs::CameraSpec>,
     pub chain: Tensor,
     /// σ of every row, as the arm gave it at collection.
     pub sigma: Sigma,
@@ -148,13 +154,13 @@ pub struct UpdateStats {
 /// over micro-batches of `cfg.micro_batch` rows).
 ///
 /// The replay runs in the update's own geometry (each micro-batch, all K steps, as one pass of
-/// `FlowPolicy::evaluate`), not in the sampler's 16-row blocks. The behaviour log-density
+/// `ChunkPolicy::evaluate`), not in the sampler's 16-row blocks. The behaviour log-density
 /// `log π_old` is therefore taken in that geometry too: epoch 0 runs before any optimizer step,
 /// under the weights that collected the buffer, so its forward *is* π_old, and its log-density,
 /// detached, is the ratio's denominator for every epoch. The ratio at the first epoch is
 /// exactly 1 by construction, with no extra forward.
 pub fn update(
-    model: &PolicyModel,
+    model: &dyn Acting,
     actor: &mut AdamW,
     critic: &mut AdamW,
     batch: &Batch,
@@ -188,8 +194,13 @@ pub fn update(
         while start < s {
             let n = mb.min(s - start);
             let rows = Rows { epoch, start, n };
-            let Some(m) = micro_batch(model, batch, &adv, cfg, rows, &mut old_logprob, &mut st)?
-            else {
+            let ctx = Ctx {
+                model,
+                batch,
+                adv: &adv,
+                cfg,
+            };
+            let Some(m) = micro_batch(&ctx, rows, &mut old_logprob, &mut st)? else {
                 break 'epochs;
             };
             sums.add(&m);
@@ -220,6 +231,15 @@ pub fn update(
         critic.zero_grad();
     }
     Ok(st)
+}
+
+/// What every micro-batch of an update reads.
+#[derive(Clone, Copy)]
+struct Ctx<'a> {
+    model: &'a dyn Acting,
+    batch: &'a Batch,
+    adv: &'a Tensor,
+    cfg: &'a PpoConfig,
 }
 
 /// Which rows of which epoch a micro-batch is.
@@ -257,26 +277,31 @@ impl Sums {
 /// `None` when a loss is not finite (then `st.nonfinite` says where and nothing was
 /// back-propagated).
 fn micro_batch(
-    model: &PolicyModel,
-    batch: &Batch,
-    adv: &Tensor,
-    cfg: &PpoConfig,
+    ctx: &Ctx,
     rows: Rows,
     old_logprob: &mut Vec<Tensor>,
     st: &mut UpdateStats,
 ) -> Result<Option<Sums>> {
+    let Ctx {
+        model,
+        batch,
+        adv,
+        cfg,
+    } = *ctx;
     let Rows { epoch, start, n } = rows;
     let s = batch.len();
     let sl = |t: &Tensor| t.narrow(0, start, n);
     let sigma = batch.sigma.narrow(start, n);
     let step = batch.stoch_step.as_ref().map(sl);
-    let ev = model.policy.evaluate(
-        &sl(&batch.obs),
-        &sl(&batch.instr),
-        &sl(&batch.chain),
-        &sigma,
-        step.as_ref(),
-    )?;
+    let rows_obs = ObsRows {
+        state: sl(&batch.obs),
+        images: batch.images.as_ref().map(sl),
+        cond: batch.cond.narrow(start, n),
+    };
+    let obs = agent::observation(&rows_obs, &batch.cameras);
+    let ev = model
+        .chunk()
+        .evaluate(&obs, &sl(&batch.chain), &sigma, step.as_ref())?;
     let micro = (start / cfg.micro_batch as i64) as usize;
     if epoch == 0 {
         let old = ev.logprob.detach();

@@ -12,7 +12,7 @@ use policy::optim::Precision;
 use serde_json::json;
 
 use crate::bc::{self, BcReport};
-use crate::config::Config;
+use crate::config::{Config, PolicyKind};
 use crate::demos;
 use crate::error::{Result, TrainError};
 use crate::lock::{DirLock, RUN_LOCK_FILE};
@@ -31,7 +31,7 @@ pub struct PretrainOutcome {
 
 /// The policy configuration with the suite's dimensions filled in.
 pub fn resolved_policy(cfg: &Config, spec: &envs::SuiteSpec) -> Result<policy::PolicyConfig> {
-    let mut pc = cfg.policy.clone();
+    let mut pc = cfg.policy.mlp.clone();
     for (key, set, want) in [
         ("policy.obs_dim", &mut pc.obs_dim, spec.obs_dim),
         ("policy.act_dim", &mut pc.act_dim, spec.act_dim),
@@ -130,7 +130,15 @@ fn gather_demos(
         spec.name,
         spec.tasks.len()
     ));
-    let d = demos::collect(suite, &budgets, cfg.bc.expert_noise, cfg.bc.demo_seed)?;
+    // SmolVLA reads the cameras: its demonstrations record each observation's frames.
+    let images = cfg.policy.kind == PolicyKind::Smolvla;
+    let d = demos::collect_with_images(
+        suite,
+        &budgets,
+        cfg.bc.expert_noise,
+        cfg.bc.demo_seed,
+        images,
+    )?;
     Ok((d, json!("scripted experts")))
 }
 
@@ -150,25 +158,21 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
             eprintln!("pretrain: {m}");
         }
     };
-    let (demos, source) = gather_demos(cfg, suite.as_ref(), out, progress, &say)?;
-    let mut model = PolicyModel::new(&pc, Precision::Fp32, cfg.seed)?;
-    let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
+    check_demo_source(cfg)?;
+    let (demos, source) = if loads_as_is(cfg) {
+        say("the LeRobot checkpoint as is (bc.epochs = 0): no demonstrations".into());
+        (demos::DemoSet::empty(&spec), json!("policy.checkpoint as is"))
+    } else {
+        gather_demos(cfg, suite.as_ref(), out, progress, &say)?
+    };
     say(format!(
         "behaviour cloning on {} samples from {} demonstrations",
         demos.samples(),
         demos.demos.len()
     ));
-    let report = bc::train(
-        &mut model,
-        &demos,
-        &instructions,
-        &cfg.bc,
-        cfg.seed,
-        progress,
-    )?;
-    let model_bytes = model.to_bytes(&[])?;
+    let (model_bytes, report) = clone_demos(cfg, &pc, &spec, &demos, progress)?;
     let mut resolved = cfg.clone();
-    resolved.policy = pc.clone();
+    resolved.policy.mlp = pc.clone();
     let about = json!({
         "demos": { "source": source, "per_task_kept": demos.kept, "per_task_attempted": demos.attempted, "samples": demos.samples() },
         "bc": report,
@@ -197,6 +201,70 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
         demos_attempted: demos.attempted,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// A SmolVLA from a LeRobot directory with `bc.epochs = 0`: the checkpoint is the pretrained
+/// policy (its tare is taken as is; the paper's LIBERO starting point).
+fn loads_as_is(cfg: &Config) -> bool {
+    cfg.policy.kind == PolicyKind::Smolvla && !cfg.policy.checkpoint.is_empty() && cfg.bc.epochs == 0
+}
+
+/// SmolVLA clones demonstrations with camera frames, which only the scripted experts record.
+fn check_demo_source(cfg: &Config) -> Result<()> {
+    if cfg.policy.kind != PolicyKind::Smolvla {
+        return Ok(());
+    }
+    if loads_as_is(cfg) {
+        return Ok(());
+    }
+    if !cfg.bc.dataset.is_empty() {
+        return Err(TrainError::config(
+            "bc.dataset",
+            "a dataset file holds no camera frames; SmolVLA clones the scripted experts",
+        ));
+    }
+    if cfg.bc.teacher {
+        return Err(TrainError::config(
+            "bc.teacher",
+            "a teacher's rollouts hold no camera frames; SmolVLA clones the scripted experts",
+        ));
+    }
+    Ok(())
+}
+
+/// Behaviour cloning of the configuration's policy class; returns its model file.
+fn clone_demos(
+    cfg: &Config,
+    pc: &policy::PolicyConfig,
+    spec: &envs::SuiteSpec,
+    demos: &demos::DemoSet,
+    progress: bool,
+) -> Result<(Vec<u8>, BcReport)> {
+    match cfg.policy.kind {
+        PolicyKind::Mlp => {
+            let mut model = PolicyModel::new(pc, Precision::Fp32, cfg.seed)?;
+            let instructions: Vec<String> =
+                spec.tasks.iter().map(|t| t.instruction.clone()).collect();
+            let report = bc::train(&mut model, demos, &instructions, &cfg.bc, cfg.seed, progress)?;
+            Ok((model.to_bytes(&[])?, report))
+        }
+        PolicyKind::Smolvla => {
+            let mut model = crate::vla::VlaModel::build(cfg, spec, Precision::Fp32, cfg.seed)?;
+            let report = if loads_as_is(cfg) {
+                BcReport {
+                    demos: 0,
+                    samples: 0,
+                    epochs: 0,
+                    optimizer_steps: 0,
+                    loss: Vec::new(),
+                    seconds: 0.0,
+                }
+            } else {
+                crate::vla::bc::train(&mut model, demos, spec, &cfg.bc, cfg.seed, progress)?
+            };
+            Ok((model.to_bytes(&[])?, report))
+        }
+    }
 }
 
 /// `out` may be new or empty, or hold an interrupted pretrain output; not a complete one, a

@@ -4,7 +4,8 @@
 //! 1. [`Collector::collect`] reads slot i's observation o_t and draws its chain's standard
 //!    normals from the run's rollout stream;
 //! 2. the arm's σ for this step (computed from step t−1, or σ0 at the buffer's first step)
-//!    drives `FlowPolicy::sample`, which returns the chain, its log-density, the critic value and
+//!    drives the policy's `ChunkPolicy::sample` (the MLP's over state and instruction, SmolVLA's
+//!    over state, camera frames and instruction tokens), which returns the chain, its log-density, the critic value and
 //!    the controller features;
 //! 3. the arm observes the features and values and returns σ for step t+1;
 //! 4. the first H actions of the chunk run open loop ([`crate::chunk::execute`], shared with the
@@ -26,9 +27,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
+use crate::agent::{self, Acting, Cond, ObsRows};
 use crate::chunk::{self, ChunkLayout};
 use crate::error::{Result, TrainError};
-use crate::model::PolicyModel;
 use crate::rng;
 
 /// A slot's current episode: its identity and the actions executed since its reset.
@@ -40,8 +41,15 @@ pub struct SlotTrack {
 
 /// One rollout buffer, `[T]` steps of `[N]` slots.
 pub struct BufferData {
+    /// `[N, S]` state of each step.
     pub obs: Vec<Tensor>,
-    pub slot_instr: Tensor,
+    /// `[N, image_bytes]` u8 camera frames of each step (empty for a state-only policy): the
+    /// update replays the chains on exactly what the sampler saw.
+    pub images: Vec<Tensor>,
+    /// Each slot's task conditioning (instruction embeddings or token ids), the same every step.
+    pub slot_cond: Cond,
+    /// The cameras `images` hold, in order.
+    pub cameras: Vec<envs::CameraSpec>,
     pub chain: Vec<Tensor>,
     /// σ of each step's rows as the arm gave it (the update replays the chains under it).
     pub sigma: Vec<Sigma>,
@@ -63,10 +71,12 @@ pub struct BufferData {
 }
 
 impl BufferData {
-    fn with_capacity(steps: usize, slot_instr: Tensor) -> BufferData {
+    fn with_capacity(steps: usize, slot_cond: Cond, cameras: Vec<envs::CameraSpec>) -> BufferData {
         BufferData {
             obs: Vec::with_capacity(steps),
-            slot_instr,
+            images: Vec::with_capacity(steps),
+            slot_cond,
+            cameras,
             chain: Vec::with_capacity(steps),
             sigma: Vec::with_capacity(steps),
             sigma_steps: Vec::with_capacity(steps),
@@ -132,23 +142,15 @@ pub struct Collector {
 /// Draws the noise of `n` chains (and stochastic steps in `single` mode) and samples them at
 /// `sigma`; returns the sample and each row's stochastic step (zeros in `joint` mode).
 pub fn sample_rows(
-    model: &PolicyModel,
-    obs: &Tensor,
-    instr: &Tensor,
+    model: &dyn Acting,
+    rows: &ObsRows,
+    cameras: &[envs::CameraSpec],
     sigma: &Sigma,
     rng: &mut ChaCha8Rng,
 ) -> Result<(Sample, Tensor)> {
-    let c = &model.policy.cfg;
-    let n = obs.size()[0];
-    let noise = rng::normal_tensor(
-        rng,
-        &[
-            n,
-            c.denoise_steps as i64 + 1,
-            c.chunk as i64,
-            c.pad_dim as i64,
-        ],
-    );
+    let c = model.geometry();
+    let n = rows.state.size()[0];
+    let noise = rng::normal_tensor(rng, &c.chain_shape(n));
     let steps: Vec<i64> = match c.logprob {
         LogProbMode::Single => (0..n)
             .map(|_| rng.random_range(0..c.denoise_steps as i64))
@@ -165,7 +167,8 @@ pub fn sample_rows(
         }
     }
     let stoch = (c.logprob == LogProbMode::Single).then_some(&steps);
-    let sample = tch::no_grad(|| model.policy.sample(obs, instr, sigma, &noise, stoch))?;
+    let obs = agent::observation(rows, cameras);
+    let sample = tch::no_grad(|| model.chunk().sample(&obs, sigma, &noise, stoch))?;
     Ok((sample, steps))
 }
 
@@ -283,13 +286,15 @@ impl Collector {
         })
     }
 
-    fn observe_all(&self, od: usize) -> Result<Tensor> {
-        let n = self.slot_tasks.len();
-        let mut buf = vec![0f32; n * od];
-        for s in 0..n {
-            self.env.observe(s, &mut buf[s * od..(s + 1) * od])?;
-        }
-        Ok(Tensor::from_slice(&buf).view([n as i64, od as i64]))
+    /// Every slot's observation (frames only for a policy that reads them).
+    fn observe_all(&self, model: &dyn Acting, slot_cond: &Cond) -> Result<ObsRows> {
+        let slots: Vec<usize> = (0..self.slot_tasks.len()).collect();
+        let (state, images) = agent::observe(self.env.as_ref(), &slots, model.needs_images())?;
+        Ok(ObsRows {
+            state,
+            images,
+            cond: slot_cond.narrow(0, slots.len() as i64),
+        })
     }
 
     /// Collects one rollout buffer of `steps` chunk steps.
@@ -298,8 +303,8 @@ impl Collector {
     #[allow(clippy::too_many_arguments)]
     pub fn collect(
         &mut self,
-        model: &PolicyModel,
-        instr_table: &Tensor,
+        model: &dyn Acting,
+        task_cond: &Cond,
         arm: &mut dyn Arm,
         iteration: u64,
         steps: usize,
@@ -310,18 +315,24 @@ impl Collector {
         let spec = self.env.spec().clone();
         let n = self.slot_tasks.len();
         let idx: Vec<i64> = self.slot_tasks.iter().map(|&t| t as i64).collect();
-        let slot_instr = instr_table.index_select(0, &Tensor::from_slice(&idx));
+        let slot_cond = task_cond.select(&Tensor::from_slice(&idx));
         if stats.per_task_finished.is_empty() {
             stats.per_task_finished = vec![0; spec.tasks.len()];
             stats.per_task_successes = vec![0; spec.tasks.len()];
         }
-        let layout = ChunkLayout::of(&model.policy.cfg, spec.act_dim);
-        let mut buf = BufferData::with_capacity(steps, slot_instr.shallow_clone());
+        let geometry = model.geometry();
+        let layout = ChunkLayout::of_geometry(&geometry, spec.act_dim);
+        let cameras = if model.needs_images() {
+            spec.cameras.clone()
+        } else {
+            Vec::new()
+        };
+        let mut buf = BufferData::with_capacity(steps, slot_cond.narrow(0, n as i64), cameras);
         let mut sigma = arm.begin_buffer(iteration, n);
         let slots: Vec<usize> = (0..n).collect();
         for _t in 0..steps {
-            let obs = self.observe_all(spec.obs_dim)?;
-            let (sample, stoch) = sample_rows(model, &obs, &slot_instr, &sigma, &mut self.rng)?;
+            let obs = self.observe_all(model, &slot_cond)?;
+            let (sample, stoch) = sample_rows(model, &obs, &spec.cameras, &sigma, &mut self.rng)?;
             let next_sigma = arm
                 .observe(StepView {
                     features: &sample.features,
@@ -331,8 +342,7 @@ impl Collector {
                     op: "arm",
                     reason: e.to_string(),
                 })?;
-            let action =
-                Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action");
+            let action = model.actions(&sample)?;
             let tracks = &mut self.tracks;
             let ran = chunk::execute(self.env.as_mut(), &slots, &action, layout, |s, a| {
                 tracks[s].actions.extend_from_slice(a)
@@ -347,7 +357,7 @@ impl Collector {
             // (not when a worker died, nor at the env's own terminal state).
             let truncated = time_limit_truncations(&ran.ended);
             if truncation_compensation && !truncated.is_empty() {
-                let fv = self.final_values(model, &slot_instr, &sigma, &truncated, spec.obs_dim)?;
+                let fv = self.final_values(model, &slot_cond, &sigma, &truncated)?;
                 compensate_truncations(&mut reward, &truncated, &fv, gamma);
             }
             let mut trunc = vec![false; n];
@@ -356,8 +366,9 @@ impl Collector {
             }
             let done = self.end_episodes(&ran.ended, stats)?;
             buf.sigma_steps
-                .push(applied_sigma(&sample, model.policy.cfg.logprob, &stoch));
-            buf.obs.push(obs);
+                .push(applied_sigma(&sample, geometry.logprob, &stoch));
+            buf.obs.push(obs.state);
+            buf.images.extend(obs.images);
             buf.chain.push(sample.chain);
             buf.sigma.push(sigma);
             buf.stoch_step.push(stoch);
@@ -370,8 +381,8 @@ impl Collector {
             sigma = next_sigma;
         }
         // Bootstrap: V at the observation after the last step.
-        let obs = self.observe_all(spec.obs_dim)?;
-        let (last, _) = sample_rows(model, &obs, &slot_instr, &sigma, &mut self.rng)?;
+        let obs = self.observe_all(model, &slot_cond)?;
+        let (last, _) = sample_rows(model, &obs, &spec.cameras, &sigma, &mut self.rng)?;
         buf.last_values = Vec::<f32>::try_from(&last.value).expect("f32 values");
         Ok(buf)
     }
@@ -380,19 +391,18 @@ impl Collector {
     /// their σ from the rollout stream.
     fn final_values(
         &mut self,
-        model: &PolicyModel,
-        slot_instr: &Tensor,
+        model: &dyn Acting,
+        slot_cond: &Cond,
         sigma: &Sigma,
         truncated: &[usize],
-        od: usize,
     ) -> Result<Vec<f32>> {
         let rows = Tensor::from_slice(&truncated.iter().map(|&s| s as i64).collect::<Vec<_>>());
-        let final_obs = self.observe_all(od)?.index_select(0, &rows);
-        let sub_instr = slot_instr.index_select(0, &rows);
+        let final_obs = self.observe_all(model, slot_cond)?.select(&rows);
+        let cameras = self.env.spec().cameras.clone();
         let (fs, _) = sample_rows(
             model,
             &final_obs,
-            &sub_instr,
+            &cameras,
             &sigma.rows(&rows),
             &mut self.rng,
         )?;

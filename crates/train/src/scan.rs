@@ -25,9 +25,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
+use crate::agent::{self, Acting, Agent, Cond, ObsRows};
 use crate::chunk::{self, ChunkLayout};
 use crate::error::{Result, TrainError};
-use crate::model::PolicyModel;
 use crate::rng;
 
 /// Everything a scan needs besides the suite.
@@ -153,21 +153,12 @@ impl Drop for ThreadGuard {
     }
 }
 
-/// Reads the model file once before starting workers, and checks it fits the suite.
-fn check_model(req: &ScanRequest, spec: &envs::SuiteSpec) -> Result<policy::PolicyConfig> {
-    let (probe, _) =
-        PolicyModel::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
-    let pcfg = probe.policy.cfg.clone();
-    if pcfg.obs_dim != spec.obs_dim || pcfg.act_dim != spec.act_dim {
-        return Err(TrainError::File {
-            path: req.model_label.into(),
-            reason: format!(
-                "policy is for obs {} / act {}, suite {} has {} / {}",
-                pcfg.obs_dim, pcfg.act_dim, spec.name, spec.obs_dim, spec.act_dim
-            ),
-        });
-    }
-    Ok(pcfg)
+/// Reads the model file once before starting workers, and checks it fits the suite; returns
+/// its sampler's row block.
+fn check_model(req: &ScanRequest, spec: &envs::SuiteSpec) -> Result<usize> {
+    let (probe, _) = Agent::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
+    probe.check_suite(spec, req.model_label)?;
+    Ok(probe.block_rows())
 }
 
 /// Every task's outcomes, in episode order; an episode never run is an error.
@@ -214,7 +205,7 @@ pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
             ),
         ));
     }
-    let pcfg = check_model(req, &spec)?;
+    let block_rows = check_model(req, &spec)?;
     let per_task_lanes = req.envs.div_ceil(tasks).max(1);
     let lanes_total = per_task_lanes * tasks;
     let workers = req.threads.clamp(1, lanes_total);
@@ -266,7 +257,7 @@ pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
         iteration: req.iteration,
         suite: spec.name.clone(),
         protocol: req.protocol.clone(),
-        instrument: instrument(&req.instrument, req.precision, pcfg.block_rows, req.threads),
+        instrument: instrument(&req.instrument, req.precision, block_rows, req.threads),
         weights_sha256: req.weights_sha256.clone(),
         seconds: start.elapsed().as_secs_f64(),
         tasks: out_tasks,
@@ -276,25 +267,22 @@ pub fn scan(suite: &dyn Suite, req: &ScanRequest) -> Result<ScanRecord> {
 /// Samples one chunk for each lane of `active` at σ_eval, each lane's noise (and stochastic
 /// step) drawn from its episode's own stream; returns the flat `[B, C, D]` actions.
 fn sample_lanes(
-    p: &policy::FlowPolicy,
-    instr_table: &Tensor,
+    p: &Agent,
+    task_cond: &Cond,
     env: &dyn envs::VecEnv,
     lanes: &mut [Lane],
     active: &[usize],
     sigma_eval: f64,
 ) -> Result<Vec<f32>> {
-    let c = &p.cfg;
-    let (k, ch, pd, od) = (c.denoise_steps, c.chunk, c.pad_dim, c.obs_dim);
+    let c = p.geometry();
+    let (k, ch, pd) = (c.denoise_steps, c.chunk, c.pad_dim);
     let per_noise = (k + 1) * ch * pd;
     let n = active.len();
-    let mut obs = vec![0f32; od];
-    let mut obs_rows = Vec::with_capacity(n * od);
     let mut noise = Vec::with_capacity(n * per_noise);
     let mut steps = Vec::with_capacity(n);
     let mut tasks_idx = Vec::with_capacity(n);
+    let (state, images) = agent::observe(env, active, p.needs_images())?;
     for &l in active {
-        env.observe(l, &mut obs)?;
-        obs_rows.extend_from_slice(&obs);
         let rng = &mut lanes[l].episode.as_mut().expect("active").rng;
         noise.extend(rng::normals(rng, per_noise));
         if c.logprob == LogProbMode::Single {
@@ -302,17 +290,24 @@ fn sample_lanes(
         }
         tasks_idx.push(lanes[l].task as i64);
     }
-    let obs_t = Tensor::from_slice(&obs_rows).view([n as i64, od as i64]);
     let noise_t = Tensor::from_slice(&noise).view([n as i64, (k + 1) as i64, ch as i64, pd as i64]);
-    let instr = instr_table.index_select(0, &Tensor::from_slice(&tasks_idx));
+    let rows = ObsRows {
+        state,
+        images,
+        cond: task_cond.select(&Tensor::from_slice(&tasks_idx)),
+    };
+    let obs = agent::observation(&rows, &env.spec().cameras);
     let sigma = Sigma::PerRow(Tensor::full(
         [n as i64],
         sigma_eval,
         (Kind::Float, tch::Device::Cpu),
     ));
     let step_t = (!steps.is_empty()).then(|| Tensor::from_slice(&steps));
-    let sample = tch::no_grad(|| p.sample(&obs_t, &instr, &sigma, &noise_t, step_t.as_ref()))?;
-    Ok(Vec::<f32>::try_from(sample.action().contiguous().view([-1])).expect("f32 action"))
+    let sample = tch::no_grad(|| {
+        p.chunk()
+            .sample(&obs, &sigma, &noise_t, step_t.as_ref())
+    })?;
+    p.actions(&sample)
 }
 
 /// Gives `lane` (env slot `slot`) the next unclaimed episode of its task and resets the slot to
@@ -355,13 +350,9 @@ fn run_worker(
     results: &Mutex<Vec<Vec<Option<EpisodeOutcome>>>>,
     bar: &ProgressBar,
 ) -> Result<()> {
-    let (model, _) =
-        PolicyModel::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
-    let p = &model.policy;
-    let c = p.cfg.clone();
-    let layout = ChunkLayout::of(&c, spec.act_dim);
-    let instructions: Vec<String> = spec.tasks.iter().map(|t| t.instruction.clone()).collect();
-    let instr_table = p.encode_instructions(&instructions);
+    let (model, _) = Agent::from_bytes(req.model_bytes, req.model_label, Some(req.precision))?;
+    let layout = ChunkLayout::of_geometry(&model.geometry(), spec.act_dim);
+    let task_cond = model.conditioning(spec)?;
     let mut env = suite.make(lane_tasks)?;
     let mut lanes: Vec<Lane> = lane_tasks
         .iter()
@@ -382,8 +373,8 @@ fn run_worker(
             break;
         }
         let action = sample_lanes(
-            p,
-            &instr_table,
+            &model,
+            &task_cond,
             env.as_ref(),
             &mut lanes,
             &active,

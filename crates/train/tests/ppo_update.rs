@@ -10,6 +10,7 @@ use train::config::PpoConfig;
 use train::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
 use train::ppo::{update, Batch};
 use train::rng;
+use train::agent::{Cond, ObsRows};
 use train::rollout::sample_rows;
 
 fn small_model() -> PolicyModel {
@@ -37,11 +38,13 @@ fn batch(model: &PolicyModel, rows: i64) -> Batch {
         .policy
         .encode_instructions(&vec!["push the block".to_string(); rows as usize]);
     let plan = Sigma::constant(0.25, rows as usize);
-    let (s, _) = sample_rows(model, &obs, &instr, &plan, &mut r).unwrap();
+    let (s, _) = sample_rows(model, &ObsRows::state_instr(&obs, &instr), &[], &plan, &mut r).unwrap();
     let adv = rng::normal_tensor(&mut r, &[rows]);
     Batch {
         obs,
-        instr,
+        images: None,
+        cond: Cond::instr(&instr),
+        cameras: Vec::new(),
         returns: &s.value + &adv,
         chain: s.chain,
         sigma: plan,

@@ -7,6 +7,7 @@ use envs::{BuiltinConfig, BuiltinSuite, StepOut, Suite};
 use policy::optim::Precision;
 use policy::Sigma;
 use tch::Tensor;
+use train::agent::{Cond, ObsRows};
 use train::model::PolicyModel;
 use train::rng;
 use train::rollout::{sample_rows, Collector, EpisodeStats};
@@ -94,7 +95,7 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
     let buf = on
         .collect(
             &model,
-            &table,
+            &Cond::instr(&table),
             &mut explore::Fixed::new(SIGMA),
             0,
             t1 + 2,
@@ -113,7 +114,7 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
     let early = reference
         .collect(
             &model,
-            &table,
+            &Cond::instr(&table),
             &mut explore::Fixed::new(SIGMA),
             0,
             t1,
@@ -140,7 +141,7 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
     let idx: Vec<i64> = (0..n as i64).collect();
     let instr = table.index_select(0, &Tensor::from_slice(&idx));
     let obs = observe_all(&reference, od);
-    let (sample, _) = sample_rows(&model, &obs, &instr, &plan, &mut r).unwrap();
+    let (sample, _) = sample_rows(&model, &ObsRows::state_instr(&obs, &instr), &[], &plan, &mut r).unwrap();
     assert_eq!(rng::state_of(&r), rng::state_of(&reference.rng));
     let action = Vec::<f32>::try_from(sample.action().contiguous().view([-1])).unwrap();
     let mut raw = vec![0f32; n];
@@ -173,8 +174,8 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
     let final_obs = observe_all(&reference, od).index_select(0, &rows);
     let (fs, _) = sample_rows(
         &model,
-        &final_obs,
-        &instr.index_select(0, &rows),
+        &ObsRows::state_instr(&final_obs, &instr.index_select(0, &rows)),
+        &[],
         &Sigma::constant(SIGMA as f32, truncated.len()),
         &mut r,
     )

@@ -1,5 +1,6 @@
-//! `flowgate policy info | sample`: what a policy class holds (parameters by group, trainable
-//! and frozen), and one loaded LeRobot SmolVLA run on given inputs (docs/smolvla.md).
+//! `flowgate policy info | sample | export`: what a policy class holds (parameters by group,
+//! trainable and frozen), one loaded LeRobot SmolVLA run on given inputs, and a fine-tuned
+//! SmolVLA written back as a LeRobot directory (docs/smolvla.md).
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -25,6 +26,22 @@ pub enum PolicyCommand {
     /// Run a LeRobot SmolVLA directory on given inputs: preprocessed inputs, intermediates and
     /// the chunk out (tensor names in docs/smolvla.md)
     Sample(SampleArgs),
+    /// Write a SmolVLA checkpoint of a run as a LeRobot directory, LoRA adapters merged into
+    /// the projections (docs/smolvla.md, "In the trainer")
+    Export(ExportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// A checkpoint directory (`RUN/ckpt/iter_NNNNNN`) or an exported model file
+    #[arg(long, value_name = "DIR|FILE")]
+    pub ckpt: PathBuf,
+    /// The LeRobot directory to write (must not hold a model.safetensors)
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// The run's configuration (its suite gives a preset model's camera and state features)
+    #[command(flatten)]
+    pub config: ConfigArgs,
 }
 
 #[derive(Debug, Args)]
@@ -66,7 +83,30 @@ pub fn run(c: PolicyCommand) -> Result<()> {
     match c {
         PolicyCommand::Info(a) => info(a),
         PolicyCommand::Sample(a) => sample(a),
+        PolicyCommand::Export(a) => export(a),
     }
+}
+
+fn export(a: ExportArgs) -> Result<()> {
+    let m = ckpt::open_model(&a.ckpt)?;
+    let bytes =
+        std::fs::read(&m.model_file).with_context(|| format!("reading {}", m.model_file.display()))?;
+    let label = m.model_file.display().to_string();
+    let (agent, _) = train::agent::Agent::from_bytes(&bytes, &label, None)?;
+    let train::agent::Agent::Vla(model) = agent else {
+        bail!("{label}: an MLP policy (policy.kind = \"mlp\") has no LeRobot form");
+    };
+    let cfg = a.config.resolve()?;
+    let suite = train::suites::build_suite(&cfg.suite)?;
+    let files = train::vla::export::export_lerobot(&model, suite.spec(), &a.out)?;
+    println!("wrote {} ({})", a.out.display(), files.join(", "));
+    if matches!(model.origin, train::vla::Origin::Preset { .. }) {
+        println!(
+            "note: a preset model has no LeRobot processors or tokenizer; the directory holds \
+             its weights and config only"
+        );
+    }
+    Ok(())
 }
 
 /// One group of a parameter table.

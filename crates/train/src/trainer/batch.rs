@@ -4,6 +4,7 @@
 use policy::{LogProbMode, Sigma};
 use tch::Tensor;
 
+use crate::agent::Cond;
 use crate::config::PpoConfig;
 use crate::error::Result;
 use crate::ppo::{self, Batch};
@@ -31,20 +32,22 @@ pub fn gae_batch(buffers: &[BufferData], cfg: &PpoConfig, mode: LogProbMode) -> 
         ret_all.extend(ret.into_iter().flatten());
     }
     let steps = buffers[0].obs.len() as i64;
-    let instr = Tensor::cat(
+    let cond = Cond::cat(
         &buffers
             .iter()
-            .map(|b| b.slot_instr.repeat([steps, 1]))
+            .map(|b| b.slot_cond.repeat(steps))
             .collect::<Vec<_>>(),
-        0,
     );
+    let images = (!buffers[0].images.is_empty()).then(|| cat(buffers, |b| &b.images));
     let sigma: Vec<Sigma> = buffers
         .iter()
         .flat_map(|b| b.sigma.iter().cloned())
         .collect();
     Ok(Batch {
         obs: cat(buffers, |b| &b.obs),
-        instr,
+        images,
+        cond,
+        cameras: buffers[0].cameras.clone(),
         chain: cat(buffers, |b| &b.chain),
         sigma: Sigma::cat(&sigma)?,
         stoch_step: (mode == LogProbMode::Single).then(|| cat(buffers, |b| &b.stoch_step)),

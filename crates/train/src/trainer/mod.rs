@@ -30,8 +30,7 @@ use std::time::Instant;
 use explore::UpdateView;
 use measure::log::{IterationLog, PhaseSeconds};
 use measure::scan::ScanRecord;
-use tch::Tensor;
-
+use crate::agent::{Acting, Cond};
 use crate::config::Config;
 use crate::error::{Result, TrainError};
 use crate::lock::DirLock;
@@ -51,8 +50,8 @@ pub struct Trainer {
     stop: StopSignal,
     suite: Box<dyn envs::Suite>,
     state: state::TrainState,
-    /// The frozen instruction embedding of every task.
-    instr_table: Tensor,
+    /// Every task's conditioning: the MLP's frozen instruction embeddings or SmolVLA's tokens.
+    task_cond: Cond,
     progress: bool,
 }
 
@@ -118,7 +117,7 @@ impl Trainer {
         let (buffers, episodes) = self.collect(it)?;
         let rollout = clock.lap();
         // 2. GAE per buffer (advantages and returns), flattened into one update batch.
-        let mode = self.state.model.policy.cfg.logprob;
+        let mode = self.state.model.geometry().logprob;
         let batch = batch::gae_batch(&buffers, &self.cfg.ppo, mode)?;
         // 3. The arm's own update (arm K: its novelty predictor and value ensemble).
         let features = batch::features(&buffers);
@@ -176,7 +175,7 @@ impl Trainer {
             .map(|_| {
                 s.collector.collect(
                     &s.model,
-                    &self.instr_table,
+                    &self.task_cond,
                     s.arm.as_mut(),
                     it,
                     r.steps,

@@ -13,7 +13,7 @@ use super::Trainer;
 use crate::config::Config;
 use crate::error::{Result, TrainError};
 use crate::lock::{DirLock, RUN_LOCK_FILE};
-use crate::model::PolicyModel;
+use crate::agent::Agent;
 use crate::pretrain::resolved_policy;
 use crate::rundir::{self, PretrainedRef, RunInfo, RunKind};
 use crate::scan::code_version;
@@ -53,12 +53,33 @@ fn starting_model(
     mut cfg: Config,
     pre: &Pretrained,
     spec: &envs::SuiteSpec,
-) -> Result<(Config, PolicyModel)> {
-    let (mut model, _) = PolicyModel::from_bytes(&pre.bytes, &pre.label, Some(cfg.precision))?;
-    model.policy.cfg.logprob = cfg.policy.logprob;
-    model.policy.cfg.block_rows = cfg.policy.block_rows;
-    check_architecture(&cfg, &model.policy.cfg, spec)?;
-    cfg.policy = model.policy.cfg.clone();
+) -> Result<(Config, Agent)> {
+    let (mut model, _) = Agent::from_bytes(&pre.bytes, &pre.label, Some(cfg.precision))?;
+    if model.kind() != cfg.policy.kind {
+        return Err(TrainError::config(
+            "policy.kind",
+            format!(
+                "the run says {:?} but the pretrained checkpoint {} is a {:?} policy",
+                cfg.policy.kind.as_str(),
+                pre.label,
+                model.kind().as_str()
+            ),
+        ));
+    }
+    model.set_sampler(cfg.policy.logprob, cfg.policy.block_rows);
+    match &model {
+        Agent::Mlp(m) => {
+            check_architecture(&cfg, &m.policy.cfg, spec)?;
+            cfg.policy.mlp = m.policy.cfg.clone();
+        }
+        Agent::Vla(m) => {
+            m.check_suite(spec).map_err(|r| TrainError::File {
+                path: pre.label.clone().into(),
+                reason: r,
+            })?;
+            crate::vla::check_run_settings(&cfg, &m.policy.cfg)?;
+        }
+    }
     Ok((cfg, model))
 }
 
@@ -125,7 +146,7 @@ impl Trainer {
         crate::limits::check_memory(&cfg, &spec, crate::limits::Use::Train)?;
         let (cfg, model) = starting_model(cfg, &pre, &spec)?;
         let state = TrainState::fresh(&cfg, suite.as_ref(), model)?;
-        let trainer = Self::assemble(cfg, run, lock, suite, state, progress);
+        let trainer = Self::assemble(cfg, run, lock, suite, state, progress)?;
         let cfg = &trainer.cfg;
         let info = RunInfo {
             kind: RunKind::Train,
@@ -139,13 +160,19 @@ impl Trainer {
                 "suite": { "name": spec.name, "tasks": spec.tasks },
                 "slot_tasks": trainer.state.collector.slot_tasks,
                 "samples_per_iteration": cfg.samples_per_iteration(spec.tasks.len()),
-                "noise_head_params": trainer.state.model.policy.noise_head_params(),
+                "noise_head_params": trainer.state.model.noise_head_params(),
                 "logprob": cfg.policy.logprob,
             })
             .as_object()
             .cloned()
             .unwrap_or_default(),
         };
+        let mut info = info;
+        if let Agent::Vla(m) = &trainer.state.model {
+            // What trains, by group (the actor's expert/lora/vlm/noise, the critic's value).
+            info.about.insert("policy_kind".into(), "smolvla".into());
+            info.about.insert("trainable".into(), m.group_sizes());
+        }
         rundir::write_info(run, &info)?;
         trainer.begin(&pre)?;
         Ok(trainer)
@@ -174,7 +201,7 @@ impl Trainer {
         };
         let c = ckpt::read_checkpoint(&dir)?;
         let label = dir.join(ckpt::MODEL_FILE).display().to_string();
-        let (model, extra) = PolicyModel::from_bytes(c.model()?, &label, Some(cfg.precision))?;
+        let (model, extra) = Agent::from_bytes(c.model()?, &label, Some(cfg.precision))?;
         let file = dir.join(ckpt::TRAIN_STATE_FILE).display().to_string();
         let (tensors, _) = weights::deserialize(c.file(ckpt::TRAIN_STATE_FILE)?, &file)?;
         let saved = Saved {
@@ -184,7 +211,7 @@ impl Trainer {
         };
         let suite = build_suite(&cfg.suite)?;
         let state = TrainState::from_tensors(&cfg, suite.as_ref(), model, &saved)?;
-        let t = Self::assemble(cfg, run, lock, suite, state, progress);
+        let t = Self::assemble(cfg, run, lock, suite, state, progress)?;
         record::truncate(run, t.state.iteration)?;
         Ok(t)
     }
@@ -216,7 +243,7 @@ impl Trainer {
         let spec = suite.spec().clone();
         let (cfg, model) = starting_model(info.config.clone(), &pre, &spec)?;
         let state = TrainState::fresh(&cfg, suite.as_ref(), model)?;
-        let t = Self::assemble(cfg, run, lock, suite, state, progress);
+        let t = Self::assemble(cfg, run, lock, suite, state, progress)?;
         record::truncate(run, 0)?;
         t.begin(&pre)?;
         Ok(t)
@@ -229,23 +256,17 @@ impl Trainer {
         suite: Box<dyn envs::Suite>,
         state: TrainState,
         progress: bool,
-    ) -> Trainer {
-        let instructions: Vec<String> = suite
-            .spec()
-            .tasks
-            .iter()
-            .map(|t| t.instruction.clone())
-            .collect();
-        let instr_table = state.model.policy.encode_instructions(&instructions);
-        Trainer {
+    ) -> Result<Trainer> {
+        let task_cond = state.model.conditioning(suite.spec())?;
+        Ok(Trainer {
             cfg,
             run: run.to_path_buf(),
             _lock: lock,
             stop: StopSignal::never(),
             suite,
             state,
-            instr_table,
+            task_cond,
             progress,
-        }
+        })
     }
 }

@@ -71,7 +71,7 @@ impl Trainer {
         let inst = scan::instrument(
             &self.cfg.scan.instrument,
             self.cfg.precision,
-            self.cfg.policy.block_rows,
+            self.state.model.block_rows(),
             self.cfg.scan.threads,
         );
         if let Some(dir) = &pre.run_dir {

@@ -19,7 +19,7 @@ use tch::Tensor;
 
 use crate::config::Config;
 use crate::error::{Result, TrainError};
-use crate::model::PolicyModel;
+use crate::agent::{Acting, Agent};
 use crate::rng;
 use crate::rollout::{Collector, SlotTrack};
 use crate::scan::code_version;
@@ -29,7 +29,7 @@ const STATE_FORMAT: &str = "flowgate.train_state/1";
 
 /// Everything that changes as a run trains.
 pub struct TrainState {
-    pub model: PolicyModel,
+    pub model: Agent,
     pub actor: AdamW,
     pub critic: AdamW,
     pub arm: Box<dyn Arm>,
@@ -63,13 +63,13 @@ fn training_episode_seed(seed: u64) -> u64 {
 
 /// The optimizers and the arm of a run, as at iteration 0. Training runs its forwards and
 /// backwards at `threads` intra-op threads from here on (fixed, so that a run is reproducible).
-fn learners(cfg: &Config, model: &PolicyModel) -> Result<(AdamW, AdamW, Box<dyn Arm>)> {
+fn learners(cfg: &Config, model: &Agent) -> Result<(AdamW, AdamW, Box<dyn Arm>)> {
     tch::set_num_threads(cfg.threads as i32);
     let (actor, critic) = model.optimizers(&cfg.ppo, cfg.precision)?;
     let arm = cfg
         .arm
         .build(
-            model.policy.net.feature_dim(),
+            model.geometry().feature_dim,
             &cfg.policy.value_hidden,
             cfg.seed,
         )
@@ -83,7 +83,7 @@ fn i64s(v: &[i64]) -> Tensor {
 
 impl TrainState {
     /// A run's state at iteration 0: every slot starts its first training episode.
-    pub fn fresh(cfg: &Config, suite: &dyn Suite, model: PolicyModel) -> Result<TrainState> {
+    pub fn fresh(cfg: &Config, suite: &dyn Suite, model: Agent) -> Result<TrainState> {
         let (actor, critic, arm) = learners(cfg, &model)?;
         let collector = Collector::new(
             suite,
@@ -150,7 +150,7 @@ impl TrainState {
     pub fn from_tensors(
         cfg: &Config,
         suite: &dyn Suite,
-        model: PolicyModel,
+        model: Agent,
         saved: &Saved,
     ) -> Result<TrainState> {
         let (mut actor, mut critic, mut arm) = learners(cfg, &model)?;
@@ -241,7 +241,7 @@ impl TrainState {
             &[(ckpt::MODEL_FILE, model), (ckpt::TRAIN_STATE_FILE, state)],
             &ckpt::CheckpointMeta {
                 iteration: self.iteration,
-                precision: self.model.precision.as_str().into(),
+                precision: self.model.precision().as_str().into(),
                 code_version: code_version(),
                 extra: serde_json::json!({
                     "arm": self.arm.kind().as_str(),

@@ -1,0 +1,250 @@
+//! SmolVLA (the `tiny` preset) through the whole trainer on the built-in suite with its two
+//! camera frames (32×32): `pretrain` (demonstrations with frames → behaviour cloning → the tare
+//! scan), `train` (collect → GAE → PPO → record → checkpoint/scan) with the first epoch's ratio
+//! exactly 1, and a run stopped after iteration 1 and resumed ending bit-identical to the run
+//! done in one go.
+
+use std::path::Path;
+use std::time::Instant;
+
+use train::agent::Agent;
+use train::config::PolicyKind;
+use train::trainer::Trainer;
+use train::Config;
+
+fn cfg(extra: &[&str]) -> Config {
+    let sets: Vec<String> = [
+        "policy.kind=smolvla",
+        "policy.smolvla.preset=tiny",
+        "policy.block_rows=4",
+        "policy.value_hidden=[32, 16]",
+        "suite.builtin.image_size=[32, 32]",
+        "bc.demos_per_task=1",
+        "bc.epochs=1",
+        "bc.batch_size=256",
+        "scan.episodes_per_task=1",
+        "scan.envs=8",
+        "scan.threads=2",
+        "rollout.slots_per_task=1",
+        "rollout.steps=2",
+        "rollout.accumulation=1",
+        "ppo.epochs=2",
+        "ppo.micro_batch=16",
+        "run.iterations=2",
+        "run.scan_every=2",
+        "run.checkpoint_every=1",
+    ]
+    .iter()
+    .chain(extra)
+    .map(|s| s.to_string())
+    .collect();
+    Config::resolve(None, &sets).unwrap()
+}
+
+fn read(run: &Path, rel: &str) -> Vec<u8> {
+    std::fs::read(run.join(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
+}
+
+fn log_lines(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("seconds");
+            v
+        })
+        .collect()
+}
+
+fn scan_outcomes(run: &Path, it: u64) -> serde_json::Value {
+    let rec = train::rundir::read_scan(&train::rundir::scan_path(run, it)).unwrap();
+    serde_json::to_value(&rec.tasks).unwrap()
+}
+
+#[test]
+fn tiny_smolvla_pretrains_scans_trains_and_resumes_bit_exactly() {
+    let start = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = cfg(&[]);
+    let pre = dir.path().join("bc");
+    let out = train::pretrain::pretrain(&cfg, &pre, false).unwrap();
+    let bc_done = start.elapsed().as_secs_f64();
+    assert!(out.bc.samples > 0 && out.bc.loss.iter().all(|l| l.is_finite()));
+    assert_eq!(out.bc.optimizer_steps as usize, out.bc.samples.div_ceil(256));
+
+    // The tare: a canonical scan of the tiny SmolVLA, every task with its episode.
+    let tare = &out.tare;
+    assert_eq!(tare.tasks.len(), 8);
+    assert!(tare.tasks.iter().all(|t| t.episodes == 1 && t.outcomes.len() == 1));
+    assert_eq!(tare.instrument.block_rows, 4);
+    assert_eq!(scan_outcomes(&pre, 0), serde_json::to_value(&tare.tasks).unwrap());
+
+    // The model file is SmolVLA's: LeRobot's names, PEFT's adapters, the demonstrations' state
+    // statistics; it reads back with every tensor.
+    let file = ckpt::checkpoint_dir(&pre, 0).join(ckpt::MODEL_FILE);
+    let bytes = std::fs::read(&file).unwrap();
+    let (agent, extra) = Agent::from_bytes(&bytes, "tare model", None).unwrap();
+    assert!(extra.is_empty());
+    assert_eq!(agent.kind(), PolicyKind::Smolvla);
+    let Agent::Vla(m) = &agent else {
+        unreachable!()
+    };
+    let names: Vec<String> = m.vs.variables().into_keys().collect();
+    for want in [
+        "model.state_proj.weight",
+        "model.vlm_with_expert.lm_expert.layers.1.self_attn.q_proj.weight",
+        "model.vlm_with_expert.vlm.model.text_model.layers.0.self_attn.q_proj.lora_A.weight",
+        "value.",
+        "noise.",
+    ] {
+        assert!(
+            names.iter().any(|n| n.starts_with(want.trim_end_matches(".weight"))),
+            "{want} not among {} variables",
+            names.len()
+        );
+    }
+    assert!(m.policy.normalizer.is_some(), "the state statistics came back");
+    assert_eq!(agent.to_bytes(&[]).unwrap(), bytes, "the file round-trips bit for bit");
+
+    // Train in one go: two iterations.
+    let a = dir.path().join("a");
+    let t = Instant::now();
+    Trainer::start(cfg.clone(), &pre, &a, false)
+        .unwrap()
+        .run()
+        .unwrap();
+    let train_done = t.elapsed().as_secs_f64();
+    let logs = log_lines(&a);
+    assert_eq!(logs.len(), 2);
+    for l in &logs {
+        // π_old is the first epoch's forward: the ratio there is exactly 1.
+        assert_eq!(l["ratio_first"], 1.0, "{l}");
+        assert_eq!(l["ratio_first_max_dev"], 0.0, "{l}");
+        assert_eq!(l["optimizer_steps"], 2);
+        assert_eq!(l["samples"], 8 * 2);
+        assert!(l["policy_loss"].as_f64().unwrap().is_finite());
+    }
+    let info = train::rundir::read_info(&a).unwrap();
+    assert_eq!(info.about["policy_kind"], "smolvla");
+    let groups = info.about["trainable"].as_object().unwrap();
+    for g in ["expert", "lora", "value", "noise"] {
+        assert!(groups[g].as_i64().unwrap() > 0, "group {g}: {groups:?}");
+    }
+    assert!(!groups.contains_key("vlm"), "LeRobot's defaults freeze the VLM");
+    // The two iterations moved the weights.
+    assert_ne!(
+        read(&a, "ckpt/iter_000002/model.safetensors"),
+        read(&pre, "ckpt/iter_000000/model.safetensors")
+    );
+
+    export_is_the_merged_model(&a, &cfg, &dir.path().join("lerobot"));
+
+    // Stopped after iteration 1, resumed: the same bits.
+    let b = dir.path().join("b");
+    let mut tb = Trainer::start(cfg.clone(), &pre, &b, false).unwrap();
+    tb.run_until(1).unwrap();
+    drop(tb);
+    let mut r = Trainer::resume(&b, false).unwrap();
+    assert_eq!(r.iteration(), 1);
+    r.run().unwrap();
+    for rel in [
+        "ckpt/iter_000001/model.safetensors",
+        "ckpt/iter_000002/model.safetensors",
+        "ckpt/iter_000002/train_state.safetensors",
+    ] {
+        assert!(read(&a, rel) == read(&b, rel), "{rel} differs after resume");
+    }
+    assert_eq!(scan_outcomes(&a, 2), scan_outcomes(&b, 2));
+    assert_eq!(log_lines(&a), log_lines(&b));
+    eprintln!(
+        "tiny SmolVLA: pretrain {bc_done:.1} s ({} samples), 2 iterations {train_done:.1} s, \
+         total {:.1} s",
+        out.bc.samples,
+        start.elapsed().as_secs_f64()
+    );
+}
+
+/// The trained checkpoint written as a LeRobot directory (LoRA merged into the projections)
+/// loads by LeRobot's names into a bare `SmolVla` whose prefix cache and velocity equal those of
+/// the policy with its adapters.
+fn export_is_the_merged_model(run: &Path, cfg: &Config, out: &Path) {
+    use tch::{Device, Kind, Tensor};
+    tch::manual_seed(0);
+    let bytes = read(run, "ckpt/iter_000002/model.safetensors");
+    let (agent, _) = Agent::from_bytes(&bytes, "iter 2", None).unwrap();
+    let Agent::Vla(m) = agent else { unreachable!() };
+    let moved: f64 = m
+        .vs
+        .variables()
+        .iter()
+        .filter(|(n, _)| n.contains("lora_B"))
+        .map(|(_, t)| t.abs().sum(Kind::Double).double_value(&[]))
+        .sum();
+    assert!(moved > 0.0, "PPO left every LoRA B at zero: the check would prove nothing");
+    let suite = train::suites::build_suite(&cfg.suite).unwrap();
+    let files = train::vla::export::export_lerobot(&m, suite.spec(), out).unwrap();
+    assert!(files.contains(&"model.safetensors".to_string()), "{files:?}");
+    let (mcfg, io) = smolvla::checkpoint::read_config(out).unwrap();
+    assert_eq!(io.cameras.len(), 2);
+    assert_eq!((io.state_dim, io.action_dim), (32, 3));
+    let vs = tch::nn::VarStore::new(Device::Cpu);
+    let bare = smolvla::SmolVla::new(&vs.root(), &mcfg, smolvla::Init::Zeros).unwrap();
+    smolvla::checkpoint::load_weights(&vs, &mcfg, &out.join("model.safetensors")).unwrap();
+    let b = 2i64;
+    let instr: Vec<String> = suite.spec().tasks[..2]
+        .iter()
+        .map(|t| t.instruction.clone())
+        .collect();
+    let obs = policy::Observation {
+        state: Tensor::randn([b, 32], (Kind::Float, Device::Cpu)),
+        instr: None,
+        images: (0..2)
+            .map(|_| Tensor::rand([b, 3, 32, 32], (Kind::Float, Device::Cpu)))
+            .collect(),
+        image_masks: Vec::new(),
+        tokens: Some(m.tokens(&instr).unwrap()),
+    };
+    let inp = m.policy.prepare(&obs).unwrap();
+    let (ca, cb) = (
+        m.policy.model.encode_prefix(&inp).unwrap(),
+        bare.encode_prefix(&inp).unwrap(),
+    );
+    let diff = |x: &Tensor, y: &Tensor| (x - y).abs().max().double_value(&[]);
+    for (ka, kb) in ca.keys.iter().zip(&cb.keys) {
+        assert!(diff(ka, kb) < 1e-5, "K differs by {}", diff(ka, kb));
+    }
+    let x = Tensor::randn([b, 50, 32], (Kind::Float, Device::Cpu));
+    let t = Tensor::from_slice(&[0.3f32, 0.8]);
+    let va = m.policy.model.velocity(&x, &t, &ca).unwrap().v;
+    let vb = bare.velocity(&x, &t, &cb).unwrap().v;
+    assert!(diff(&va, &vb) < 1e-5, "v differs by {}", diff(&va, &vb));
+}
+
+#[test]
+fn a_run_refuses_a_pretrained_policy_of_the_other_class() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = cfg(&["bc.demos_per_task=1", "scan.episodes_per_task=1"]);
+    let mut mlp = cfg.clone();
+    mlp.policy.kind = PolicyKind::Mlp;
+    mlp.policy.hidden = 32;
+    mlp.policy.depth = 2;
+    let pre = dir.path().join("mlp");
+    train::pretrain::pretrain(&mlp, &pre, false).unwrap();
+    let e = Trainer::start(cfg, &pre, &dir.path().join("run"), false)
+        .err()
+        .expect("a SmolVLA run from an MLP checkpoint")
+        .to_string();
+    assert!(e.contains("policy.kind"), "{e}");
+}
+
+#[test]
+fn smolvla_refuses_a_dataset_without_frames_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = cfg(&["bc.dataset=some.npz"]);
+    let e = train::pretrain::pretrain(&cfg, &dir.path().join("bc"), false)
+        .err()
+        .expect("no frames in a dataset")
+        .to_string();
+    assert!(e.contains("bc.dataset"), "{e}");
+}
