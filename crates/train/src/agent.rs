@@ -16,7 +16,7 @@ use crate::vla::VlaModel;
 
 /// A policy of either class with its variable store.
 pub enum Agent {
-    Mlp(PolicyModel),
+    Mlp(Box<PolicyModel>),
     Vla(Box<VlaModel>),
 }
 
@@ -135,7 +135,10 @@ pub fn observe(
     for (i, &s) in slots.iter().enumerate() {
         env.observe_images(s, &mut px[i * ib..(i + 1) * ib])?;
     }
-    Ok((state, Some(Tensor::from_slice(&px).view([n as i64, ib as i64]))))
+    Ok((
+        state,
+        Some(Tensor::from_slice(&px).view([n as i64, ib as i64])),
+    ))
 }
 
 /// Per camera `[B, 3, H, W]` in [0, 1] from the rows' frame bytes.
@@ -254,11 +257,11 @@ impl Agent {
         Ok(match cfg.policy.kind {
             PolicyKind::Mlp => {
                 let pc = crate::pretrain::resolved_policy(cfg, spec)?;
-                Agent::Mlp(PolicyModel::new(&pc, precision, seed)?)
+                Agent::Mlp(Box::new(PolicyModel::new(&pc, precision, seed)?))
             }
-            PolicyKind::Smolvla => Agent::Vla(Box::new(VlaModel::build(
-                cfg, spec, precision, seed,
-            )?)),
+            PolicyKind::Smolvla => {
+                Agent::Vla(Box::new(VlaModel::build(cfg, spec, precision, seed)?))
+            }
         })
     }
 
@@ -275,7 +278,7 @@ impl Agent {
             return Ok((Agent::Vla(Box::new(m)), extra));
         }
         let (m, extra) = PolicyModel::from_bytes(bytes, file, precision)?;
-        Ok((Agent::Mlp(m), extra))
+        Ok((Agent::Mlp(Box::new(m)), extra))
     }
 
     /// The model file: every policy tensor plus `extra` (the arm's networks).
@@ -292,7 +295,6 @@ impl Agent {
             Agent::Vla(_) => PolicyKind::Smolvla,
         }
     }
-
 
     pub fn precision(&self) -> Precision {
         match self {
@@ -335,7 +337,6 @@ impl Agent {
     pub fn noise_head_params(&self) -> i64 {
         self.chunk().noise_head().num_params()
     }
-
 
     /// Every task's conditioning, in task order.
     pub fn conditioning(&self, spec: &SuiteSpec) -> Result<Cond> {

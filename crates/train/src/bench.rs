@@ -13,13 +13,13 @@ use policy::{PolicyConfig, Sigma};
 use serde_json::{json, Value};
 use tch::{Kind, Tensor};
 
+use crate::agent::{Cond, ObsRows};
 use crate::config::{Config, PpoConfig};
 use crate::error::{Result, TrainError};
 use crate::model::PolicyModel;
 use crate::ppo::{self, Batch, UpdateStats};
 use crate::pretrain::resolved_policy;
 use crate::rng;
-use crate::agent::{Cond, ObsRows};
 use crate::rollout::sample_rows;
 use crate::suites::build_suite;
 
@@ -93,7 +93,13 @@ pub fn setup(cfg: &Config) -> Result<Setup> {
     let (mut obs, mut chain, mut lp, mut value, mut sig) = (vec![], vec![], vec![], vec![], vec![]);
     for _ in 0..calls {
         let o = rng::normal_tensor(&mut r, &[slots as i64, pc.obs_dim as i64]);
-        let (s, _) = sample_rows(&model, &ObsRows::state_instr(&o, &instr), &[], &plan, &mut r)?;
+        let (s, _) = sample_rows(
+            &model,
+            &ObsRows::state_instr(&o, &instr),
+            &[],
+            &plan,
+            &mut r,
+        )?;
         obs.push(o);
         chain.push(s.chain);
         lp.push(s.logprob);
@@ -313,7 +319,10 @@ fn f64s(t: &Tensor) -> Vec<f64> {
 
 /// The instruction embeddings of the benchmark's (MLP) batch.
 fn batch_instr(b: &Batch) -> &Tensor {
-    b.cond.instr.as_ref().expect("the benchmark's batch is the MLP's")
+    b.cond
+        .instr
+        .as_ref()
+        .expect("the benchmark's batch is the MLP's")
 }
 
 pub fn parity_values(s: &Setup) -> Result<ParityValues> {

@@ -8,9 +8,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, TrainError};
+pub use crate::policy_section::{PolicyKind, PolicySection, SmolvlaPreset, SmolvlaSection};
 pub use explore::{ArmConfig, ArmKind};
 pub use policy::optim::Precision;
-pub use crate::policy_section::{PolicyKind, PolicySection, SmolvlaPreset, SmolvlaSection};
 
 /// Which benchmark suite, and its options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -676,7 +676,10 @@ mod tests {
         // config.json round-trips the section.
         let back: Config = serde_json::from_value(c.to_json()).unwrap();
         assert_eq!(back, c);
-        assert_eq!(Config::resolve(None, &[]).unwrap().policy.kind, PolicyKind::Mlp);
+        assert_eq!(
+            Config::resolve(None, &[]).unwrap().policy.kind,
+            PolicyKind::Mlp
+        );
         for (set, key) in [
             ("policy.kind=vla", "policy.kind"),
             ("policy.checkpoint=some/dir", "policy.checkpoint"),

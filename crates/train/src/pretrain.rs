@@ -161,7 +161,10 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     check_demo_source(cfg)?;
     let (demos, source) = if loads_as_is(cfg) {
         say("the LeRobot checkpoint as is (bc.epochs = 0): no demonstrations".into());
-        (demos::DemoSet::empty(&spec), json!("policy.checkpoint as is"))
+        (
+            demos::DemoSet::empty(&spec),
+            json!("policy.checkpoint as is"),
+        )
     } else {
         gather_demos(cfg, suite.as_ref(), out, progress, &say)?
     };
@@ -206,7 +209,9 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
 /// A SmolVLA from a LeRobot directory with `bc.epochs = 0`: the checkpoint is the pretrained
 /// policy (its tare is taken as is; the paper's LIBERO starting point).
 fn loads_as_is(cfg: &Config) -> bool {
-    cfg.policy.kind == PolicyKind::Smolvla && !cfg.policy.checkpoint.is_empty() && cfg.bc.epochs == 0
+    cfg.policy.kind == PolicyKind::Smolvla
+        && !cfg.policy.checkpoint.is_empty()
+        && cfg.bc.epochs == 0
 }
 
 /// SmolVLA clones demonstrations with camera frames, which only the scripted experts record.
@@ -245,7 +250,14 @@ fn clone_demos(
             let mut model = PolicyModel::new(pc, Precision::Fp32, cfg.seed)?;
             let instructions: Vec<String> =
                 spec.tasks.iter().map(|t| t.instruction.clone()).collect();
-            let report = bc::train(&mut model, demos, &instructions, &cfg.bc, cfg.seed, progress)?;
+            let report = bc::train(
+                &mut model,
+                demos,
+                &instructions,
+                &cfg.bc,
+                cfg.seed,
+                progress,
+            )?;
             Ok((model.to_bytes(&[])?, report))
         }
         PolicyKind::Smolvla => {

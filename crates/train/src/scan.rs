@@ -303,10 +303,7 @@ fn sample_lanes(
         (Kind::Float, tch::Device::Cpu),
     ));
     let step_t = (!steps.is_empty()).then(|| Tensor::from_slice(&steps));
-    let sample = tch::no_grad(|| {
-        p.chunk()
-            .sample(&obs, &sigma, &noise_t, step_t.as_ref())
-    })?;
+    let sample = tch::no_grad(|| p.chunk().sample(&obs, &sigma, &noise_t, step_t.as_ref()))?;
     p.actions(&sample)
 }
 

@@ -6,11 +6,11 @@
 use policy::optim::{AdamW, AdamWConfig, Precision};
 use policy::Sigma;
 use tch::{Kind, Tensor};
+use train::agent::{Cond, ObsRows};
 use train::config::PpoConfig;
 use train::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
 use train::ppo::{update, Batch};
 use train::rng;
-use train::agent::{Cond, ObsRows};
 use train::rollout::sample_rows;
 
 fn small_model() -> PolicyModel {
@@ -38,7 +38,14 @@ fn batch(model: &PolicyModel, rows: i64) -> Batch {
         .policy
         .encode_instructions(&vec!["push the block".to_string(); rows as usize]);
     let plan = Sigma::constant(0.25, rows as usize);
-    let (s, _) = sample_rows(model, &ObsRows::state_instr(&obs, &instr), &[], &plan, &mut r).unwrap();
+    let (s, _) = sample_rows(
+        model,
+        &ObsRows::state_instr(&obs, &instr),
+        &[],
+        &plan,
+        &mut r,
+    )
+    .unwrap();
     let adv = rng::normal_tensor(&mut r, &[rows]);
     Batch {
         obs,

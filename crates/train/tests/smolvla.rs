@@ -71,14 +71,23 @@ fn tiny_smolvla_pretrains_scans_trains_and_resumes_bit_exactly() {
     let out = train::pretrain::pretrain(&cfg, &pre, false).unwrap();
     let bc_done = start.elapsed().as_secs_f64();
     assert!(out.bc.samples > 0 && out.bc.loss.iter().all(|l| l.is_finite()));
-    assert_eq!(out.bc.optimizer_steps as usize, out.bc.samples.div_ceil(256));
+    assert_eq!(
+        out.bc.optimizer_steps as usize,
+        out.bc.samples.div_ceil(256)
+    );
 
     // The tare: a canonical scan of the tiny SmolVLA, every task with its episode.
     let tare = &out.tare;
     assert_eq!(tare.tasks.len(), 8);
-    assert!(tare.tasks.iter().all(|t| t.episodes == 1 && t.outcomes.len() == 1));
+    assert!(tare
+        .tasks
+        .iter()
+        .all(|t| t.episodes == 1 && t.outcomes.len() == 1));
     assert_eq!(tare.instrument.block_rows, 4);
-    assert_eq!(scan_outcomes(&pre, 0), serde_json::to_value(&tare.tasks).unwrap());
+    assert_eq!(
+        scan_outcomes(&pre, 0),
+        serde_json::to_value(&tare.tasks).unwrap()
+    );
 
     // The model file is SmolVLA's: LeRobot's names, PEFT's adapters, the demonstrations' state
     // statistics; it reads back with every tensor.
@@ -99,13 +108,22 @@ fn tiny_smolvla_pretrains_scans_trains_and_resumes_bit_exactly() {
         "noise.",
     ] {
         assert!(
-            names.iter().any(|n| n.starts_with(want.trim_end_matches(".weight"))),
+            names
+                .iter()
+                .any(|n| n.starts_with(want.trim_end_matches(".weight"))),
             "{want} not among {} variables",
             names.len()
         );
     }
-    assert!(m.policy.normalizer.is_some(), "the state statistics came back");
-    assert_eq!(agent.to_bytes(&[]).unwrap(), bytes, "the file round-trips bit for bit");
+    assert!(
+        m.policy.normalizer.is_some(),
+        "the state statistics came back"
+    );
+    assert_eq!(
+        agent.to_bytes(&[]).unwrap(),
+        bytes,
+        "the file round-trips bit for bit"
+    );
 
     // Train in one go: two iterations.
     let a = dir.path().join("a");
@@ -131,7 +149,10 @@ fn tiny_smolvla_pretrains_scans_trains_and_resumes_bit_exactly() {
     for g in ["expert", "lora", "value", "noise"] {
         assert!(groups[g].as_i64().unwrap() > 0, "group {g}: {groups:?}");
     }
-    assert!(!groups.contains_key("vlm"), "LeRobot's defaults freeze the VLM");
+    assert!(
+        !groups.contains_key("vlm"),
+        "LeRobot's defaults freeze the VLM"
+    );
     // The two iterations moved the weights.
     assert_ne!(
         read(&a, "ckpt/iter_000002/model.safetensors"),
@@ -174,17 +195,22 @@ fn export_is_the_merged_model(run: &Path, cfg: &Config, out: &Path) {
     let bytes = read(run, "ckpt/iter_000002/model.safetensors");
     let (agent, _) = Agent::from_bytes(&bytes, "iter 2", None).unwrap();
     let Agent::Vla(m) = agent else { unreachable!() };
-    let moved: f64 = m
-        .vs
-        .variables()
-        .iter()
-        .filter(|(n, _)| n.contains("lora_B"))
-        .map(|(_, t)| t.abs().sum(Kind::Double).double_value(&[]))
-        .sum();
-    assert!(moved > 0.0, "PPO left every LoRA B at zero: the check would prove nothing");
+    let moved: f64 =
+        m.vs.variables()
+            .iter()
+            .filter(|(n, _)| n.contains("lora_B"))
+            .map(|(_, t)| t.abs().sum(Kind::Double).double_value(&[]))
+            .sum();
+    assert!(
+        moved > 0.0,
+        "PPO left every LoRA B at zero: the check would prove nothing"
+    );
     let suite = train::suites::build_suite(&cfg.suite).unwrap();
     let files = train::vla::export::export_lerobot(&m, suite.spec(), out).unwrap();
-    assert!(files.contains(&"model.safetensors".to_string()), "{files:?}");
+    assert!(
+        files.contains(&"model.safetensors".to_string()),
+        "{files:?}"
+    );
     let (mcfg, io) = smolvla::checkpoint::read_config(out).unwrap();
     assert_eq!(io.cameras.len(), 2);
     assert_eq!((io.state_dim, io.action_dim), (32, 3));

@@ -141,7 +141,14 @@ fn time_limit_truncation_adds_exactly_gamma_times_the_final_value() {
     let idx: Vec<i64> = (0..n as i64).collect();
     let instr = table.index_select(0, &Tensor::from_slice(&idx));
     let obs = observe_all(&reference, od);
-    let (sample, _) = sample_rows(&model, &ObsRows::state_instr(&obs, &instr), &[], &plan, &mut r).unwrap();
+    let (sample, _) = sample_rows(
+        &model,
+        &ObsRows::state_instr(&obs, &instr),
+        &[],
+        &plan,
+        &mut r,
+    )
+    .unwrap();
     assert_eq!(rng::state_of(&r), rng::state_of(&reference.rng));
     let action = Vec::<f32>::try_from(sample.action().contiguous().view([-1])).unwrap();
     let mut raw = vec![0f32; n];

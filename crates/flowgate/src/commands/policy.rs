@@ -89,8 +89,8 @@ pub fn run(c: PolicyCommand) -> Result<()> {
 
 fn export(a: ExportArgs) -> Result<()> {
     let m = ckpt::open_model(&a.ckpt)?;
-    let bytes =
-        std::fs::read(&m.model_file).with_context(|| format!("reading {}", m.model_file.display()))?;
+    let bytes = std::fs::read(&m.model_file)
+        .with_context(|| format!("reading {}", m.model_file.display()))?;
     let label = m.model_file.display().to_string();
     let (agent, _) = train::agent::Agent::from_bytes(&bytes, &label, None)?;
     let train::agent::Agent::Vla(model) = agent else {

@@ -27,9 +27,6 @@ mod state;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use explore::UpdateView;
-use measure::log::{IterationLog, PhaseSeconds};
-use measure::scan::ScanRecord;
 use crate::agent::{Acting, Cond};
 use crate::config::Config;
 use crate::error::{Result, TrainError};
@@ -37,6 +34,9 @@ use crate::lock::DirLock;
 use crate::ppo::{self, Batch, UpdateStats};
 use crate::rollout::{BufferData, EpisodeStats};
 use crate::stop::{Signal, StopSignal};
+use explore::UpdateView;
+use measure::log::{IterationLog, PhaseSeconds};
+use measure::scan::ScanRecord;
 
 pub use open::{open_pretrained, Pretrained};
 pub use state::slot_tasks;

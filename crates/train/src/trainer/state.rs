@@ -17,9 +17,9 @@ use policy::weights;
 use rand_chacha::ChaCha8Rng;
 use tch::Tensor;
 
+use crate::agent::{Acting, Agent};
 use crate::config::Config;
 use crate::error::{Result, TrainError};
-use crate::agent::{Acting, Agent};
 use crate::rng;
 use crate::rollout::{Collector, SlotTrack};
 use crate::scan::code_version;

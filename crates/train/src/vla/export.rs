@@ -45,7 +45,9 @@ pub fn merged_weights(model: &VlaModel) -> Result<Vec<(String, Tensor)>> {
     };
     let adapted = |name: &str| -> Option<(Tensor, Tensor)> {
         let base = name.strip_suffix(".weight")?;
-        TARGETS.iter().find(|t| base.ends_with(&format!("self_attn.{t}")))?;
+        TARGETS
+            .iter()
+            .find(|t| base.ends_with(&format!("self_attn.{t}")))?;
         let a = vars.get(&format!("{base}.lora_A.weight"))?;
         let b = vars.get(&format!("{base}.lora_B.weight"))?;
         Some((a.to_kind(Kind::Float), b.to_kind(Kind::Float)))
@@ -130,11 +132,12 @@ pub fn export_lerobot(model: &VlaModel, spec: &envs::SuiteSpec, dir: &Path) -> R
         }
         Origin::Preset { .. } => preset_io(model, spec),
     };
-    smolvla::checkpoint::save_config(dir, &model.policy.model.cfg, &io)
-        .map_err(|e| TrainError::Run {
+    smolvla::checkpoint::save_config(dir, &model.policy.model.cfg, &io).map_err(|e| {
+        TrainError::Run {
             op: "export",
             reason: e.to_string(),
-        })?;
+        }
+    })?;
     written.extend(["config.json".to_string(), "vlm_config.json".to_string()]);
     Ok(written)
 }

@@ -135,7 +135,9 @@ impl VlaModel {
                 cameras,
                 actions: None,
             };
-            model.check_suite(spec).map_err(|r| TrainError::config("policy", r))?;
+            model
+                .check_suite(spec)
+                .map_err(|r| TrainError::config("policy", r))?;
             return Ok(model);
         }
         let dir = PathBuf::from(&cfg.policy.checkpoint);
@@ -144,8 +146,8 @@ impl VlaModel {
         let mut m = pr.cfg.clone();
         flags(&mut m);
         check_io(&pr.io, spec).map_err(|r| TrainError::config(key, r))?;
-        let mut policy = VlaPolicy::new(&vs.root(), &m, &vcfg, Init::Zeros, seed)
-            .map_err(smolvla_err(key))?;
+        let mut policy =
+            VlaPolicy::new(&vs.root(), &m, &vcfg, Init::Zeros, seed).map_err(smolvla_err(key))?;
         smolvla::checkpoint::load_weights(&vs, &m, &dir.join("model.safetensors"))
             .map_err(smolvla_err(key))?;
         policy.normalizer = Some(pr.normalizer);
@@ -234,11 +236,7 @@ impl VlaModel {
         if spec.obs_dim > m.max_state_dim || spec.act_dim != self.policy.cfg.act_dim {
             return Err(format!(
                 "SmolVLA is for state ≤ {} / act {}, suite {} has {} / {}",
-                m.max_state_dim,
-                self.policy.cfg.act_dim,
-                spec.name,
-                spec.obs_dim,
-                spec.act_dim
+                m.max_state_dim, self.policy.cfg.act_dim, spec.name, spec.obs_dim, spec.act_dim
             ));
         }
         Ok(())
