@@ -149,6 +149,7 @@ pub fn pretrain(cfg: &Config, out: &Path, progress: bool) -> Result<PretrainOutc
     let _lock = DirLock::take(out, RUN_LOCK_FILE, "pretrain output")?;
     check_out(out)?;
     tch::set_num_threads(cfg.threads as i32);
+    crate::vla::check_checkpoint_dir(cfg)?;
     let suite = build_suite(&cfg.suite)?;
     let spec = suite.spec().clone();
     crate::limits::check_memory(cfg, &spec, crate::limits::Use::Pretrain)?;

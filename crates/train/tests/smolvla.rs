@@ -274,3 +274,117 @@ fn smolvla_refuses_a_dataset_without_frames_naming_the_key() {
         .to_string();
     assert!(e.contains("bc.dataset"), "{e}");
 }
+
+/// The committed LeRobot fixture directory re-declared for the built-in suite (state 32,
+/// action 3, its two cameras), with known statistics: state mean 0 / std 2, action mean 0.1 /
+/// std 0.5.
+fn lerobot_dir_for_builtin(dir: &Path) {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../smolvla/tests/fixtures/tiny/lerobot");
+    std::fs::create_dir_all(dir).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
+    }
+    let cfg_file = dir.join("config.json");
+    let mut c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cfg_file).unwrap()).unwrap();
+    c["input_features"]["observation.state"]["shape"] = serde_json::json!([32]);
+    c["output_features"]["action"]["shape"] = serde_json::json!([3]);
+    std::fs::write(&cfg_file, c.to_string()).unwrap();
+    let stats = vec![
+        (
+            "action.mean".to_string(),
+            tch::Tensor::full([3], 0.1, tch::kind::FLOAT_CPU),
+        ),
+        (
+            "action.std".to_string(),
+            tch::Tensor::full([3], 0.5, tch::kind::FLOAT_CPU),
+        ),
+        (
+            "observation.state.mean".to_string(),
+            tch::Tensor::zeros([32], tch::kind::FLOAT_CPU),
+        ),
+        (
+            "observation.state.std".to_string(),
+            tch::Tensor::full([32], 2.0, tch::kind::FLOAT_CPU),
+        ),
+    ];
+    let bytes = policy::weights::serialize(&stats, &Default::default()).unwrap();
+    for f in [
+        "policy_preprocessor_step_5_normalizer_processor.safetensors",
+        "policy_postprocessor_step_0_unnormalizer_processor.safetensors",
+    ] {
+        std::fs::write(dir.join(f), &bytes).unwrap();
+    }
+}
+
+#[test]
+fn smolvla_from_a_lerobot_directory_pretrains_as_is_or_by_bc_and_trains() {
+    use tch::{Kind, Tensor};
+    let dir = tempfile::tempdir().unwrap();
+    let lerobot = dir.path().join("lerobot");
+    lerobot_dir_for_builtin(&lerobot);
+    let ck = format!("policy.checkpoint={}", lerobot.display());
+    // bc.epochs = 0: the checkpoint is the pretrained policy, its weights as they are.
+    // A shorter horizon keeps the three scans short (an expert that needs longer keeps no
+    // demonstration of its task; behaviour cloning needs one of any).
+    let short = "suite.builtin.horizon=160";
+    let as_is = cfg(&[
+        &ck,
+        short,
+        "bc.epochs=0",
+        "run.iterations=1",
+        "run.scan_every=1",
+    ]);
+    let pre0 = dir.path().join("as_is");
+    let out = train::pretrain::pretrain(&as_is, &pre0, false).unwrap();
+    assert_eq!((out.bc.samples, out.bc.optimizer_steps), (0, 0));
+    let bytes = read(&pre0, "ckpt/iter_000000/model.safetensors");
+    let (agent, _) = Agent::from_bytes(&bytes, "as is", None).unwrap();
+    let Agent::Vla(m) = agent else { unreachable!() };
+    let (theirs, _) =
+        policy::weights::deserialize(&read(&lerobot, "model.safetensors"), "lerobot").unwrap();
+    let vars = m.vs.variables();
+    for (n, t) in &theirs {
+        assert!(
+            vars[n].equal(&t.to_kind(Kind::Float)),
+            "{n} is not the checkpoint's"
+        );
+    }
+    // The directory's tokenizer, and its statistics both ways.
+    let words = vec!["open the drawer".to_string()];
+    let tok = smolvla::tokenize::LangTokenizer::from_dir(&lerobot).unwrap();
+    let (want, _) = tok.encode(&words, 10, false).unwrap();
+    assert!(m.tokens(&words).unwrap().0.equal(&want));
+    let x = Tensor::ones([1, 50, 32], tch::kind::FLOAT_CPU);
+    let u = m.unnormalize_actions(&x).unwrap();
+    assert!(u
+        .narrow(2, 0, 3)
+        .allclose(&x.narrow(2, 0, 3).full_like(0.6), 1e-6, 1e-6, false));
+    assert!(
+        u.narrow(2, 3, 29).equal(&x.narrow(2, 3, 29)),
+        "padded dims untouched"
+    );
+    let s = m.policy.normalizer.as_ref().unwrap();
+    let n = s
+        .apply("observation.state", &x.narrow(1, 0, 1).view([1, 32]), false)
+        .unwrap();
+    assert!(n.allclose(&n.full_like(0.5), 1e-6, 1e-6, false));
+
+    // BC on top (labels normalised with the checkpoint's action statistics), then PPO.
+    let bc = cfg(&[&ck, short, "run.iterations=1", "run.scan_every=1"]);
+    let pre1 = dir.path().join("bc");
+    let out = train::pretrain::pretrain(&bc, &pre1, false).unwrap();
+    assert!(out.bc.optimizer_steps > 0 && out.bc.loss[0].is_finite());
+    let run = dir.path().join("run");
+    Trainer::start(bc, &pre1, &run, false)
+        .unwrap()
+        .run()
+        .unwrap();
+    let logs = log_lines(&run);
+    assert_eq!(
+        (logs.len(), &logs[0]["ratio_first"]),
+        (1, &serde_json::json!(1.0))
+    );
+    assert!(scan_outcomes(&run, 1).as_array().unwrap().len() == 8);
+}

@@ -278,6 +278,26 @@ impl VlaModel {
     }
 }
 
+/// `policy.checkpoint`, when SmolVLA is made from one, is a LeRobot directory (checked before
+/// any suite starts, so a missing checkpoint stops a LIBERO run at once).
+pub fn check_checkpoint_dir(cfg: &Config) -> Result<()> {
+    let dir = Path::new(&cfg.policy.checkpoint);
+    if cfg.policy.kind != crate::config::PolicyKind::Smolvla
+        || cfg.policy.checkpoint.is_empty()
+        || dir.join("config.json").is_file()
+    {
+        return Ok(());
+    }
+    Err(TrainError::config(
+        "policy.checkpoint",
+        format!(
+            "{} is not a LeRobot save_pretrained directory (no config.json there); point it at \
+             your SmolVLA checkpoint",
+            dir.display()
+        ),
+    ))
+}
+
 /// The run's `[policy]` settings must describe the pretrained SmolVLA; only the sampler's
 /// `logprob` and `block_rows` may be chosen per run. Errors name the key.
 pub fn check_run_settings(cfg: &Config, file: &VlaPolicyConfig) -> Result<()> {
