@@ -13,7 +13,7 @@
 //!    (truncation compensation);
 //! 5. the sample is stored as is (chain and σ included) in [`BufferData`]; `ppo::gae` turns r and
 //!    V into advantages and returns; `ppo::update` replays the chain through
-//!    `FlowPolicy::evaluate` under the same σ for the ratio of the clipped surrogate and the value
+//!    `ChunkPolicy::evaluate` under the same σ for the ratio of the clipped surrogate and the value
 //!    loss.
 //!
 //! Episodes run across buffers and iterations: a slot is reset only when its episode ends. To

@@ -388,3 +388,50 @@ fn smolvla_from_a_lerobot_directory_pretrains_as_is_or_by_bc_and_trains() {
     );
     assert!(scan_outcomes(&run, 1).as_array().unwrap().len() == 8);
 }
+
+#[test]
+fn a_smolvla_model_file_that_is_not_whole_is_refused_naming_what_is_wrong() {
+    let cfg = cfg(&[]);
+    let suite = train::suites::build_suite(&cfg.suite).unwrap();
+    let m =
+        train::vla::VlaModel::build(&cfg, suite.spec(), policy::optim::Precision::Fp32, 1).unwrap();
+    let bytes = m.to_bytes(&[]).unwrap();
+    let (named, meta) = policy::weights::deserialize(&bytes, "m").unwrap();
+    let edited = |f: &dyn Fn(
+        &mut Vec<(String, tch::Tensor)>,
+        &mut std::collections::BTreeMap<String, String>,
+    )| {
+        let mut n: Vec<_> = named.iter().map(|(k, t)| (k.clone(), t.copy())).collect();
+        let mut mt = meta.clone();
+        f(&mut n, &mut mt);
+        let b = policy::weights::serialize(&n, &mt).unwrap();
+        match Agent::from_bytes(&b, "m.safetensors", None) {
+            Ok(_) => panic!("an edited file was accepted"),
+            Err(e) => e.to_string(),
+        }
+    };
+    let e = edited(&|n, _| {
+        n.push((
+            "foo.bar".into(),
+            tch::Tensor::zeros([2], tch::kind::FLOAT_CPU),
+        ))
+    });
+    assert!(e.contains("foo.bar"), "{e}");
+    let e = edited(&|n, _| n.retain(|(k, _)| k != "model.state_proj.weight"));
+    assert!(
+        e.contains("model.state_proj.weight") && e.contains("missing"),
+        "{e}"
+    );
+    let e = edited(&|_, mt| {
+        mt.remove("flowgate.smolvla.policy");
+    });
+    assert!(e.contains("flowgate.smolvla.policy"), "{e}");
+    // An arm's tensors ride along and come back as the arm's.
+    let arm = vec![(
+        "controller.w".to_string(),
+        tch::Tensor::ones([3], tch::kind::FLOAT_CPU),
+    )];
+    let (_, extra) = Agent::from_bytes(&m.to_bytes(&arm).unwrap(), "m", None).unwrap();
+    assert_eq!(extra.len(), 1);
+    assert_eq!(extra[0].0, "controller.w");
+}

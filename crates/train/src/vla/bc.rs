@@ -45,7 +45,8 @@ fn frames(demos: &DemoSet, spec: &SuiteSpec) -> Result<Tensor> {
     Ok(Tensor::from_slice(&px).view([demos.samples() as i64, ib as i64]))
 }
 
-/// Trains `model` (fp32) by behaviour cloning on `demos` of the suite `spec`.
+/// Trains `model` (fp32) by behaviour cloning on `demos` of the suite `spec`. One function,
+/// as `crate::bc::train` is, so that the two loops read side by side draw for draw.
 pub fn train(
     model: &mut VlaModel,
     demos: &DemoSet,

@@ -117,6 +117,38 @@ fn norm_in(
     })
 }
 
+/// What the metadata says the model is.
+struct Meta {
+    mcfg: SmolVlaConfig,
+    vcfg: VlaPolicyConfig,
+    origin: Origin,
+    cameras: Vec<String>,
+}
+
+/// The `flowgate.smolvla.*` entries (through `get`, which names a missing or malformed one).
+fn read_meta(
+    get: &dyn Fn(&str) -> Result<serde_json::Value>,
+    bad: &dyn Fn(String) -> TrainError,
+) -> Result<Meta> {
+    fn typed<T: serde::de::DeserializeOwned>(
+        get: &dyn Fn(&str) -> Result<serde_json::Value>,
+        bad: &dyn Fn(String) -> TrainError,
+        k: &str,
+    ) -> Result<T> {
+        serde_json::from_value(get(k)?)
+            .map_err(|e| bad(format!("metadata flowgate.smolvla.{k}: {e}")))
+    }
+    let mut mcfg: SmolVlaConfig = typed(get, bad, "model")?;
+    mcfg.vlm = typed::<VlmConfig>(get, bad, "vlm")?;
+    mcfg.validate().map_err(|e| bad(e.to_string()))?;
+    Ok(Meta {
+        mcfg,
+        vcfg: typed(get, bad, "policy")?,
+        origin: typed(get, bad, "origin")?,
+        cameras: typed(get, bad, "cameras")?,
+    })
+}
+
 impl VlaModel {
     /// The model file: every policy tensor, the statistics, and `extra` (the arm's).
     pub fn to_bytes(&self, extra: &[(String, Tensor)]) -> Result<Vec<u8>> {
@@ -169,18 +201,12 @@ impl VlaModel {
                 .ok_or_else(|| bad(format!("metadata {full} is missing")))?;
             serde_json::from_str(s).map_err(|e| bad(format!("metadata {full}: {e}")))
         };
-        let parse = |k: &str| get(k);
-        let mut mcfg: SmolVlaConfig = serde_json::from_value(parse("model")?)
-            .map_err(|e| bad(format!("metadata flowgate.smolvla.model: {e}")))?;
-        mcfg.vlm = serde_json::from_value::<VlmConfig>(parse("vlm")?)
-            .map_err(|e| bad(format!("metadata flowgate.smolvla.vlm: {e}")))?;
-        mcfg.validate().map_err(|e| bad(e.to_string()))?;
-        let vcfg: VlaPolicyConfig = serde_json::from_value(parse("policy")?)
-            .map_err(|e| bad(format!("metadata flowgate.smolvla.policy: {e}")))?;
-        let origin: Origin = serde_json::from_value(parse("origin")?)
-            .map_err(|e| bad(format!("metadata flowgate.smolvla.origin: {e}")))?;
-        let cameras: Vec<String> = serde_json::from_value(parse("cameras")?)
-            .map_err(|e| bad(format!("metadata flowgate.smolvla.cameras: {e}")))?;
+        let Meta {
+            mcfg,
+            vcfg,
+            origin,
+            cameras,
+        } = read_meta(&get, &bad)?;
         let file_precision = meta
             .get("flowgate.precision")
             .and_then(|p| Precision::parse(p))
@@ -220,7 +246,7 @@ impl VlaModel {
                 )));
             }
         }
-        let norms = parse("norms")?;
+        let norms = get("norms")?;
         if let Some(v) = norms.get("state") {
             policy.normalizer = Some(norm_in("state", v, &mut rest, &bad)?);
         }
