@@ -389,6 +389,10 @@ fn smolvla_from_a_lerobot_directory_pretrains_as_is_or_by_bc_and_trains() {
     assert!(scan_outcomes(&run, 1).as_array().unwrap().len() == 8);
 }
 
+/// An edit of a model file's tensors and metadata.
+type Edit =
+    dyn Fn(&mut Vec<(String, tch::Tensor)>, &mut std::collections::BTreeMap<String, String>);
+
 #[test]
 fn a_smolvla_model_file_that_is_not_whole_is_refused_naming_what_is_wrong() {
     let cfg = cfg(&[]);
@@ -397,10 +401,7 @@ fn a_smolvla_model_file_that_is_not_whole_is_refused_naming_what_is_wrong() {
         train::vla::VlaModel::build(&cfg, suite.spec(), policy::optim::Precision::Fp32, 1).unwrap();
     let bytes = m.to_bytes(&[]).unwrap();
     let (named, meta) = policy::weights::deserialize(&bytes, "m").unwrap();
-    let edited = |f: &dyn Fn(
-        &mut Vec<(String, tch::Tensor)>,
-        &mut std::collections::BTreeMap<String, String>,
-    )| {
+    let edited = |f: &Edit| {
         let mut n: Vec<_> = named.iter().map(|(k, t)| (k.clone(), t.copy())).collect();
         let mut mt = meta.clone();
         f(&mut n, &mut mt);
