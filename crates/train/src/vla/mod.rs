@@ -94,6 +94,16 @@ pub fn state_normalizer(mean: &[f32], std: &[f32]) -> Normalizer {
     }
 }
 
+/// LeRobot's trainability flags the run overrides.
+fn apply_flags(s: &crate::config::SmolvlaSection, m: &mut SmolVlaConfig) {
+    if let Some(v) = s.train_expert_only {
+        m.train_expert_only = v;
+    }
+    if let Some(v) = s.freeze_vision_encoder {
+        m.freeze_vision_encoder = v;
+    }
+}
+
 fn new_store(precision: Precision) -> nn::VarStore {
     let mut vs = nn::VarStore::new(Device::Cpu);
     vs.set_kind(precision.param_kind());
@@ -109,43 +119,55 @@ impl VlaModel {
         precision: Precision,
         seed: u64,
     ) -> Result<VlaModel> {
-        let vcfg = policy_config(cfg, spec.act_dim);
-        let s = &cfg.policy.smolvla;
-        let flags = |m: &mut SmolVlaConfig| {
-            if let Some(v) = s.train_expert_only {
-                m.train_expert_only = v;
-            }
-            if let Some(v) = s.freeze_vision_encoder {
-                m.freeze_vision_encoder = v;
-            }
-        };
-        let vs = new_store(precision);
-        let cameras: Vec<String> = spec.cameras.iter().map(|c| c.name.clone()).collect();
         if cfg.policy.checkpoint.is_empty() {
-            let mut m = preset_config(s.preset, spec.obs_dim);
-            flags(&mut m);
-            m.validate().map_err(smolvla_err("policy.smolvla"))?;
-            let policy = VlaPolicy::new(&vs.root(), &m, &vcfg, Init::Seeded(seed), seed)
-                .map_err(smolvla_err("policy.smolvla"))?;
-            let model = VlaModel {
-                vs,
-                policy,
-                precision,
-                origin: Origin::Preset { preset: s.preset },
-                cameras,
-                actions: None,
-            };
-            model
-                .check_suite(spec)
-                .map_err(|r| TrainError::config("policy", r))?;
-            return Ok(model);
+            Self::from_preset(cfg, spec, precision, seed)
+        } else {
+            Self::from_checkpoint(cfg, spec, precision, seed)
         }
+    }
+
+    fn from_preset(
+        cfg: &Config,
+        spec: &SuiteSpec,
+        precision: Precision,
+        seed: u64,
+    ) -> Result<VlaModel> {
+        let s = &cfg.policy.smolvla;
+        let mut m = preset_config(s.preset, spec.obs_dim);
+        apply_flags(s, &mut m);
+        m.validate().map_err(smolvla_err("policy.smolvla"))?;
+        let vs = new_store(precision);
+        let vcfg = policy_config(cfg, spec.act_dim);
+        let policy = VlaPolicy::new(&vs.root(), &m, &vcfg, Init::Seeded(seed), seed)
+            .map_err(smolvla_err("policy.smolvla"))?;
+        let model = VlaModel {
+            vs,
+            policy,
+            precision,
+            origin: Origin::Preset { preset: s.preset },
+            cameras: spec.cameras.iter().map(|c| c.name.clone()).collect(),
+            actions: None,
+        };
+        model
+            .check_suite(spec)
+            .map_err(|r| TrainError::config("policy", r))?;
+        Ok(model)
+    }
+
+    fn from_checkpoint(
+        cfg: &Config,
+        spec: &SuiteSpec,
+        precision: Precision,
+        seed: u64,
+    ) -> Result<VlaModel> {
         let dir = PathBuf::from(&cfg.policy.checkpoint);
         let key = "policy.checkpoint";
         let pr = smolvla::pipeline::Processors::from_dir(&dir).map_err(smolvla_err(key))?;
         let mut m = pr.cfg.clone();
-        flags(&mut m);
+        apply_flags(&cfg.policy.smolvla, &mut m);
         check_io(&pr.io, spec).map_err(|r| TrainError::config(key, r))?;
+        let vs = new_store(precision);
+        let vcfg = policy_config(cfg, spec.act_dim);
         let mut policy =
             VlaPolicy::new(&vs.root(), &m, &vcfg, Init::Zeros, seed).map_err(smolvla_err(key))?;
         smolvla::checkpoint::load_weights(&vs, &m, &dir.join("model.safetensors"))
@@ -158,7 +180,8 @@ impl VlaModel {
             origin: Origin::Checkpoint {
                 dir: cfg.policy.checkpoint.clone(),
             },
-            cameras,
+            // Matched in order with the directory's cameras (`check_io` checked the count).
+            cameras: spec.cameras.iter().map(|c| c.name.clone()).collect(),
             actions: Some(pr.unnormalizer),
         };
         // The directory's tokenizer must read now, not at the first rollout.
