@@ -211,6 +211,20 @@ fn split_keys(a: &ConfigArgs) -> Result<(PolicyKeys, ConfigArgs, Option<String>)
     ))
 }
 
+/// The keys of `[policy.smolvla]` that are the trainer's policy settings, not SmolVLA fields.
+const POLICY_SETTINGS: &[&str] = &["lora_rank", "lora_alpha", "value_input"];
+
+/// `policy.smolvla.lora_rank` (the trainer's key), or its default.
+fn lora_rank(keys: &PolicyKeys) -> Result<usize> {
+    match keys.smolvla.iter().find(|(k, _)| k == "lora_rank") {
+        Some((_, v)) => v
+            .as_integer()
+            .and_then(|i| usize::try_from(i).ok())
+            .with_context(|| format!("policy.smolvla.lora_rank = {v}: must be a count")),
+        None => Ok(smolvla::VlaPolicyConfig::default().lora_rank),
+    }
+}
+
 /// A SmolVLA configuration from a preset, a LeRobot directory and `policy.smolvla.*` fields.
 fn smolvla_config(keys: &PolicyKeys) -> Result<SmolVlaConfig> {
     let mut cfg = match &keys.checkpoint {
@@ -220,6 +234,9 @@ fn smolvla_config(keys: &PolicyKeys) -> Result<SmolVlaConfig> {
     let mut fields = serde_json::to_value(&cfg)?;
     let mut vlm = serde_json::to_value(&cfg.vlm)?;
     for (k, v) in &keys.smolvla {
+        if POLICY_SETTINGS.contains(&k.as_str()) {
+            continue;
+        }
         if k == "preset" {
             cfg = match v.as_str() {
                 Some("default") => SmolVlaConfig::default(),
@@ -251,7 +268,7 @@ fn smolvla_config(keys: &PolicyKeys) -> Result<SmolVlaConfig> {
     Ok(out)
 }
 
-fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
+fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize], lora_rank: usize) -> Info {
     let mut groups: Vec<Row> = count_by_group(&tensor_specs(cfg))
         .into_iter()
         .map(|(g, c)| Row {
@@ -265,10 +282,14 @@ fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
     // The paper's LoRA adapters (rank 8 on q/k/v/o of the kept text layers, smolvla::vla's
     // default), then the heads flowgate attaches: the value head on the expert's features, the
     // learned noise head on the pooled VLM prefix (all trainable).
-    let lora = smolvla::lora::param_count(cfg, smolvla::VlaPolicyConfig::default().lora_rank);
+    let lora = smolvla::lora::param_count(cfg, lora_rank);
     groups.push(Row {
         group: "lora".into(),
-        tensors: 8 * cfg.vlm_layers(),
+        tensors: if lora_rank > 0 {
+            8 * cfg.vlm_layers()
+        } else {
+            0
+        },
         params: lora,
         trainable: lora,
         frozen: 0,
@@ -364,7 +385,11 @@ fn info(a: InfoArgs) -> Result<()> {
         .into()
     });
     let out = match kind.as_str() {
-        "smolvla" => smolvla_info(&smolvla_config(&keys)?, &cfg.policy.value_hidden),
+        "smolvla" => smolvla_info(
+            &smolvla_config(&keys)?,
+            &cfg.policy.value_hidden,
+            lora_rank(&keys)?,
+        ),
         "mlp" => {
             if keys.checkpoint.is_some() || !keys.smolvla.is_empty() {
                 bail!("policy.checkpoint and policy.smolvla.* need policy.kind = \"smolvla\"");
