@@ -6,6 +6,7 @@
 use policy::optim::{AdamW, AdamWConfig, Precision};
 use policy::Sigma;
 use tch::{Kind, Tensor};
+use train::agent::{Cond, ObsRows};
 use train::config::PpoConfig;
 use train::model::{PolicyModel, ACTOR_PREFIXES, CRITIC_PREFIXES};
 use train::ppo::{update, Batch};
@@ -40,11 +41,20 @@ fn batch_at(model: &PolicyModel, rows: i64, plan: Sigma) -> Batch {
     let instr = model
         .policy
         .encode_instructions(&vec!["push the block".to_string(); rows as usize]);
-    let (s, _) = sample_rows(model, &obs, &instr, &plan, &mut r).unwrap();
+    let (s, _) = sample_rows(
+        model,
+        &ObsRows::state_instr(&obs, &instr),
+        &[],
+        &plan,
+        &mut r,
+    )
+    .unwrap();
     let adv = rng::normal_tensor(&mut r, &[rows]);
     Batch {
         obs,
-        instr,
+        images: None,
+        cond: Cond::instr(&instr),
+        cameras: Vec::new(),
         returns: &s.value + &adv,
         chain: s.chain,
         sigma: plan,

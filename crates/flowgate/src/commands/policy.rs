@@ -1,5 +1,6 @@
-//! `flowgate policy info | sample`: what a policy class holds (parameters by group, trainable
-//! and frozen), and one loaded LeRobot SmolVLA run on given inputs (docs/smolvla.md).
+//! `flowgate policy info | sample | export`: what a policy class holds (parameters by group,
+//! trainable and frozen), one loaded LeRobot SmolVLA run on given inputs, and a fine-tuned
+//! SmolVLA written back as a LeRobot directory (docs/smolvla.md).
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -25,6 +26,22 @@ pub enum PolicyCommand {
     /// Run a LeRobot SmolVLA directory on given inputs: preprocessed inputs, intermediates and
     /// the chunk out (tensor names in docs/smolvla.md)
     Sample(SampleArgs),
+    /// Write a SmolVLA checkpoint of a run as a LeRobot directory, LoRA adapters merged into
+    /// the projections (docs/smolvla.md, "In the trainer")
+    Export(ExportArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// A checkpoint directory (`RUN/ckpt/iter_NNNNNN`) or an exported model file
+    #[arg(long, value_name = "DIR|FILE")]
+    pub ckpt: PathBuf,
+    /// The LeRobot directory to write (must not hold a model.safetensors)
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// The run's configuration (its suite gives a preset model's camera and state features)
+    #[command(flatten)]
+    pub config: ConfigArgs,
 }
 
 #[derive(Debug, Args)]
@@ -66,7 +83,30 @@ pub fn run(c: PolicyCommand) -> Result<()> {
     match c {
         PolicyCommand::Info(a) => info(a),
         PolicyCommand::Sample(a) => sample(a),
+        PolicyCommand::Export(a) => export(a),
     }
+}
+
+fn export(a: ExportArgs) -> Result<()> {
+    let m = ckpt::open_model(&a.ckpt)?;
+    let bytes = std::fs::read(&m.model_file)
+        .with_context(|| format!("reading {}", m.model_file.display()))?;
+    let label = m.model_file.display().to_string();
+    let (agent, _) = train::agent::Agent::from_bytes(&bytes, &label, None)?;
+    let train::agent::Agent::Vla(model) = agent else {
+        bail!("{label}: an MLP policy (policy.kind = \"mlp\") has no LeRobot form");
+    };
+    let cfg = a.config.resolve()?;
+    let suite = train::suites::build_suite(&cfg.suite)?;
+    let files = train::vla::export::export_lerobot(&model, suite.spec(), &a.out)?;
+    println!("wrote {} ({})", a.out.display(), files.join(", "));
+    if matches!(model.origin, train::vla::Origin::Preset { .. }) {
+        println!(
+            "note: a preset model has no LeRobot processors or tokenizer; the directory holds \
+             its weights and config only"
+        );
+    }
+    Ok(())
 }
 
 /// One group of a parameter table.
@@ -171,6 +211,20 @@ fn split_keys(a: &ConfigArgs) -> Result<(PolicyKeys, ConfigArgs, Option<String>)
     ))
 }
 
+/// The keys of `[policy.smolvla]` that are the trainer's policy settings, not SmolVLA fields.
+const POLICY_SETTINGS: &[&str] = &["lora_rank", "lora_alpha", "value_input"];
+
+/// `policy.smolvla.lora_rank` (the trainer's key), or its default.
+fn lora_rank(keys: &PolicyKeys) -> Result<usize> {
+    match keys.smolvla.iter().find(|(k, _)| k == "lora_rank") {
+        Some((_, v)) => v
+            .as_integer()
+            .and_then(|i| usize::try_from(i).ok())
+            .with_context(|| format!("policy.smolvla.lora_rank = {v}: must be a count")),
+        None => Ok(smolvla::VlaPolicyConfig::default().lora_rank),
+    }
+}
+
 /// A SmolVLA configuration from a preset, a LeRobot directory and `policy.smolvla.*` fields.
 fn smolvla_config(keys: &PolicyKeys) -> Result<SmolVlaConfig> {
     let mut cfg = match &keys.checkpoint {
@@ -180,6 +234,9 @@ fn smolvla_config(keys: &PolicyKeys) -> Result<SmolVlaConfig> {
     let mut fields = serde_json::to_value(&cfg)?;
     let mut vlm = serde_json::to_value(&cfg.vlm)?;
     for (k, v) in &keys.smolvla {
+        if POLICY_SETTINGS.contains(&k.as_str()) {
+            continue;
+        }
         if k == "preset" {
             cfg = match v.as_str() {
                 Some("default") => SmolVlaConfig::default(),
@@ -211,7 +268,7 @@ fn smolvla_config(keys: &PolicyKeys) -> Result<SmolVlaConfig> {
     Ok(out)
 }
 
-fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
+fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize], lora_rank: usize) -> Info {
     let mut groups: Vec<Row> = count_by_group(&tensor_specs(cfg))
         .into_iter()
         .map(|(g, c)| Row {
@@ -225,10 +282,14 @@ fn smolvla_info(cfg: &SmolVlaConfig, value_hidden: &[usize]) -> Info {
     // The paper's LoRA adapters (rank 8 on q/k/v/o of the kept text layers, smolvla::vla's
     // default), then the heads flowgate attaches: the value head on the expert's features, the
     // learned noise head on the pooled VLM prefix (all trainable).
-    let lora = smolvla::lora::param_count(cfg, smolvla::VlaPolicyConfig::default().lora_rank);
+    let lora = smolvla::lora::param_count(cfg, lora_rank);
     groups.push(Row {
         group: "lora".into(),
-        tensors: 8 * cfg.vlm_layers(),
+        tensors: if lora_rank > 0 {
+            8 * cfg.vlm_layers()
+        } else {
+            0
+        },
         params: lora,
         trainable: lora,
         frozen: 0,
@@ -326,7 +387,11 @@ fn info(a: InfoArgs) -> Result<()> {
         .into()
     });
     let out = match kind.as_str() {
-        "smolvla" => smolvla_info(&smolvla_config(&keys)?, &cfg.policy.value_hidden),
+        "smolvla" => smolvla_info(
+            &smolvla_config(&keys)?,
+            &cfg.policy.value_hidden,
+            lora_rank(&keys)?,
+        ),
         "mlp" => {
             if keys.checkpoint.is_some() || !keys.smolvla.is_empty() {
                 bail!("policy.checkpoint and policy.smolvla.* need policy.kind = \"smolvla\"");
