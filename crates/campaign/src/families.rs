@@ -150,26 +150,47 @@ set = ["arm.kind=R"]
 
     #[test]
     fn reinflow_presets_run_every_family_with_the_warm_up_on_f_and_k_only() {
+        let locomotion = [
+            "mujoco:Hopper-v5",
+            "mujoco:Walker2d-v5",
+            "mujoco:Ant-v5",
+            "mujoco:Humanoid-v5",
+        ];
+        let bridge = [
+            "kitchen-complete",
+            "kitchen-partial",
+            "kitchen-mixed",
+            "robomimic-can",
+        ];
         for name in ["reinflow-gym", "reinflow-gym-quick"] {
             let c = CampaignFile::preset(name).unwrap();
             let e = expand(&c);
             let suites: Vec<&str> = e.iter().map(|f| f.suite.as_deref().unwrap()).collect();
-            assert_eq!(
-                suites,
-                [
-                    "mujoco:Hopper-v5",
-                    "mujoco:Walker2d-v5",
-                    "mujoco:Ant-v5",
-                    "mujoco:Humanoid-v5"
-                ]
-            );
+            // The full preset adds Kitchen and Can (scripted-expert BC); the quick one is
+            // locomotion only.
+            let want: Vec<&str> = match name {
+                "reinflow-gym" => locomotion.iter().chain(&bridge).copied().collect(),
+                _ => locomotion.to_vec(),
+            };
+            assert_eq!(suites, want);
             for f in e {
+                let suite = f.suite.clone().unwrap();
                 let plan = crate::Plan::new(f, None, Some("/tmp/x".as_ref())).unwrap();
                 assert_eq!(plan.runs.len(), 9);
                 for r in &plan.runs {
                     let want = if r.arm == "R" { 0 } else { 8 };
                     assert_eq!(r.config.arm.learned_warmup, want, "{}", r.name);
-                    assert!(r.config.bc.teacher);
+                    // A teacher where no expert exists; the experts' demonstrations elsewhere.
+                    assert_eq!(
+                        r.config.bc.teacher,
+                        suite.starts_with("mujoco:"),
+                        "{}",
+                        r.name
+                    );
+                    // ShortCut for Kitchen partial and mixed, as in the re-run.
+                    let shortcut = matches!(suite.as_str(), "kitchen-partial" | "kitchen-mixed");
+                    let flow = format!("{:?}", r.config.policy.flow);
+                    assert_eq!(flow == "Shortcut", shortcut, "{}: {flow}", r.name);
                     let p = &r.config.policy;
                     assert_eq!((p.chunk, p.exec_steps, p.denoise_steps), (4, 4, 4));
                 }
