@@ -269,8 +269,14 @@ impl SmolVlaConfig {
 
     /// Checks what this implementation supports; every error names the field.
     pub fn validate(&self) -> Result<()> {
-        let t = &self.vlm.text_config;
-        let v = &self.vlm.vision_config;
+        self.check_supported_modes()?;
+        self.check_text_sizes()?;
+        self.check_vision()?;
+        self.check_layers()
+    }
+
+    /// Options of LeRobot's configuration this implementation does not have.
+    fn check_supported_modes(&self) -> Result<()> {
         if self.attention_mode != "cross_attn" {
             return Err(bad(
                 "attention_mode",
@@ -299,6 +305,13 @@ impl SmolVlaConfig {
                 "must be \"longest\" or \"max_length\"",
             ));
         }
+        Ok(())
+    }
+
+    /// Every size positive, and the text model's heads and RoPE dimensions consistent.
+    fn check_text_sizes(&self) -> Result<()> {
+        let t = &self.vlm.text_config;
+        let v = &self.vlm.vision_config;
         for (field, n) in [
             ("chunk_size", self.chunk_size),
             ("max_state_dim", self.max_state_dim),
@@ -331,6 +344,12 @@ impl SmolVlaConfig {
                 "must be even (RoPE)",
             ));
         }
+        Ok(())
+    }
+
+    /// The vision tower: head split, activation, and an image side the pixel shuffle divides.
+    fn check_vision(&self) -> Result<()> {
+        let v = &self.vlm.vision_config;
         if !v.hidden_size.is_multiple_of(v.num_attention_heads) {
             return Err(bad(
                 "vision_config.hidden_size",
@@ -360,6 +379,11 @@ impl SmolVlaConfig {
                 "must equal the vision tower's image_size",
             ));
         }
+        Ok(())
+    }
+
+    /// The expert's width and its layers against the VLM's (LeRobot's interleaving).
+    fn check_layers(&self) -> Result<()> {
         if !self.expert_hidden().is_multiple_of(2) || self.expert_hidden() == 0 {
             return Err(bad(
                 "expert_width_multiplier",
