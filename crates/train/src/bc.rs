@@ -131,16 +131,7 @@ pub(crate) fn epoch_bar(epochs: usize, progress: bool) -> ProgressBar {
     bar
 }
 
-/// Trains `model` (fp32) by behaviour cloning on `demos`; `instructions` are the suite's task
-/// instructions in task order.
-pub fn train(
-    model: &mut PolicyModel,
-    demos: &DemoSet,
-    instructions: &[String],
-    cfg: &BcConfig,
-    seed: u64,
-    progress: bool,
-) -> Result<BcReport> {
+fn check_inputs(model: &PolicyModel, demos: &DemoSet) -> Result<()> {
     if model.precision != Precision::Fp32 {
         return Err(TrainError::Run {
             op: "bc",
@@ -153,6 +144,62 @@ pub fn train(
             reason: "no successful demonstrations to learn from".into(),
         });
     }
+    Ok(())
+}
+
+/// The random streams of BC's minibatches.
+struct Streams {
+    /// Flow times (Beta) and noise, in that order per minibatch.
+    draws: rand_chacha::ChaCha8Rng,
+    /// The ShortCut flow's self-consistency draws, a stream of their own so that a ReFlow run's
+    /// draws are what they were before the ShortCut option existed.
+    shortcut: rand_chacha::ChaCha8Rng,
+}
+
+/// The flow-matching loss of the rows `idx` of `data`: times t ~ 0.999·Beta + 0.001, noise ε,
+/// and for a ShortCut flow its step-size draws.
+fn minibatch_loss(
+    model: &PolicyModel,
+    data: &Dataset,
+    instr_table: &Tensor,
+    idx: &[i64],
+    beta: &Beta<f64>,
+    streams: &mut Streams,
+) -> Result<Tensor> {
+    let pc = &model.policy.cfg;
+    let b = idx.len() as i64;
+    let idx = Tensor::from_slice(idx);
+    let obs = data.obs.index_select(0, &idx);
+    let act = data.actions.index_select(0, &idx);
+    let mask = data.mask.index_select(0, &idx);
+    let instr = instr_table.index_select(0, &data.task.index_select(0, &idx));
+    let t: Vec<f32> = (0..b)
+        .map(|_| (0.999 * beta.sample(&mut streams.draws) + 0.001) as f32)
+        .collect();
+    let t = Tensor::from_slice(&t);
+    let eps = rng::normal_tensor(&mut streams.draws, &[b, pc.chunk as i64, pc.pad_dim as i64]);
+    Ok(match pc.flow {
+        FlowKind::Reflow => model.policy.bc_loss(&obs, &instr, &act, &mask, &t, &eps)?,
+        FlowKind::Shortcut => {
+            let d = policy::shortcut::draw(&mut streams.shortcut, b, &pc.shortcut);
+            model
+                .policy
+                .shortcut_loss(&obs, &instr, &act, &mask, &t, &eps, &d)?
+        }
+    })
+}
+
+/// Trains `model` (fp32) by behaviour cloning on `demos`; `instructions` are the suite's task
+/// instructions in task order.
+pub fn train(
+    model: &mut PolicyModel,
+    demos: &DemoSet,
+    instructions: &[String],
+    cfg: &BcConfig,
+    seed: u64,
+    progress: bool,
+) -> Result<BcReport> {
+    check_inputs(model, demos)?;
     let start = std::time::Instant::now();
     let (mean, std) = obs_statistics(demos);
     model.policy.set_obs_normalizer(&mean, &std)?;
@@ -164,40 +211,20 @@ pub fn train(
         .map_err(|e| TrainError::config("bc.time_beta_alpha", e.to_string()))?;
     let mut order: Vec<i64> = (0..data.rows as i64).collect();
     let mut shuffle = rng::stream(seed, "bc-shuffle", 0);
-    let mut draws = rng::stream(seed, "bc-noise", 0);
-    // The ShortCut flow's self-consistency draws, a stream of their own so that a ReFlow run's
-    // draws are what they were before the ShortCut option existed.
-    let mut sc_draws = rng::stream(seed, "bc-shortcut", 0);
+    let mut streams = Streams {
+        draws: rng::stream(seed, "bc-noise", 0),
+        shortcut: rng::stream(seed, "bc-shortcut", 0),
+    };
     let bar = epoch_bar(cfg.epochs, progress);
     let mut losses = Vec::with_capacity(cfg.epochs);
     let bs = cfg.batch_size;
-    let shape = [pc.chunk as i64, pc.pad_dim as i64];
     for _epoch in 0..cfg.epochs {
         order.shuffle(&mut shuffle);
         let mut total = 0.0;
         let mut batches = 0usize;
         for idx in order.chunks(bs) {
-            let b = idx.len() as i64;
-            let idx = Tensor::from_slice(idx);
-            let obs = data.obs.index_select(0, &idx);
-            let act = data.actions.index_select(0, &idx);
-            let mask = data.mask.index_select(0, &idx);
-            let instr = instr_table.index_select(0, &data.task.index_select(0, &idx));
-            let t: Vec<f32> = (0..b)
-                .map(|_| (0.999 * beta.sample(&mut draws) + 0.001) as f32)
-                .collect();
-            let t = Tensor::from_slice(&t);
-            let eps = rng::normal_tensor(&mut draws, &[b, shape[0], shape[1]]);
             opt.zero_grad();
-            let loss = match pc.flow {
-                FlowKind::Reflow => model.policy.bc_loss(&obs, &instr, &act, &mask, &t, &eps)?,
-                FlowKind::Shortcut => {
-                    let d = policy::shortcut::draw(&mut sc_draws, b, &pc.shortcut);
-                    model
-                        .policy
-                        .shortcut_loss(&obs, &instr, &act, &mask, &t, &eps, &d)?
-                }
-            };
+            let loss = minibatch_loss(model, &data, &instr_table, idx, &beta, &mut streams)?;
             let l = loss.double_value(&[]);
             if !l.is_finite() {
                 return Err(TrainError::Run {
