@@ -275,7 +275,8 @@ impl Sums {
 /// One micro-batch of [`update`]: replays its rows, takes the ratio against π_old (recorded
 /// from this very forward at epoch 0), and back-propagates its share of the buffer-mean loss.
 /// `None` when a loss is not finite (then `st.nonfinite` says where and nothing was
-/// back-propagated).
+/// back-propagated). Long on purpose: the clipped surrogate, the value loss and their sum read
+/// top to bottom as the paper's PPO objective, one line per term.
 fn micro_batch(
     ctx: &Ctx,
     rows: Rows,
