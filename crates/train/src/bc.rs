@@ -189,6 +189,48 @@ fn minibatch_loss(
     })
 }
 
+/// The epochs of behaviour cloning, shared by both policy classes: each epoch shuffles the
+/// `rows` (stream `bc-shuffle`), takes minibatches of `bc.batch_size`, and steps `opt` on
+/// `loss(rows)`; a non-finite loss stops with the epoch named. Returns each epoch's mean loss.
+pub(crate) fn epochs(
+    opt: &mut AdamW,
+    rows: usize,
+    cfg: &BcConfig,
+    seed: u64,
+    progress: bool,
+    mut loss: impl FnMut(&[i64]) -> Result<Tensor>,
+) -> Result<Vec<f64>> {
+    let mut order: Vec<i64> = (0..rows as i64).collect();
+    let mut shuffle = rng::stream(seed, "bc-shuffle", 0);
+    let bar = epoch_bar(cfg.epochs, progress);
+    let mut losses = Vec::with_capacity(cfg.epochs);
+    for epoch in 0..cfg.epochs {
+        order.shuffle(&mut shuffle);
+        let (mut total, mut batches) = (0.0, 0usize);
+        for idx in order.chunks(cfg.batch_size) {
+            opt.zero_grad();
+            let loss = loss(idx)?;
+            let l = loss.double_value(&[]);
+            if !l.is_finite() {
+                return Err(TrainError::Run {
+                    op: "bc",
+                    reason: format!("non-finite loss {l} at epoch {epoch}"),
+                });
+            }
+            loss.backward();
+            opt.step();
+            total += l;
+            batches += 1;
+        }
+        let mean_loss = total / batches.max(1) as f64;
+        losses.push(mean_loss);
+        bar.set_message(format!("{mean_loss:.4}"));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(losses)
+}
+
 /// Trains `model` (fp32) by behaviour cloning on `demos`; `instructions` are the suite's task
 /// instructions in task order.
 pub fn train(
@@ -209,40 +251,13 @@ pub fn train(
     let mut opt = optimizer(model, cfg)?;
     let beta = Beta::new(cfg.time_beta_alpha, cfg.time_beta_beta)
         .map_err(|e| TrainError::config("bc.time_beta_alpha", e.to_string()))?;
-    let mut order: Vec<i64> = (0..data.rows as i64).collect();
-    let mut shuffle = rng::stream(seed, "bc-shuffle", 0);
     let mut streams = Streams {
         draws: rng::stream(seed, "bc-noise", 0),
         shortcut: rng::stream(seed, "bc-shortcut", 0),
     };
-    let bar = epoch_bar(cfg.epochs, progress);
-    let mut losses = Vec::with_capacity(cfg.epochs);
-    let bs = cfg.batch_size;
-    for _epoch in 0..cfg.epochs {
-        order.shuffle(&mut shuffle);
-        let mut total = 0.0;
-        let mut batches = 0usize;
-        for idx in order.chunks(bs) {
-            opt.zero_grad();
-            let loss = minibatch_loss(model, &data, &instr_table, idx, &beta, &mut streams)?;
-            let l = loss.double_value(&[]);
-            if !l.is_finite() {
-                return Err(TrainError::Run {
-                    op: "bc",
-                    reason: format!("non-finite loss {l} at epoch {_epoch}"),
-                });
-            }
-            loss.backward();
-            opt.step();
-            total += l;
-            batches += 1;
-        }
-        let mean_loss = total / batches.max(1) as f64;
-        losses.push(mean_loss);
-        bar.set_message(format!("{mean_loss:.4}"));
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
+    let losses = epochs(&mut opt, data.rows, cfg, seed, progress, |idx| {
+        minibatch_loss(model, &data, &instr_table, idx, &beta, &mut streams)
+    })?;
     Ok(BcReport {
         demos: demos.demos.len(),
         samples: data.rows,

@@ -9,13 +9,12 @@
 use envs::SuiteSpec;
 use policy::optim::{AdamW, AdamWConfig, Precision};
 use policy::Observation;
-use rand::seq::SliceRandom;
 use rand_distr::{Beta, Distribution};
 use tch::Tensor;
 
 use super::{Origin, VlaModel};
 use crate::agent::camera_tensors;
-use crate::bc::{build_dataset, epoch_bar, obs_statistics, BcReport};
+use crate::bc::{build_dataset, epochs, obs_statistics, BcReport};
 use crate::config::BcConfig;
 use crate::demos::DemoSet;
 use crate::error::{Result, TrainError};
@@ -45,8 +44,8 @@ fn frames(demos: &DemoSet, spec: &SuiteSpec) -> Result<Tensor> {
     Ok(Tensor::from_slice(&px).view([demos.samples() as i64, ib as i64]))
 }
 
-/// Trains `model` (fp32) by behaviour cloning on `demos` of the suite `spec`. One function,
-/// as `crate::bc::train` is, so that the two loops read side by side draw for draw.
+/// Trains `model` (fp32) by behaviour cloning on `demos` of the suite `spec`, through the same
+/// epoch loop as the MLP (`crate::bc::epochs`), drawing times and noise in the same order.
 pub fn train(
     model: &mut VlaModel,
     demos: &DemoSet,
@@ -85,53 +84,31 @@ pub fn train(
     )?;
     let beta = Beta::new(cfg.time_beta_alpha, cfg.time_beta_beta)
         .map_err(|e| TrainError::config("bc.time_beta_alpha", e.to_string()))?;
-    let mut order: Vec<i64> = (0..data.rows as i64).collect();
-    let mut shuffle = rng::stream(seed, "bc-shuffle", 0);
     let mut draws = rng::stream(seed, "bc-noise", 0);
-    let bar = epoch_bar(cfg.epochs, progress);
-    let mut losses = Vec::with_capacity(cfg.epochs);
     let shape = [m.chunk_size as i64, m.max_action_dim as i64];
-    for epoch in 0..cfg.epochs {
-        order.shuffle(&mut shuffle);
-        let (mut total, mut batches) = (0.0, 0usize);
-        for idx in order.chunks(cfg.batch_size) {
-            let b = idx.len() as i64;
-            let idx = Tensor::from_slice(idx);
-            let task = data.task.index_select(0, &idx);
-            let obs = Observation {
-                state: data.obs.index_select(0, &idx),
-                instr: None,
-                images: camera_tensors(&px.index_select(0, &idx), &spec.cameras),
-                image_masks: Vec::new(),
-                tokens: Some((ids.index_select(0, &task), id_mask.index_select(0, &task))),
-            };
-            let t: Vec<f32> = (0..b)
-                .map(|_| (0.999 * beta.sample(&mut draws) + 0.001) as f32)
-                .collect();
-            let t = Tensor::from_slice(&t);
-            let eps = rng::normal_tensor(&mut draws, &[b, shape[0], shape[1]]);
-            opt.zero_grad();
-            let act = actions.index_select(0, &idx);
-            let mask = data.mask.index_select(0, &idx);
-            let loss = model
-                .policy
-                .bc_loss(&obs, &act, &mask, &t, &eps)
-                .map_err(|e| fail(e.to_string()))?;
-            let l = loss.double_value(&[]);
-            if !l.is_finite() {
-                return Err(fail(format!("non-finite loss {l} at epoch {epoch}")));
-            }
-            loss.backward();
-            opt.step();
-            total += l;
-            batches += 1;
-        }
-        let mean_loss = total / batches.max(1) as f64;
-        losses.push(mean_loss);
-        bar.set_message(format!("{mean_loss:.4}"));
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
+    let losses = epochs(&mut opt, data.rows, cfg, seed, progress, |idx| {
+        let b = idx.len() as i64;
+        let idx = Tensor::from_slice(idx);
+        let task = data.task.index_select(0, &idx);
+        let obs = Observation {
+            state: data.obs.index_select(0, &idx),
+            instr: None,
+            images: camera_tensors(&px.index_select(0, &idx), &spec.cameras),
+            image_masks: Vec::new(),
+            tokens: Some((ids.index_select(0, &task), id_mask.index_select(0, &task))),
+        };
+        let t: Vec<f32> = (0..b)
+            .map(|_| (0.999 * beta.sample(&mut draws) + 0.001) as f32)
+            .collect();
+        let t = Tensor::from_slice(&t);
+        let eps = rng::normal_tensor(&mut draws, &[b, shape[0], shape[1]]);
+        let act = actions.index_select(0, &idx);
+        let mask = data.mask.index_select(0, &idx);
+        model
+            .policy
+            .bc_loss(&obs, &act, &mask, &t, &eps)
+            .map_err(|e| fail(e.to_string()))
+    })?;
     Ok(BcReport {
         demos: demos.demos.len(),
         samples: data.rows,
