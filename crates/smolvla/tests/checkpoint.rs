@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 use std::process::Command;
 
-use common::{build, close, fixture_dir, lerobot_python, oracle_python, Fixture};
+use common::{build, close, fixture_dir, lerobot_python, oracle_python, Built, Fixture};
 use smolvla::checkpoint::{load_weights, read_config, save_config, save_weights};
 use smolvla::{Init, SmolVla, SmolVlaConfig};
 use tch::{nn::VarStore, Device, Kind, Tensor};
@@ -123,6 +123,9 @@ fn config_errors_name_the_file_and_field() {
 /// loads back bit for bit, and that Python reads it under LeRobot's names.
 #[test]
 fn saved_directory_keeps_lerobots_names() {
+    // One intra-op thread for this test's ops (a per-thread setting): bit-equality between two
+    // forwards must not hinge on how the other tests load the cores.
+    tch::set_num_threads(1);
     let src = fixture_dir().join("lerobot");
     let b = build(&src);
     let tmp = tempfile::tempdir().unwrap();
@@ -133,11 +136,17 @@ fn saved_directory_keeps_lerobots_names() {
 
     let again = build(&out);
     let f = Fixture::load(&fixture_dir());
-    let x = again
-        .model
-        .sample_actions(&f.inputs(), &f.get("noise"))
-        .unwrap();
-    close("reloaded chunk", &x.actions(), &f.get("actions"), 0.0);
+    let sample = |m: &Built| {
+        m.model
+            .sample_actions(&f.inputs(), &f.get("noise"))
+            .unwrap()
+            .actions()
+    };
+    // Bit for bit against the model it was saved from, on this machine; the fixture (written by
+    // LeRobot on another CPU) only within the parity tolerance, since kernels differ by CPU.
+    let x = sample(&again);
+    close("reloaded chunk", &x, &sample(&b), 0.0);
+    close("reloaded chunk vs fixture", &x, &f.get("actions"), 1e-5);
 
     let py = oracle_python().expect(
         "a Python with safetensors and numpy (FLOWGATE_PYTHON or .venv, made by scripts/test.sh)",
