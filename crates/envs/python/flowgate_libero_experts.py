@@ -26,6 +26,10 @@ DOWN = (0.0, 0.0, -1.0)
 FORWARD = (0.0, 1.0, -1.0)
 # Height above the table for moving between objects, in metres above the object's base.
 CLEAR = 0.14
+# The book's lean in the caddy (from vertical) and its thickness.
+BOOK_TILT = np.radians(15.0)
+# Where the fingertips close on the book: this far below its top.
+BOOK_GRIP = 0.03
 
 
 def wrap_half_turn(a):
@@ -385,6 +389,59 @@ def stove_moka(s):
     return stages
 
 
+def largest_geom(s, name):
+    return max(s.geoms(name), key=lambda g: float(np.prod(s.m.geom_size[g])))
+
+
+def book_caddy(s):
+    """The standing book into the caddy's back compartment. The goal region's floor is above a
+    book standing flat on the compartment's floor (its body origin is at its bottom face), so
+    the book goes in leaning: held across its thickness near the top, its long side along the
+    compartment, tilted so its top leans towards the divider (+x, away from the robot; the
+    divider is lower than the book), lowered with its bottom edge by the back wall and let go;
+    it tips onto the divider's edge and rests there, its bottom face raised by the lean."""
+    book = "black_book_1"
+    region = "desk_caddy_1_back_contain_region"
+    half = s.e.object_sites_dict[region].size
+    g = largest_geom(s, book)
+    size = s.m.geom_size[g]
+
+    def axis(s):
+        """The book's height axis (the geom's z), pointing up."""
+        a = s.d.geom_xmat[g].reshape(3, 3)[:, 2]
+        return a if a[2] >= 0.0 else -a
+
+    # The book's own frame: its height along the geom's z axis, its thickness along x.
+    bottom = lambda s: s.d.geom_xpos[g] - axis(s) * size[2]
+    top = lambda s: s.d.geom_xpos[g] + axis(s) * size[2]
+    grasp = lambda s: top(s) - [0.0, 0.0, BOOK_GRIP]
+    narrow = lambda s: s.narrow_yaw_of_geom(g)
+    lean = (-np.sin(BOOK_TILT), 0.0, -np.cos(BOOK_TILT))
+    # Move the hand so the book's bottom-face centre goes to `p`.
+    bottom_to = lambda p: (lambda s: s.eef() + (p(s) - bottom(s)))
+    # Held, the fingertips stay where they closed on the book; far from there, it slipped.
+    offset = [0.0, 0.0, BOOK_GRIP - 2 * size[2]]
+    lost = lambda s: np.linalg.norm(s.eef() - (bottom(s) - axis(s) * offset[2])) > 0.04
+    carry = s.aabb("desk_caddy_1")[1][2] + 0.03
+    slot = lambda s: s.site(region)
+    floor = slot(s)[2] - half[2]
+    # The bottom's centre over the compartment, its lower edge a few millimetres off the back
+    # wall (just behind the region's back face).
+    x_bottom = lambda s: slot(s)[0] - half[0] - 0.0015 + size[0] * np.cos(BOOK_TILT) + 0.005
+    over = lambda s: np.array([x_bottom(s), slot(s)[1], carry])
+    down = lambda s: np.array([x_bottom(s), slot(s)[1], floor + 0.004])
+    safe = grasp(s)[2] + CLEAR
+    return [
+        Stage(lambda s: grasp(s) + [0.0, 0.0, 0.06], OPEN, tol=0.015, yaw=narrow),
+        Stage(grasp, OPEN, tol=0.01, max_steps=60, yaw=narrow),
+        hold(CLOSE, 12),
+        Stage(lambda s: np.array([*s.eef()[:2], safe]), CLOSE, tol=0.02, max_steps=60, lost=lost),
+        Stage(bottom_to(over), CLOSE, tol=0.008, max_steps=150, yaw=lambda s: 0.0, approach=lean, lost=lost),
+        Stage(bottom_to(down), CLOSE, tol=0.008, max_steps=60, yaw=lambda s: 0.0, approach=lean, lost=lost),
+        hold(OPEN, 15, yaw=lambda s: 0.0),
+        Stage(lambda s: s.eef() + [0.0, 0.0, 0.1], OPEN, tol=0.0, min_steps=15, max_steps=15),
+    ]
+
 EXPERTS = {
     "LIVING_ROOM_SCENE2_put_both_the_cream_cheese_box_and_the_butter_in_the_basket": two_in_basket(
         "cream_cheese_1", "butter_1"
@@ -394,6 +451,7 @@ EXPERTS = {
     ),
     "KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it": stove_moka,
     "KITCHEN_SCENE4_put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it": bowl_in_drawer,
+    "STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_back_compartment_of_the_caddy": book_caddy,
     "LIVING_ROOM_SCENE6_put_the_white_mug_on_the_plate_and_put_the_chocolate_pudding_to_the_right_of_the_plate": mug_plate_pudding,
 }
 
