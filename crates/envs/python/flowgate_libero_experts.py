@@ -436,6 +436,9 @@ def book_caddy(s):
         Stage(grasp, OPEN, tol=0.01, max_steps=60, yaw=narrow),
         hold(CLOSE, 12),
         Stage(lambda s: np.array([*s.eef()[:2], safe]), CLOSE, tol=0.02, max_steps=60, lost=lost),
+        # Turn and tilt the book before carrying it: both at once at full speed shake it loose.
+        Stage(None, CLOSE, tol=0.0, max_steps=40, yaw=lambda s: 0.0, approach=lean, lost=lost,
+              until=lambda s: np.dot(s.gripper_axis(), lean) > 0.995),
         Stage(bottom_to(over), CLOSE, tol=0.008, max_steps=150, yaw=lambda s: 0.0, approach=lean, lost=lost),
         Stage(bottom_to(down), CLOSE, tol=0.008, max_steps=60, yaw=lambda s: 0.0, approach=lean, lost=lost),
         hold(OPEN, 15, yaw=lambda s: 0.0),
