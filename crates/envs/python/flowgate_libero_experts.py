@@ -28,6 +28,22 @@ FORWARD = (0.0, 1.0, -1.0)
 CLEAR = 0.14
 # The book's lean in the caddy (from vertical) and its thickness.
 BOOK_TILT = np.radians(15.0)
+# The middle of the top bar of the yellow-and-white mug's handle, in the mug's frame.
+MUG_HANDLE_TOP = np.array([0.046, 0.0, 0.078])
+# Between the fingertips when the open fingers push the mug's wall either side of its handle
+# (in the mug's frame; its handle points along +x).
+MUG_FORK = np.array([0.016, 0.0, 0.02])
+# From the mug's body origin: its rim's far side ahead of it (+y), the handle behind (-y).
+MUG_AHEAD = 0.066
+MUG_BEHIND = 0.072
+# Set down with the body origin this far inside the oven's front (the hand stays outside).
+MUG_SET_IN = 0.016
+# The oven floor above its body origin; the door's thickness, the radius it is pushed at, and
+# the angle past which it counts as shut (LIBERO's Close: above -0.005 rad).
+MICROWAVE_FLOOR = 0.024
+DOOR_THICK = 0.056
+DOOR_PUSH_R = 0.2
+DOOR_SHUT = -0.002
 # Where the fingertips close on the book: this far below its top.
 BOOK_GRIP = 0.03
 
@@ -445,6 +461,80 @@ def book_caddy(s):
         Stage(lambda s: s.eef() + [0.0, 0.0, 0.1], OPEN, tol=0.0, min_steps=15, max_steps=15),
     ]
 
+def local_point(s, name, local):
+    """World position of a point fixed in object `name`'s body frame."""
+    bid = s.e.obj_body_id[name]
+    return s.d.body_xpos[bid] + s.d.body_xmat[bid].reshape(3, 3) @ local
+
+
+def mug_microwave(s):
+    """The yellow-and-white mug into the microwave, then the door swung shut. The oven is too
+    low inside for the hand above a mug, so the mug is held by the top bar of its handle (which
+    points out of the oven, towards -y; the mug is light enough to hang level from it), set
+    down just inside the opening with the hand outside, let go, and pushed in by its handle
+    with the fingertips leading (pitched 45 degrees so the hand stays below the oven's front
+    edge) until the handle clears the door. The door is then pushed shut from outside by its
+    outer face, following its angle, until LIBERO's Close threshold (-0.005 rad) is passed."""
+    mug = "white_yellow_mug_1"
+    grasp = lambda s: local_point(s, mug, MUG_HANDLE_TOP)
+    # Fingers across the handle: along the mug's local y.
+    across = lambda s: (lambda a: np.arctan2(a[1], a[0]))(s.d.body_xmat[s.e.obj_body_id[mug]].reshape(3, 3)[:, 1])
+    lost = lambda s: np.linalg.norm(s.eef() - grasp(s)) > 0.03
+    oven = s.obj("microwave_1")
+    lo, hi = s.aabb("microwave_1")
+    front = s.body("microwave_1_microdoorroot")[1]
+    floor = oven[2] + MICROWAVE_FLOOR
+    x_in = oven[0] - 0.03
+    # Move the hand so the mug's body origin (its bottom, behind the handle) goes to `p`.
+    mug_to = lambda p: (lambda s: s.eef() + (p - s.obj(mug)))
+    safe = max(grasp(s)[2], floor + MUG_HANDLE_TOP[2]) + 0.08
+    fork = lambda s: local_point(s, mug, MUG_FORK)
+    in_far = front + MUG_BEHIND + 0.006
+    stages = [
+        Stage(lambda s: grasp(s) + [0.0, 0.0, 0.06], OPEN, tol=0.015, yaw=across),
+        Stage(grasp, OPEN, tol=0.008, max_steps=60, yaw=across),
+        hold(CLOSE, 12),
+        Stage(lambda s: np.array([*s.eef()[:2], safe]), CLOSE, tol=0.02, max_steps=60, lost=lost),
+        Stage(mug_to(np.array([x_in, front - MUG_AHEAD - 0.03, floor + 0.015])), CLOSE, tol=0.012, max_steps=120, lost=lost),
+        Stage(mug_to(np.array([x_in, front + MUG_SET_IN, floor + 0.008])), CLOSE, tol=0.004, max_steps=60, lost=lost),
+        hold(OPEN, 10),
+        Stage(lambda s: s.eef() + [0.0, 0.0, 0.05], OPEN, tol=0.0, min_steps=8, max_steps=8),
+        # The push: open fingertips either side of the handle against the mug's wall.
+        Stage(lambda s: fork(s) + [0.0, -0.07, 0.03], OPEN, tol=0.015, max_steps=80, approach=FORWARD),
+        Stage(lambda s: fork(s) + [0.0, -0.012, 0.0], OPEN, tol=0.006, max_steps=40, approach=FORWARD),
+        Stage(
+            lambda s: fork(s) + [0.0, 0.03, 0.0],
+            OPEN,
+            max_steps=100,
+            approach=FORWARD,
+            until=lambda s: s.obj(mug)[1] > in_far,
+        ),
+        Stage(lambda s: s.eef() + [0.0, -0.08, 0.04], OPEN, tol=0.0, min_steps=10, max_steps=10, approach=FORWARD),
+    ]
+    return stages + close_door(s, "microwave_1_microjoint", "microwave_1_microdoorroot", hi[2])
+
+
+def close_door(s, joint, root, top):
+    """Push a vertical-hinged door shut by its outer face, from outside."""
+    hinge = s.body(root)
+    z = top - 0.08
+
+    def face(s, depth, r=DOOR_PUSH_R):
+        q = s.qpos(joint)
+        u = np.array([np.cos(q), np.sin(q), 0.0])
+        n = np.array([np.sin(q), -np.cos(q), 0.0])
+        return np.array([hinge[0], hinge[1], z]) + r * u + (DOOR_THICK + depth) * n
+
+    shut = lambda s: s.qpos(joint) > DOOR_SHUT
+    return [
+        Stage(lambda s: face(s, 0.06) + [0.0, 0.0, 0.1], CLOSE, tol=0.03, max_steps=80),
+        Stage(lambda s: face(s, 0.05), CLOSE, tol=0.015, max_steps=60),
+        Stage(lambda s: face(s, -0.04), CLOSE, max_steps=200, until=shut),
+        # Keep it pressed shut: let go at once and it bounces open off its stop.
+        Stage(lambda s: face(s, -0.005), CLOSE, tol=0.0, min_steps=20, max_steps=20),
+        Stage(lambda s: face(s, 0.1), CLOSE, tol=0.02, max_steps=40, gain=3.0),
+    ]
+
 EXPERTS = {
     "LIVING_ROOM_SCENE2_put_both_the_cream_cheese_box_and_the_butter_in_the_basket": two_in_basket(
         "cream_cheese_1", "butter_1"
@@ -452,6 +542,7 @@ EXPERTS = {
     "LIVING_ROOM_SCENE1_put_both_the_alphabet_soup_and_the_cream_cheese_box_in_the_basket": two_in_basket(
         "alphabet_soup_1", "cream_cheese_1"
     ),
+    "KITCHEN_SCENE6_put_the_yellow_and_white_mug_in_the_microwave_and_close_it": mug_microwave,
     "KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it": stove_moka,
     "KITCHEN_SCENE4_put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it": bowl_in_drawer,
     "STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_back_compartment_of_the_caddy": book_caddy,
