@@ -30,9 +30,8 @@ CLEAR = 0.14
 BOOK_TILT = np.radians(15.0)
 # The middle of the top bar of the yellow-and-white mug's handle, in the mug's frame.
 MUG_HANDLE_TOP = np.array([0.046, 0.0, 0.078])
-# Between the fingertips when the open fingers push the mug's wall either side of its handle
-# (in the mug's frame; its handle points along +x).
-MUG_FORK = np.array([0.016, 0.0, 0.02])
+# The handle's outer face (the mug's frame; its handle points along +x) where it is pushed.
+MUG_HANDLE_OUT = np.array([0.075, 0.0, 0.04])
 # From the mug's body origin: its rim's far side ahead of it (+y), the handle behind (-y).
 MUG_AHEAD = 0.066
 MUG_BEHIND = 0.072
@@ -187,7 +186,8 @@ class Stage:
     """Drive the gripper to `target()` (None: hold) with `grip`, for at least `min_steps`
     and until within `tol` metres (or `until(scene)` holds, when given), at most `max_steps`;
     `yaw()` (None: keep) is the wanted closing direction. When `lost(scene)` holds (e.g. the
-    object slipped out of the fingers) the expert starts over from its first stage."""
+    object slipped out of the fingers) the expert starts over from its first stage. `speed`
+    caps each position action (1: OSC's full 5 cm step), for loads that swing."""
 
     def __init__(
         self,
@@ -201,8 +201,10 @@ class Stage:
         approach=DOWN,
         gain=POS_GAIN,
         lost=None,
+        speed=1.0,
     ):
         self.target, self.grip, self.tol, self.gain, self.lost = target, grip, tol, gain, lost
+        self.speed = speed
         self.max_steps, self.min_steps, self.yaw, self.until = max_steps, min_steps, yaw, until
         self.approach = np.asarray(approach, dtype=float) / np.linalg.norm(approach)
 
@@ -253,7 +255,7 @@ class Expert:
             break
         self.t += 1
         a = np.zeros(7)
-        a[0:3] = np.clip(err * st.gain, -1.0, 1.0)
+        a[0:3] = np.clip(err * st.gain, -st.speed, st.speed)
         # Keep the approach along the stage's (down by default): the axis-angle taking it there.
         rot = np.cross(s.gripper_axis(), st.approach)
         rot[2] += yaw_err
@@ -484,32 +486,43 @@ def mug_microwave(s):
     lo, hi = s.aabb("microwave_1")
     front = s.body("microwave_1_microdoorroot")[1]
     floor = oven[2] + MICROWAVE_FLOOR
-    x_in = oven[0] - 0.03
+    # Off the oven's middle, away from the door's hinge: the hand, wide along x, must pass
+    # inside the door at its least open.
+    x_in = oven[0] - 0.02
     # Move the hand so the mug's body origin (its bottom, behind the handle) goes to `p`.
     mug_to = lambda p: (lambda s: s.eef() + (p - s.obj(mug)))
     safe = max(grasp(s)[2], floor + MUG_HANDLE_TOP[2]) + 0.08
-    fork = lambda s: local_point(s, mug, MUG_FORK)
-    in_far = front + MUG_BEHIND + 0.006
+    handle_face = lambda s: local_point(s, mug, MUG_HANDLE_OUT)
     stages = [
+        # Turn the hand where it starts (above everything): turning it low sweeps the door.
+        Stage(None, OPEN, tol=0.02, max_steps=40, yaw=across),
         Stage(lambda s: grasp(s) + [0.0, 0.0, 0.06], OPEN, tol=0.015, yaw=across),
         Stage(grasp, OPEN, tol=0.008, max_steps=60, yaw=across),
         hold(CLOSE, 12),
-        Stage(lambda s: np.array([*s.eef()[:2], safe]), CLOSE, tol=0.02, max_steps=60, lost=lost),
-        Stage(mug_to(np.array([x_in, front - MUG_AHEAD - 0.03, floor + 0.015])), CLOSE, tol=0.012, max_steps=120, lost=lost),
-        Stage(mug_to(np.array([x_in, front + MUG_SET_IN, floor + 0.008])), CLOSE, tol=0.004, max_steps=60, lost=lost),
+        Stage(lambda s: np.array([*s.eef()[:2], safe]), CLOSE, tol=0.02, max_steps=60, lost=lost, speed=0.6),
+        Stage(
+            mug_to(np.array([x_in, front - MUG_AHEAD - 0.03, floor + 0.015])),
+            CLOSE,
+            tol=0.012,
+            max_steps=150,
+            lost=lost,
+            speed=0.5,
+        ),
+        Stage(mug_to(np.array([x_in, front + MUG_SET_IN, floor + 0.008])), CLOSE, tol=0.004, max_steps=60, lost=lost, speed=0.5),
         hold(OPEN, 10),
         Stage(lambda s: s.eef() + [0.0, 0.0, 0.05], OPEN, tol=0.0, min_steps=8, max_steps=8),
-        # The push: open fingertips either side of the handle against the mug's wall.
-        Stage(lambda s: fork(s) + [0.0, -0.07, 0.03], OPEN, tol=0.015, max_steps=80, approach=FORWARD),
-        Stage(lambda s: fork(s) + [0.0, -0.012, 0.0], OPEN, tol=0.006, max_steps=40, approach=FORWARD),
+        # Push it deeper by the handle's outer face, fingertips leading (pitched 45 degrees
+        # so the hand, wider than the oven's opening, stays outside it).
+        Stage(lambda s: handle_face(s) + [0.0, -0.06, 0.02], CLOSE, tol=0.015, max_steps=80, approach=FORWARD),
+        Stage(lambda s: handle_face(s) + [0.0, -0.01, 0.0], CLOSE, tol=0.006, max_steps=40, approach=FORWARD),
         Stage(
-            lambda s: fork(s) + [0.0, 0.03, 0.0],
-            OPEN,
-            max_steps=100,
+            lambda s: handle_face(s) + [0.0, 0.03, 0.0],
+            CLOSE,
+            max_steps=80,
             approach=FORWARD,
-            until=lambda s: s.obj(mug)[1] > in_far,
+            until=lambda s: handle_face(s)[1] > front + 0.004,
         ),
-        Stage(lambda s: s.eef() + [0.0, -0.08, 0.04], OPEN, tol=0.0, min_steps=10, max_steps=10, approach=FORWARD),
+        Stage(lambda s: s.eef() + [0.0, -0.08, 0.04], CLOSE, tol=0.0, min_steps=10, max_steps=10, approach=FORWARD),
     ]
     return stages + close_door(s, "microwave_1_microjoint", "microwave_1_microdoorroot", hi[2])
 
