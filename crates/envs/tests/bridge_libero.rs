@@ -1,8 +1,9 @@
 //! LIBERO-10 through the real worker (`.venv-libero`, `scripts/setup-libero.sh`): the spec
 //! without a process, fixed initial states by episode identity (twice the same, wrapping past
-//! 50) with one 64×64 camera, a scripted expert satisfying the goal so the success predicate
-//! fires and holds, and a worker killed mid-episode recovered as for any bridge suite. Kept to
-//! a few envs (each takes seconds to build) so the file runs in about a minute.
+//! 50) with one 64×64 camera, scripted experts satisfying the goal so the success predicate
+//! fires and holds (one episode each of the basket, book-caddy and mug-microwave experts), and
+//! a worker killed mid-episode recovered as for any bridge suite. Kept to a few envs (each
+//! takes seconds to build) so the file runs in about a minute and a half.
 
 mod common;
 
@@ -12,8 +13,11 @@ use envs::bridge::libero::{LiberoConfig, LIBERO_10};
 use envs::bridge::{BridgeConfig, BridgeEnv, BridgeSuite};
 use envs::{EpisodeId, StepOut, Suite, VecEnv};
 
-/// LIBERO-10 task 7 (two objects into the basket), the one the tests use.
+/// LIBERO-10 task 7 (two objects into the basket), the one most tests use.
 const SOUP_CHEESE: usize = 7;
+/// LIBERO-10 tasks 5 and 9, whose experts each get one episode.
+const BOOK_CADDY: usize = 5;
+const MUG_MICROWAVE: usize = 9;
 
 fn suite(tasks: Vec<usize>, cameras: &[&str], workers: usize) -> BridgeSuite {
     BridgeSuite::libero(
@@ -121,9 +125,10 @@ fn a_fixed_initial_state_gives_the_same_observation_and_frames_and_wraps_past_50
     assert!(px.len() > 50, "{} distinct colours", px.len());
 }
 
-#[test]
-fn the_expert_satisfies_the_goal_and_the_success_predicate_fires_and_holds() {
-    let s = suite(vec![SOUP_CHEESE], &[], 1);
+/// One expert episode of LIBERO-10 task `task` (state only, episode 0): the final step and the
+/// steps it took.
+fn expert_episode(task: usize) -> (StepOut, usize) {
+    let s = suite(vec![task], &[], 1);
     let mut env = s.make(&[0]).unwrap();
     env.reset(0, ep(0)).unwrap();
     let mut a = [0.0f32; 7];
@@ -134,12 +139,30 @@ fn the_expert_satisfies_the_goal_and_the_success_predicate_fires_and_holds() {
         env.step(&[0], &a, &mut out).unwrap();
         steps += 1;
     }
+    (out[0], steps)
+}
+
+fn assert_success((out, steps): (StepOut, usize), within: usize) {
     assert!(
-        out[0].terminated && out[0].reward == 1.0 && !out[0].failed,
-        "{:?} after {steps} steps",
-        out[0]
+        out.terminated && out.reward == 1.0 && !out.failed,
+        "{out:?} after {steps} steps"
     );
-    assert!(steps < 400, "{steps} steps");
+    assert!(steps < within, "{steps} steps");
+}
+
+#[test]
+fn the_expert_satisfies_the_goal_and_the_success_predicate_fires_and_holds() {
+    assert_success(expert_episode(SOUP_CHEESE), 400);
+}
+
+#[test]
+fn the_book_caddy_expert_leans_the_book_into_the_back_compartment() {
+    assert_success(expert_episode(BOOK_CADDY), 200);
+}
+
+#[test]
+fn the_mug_microwave_expert_puts_the_mug_in_and_shuts_the_door() {
+    assert_success(expert_episode(MUG_MICROWAVE), 430);
 }
 
 fn pids(env: &BridgeEnv) -> Vec<u32> {

@@ -67,7 +67,7 @@ pub const LIBERO_10: [(&str, &str, &str, bool); 10] = [
         "book-caddy",
         "STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_back_compartment_of_the_caddy",
         "pick up the book and place it in the back compartment of the caddy",
-        false,
+        true,
     ),
     (
         "mug-plate-pudding",
@@ -91,7 +91,7 @@ pub const LIBERO_10: [(&str, &str, &str, bool); 10] = [
         "mug-microwave",
         "KITCHEN_SCENE6_put_the_yellow_and_white_mug_in_the_microwave_and_close_it",
         "put the yellow and white mug in the microwave and close it",
-        false,
+        true,
     ),
 ];
 
