@@ -46,6 +46,7 @@ fn main() {
     let start = std::time::Instant::now();
     let mut wins = vec![0usize; n];
     let mut lengths = vec![Vec::new(); n];
+    let mut all_steps = vec![0usize; n];
     for e in 0..episodes {
         for k in 0..n {
             let id = EpisodeId {
@@ -67,6 +68,7 @@ fn main() {
             for (j, &k) in live.iter().enumerate() {
                 steps[k] += 1;
                 if out[j].done() {
+                    all_steps[k] += steps[k];
                     if out[j].terminated && !out[j].failed {
                         wins[k] += 1;
                         lengths[k].push(steps[k]);
@@ -92,8 +94,9 @@ fn main() {
         } else {
             lengths[k].iter().sum::<usize>() as f64 / lengths[k].len() as f64
         };
+        let mean_all = all_steps[k] as f64 / episodes.max(1) as f64;
         println!(
-            "  {t}  {:<22} {}/{episodes}  (mean length of successes {mean:.0} steps)",
+            "  {t}  {:<22} {}/{episodes}  (mean length of successes {mean:.0} steps, of all episodes {mean_all:.0})",
             spec.tasks[k].name, wins[k]
         );
     }
