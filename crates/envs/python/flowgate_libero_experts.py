@@ -26,6 +26,25 @@ DOWN = (0.0, 0.0, -1.0)
 FORWARD = (0.0, 1.0, -1.0)
 # Height above the table for moving between objects, in metres above the object's base.
 CLEAR = 0.14
+# The book's lean in the caddy (from vertical) and its thickness.
+BOOK_TILT = np.radians(15.0)
+# The middle of the top bar of the yellow-and-white mug's handle, in the mug's frame.
+MUG_HANDLE_TOP = np.array([0.046, 0.0, 0.078])
+# The handle's outer face (the mug's frame; its handle points along +x) where it is pushed.
+MUG_HANDLE_OUT = np.array([0.075, 0.0, 0.04])
+# From the mug's body origin: its rim's far side ahead of it (+y), the handle behind (-y).
+MUG_AHEAD = 0.066
+MUG_BEHIND = 0.072
+# Set down with the body origin this far inside the oven's front (the hand stays outside).
+MUG_SET_IN = 0.016
+# The oven floor above its body origin; the door's thickness, the radius it is pushed at, and
+# the angle past which it counts as shut (LIBERO's Close: above -0.005 rad).
+MICROWAVE_FLOOR = 0.024
+DOOR_THICK = 0.056
+DOOR_PUSH_R = 0.2
+DOOR_SHUT = -0.002
+# Where the fingertips close on the book: this far below its top.
+BOOK_GRIP = 0.03
 
 
 def wrap_half_turn(a):
@@ -167,7 +186,8 @@ class Stage:
     """Drive the gripper to `target()` (None: hold) with `grip`, for at least `min_steps`
     and until within `tol` metres (or `until(scene)` holds, when given), at most `max_steps`;
     `yaw()` (None: keep) is the wanted closing direction. When `lost(scene)` holds (e.g. the
-    object slipped out of the fingers) the expert starts over from its first stage."""
+    object slipped out of the fingers) the expert starts over from its first stage. `speed`
+    caps each position action (1: OSC's full 5 cm step), for loads that swing."""
 
     def __init__(
         self,
@@ -181,8 +201,10 @@ class Stage:
         approach=DOWN,
         gain=POS_GAIN,
         lost=None,
+        speed=1.0,
     ):
         self.target, self.grip, self.tol, self.gain, self.lost = target, grip, tol, gain, lost
+        self.speed = speed
         self.max_steps, self.min_steps, self.yaw, self.until = max_steps, min_steps, yaw, until
         self.approach = np.asarray(approach, dtype=float) / np.linalg.norm(approach)
 
@@ -233,7 +255,7 @@ class Expert:
             break
         self.t += 1
         a = np.zeros(7)
-        a[0:3] = np.clip(err * st.gain, -1.0, 1.0)
+        a[0:3] = np.clip(err * st.gain, -st.speed, st.speed)
         # Keep the approach along the stage's (down by default): the axis-angle taking it there.
         rot = np.cross(s.gripper_axis(), st.approach)
         rot[2] += yaw_err
@@ -385,6 +407,147 @@ def stove_moka(s):
     return stages
 
 
+def largest_geom(s, name):
+    return max(s.geoms(name), key=lambda g: float(np.prod(s.m.geom_size[g])))
+
+
+def book_caddy(s):
+    """The standing book into the caddy's back compartment. The goal region's floor is above a
+    book standing flat on the compartment's floor (its body origin is at its bottom face), so
+    the book goes in leaning: held across its thickness near the top, its long side along the
+    compartment, tilted so its top leans towards the divider (+x, away from the robot; the
+    divider is lower than the book), lowered with its bottom edge by the back wall and let go;
+    it tips onto the divider's edge and rests there, its bottom face raised by the lean."""
+    book = "black_book_1"
+    region = "desk_caddy_1_back_contain_region"
+    half = s.e.object_sites_dict[region].size
+    g = largest_geom(s, book)
+    size = s.m.geom_size[g]
+
+    def axis(s):
+        """The book's height axis (the geom's z), pointing up."""
+        a = s.d.geom_xmat[g].reshape(3, 3)[:, 2]
+        return a if a[2] >= 0.0 else -a
+
+    # The book's own frame: its height along the geom's z axis, its thickness along x.
+    bottom = lambda s: s.d.geom_xpos[g] - axis(s) * size[2]
+    top = lambda s: s.d.geom_xpos[g] + axis(s) * size[2]
+    grasp = lambda s: top(s) - [0.0, 0.0, BOOK_GRIP]
+    narrow = lambda s: s.narrow_yaw_of_geom(g)
+    lean = (-np.sin(BOOK_TILT), 0.0, -np.cos(BOOK_TILT))
+    # Move the hand so the book's bottom-face centre goes to `p`.
+    bottom_to = lambda p: (lambda s: s.eef() + (p(s) - bottom(s)))
+    # Held, the fingertips stay where they closed on the book; far from there, it slipped.
+    offset = [0.0, 0.0, BOOK_GRIP - 2 * size[2]]
+    lost = lambda s: np.linalg.norm(s.eef() - (bottom(s) - axis(s) * offset[2])) > 0.04
+    carry = s.aabb("desk_caddy_1")[1][2] + 0.03
+    slot = lambda s: s.site(region)
+    floor = slot(s)[2] - half[2]
+    # The bottom's centre over the compartment, its lower edge a few millimetres off the back
+    # wall (just behind the region's back face).
+    x_bottom = lambda s: slot(s)[0] - half[0] - 0.0015 + size[0] * np.cos(BOOK_TILT) + 0.005
+    over = lambda s: np.array([x_bottom(s), slot(s)[1], carry])
+    down = lambda s: np.array([x_bottom(s), slot(s)[1], floor + 0.004])
+    safe = grasp(s)[2] + CLEAR
+    return [
+        Stage(lambda s: grasp(s) + [0.0, 0.0, 0.06], OPEN, tol=0.015, yaw=narrow),
+        Stage(grasp, OPEN, tol=0.01, max_steps=60, yaw=narrow),
+        hold(CLOSE, 12),
+        Stage(lambda s: np.array([*s.eef()[:2], safe]), CLOSE, tol=0.02, max_steps=60, lost=lost),
+        # Turn and tilt the book before carrying it: both at once at full speed shake it loose.
+        Stage(None, CLOSE, tol=0.0, max_steps=40, yaw=lambda s: 0.0, approach=lean, lost=lost,
+              until=lambda s: np.dot(s.gripper_axis(), lean) > 0.995),
+        Stage(bottom_to(over), CLOSE, tol=0.008, max_steps=150, yaw=lambda s: 0.0, approach=lean, lost=lost),
+        Stage(bottom_to(down), CLOSE, tol=0.008, max_steps=60, yaw=lambda s: 0.0, approach=lean, lost=lost),
+        hold(OPEN, 15, yaw=lambda s: 0.0),
+        Stage(lambda s: s.eef() + [0.0, 0.0, 0.1], OPEN, tol=0.0, min_steps=15, max_steps=15),
+    ]
+
+def local_point(s, name, local):
+    """World position of a point fixed in object `name`'s body frame."""
+    bid = s.e.obj_body_id[name]
+    return s.d.body_xpos[bid] + s.d.body_xmat[bid].reshape(3, 3) @ local
+
+
+def mug_microwave(s):
+    """The yellow-and-white mug into the microwave, then the door swung shut. The oven is too
+    low inside for the hand above a mug, so the mug is held by the top bar of its handle (which
+    points out of the oven, towards -y; the mug is light enough to hang level from it), set
+    down just inside the opening with the hand outside, let go, and pushed in by its handle
+    with the fingertips leading (pitched 45 degrees so the hand stays below the oven's front
+    edge) until the handle clears the door. The door is then pushed shut from outside by its
+    outer face, following its angle, until LIBERO's Close threshold (-0.005 rad) is passed."""
+    mug = "white_yellow_mug_1"
+    grasp = lambda s: local_point(s, mug, MUG_HANDLE_TOP)
+    # Fingers across the handle: along the mug's local y.
+    across = lambda s: (lambda a: np.arctan2(a[1], a[0]))(s.d.body_xmat[s.e.obj_body_id[mug]].reshape(3, 3)[:, 1])
+    lost = lambda s: np.linalg.norm(s.eef() - grasp(s)) > 0.03
+    oven = s.obj("microwave_1")
+    lo, hi = s.aabb("microwave_1")
+    front = s.body("microwave_1_microdoorroot")[1]
+    floor = oven[2] + MICROWAVE_FLOOR
+    # Off the oven's middle, away from the door's hinge: the hand, wide along x, must pass
+    # inside the door at its least open.
+    x_in = oven[0] - 0.02
+    # Move the hand so the mug's body origin (its bottom, behind the handle) goes to `p`.
+    mug_to = lambda p: (lambda s: s.eef() + (p - s.obj(mug)))
+    safe = max(grasp(s)[2], floor + MUG_HANDLE_TOP[2]) + 0.08
+    handle_face = lambda s: local_point(s, mug, MUG_HANDLE_OUT)
+    stages = [
+        # Turn the hand where it starts (above everything): turning it low sweeps the door.
+        Stage(None, OPEN, tol=0.02, max_steps=40, yaw=across),
+        Stage(lambda s: grasp(s) + [0.0, 0.0, 0.06], OPEN, tol=0.015, yaw=across),
+        Stage(grasp, OPEN, tol=0.008, max_steps=60, yaw=across),
+        hold(CLOSE, 12),
+        Stage(lambda s: np.array([*s.eef()[:2], safe]), CLOSE, tol=0.02, max_steps=60, lost=lost, speed=0.6),
+        Stage(
+            mug_to(np.array([x_in, front - MUG_AHEAD - 0.03, floor + 0.015])),
+            CLOSE,
+            tol=0.012,
+            max_steps=150,
+            lost=lost,
+            speed=0.5,
+        ),
+        Stage(mug_to(np.array([x_in, front + MUG_SET_IN, floor + 0.008])), CLOSE, tol=0.004, max_steps=60, lost=lost, speed=0.5),
+        hold(OPEN, 10),
+        Stage(lambda s: s.eef() + [0.0, 0.0, 0.05], OPEN, tol=0.0, min_steps=8, max_steps=8),
+        # Push it deeper by the handle's outer face, fingertips leading (pitched 45 degrees
+        # so the hand, wider than the oven's opening, stays outside it).
+        Stage(lambda s: handle_face(s) + [0.0, -0.06, 0.02], CLOSE, tol=0.015, max_steps=80, approach=FORWARD),
+        Stage(lambda s: handle_face(s) + [0.0, -0.01, 0.0], CLOSE, tol=0.006, max_steps=40, approach=FORWARD),
+        Stage(
+            lambda s: handle_face(s) + [0.0, 0.03, 0.0],
+            CLOSE,
+            max_steps=80,
+            approach=FORWARD,
+            until=lambda s: handle_face(s)[1] > front + 0.004,
+        ),
+        Stage(lambda s: s.eef() + [0.0, -0.08, 0.04], CLOSE, tol=0.0, min_steps=10, max_steps=10, approach=FORWARD),
+    ]
+    return stages + close_door(s, "microwave_1_microjoint", "microwave_1_microdoorroot", hi[2])
+
+
+def close_door(s, joint, root, top):
+    """Push a vertical-hinged door shut by its outer face, from outside."""
+    hinge = s.body(root)
+    z = top - 0.08
+
+    def face(s, depth, r=DOOR_PUSH_R):
+        q = s.qpos(joint)
+        u = np.array([np.cos(q), np.sin(q), 0.0])
+        n = np.array([np.sin(q), -np.cos(q), 0.0])
+        return np.array([hinge[0], hinge[1], z]) + r * u + (DOOR_THICK + depth) * n
+
+    shut = lambda s: s.qpos(joint) > DOOR_SHUT
+    return [
+        Stage(lambda s: face(s, 0.06) + [0.0, 0.0, 0.1], CLOSE, tol=0.03, max_steps=80),
+        Stage(lambda s: face(s, 0.05), CLOSE, tol=0.015, max_steps=60),
+        Stage(lambda s: face(s, -0.04), CLOSE, max_steps=200, until=shut),
+        # Keep it pressed shut: let go at once and it bounces open off its stop.
+        Stage(lambda s: face(s, -0.005), CLOSE, tol=0.0, min_steps=20, max_steps=20),
+        Stage(lambda s: face(s, 0.1), CLOSE, tol=0.02, max_steps=40, gain=3.0),
+    ]
+
 EXPERTS = {
     "LIVING_ROOM_SCENE2_put_both_the_cream_cheese_box_and_the_butter_in_the_basket": two_in_basket(
         "cream_cheese_1", "butter_1"
@@ -392,8 +555,10 @@ EXPERTS = {
     "LIVING_ROOM_SCENE1_put_both_the_alphabet_soup_and_the_cream_cheese_box_in_the_basket": two_in_basket(
         "alphabet_soup_1", "cream_cheese_1"
     ),
+    "KITCHEN_SCENE6_put_the_yellow_and_white_mug_in_the_microwave_and_close_it": mug_microwave,
     "KITCHEN_SCENE3_turn_on_the_stove_and_put_the_moka_pot_on_it": stove_moka,
     "KITCHEN_SCENE4_put_the_black_bowl_in_the_bottom_drawer_of_the_cabinet_and_close_it": bowl_in_drawer,
+    "STUDY_SCENE1_pick_up_the_book_and_place_it_in_the_back_compartment_of_the_caddy": book_caddy,
     "LIVING_ROOM_SCENE6_put_the_white_mug_on_the_plate_and_put_the_chocolate_pudding_to_the_right_of_the_plate": mug_plate_pudding,
 }
 
