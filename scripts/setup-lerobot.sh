@@ -27,6 +27,9 @@ try:
     tv = ".".join(m.version("transformers").split(".")[:2])
     print(f"lerobot=={m.version('lerobot')} torch=={m.version('torch').split('+')[0]} transformers=={tv}", end="")
     import safetensors, einops, draccus, num2words, accelerate, PIL, gymnasium, cv2  # noqa: F401
+    import numpy
+    v = lambda s: tuple(int(x) for x in s.split(".")[:2])
+    assert v(numpy.__version__) < (2, 3) and v(cv2.__version__) < (4, 14), "outside lerobot's bounds"
 except Exception:
     pass
 PY
@@ -36,8 +39,11 @@ if [ "$have" != "$want" ]; then
   # torch 2.11 needs its CUDA wheels even on CPU (libcudnn is linked), so no --no-deps here.
   "${pip[@]}" "torch==2.11.0"
   "${pip[@]}" --no-deps "torchvision==0.26.0" "lerobot==0.6.1"
+  # lerobot's own bounds on what the line above would otherwise take newer (numpy 2.5 and
+  # opencv 5 were picked and broke lerobot's requirements); cmake is only its build-time need.
   "${pip[@]}" "transformers>=5.5,<5.6" safetensors einops draccus huggingface-hub num2words \
-    accelerate "packaging<26" "Pillow<13" gymnasium requests opencv-python-headless
+    accelerate "packaging<26" "Pillow<13" gymnasium requests "numpy>=2.0,<2.3" \
+    "opencv-python-headless>=4.9,<4.14" "termcolor>=2.4,<4"
 fi
 "$VENV/bin/python" -c 'import importlib.metadata as m; print(*(f"{p} {m.version(p)}" for p in ("lerobot", "torch", "transformers")))'
 echo "LeRobot ready: $VENV/bin/python"
