@@ -212,8 +212,13 @@ fn regenerated_fixture_matches() {
     let mut names: Vec<&String> = old.t.keys().collect();
     names.sort();
     assert_eq!(new.t.len(), old.t.len(), "fixture tensor sets differ");
+    // The committed fixture need not come from this machine's torch build: kernels that sum
+    // in another order move the last bits (measured: 9.5e-6 on losses of 34, 2.9e-6 on
+    // velocities of 3.8 — a few ulps), so the bound is 1e-6 of each tensor's scale.
     for n in names {
-        close(&format!("regenerated {n}"), &new.get(n), &old.get(n), 1e-6);
+        let want = old.get(n);
+        let scale = want.to_kind(Kind::Double).abs().max().double_value(&[]).max(1.0);
+        close(&format!("regenerated {n}"), &new.get(n), &want, 1e-6 * scale);
     }
     check_all(out.path());
 }
