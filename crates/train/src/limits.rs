@@ -197,7 +197,15 @@ pub struct Need {
 /// The largest buffers a `usage` of `cfg` on `spec` holds at once, in bytes. A lower estimate:
 /// only the buffers that grow with the configuration are counted (f32 throughout, biases,
 /// libtorch's workspace and the code left out), so a run it refuses could never have fitted.
+/// A SmolVLA's are [`crate::vla::memory::needs`] (its weights at the regime's bytes, camera
+/// frames, prefix caches); none where its checkpoint's config does not read (the load says why).
 pub fn memory_needs(cfg: &Config, spec: &envs::SuiteSpec, usage: Use) -> Vec<Need> {
+    if cfg.policy.kind == crate::config::PolicyKind::Smolvla {
+        return match crate::vla::architecture(cfg, spec.obs_dim) {
+            Some(m) => crate::vla::memory::needs(cfg, &m, spec, usage),
+            None => Vec::new(),
+        };
+    }
     let p = &cfg.policy;
     let f = |x: usize| x as f64;
     let (tasks, obs) = (f(spec.tasks.len()), f(spec.obs_dim));
@@ -321,7 +329,7 @@ pub fn check_memory_within(
     let big = needs
         .iter()
         .max_by(|a, b| a.bytes.total_cmp(&b.bytes))
-        .expect("at least two buffers");
+        .expect("a total above zero has a buffer");
     Err(TrainError::config(
         big.keys,
         format!(

@@ -10,6 +10,7 @@
 pub mod bc;
 pub mod export;
 pub mod file;
+pub mod memory;
 pub mod tokens;
 
 use std::collections::HashMap;
@@ -92,6 +93,22 @@ pub fn state_normalizer(mean: &[f32], std: &[f32]) -> Normalizer {
             ("observation.state.std".to_string(), Tensor::from_slice(std)),
         ]),
     }
+}
+
+/// The architecture a run of `cfg` builds on `obs_dim`-wide states — the preset's or the
+/// checkpoint's `config.json`, with the run's flags — without building it; `None` where the
+/// checkpoint's config does not read (loading it reports why).
+pub fn architecture(cfg: &Config, obs_dim: usize) -> Option<SmolVlaConfig> {
+    let s = &cfg.policy.smolvla;
+    let mut m = if cfg.policy.checkpoint.is_empty() {
+        preset_config(s.preset, obs_dim)
+    } else {
+        smolvla::checkpoint::read_config(Path::new(&cfg.policy.checkpoint))
+            .ok()?
+            .0
+    };
+    apply_flags(s, &mut m);
+    Some(m)
 }
 
 /// LeRobot's trainability flags the run overrides.
