@@ -245,6 +245,78 @@ fn export_is_the_merged_model(run: &Path, cfg: &Config, out: &Path) {
     let va = m.policy.model.velocity(&x, &t, &ca).unwrap().v;
     let vb = bare.velocity(&x, &t, &cb).unwrap().v;
     assert!(diff(&va, &vb) < 1e-5, "v differs by {}", diff(&va, &vb));
+    lerobot_runs_the_export(out, &m, &instr);
+}
+
+/// The exported directory through `flowgate policy sample`'s code (`smolvla::sample::run` on
+/// `Loaded::from_dir`: the written processors and tokenizer) and, where `.venv-lerobot`
+/// exists, through LeRobot 0.6.1's own `from_pretrained`, processors and `sample_actions`
+/// (scripts/lerobot/check_export.py) on the same raw inputs and noise: the same tokens as the
+/// trainer's, the same chunk within 1e-4 (fp32).
+fn lerobot_runs_the_export(dir: &Path, m: &train::vla::VlaModel, instr: &[String]) {
+    use std::collections::{BTreeMap, HashMap};
+    use tch::{Device, Kind, Tensor};
+    let b = instr.len() as i64;
+    let f = (Kind::Float, Device::Cpu);
+    let mut named = vec![
+        ("state".to_string(), Tensor::randn([b, 32], f) * 3.0),
+        ("noise".to_string(), Tensor::randn([b, 50, 32], f)),
+    ];
+    for c in &m.cameras {
+        named.push((format!("image.{c}"), Tensor::rand([b, 3, 32, 32], f)));
+    }
+    let meta = BTreeMap::from([("tasks".to_string(), serde_json::to_string(instr).unwrap())]);
+    let inputs = dir.join("inputs.safetensors");
+    std::fs::write(&inputs, policy::weights::serialize(&named, &meta).unwrap()).unwrap();
+
+    let loaded = smolvla::pipeline::Loaded::from_dir(dir, Device::Cpu, Kind::Float).unwrap();
+    let t: HashMap<String, Tensor> = named.into_iter().collect();
+    let ours: HashMap<String, Tensor> = smolvla::sample::run(&loaded, &t, &meta)
+        .unwrap()
+        .into_iter()
+        .collect();
+    let (ids, mask) = m.tokens(instr).unwrap();
+    assert!(
+        ours["in.lang_tokens"].equal(&ids)
+            && ours["in.lang_masks"].equal(&mask.to_kind(Kind::Uint8)),
+        "the exported tokenizer does not give the trainer's hashed ids"
+    );
+    let Some(py) = smolvla_lerobot_python() else {
+        eprintln!(
+            "\n*** SKIPPED the LeRobot run of the exported directory: .venv-lerobot is absent \
+             (scripts/setup-lerobot.sh); flowgate's own load of it was checked. ***\n"
+        );
+        return;
+    };
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/lerobot/check_export.py");
+    let theirs_file = dir.join("lerobot_out.safetensors");
+    let status = std::process::Command::new(py)
+        .arg(&script)
+        .args(["--dir".as_ref(), dir.as_os_str()])
+        .args(["--inputs".as_ref(), inputs.as_os_str()])
+        .args(["--out".as_ref(), theirs_file.as_os_str()])
+        .status()
+        .unwrap();
+    assert!(status.success(), "LeRobot could not run the exported directory");
+    let (theirs, _) =
+        policy::weights::deserialize(&std::fs::read(&theirs_file).unwrap(), "lerobot").unwrap();
+    assert!(theirs.len() >= 8, "{} tensors", theirs.len());
+    let scale = ours["actions"].abs().max().double_value(&[]);
+    assert!(scale > 0.1, "a chunk of max |a| = {scale} would prove little");
+    for (name, want) in &theirs {
+        let got = &ours[name];
+        let d = (got.to_kind(Kind::Double) - want.to_kind(Kind::Double))
+            .abs()
+            .max()
+            .double_value(&[]);
+        eprintln!("export vs LeRobot {name}: max abs diff {d:.3e}");
+        assert!(d <= 1e-4, "{name}: flowgate and LeRobot differ by {d:e}");
+    }
+}
+
+fn smolvla_lerobot_python() -> Option<std::path::PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv-lerobot/bin/python");
+    p.exists().then_some(p)
 }
 
 #[test]

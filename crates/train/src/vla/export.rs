@@ -4,14 +4,18 @@
 //! under LeRobot's names; `config.json` and `vlm_config.json` as `smolvla::checkpoint::
 //! save_config` writes them. A model loaded from a LeRobot directory also gets that directory's
 //! processor pipelines (their statistics are the ones it was trained with) and tokenizer files
-//! copied beside it; a model made from a preset has neither (no LeRobot tokenizer exists for
-//! it), which the caller is told.
+//! copied beside it. A model made from a preset gets processors written from its own
+//! statistics (the demonstrations' state mean and SD; no action statistics: its chunks are in
+//! the env's units) and a `tokenizer.json` that gives every word of the suite's instructions
+//! the id [`super::tokens::hashed`] gives it, so LeRobot's own pre-processor feeds the model
+//! what flowgate fed it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use smolvla::checkpoint::{Feature, Features, Io};
 use smolvla::lora::TARGETS;
+use smolvla::normalize::NormMode;
 use smolvla::spec::tensor_specs;
 use tch::{Kind, Tensor};
 
@@ -130,7 +134,12 @@ pub fn export_lerobot(model: &VlaModel, spec: &envs::SuiteSpec, dir: &Path) -> R
             written.extend(copy_carried(src, dir)?);
             io
         }
-        Origin::Preset { .. } => preset_io(model, spec),
+        Origin::Preset { .. } => {
+            let io = preset_io(model, spec);
+            written.extend(write_processors(model, &io, dir)?);
+            written.extend(write_hash_tokenizer(model, spec, dir)?);
+            io
+        }
     };
     smolvla::checkpoint::save_config(dir, &model.policy.model.cfg, &io).map_err(|e| {
         TrainError::Run {
@@ -171,4 +180,152 @@ fn copy_carried(src: &Path, dst: &Path) -> Result<Vec<String>> {
         copied.push(n);
     }
     Ok(copied)
+}
+
+/// The statistics file both written pipelines name (LeRobot's own files hold every feature's
+/// statistics in each).
+const PRE_STATS: &str = "policy_preprocessor_step_5_normalizer_processor.safetensors";
+const POST_STATS: &str = "policy_postprocessor_step_0_unnormalizer_processor.safetensors";
+
+fn write_json(file: &Path, v: &serde_json::Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(v).expect("json") + "\n";
+    std::fs::write(file, text).map_err(io_err(file))
+}
+
+/// `policy_preprocessor.json` / `policy_postprocessor.json` as LeRobot 0.6.1's
+/// `make_smolvla_pre_post_processors` writes them, with the model's state statistics (and its
+/// action statistics, where it has them) in both state files.
+fn write_processors(model: &VlaModel, io: &Io, dir: &Path) -> Result<Vec<String>> {
+    let c = &model.policy.model.cfg;
+    let mut stats: Vec<(String, Tensor)> = [model.policy.normalizer.as_ref(), model.actions.as_ref()]
+        .into_iter()
+        .flatten()
+        .flat_map(|n| n.stats.iter().map(|(k, t)| (k.clone(), t.to_kind(Kind::Float))))
+        .collect();
+    stats.sort_by(|a, b| a.0.cmp(&b.0));
+    let bytes = policy::weights::serialize(&stats, &BTreeMap::new())?;
+    for f in [PRE_STATS, POST_STATS] {
+        std::fs::write(dir.join(f), &bytes).map_err(io_err(&dir.join(f)))?;
+    }
+    let mut norm_map = serde_json::json!({"VISUAL": "IDENTITY", "STATE": "MEAN_STD", "ACTION": "MEAN_STD"});
+    for n in [model.policy.normalizer.as_ref(), model.actions.as_ref()].into_iter().flatten() {
+        for (ty, mode) in &n.modes {
+            norm_map[ty] = match mode {
+                NormMode::Identity => "IDENTITY",
+                NormMode::MeanStd => "MEAN_STD",
+                NormMode::MinMax => "MIN_MAX",
+            }
+            .into();
+        }
+    }
+    let feats = |f: &Features| {
+        serde_json::Value::Object(
+            f.0.iter()
+                .map(|(k, v)| (k.clone(), serde_json::json!({"type": v.kind, "shape": v.shape})))
+                .collect(),
+        )
+    };
+    let mut all = feats(&io.input_features);
+    for (k, v) in feats(&io.output_features).as_object().expect("object") {
+        all[k] = v.clone();
+    }
+    let device = serde_json::json!({"registry_name": "device_processor",
+        "config": {"device": "cpu", "float_dtype": null}});
+    let pre = serde_json::json!({"name": "policy_preprocessor", "steps": [
+        {"registry_name": "rename_observations_processor", "config": {"rename_map": {}}},
+        {"registry_name": "to_batch_processor", "config": {}},
+        {"registry_name": "smolvla_new_line_processor", "config": {}},
+        {"registry_name": "tokenizer_processor", "config": {"max_length": c.tokenizer_max_length,
+            "task_key": "task", "padding_side": "right", "padding": c.pad_language_to,
+            "truncation": true}},
+        device.clone(),
+        {"registry_name": "normalizer_processor", "config": {"eps": 1e-8, "features": all,
+            "norm_map": norm_map.clone()}, "state_file": PRE_STATS},
+    ]});
+    let post = serde_json::json!({"name": "policy_postprocessor", "steps": [
+        {"registry_name": "unnormalizer_processor", "config": {"eps": 1e-8,
+            "features": feats(&io.output_features), "norm_map": norm_map},
+            "state_file": POST_STATS},
+        device,
+    ]});
+    write_json(&dir.join("policy_preprocessor.json"), &pre)?;
+    write_json(&dir.join("policy_postprocessor.json"), &post)?;
+    Ok([
+        "policy_preprocessor.json",
+        PRE_STATS,
+        "policy_postprocessor.json",
+        POST_STATS,
+    ]
+    .map(String::from)
+    .to_vec())
+}
+
+/// The pad token of a written tokenizer: id 0, what [`super::tokens::hashed`] pads with.
+const PAD: &str = "<pad>";
+
+/// A `tokenizer.json` (WordLevel, lower-cased, split on every non-alphanumeric character, no
+/// special tokens added) whose vocabulary maps each word of the suite's instructions to its
+/// hashed id, and a `tokenizer_config.json` naming `<pad>` (id 0). Words whose hashes collide
+/// are rewritten to the first of them by the normalizer (a WordLevel vocabulary holds one word
+/// per id: transformers re-serialises it and drops the others). A word outside the suite's
+/// instructions becomes the pad id (with a true mask), where the hash gives it an id of its own.
+fn write_hash_tokenizer(
+    model: &VlaModel,
+    spec: &envs::SuiteSpec,
+    dir: &Path,
+) -> Result<Vec<String>> {
+    let vocab_size = model.policy.model.cfg.vlm.text_config.vocab_size;
+    let mut by_id: BTreeMap<i64, Vec<String>> = BTreeMap::new();
+    for t in &spec.tasks {
+        let words: Vec<String> = t
+            .instruction
+            .split(|c: char| !c.is_alphanumeric())
+            .filter(|w| !w.is_empty())
+            .map(str::to_lowercase)
+            .collect();
+        let (ids, _) = super::tokens::hashed(&[words.join(" ")], vocab_size, words.len(), true);
+        let ids = Vec::<i64>::try_from(ids.view([-1])).expect("ids");
+        for (w, id) in words.into_iter().zip(ids) {
+            let group = by_id.entry(id).or_default();
+            if !group.contains(&w) {
+                group.push(w);
+            }
+        }
+    }
+    let mut vocab = serde_json::Map::new();
+    vocab.insert(PAD.into(), 0.into());
+    let mut normalizers = vec![serde_json::json!({"type": "Lowercase"})];
+    for (id, mut words) in by_id {
+        words.sort();
+        for other in &words[1..] {
+            normalizers.push(serde_json::json!({"type": "Replace",
+                "pattern": {"Regex": format!("(?<![\\p{{L}}\\p{{N}}]){other}(?![\\p{{L}}\\p{{N}}])")},
+                "content": words[0]}));
+        }
+        vocab.insert(words[0].clone(), id.into());
+    }
+    // Every other id gets a token no text can produce (the pre-tokenizer removes `<`, `>` and
+    // `_`), so the vocabulary has no holes.
+    let used: std::collections::HashSet<i64> = vocab.values().filter_map(|v| v.as_i64()).collect();
+    for id in 0..vocab_size as i64 {
+        if !used.contains(&id) {
+            vocab.insert(format!("<unused_{id}>"), id.into());
+        }
+    }
+    let tok = serde_json::json!({
+        "version": "1.0", "truncation": null, "padding": null,
+        "added_tokens": [{"id": 0, "content": PAD, "single_word": false, "lstrip": false,
+            "rstrip": false, "normalized": false, "special": true}],
+        "normalizer": {"type": "Sequence", "normalizers": normalizers},
+        "pre_tokenizer": {"type": "Split", "pattern": {"Regex": "[^\\p{L}\\p{N}]+"},
+            "behavior": "Removed", "invert": false},
+        "post_processor": null, "decoder": null,
+        "model": {"type": "WordLevel", "vocab": vocab, "unk_token": PAD},
+    });
+    let cfg = serde_json::json!({"backend": "tokenizers", "pad_token": PAD, "unk_token": PAD,
+        "model_max_length": model.policy.model.cfg.tokenizer_max_length,
+        "tokenizer_class": "PreTrainedTokenizerFast"});
+    write_json(&dir.join("tokenizer.json"), &tok)?;
+    write_json(&dir.join("tokenizer_config.json"), &cfg)?;
+    Ok(vec!["tokenizer.json".into(), "tokenizer_config.json".into()])
 }
