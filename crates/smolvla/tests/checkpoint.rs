@@ -133,11 +133,14 @@ fn saved_directory_keeps_lerobots_names() {
 
     let again = build(&out);
     let f = Fixture::load(&fixture_dir());
-    let x = again
-        .model
-        .sample_actions(&f.inputs(), &f.get("noise"))
-        .unwrap();
-    close("reloaded chunk", &x.actions(), &f.get("actions"), 0.0);
+    // Bit for bit against the model it was saved from (the committed fixture itself may be a
+    // few ulps off on another machine's kernels: parity.rs bounds that).
+    let chunk = |m: &SmolVla| {
+        m.sample_actions(&f.inputs(), &f.get("noise"))
+            .unwrap()
+            .actions()
+    };
+    close("reloaded chunk", &chunk(&again.model), &chunk(&b.model), 0.0);
 
     let py = oracle_python().expect(
         "a Python with safetensors and numpy (FLOWGATE_PYTHON or .venv, made by scripts/test.sh)",
