@@ -140,7 +140,12 @@ fn saved_directory_keeps_lerobots_names() {
             .unwrap()
             .actions()
     };
-    close("reloaded chunk", &chunk(&again.model), &chunk(&b.model), 0.0);
+    close(
+        "reloaded chunk",
+        &chunk(&again.model),
+        &chunk(&b.model),
+        0.0,
+    );
 
     let py = oracle_python().expect(
         "a Python with safetensors and numpy (FLOWGATE_PYTHON or .venv, made by scripts/test.sh)",

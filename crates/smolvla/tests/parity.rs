@@ -217,8 +217,18 @@ fn regenerated_fixture_matches() {
     // velocities of 3.8 — a few ulps), so the bound is 1e-6 of each tensor's scale.
     for n in names {
         let want = old.get(n);
-        let scale = want.to_kind(Kind::Double).abs().max().double_value(&[]).max(1.0);
-        close(&format!("regenerated {n}"), &new.get(n), &want, 1e-6 * scale);
+        let scale = want
+            .to_kind(Kind::Double)
+            .abs()
+            .max()
+            .double_value(&[])
+            .max(1.0);
+        close(
+            &format!("regenerated {n}"),
+            &new.get(n),
+            &want,
+            1e-6 * scale,
+        );
     }
     check_all(out.path());
 }

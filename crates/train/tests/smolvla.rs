@@ -288,7 +288,8 @@ fn lerobot_runs_the_export(dir: &Path, m: &train::vla::VlaModel, instr: &[String
         );
         return;
     };
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/lerobot/check_export.py");
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/lerobot/check_export.py");
     let theirs_file = dir.join("lerobot_out.safetensors");
     let status = std::process::Command::new(py)
         .arg(&script)
@@ -297,12 +298,18 @@ fn lerobot_runs_the_export(dir: &Path, m: &train::vla::VlaModel, instr: &[String
         .args(["--out".as_ref(), theirs_file.as_os_str()])
         .status()
         .unwrap();
-    assert!(status.success(), "LeRobot could not run the exported directory");
+    assert!(
+        status.success(),
+        "LeRobot could not run the exported directory"
+    );
     let (theirs, _) =
         policy::weights::deserialize(&std::fs::read(&theirs_file).unwrap(), "lerobot").unwrap();
     assert!(theirs.len() >= 8, "{} tensors", theirs.len());
     let scale = ours["actions"].abs().max().double_value(&[]);
-    assert!(scale > 0.1, "a chunk of max |a| = {scale} would prove little");
+    assert!(
+        scale > 0.1,
+        "a chunk of max |a| = {scale} would prove little"
+    );
     for (name, want) in &theirs {
         let got = &ours[name];
         let d = (got.to_kind(Kind::Double) - want.to_kind(Kind::Double))

@@ -197,18 +197,27 @@ fn write_json(file: &Path, v: &serde_json::Value) -> Result<()> {
 /// action statistics, where it has them) in both state files.
 fn write_processors(model: &VlaModel, io: &Io, dir: &Path) -> Result<Vec<String>> {
     let c = &model.policy.model.cfg;
-    let mut stats: Vec<(String, Tensor)> = [model.policy.normalizer.as_ref(), model.actions.as_ref()]
-        .into_iter()
-        .flatten()
-        .flat_map(|n| n.stats.iter().map(|(k, t)| (k.clone(), t.to_kind(Kind::Float))))
-        .collect();
+    let mut stats: Vec<(String, Tensor)> =
+        [model.policy.normalizer.as_ref(), model.actions.as_ref()]
+            .into_iter()
+            .flatten()
+            .flat_map(|n| {
+                n.stats
+                    .iter()
+                    .map(|(k, t)| (k.clone(), t.to_kind(Kind::Float)))
+            })
+            .collect();
     stats.sort_by(|a, b| a.0.cmp(&b.0));
     let bytes = policy::weights::serialize(&stats, &BTreeMap::new())?;
     for f in [PRE_STATS, POST_STATS] {
         std::fs::write(dir.join(f), &bytes).map_err(io_err(&dir.join(f)))?;
     }
-    let mut norm_map = serde_json::json!({"VISUAL": "IDENTITY", "STATE": "MEAN_STD", "ACTION": "MEAN_STD"});
-    for n in [model.policy.normalizer.as_ref(), model.actions.as_ref()].into_iter().flatten() {
+    let mut norm_map =
+        serde_json::json!({"VISUAL": "IDENTITY", "STATE": "MEAN_STD", "ACTION": "MEAN_STD"});
+    for n in [model.policy.normalizer.as_ref(), model.actions.as_ref()]
+        .into_iter()
+        .flatten()
+    {
         for (ty, mode) in &n.modes {
             norm_map[ty] = match mode {
                 NormMode::Identity => "IDENTITY",
@@ -221,7 +230,12 @@ fn write_processors(model: &VlaModel, io: &Io, dir: &Path) -> Result<Vec<String>
     let feats = |f: &Features| {
         serde_json::Value::Object(
             f.0.iter()
-                .map(|(k, v)| (k.clone(), serde_json::json!({"type": v.kind, "shape": v.shape})))
+                .map(|(k, v)| {
+                    (
+                        k.clone(),
+                        serde_json::json!({"type": v.kind, "shape": v.shape}),
+                    )
+                })
                 .collect(),
         )
     };
@@ -327,5 +341,8 @@ fn write_hash_tokenizer(
         "tokenizer_class": "PreTrainedTokenizerFast"});
     write_json(&dir.join("tokenizer.json"), &tok)?;
     write_json(&dir.join("tokenizer_config.json"), &cfg)?;
-    Ok(vec!["tokenizer.json".into(), "tokenizer_config.json".into()])
+    Ok(vec![
+        "tokenizer.json".into(),
+        "tokenizer_config.json".into(),
+    ])
 }

@@ -17,7 +17,11 @@ use crate::limits::{Need, Use};
 pub fn param_counts(cfg: &Config, m: &SmolVlaConfig) -> (f64, f64) {
     let specs = tensor_specs(m);
     let total: i64 = specs.iter().map(|s| s.numel()).sum();
-    let trainable: i64 = specs.iter().filter(|s| s.trainable).map(|s| s.numel()).sum();
+    let trainable: i64 = specs
+        .iter()
+        .filter(|s| s.trainable)
+        .map(|s| s.numel())
+        .sum();
     // LoRA: A [r, in] and B [out, r] on q/k/v/o of every kept text layer.
     let r = cfg.policy.smolvla.lora_rank as i64;
     let lora: i64 = specs
@@ -99,7 +103,8 @@ pub fn needs(cfg: &Config, m: &SmolVlaConfig, spec: &SuiteSpec, usage: Use) -> V
         Need {
             what: "the scan's lanes, frames and outcomes",
             keys: "scan.envs, scan.episodes_per_task",
-            bytes: f(s.envs) * (4.0 * (chain + obs) + frames) + 64.0 * tasks * f(s.episodes_per_task),
+            bytes: f(s.envs) * (4.0 * (chain + obs) + frames)
+                + 64.0 * tasks * f(s.episodes_per_task),
         },
         Need {
             what: "the prefix cache of one block of rows",
@@ -168,7 +173,11 @@ mod tests {
     }
 
     fn bytes(needs: &[Need], what: &str) -> f64 {
-        needs.iter().find(|n| n.what.starts_with(what)).unwrap().bytes
+        needs
+            .iter()
+            .find(|n| n.what.starts_with(what))
+            .unwrap()
+            .bytes
     }
 
     /// The counts without building are those of the built policy (every variable: the model,
@@ -260,6 +269,9 @@ mod tests {
         let e = crate::limits::check_memory_within(&big, &spec, Use::Train, 24e9)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("rollout.slots_per_task") && e.contains("frames"), "{e}");
+        assert!(
+            e.contains("rollout.slots_per_task") && e.contains("frames"),
+            "{e}"
+        );
     }
 }
