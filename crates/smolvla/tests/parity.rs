@@ -140,7 +140,11 @@ fn check_all(dir: &Path) {
             &f.get("bc.time"),
         )
         .unwrap();
-    close("bc losses", &losses, &f.get("bc.losses"), TOL);
+    // The losses reach 34, where 1e-5 is under 3 ulps of f32: bound them relative to their size
+    // (measured 9.5e-6 on an AMD EPYC against the fixture made on a Xeon).
+    let want = f.get("bc.losses");
+    let scale = want.abs().max().double_value(&[]).max(1.0);
+    close("bc losses", &losses, &want, TOL * scale);
 }
 
 #[test]
