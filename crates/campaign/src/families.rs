@@ -162,22 +162,44 @@ set = ["arm.kind=R"]
             "kitchen-mixed",
             "robomimic-can",
         ];
-        for name in ["reinflow-gym", "reinflow-gym-quick"] {
+        for name in [
+            "reinflow-gym",
+            "reinflow-gym-quick",
+            "reinflow-robotics-quick",
+        ] {
             let c = CampaignFile::preset(name).unwrap();
             let e = expand(&c);
             let suites: Vec<&str> = e.iter().map(|f| f.suite.as_deref().unwrap()).collect();
-            // The full preset adds Kitchen and Can (scripted-expert BC); the quick one is
-            // locomotion only.
+            // The full preset adds Kitchen and Can (scripted-expert BC); the quick ones split
+            // it into locomotion and robotics.
             let want: Vec<&str> = match name {
                 "reinflow-gym" => locomotion.iter().chain(&bridge).copied().collect(),
-                _ => locomotion.to_vec(),
+                "reinflow-gym-quick" => locomotion.to_vec(),
+                _ => bridge.to_vec(),
             };
             assert_eq!(suites, want);
             for f in e {
                 let suite = f.suite.clone().unwrap();
                 let plan = crate::Plan::new(f, None, Some("/tmp/x".as_ref())).unwrap();
                 assert_eq!(plan.runs.len(), 9);
+                let mut grid: Vec<(&str, u64)> =
+                    plan.runs.iter().map(|r| (r.arm.as_str(), r.seed)).collect();
+                grid.sort();
+                let mut want_grid: Vec<(&str, u64)> = ["F", "K", "R"]
+                    .iter()
+                    .flat_map(|a| [42, 43, 44].map(|s| (*a, s)))
+                    .collect();
+                want_grid.sort();
+                assert_eq!(grid, want_grid, "{name}: arms × seeds");
                 for r in &plan.runs {
+                    // The kitchen expert is too slow for the horizon at more noise than 0.1.
+                    if suite.starts_with("kitchen-") {
+                        assert!(r.config.bc.expert_noise <= 0.1, "{}", r.name);
+                    }
+                    // Kitchen and Can keep their own horizons (280, 300) in every preset.
+                    if !suite.starts_with("mujoco:") {
+                        assert_eq!(r.config.suite.bridge.horizon, 0, "{}", r.name);
+                    }
                     let want = if r.arm == "R" { 0 } else { 8 };
                     assert_eq!(r.config.arm.learned_warmup, want, "{}", r.name);
                     // A teacher where no expert exists; the experts' demonstrations elsewhere.

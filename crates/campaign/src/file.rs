@@ -31,6 +31,10 @@ pub const PRESETS: &[(&str, &str)] = &[
         include_str!("../../../configs/campaigns/reinflow-gym-quick.toml"),
     ),
     (
+        "reinflow-robotics-quick",
+        include_str!("../../../configs/campaigns/reinflow-robotics-quick.toml"),
+    ),
+    (
         "libero10-paper",
         include_str!("../../../configs/campaigns/libero10-paper.toml"),
     ),
