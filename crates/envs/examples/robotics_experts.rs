@@ -9,7 +9,7 @@
 
 use envs::bridge::robotics::{CAN_SUITE, KITCHEN};
 use envs::bridge::{BridgeConfig, BridgeSuite};
-use envs::{EpisodeId, StepOut, Suite};
+use envs::{EpisodeId, StepOut, Suite, VecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -30,6 +30,8 @@ fn done_subtask(obs: &[f32], joints: &std::ops::Range<usize>) -> bool {
     d.sqrt() < BONUS_THRESH
 }
 
+type Subtask = (&'static str, std::ops::Range<usize>);
+
 fn main() {
     let mut args = std::env::args().skip(1);
     let name = args.next().unwrap_or_else(|| CAN_SUITE.into());
@@ -41,74 +43,14 @@ fn main() {
         .next()
         .map(|a| a.parse().expect("NOISE must be a number"))
         .unwrap_or(0.0);
-    let python = std::env::var("FLOWGATE_ROBOTICS_PYTHON").unwrap_or_else(|_| {
-        format!(
-            "{}/../../.venv-robotics/bin/python",
-            env!("CARGO_MANIFEST_DIR")
-        )
-    });
-    let cfg = BridgeConfig {
-        python,
-        workers: 1,
-        start_timeout_s: 600.0,
-        ..BridgeConfig::default()
-    };
-    let suite = if name == CAN_SUITE {
-        BridgeSuite::robomimic_can(cfg).expect("suite")
-    } else {
-        BridgeSuite::kitchen(&name, cfg)
-            .unwrap_or_else(|| panic!("{name}: not robomimic-can or a kitchen suite"))
-            .expect("suite")
-    };
-    let subtasks: Vec<(&str, std::ops::Range<usize>)> = KITCHEN
-        .iter()
-        .find(|k| k.0 == name)
-        .map(|k| {
-            k.1.split(',')
-                .map(|t| {
-                    SUBTASK_JOINTS
-                        .iter()
-                        .find(|j| j.0 == t)
-                        .expect("known")
-                        .clone()
-                })
-                .collect()
-        })
-        .unwrap_or_default();
-    let spec = suite.spec().clone();
-    let (od, ad) = (spec.obs_dim, spec.act_dim);
+    let suite = open_suite(&name);
+    let subtasks = subtasks_of(&name);
     let mut env = suite.make(&[0]).expect("workers");
     let start = std::time::Instant::now();
-    let normal = Normal::new(0.0f32, 1.0).expect("unit normal");
     let (mut wins, mut lengths) = (0u64, Vec::new());
     let mut counts = vec![0u64; subtasks.len()];
-    let (mut a, mut o, mut out) = (vec![0f32; ad], vec![0f32; od], [StepOut::default()]);
     for e in 0..episodes {
-        env.reset(
-            0,
-            EpisodeId {
-                task: 0,
-                index: e,
-                seed: 0,
-            },
-        )
-        .expect("reset");
-        let mut rng = ChaCha8Rng::seed_from_u64(0xE4 + e);
-        let mut fired = vec![false; subtasks.len()];
-        let mut steps = 0usize;
-        while !out[0].done() || steps == 0 {
-            env.expert(&[0], &mut a).expect("expert");
-            for v in a.iter_mut() {
-                *v = (*v + noise * normal.sample(&mut rng)).clamp(-1.0, 1.0);
-            }
-            env.step(&[0], &a, &mut out).expect("step");
-            env.observe(0, &mut o).expect("observe");
-            for (f, (_, joints)) in fired.iter_mut().zip(&subtasks) {
-                *f |= done_subtask(&o, joints);
-            }
-            steps += 1;
-        }
-        let ok = out[0].terminated && !out[0].failed;
+        let (ok, steps, fired) = run_episode(env.as_mut(), e, noise, &subtasks);
         if ok {
             wins += 1;
             lengths.push(steps);
@@ -127,7 +69,6 @@ fn main() {
             if ok { "success" } else { "FAIL" },
             start.elapsed().as_secs_f64()
         );
-        out[0] = StepOut::default();
     }
     let mean = lengths.iter().sum::<usize>() as f64 / lengths.len().max(1) as f64;
     println!(
@@ -137,4 +78,85 @@ fn main() {
     for ((s, _), c) in subtasks.iter().zip(&counts) {
         println!("  {s:<14} {c}/{episodes}");
     }
+}
+
+/// `robomimic-can` or a kitchen suite, one worker on `.venv-robotics`'s interpreter.
+fn open_suite(name: &str) -> BridgeSuite {
+    let python = std::env::var("FLOWGATE_ROBOTICS_PYTHON").unwrap_or_else(|_| {
+        format!(
+            "{}/../../.venv-robotics/bin/python",
+            env!("CARGO_MANIFEST_DIR")
+        )
+    });
+    let cfg = BridgeConfig {
+        python,
+        workers: 1,
+        start_timeout_s: 600.0,
+        ..BridgeConfig::default()
+    };
+    if name == CAN_SUITE {
+        BridgeSuite::robomimic_can(cfg).expect("suite")
+    } else {
+        BridgeSuite::kitchen(name, cfg)
+            .unwrap_or_else(|| panic!("{name}: not robomimic-can or a kitchen suite"))
+            .expect("suite")
+    }
+}
+
+/// The kitchen suite's subtasks and their joints (none for robomimic-can).
+fn subtasks_of(name: &str) -> Vec<Subtask> {
+    KITCHEN
+        .iter()
+        .find(|k| k.0 == name)
+        .map(|k| {
+            k.1.split(',')
+                .map(|t| {
+                    SUBTASK_JOINTS
+                        .iter()
+                        .find(|j| j.0 == t)
+                        .expect("known")
+                        .clone()
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Episode `e` on slot 0 with the noised expert: (success, steps, which subtasks were done at
+/// some step).
+fn run_episode(
+    env: &mut dyn VecEnv,
+    e: u64,
+    noise: f32,
+    subtasks: &[Subtask],
+) -> (bool, usize, Vec<bool>) {
+    let spec = env.spec();
+    let (od, ad) = (spec.obs_dim, spec.act_dim);
+    let normal = Normal::new(0.0f32, 1.0).expect("unit normal");
+    let (mut a, mut o, mut out) = (vec![0f32; ad], vec![0f32; od], [StepOut::default()]);
+    env.reset(
+        0,
+        EpisodeId {
+            task: 0,
+            index: e,
+            seed: 0,
+        },
+    )
+    .expect("reset");
+    let mut rng = ChaCha8Rng::seed_from_u64(0xE4 + e);
+    let mut fired = vec![false; subtasks.len()];
+    let mut steps = 0usize;
+    while !out[0].done() || steps == 0 {
+        env.expert(&[0], &mut a).expect("expert");
+        for v in a.iter_mut() {
+            *v = (*v + noise * normal.sample(&mut rng)).clamp(-1.0, 1.0);
+        }
+        env.step(&[0], &a, &mut out).expect("step");
+        env.observe(0, &mut o).expect("observe");
+        for (f, (_, joints)) in fired.iter_mut().zip(subtasks) {
+            *f |= done_subtask(&o, joints);
+        }
+        steps += 1;
+    }
+    (out[0].terminated && !out[0].failed, steps, fired)
 }

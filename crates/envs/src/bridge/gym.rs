@@ -15,13 +15,14 @@
 use std::time::Duration;
 
 use super::link::{Launcher, Link};
-use super::protocol::{Hello, Reply, Request, WorkerSpec};
+use super::protocol::{Hello, Reply, Request, WorkerSpec, WorkerTask};
 use super::{BridgeConfig, RewardMode, SuiteDef};
 use crate::{EnvError, SuiteSpec, TaskSpec};
 
 /// Horizon of an env without a time limit of its own, when the config gives none.
 pub const FALLBACK_HORIZON: usize = 1000;
 
+/// Probes the ids' envs and builds the suite from what they report.
 pub(crate) fn probe_def(
     ids: &[String],
     cfg: &BridgeConfig,
@@ -35,51 +36,8 @@ pub(crate) fn probe_def(
         });
     }
     let spec = probe(&name, "gym", ids, cfg, serde_json::Map::new(), launcher)?;
-    let first = spec.tasks.first().ok_or_else(|| EnvError::Other {
-        env: name.clone(),
-        message: "the probe worker reported no tasks".into(),
-    })?;
-    for t in &spec.tasks[1..] {
-        if t.cameras != first.cameras {
-            return Err(EnvError::Other {
-                env: name.clone(),
-                message: format!(
-                    "{} has cameras {} but {} has {}: one suite needs one set of cameras",
-                    t.name,
-                    super::env::cameras_text(&t.cameras),
-                    first.name,
-                    super::env::cameras_text(&first.cameras)
-                ),
-            });
-        }
-        if (t.obs_dim, t.act_dim) != (first.obs_dim, first.act_dim) {
-            return Err(EnvError::Other {
-                env: name.clone(),
-                message: format!(
-                    "{} has obs {} / act {} but {} has {} / {}: one suite needs one shape",
-                    t.name, t.obs_dim, t.act_dim, first.name, first.obs_dim, first.act_dim
-                ),
-            });
-        }
-    }
-    let horizon = if cfg.horizon > 0 {
-        cfg.horizon
-    } else {
-        spec.tasks
-            .iter()
-            .filter_map(|t| t.max_episode_steps)
-            .max()
-            .unwrap_or(FALLBACK_HORIZON)
-    };
-    let hold = cfg.success_hold.max(1);
-    if hold > horizon {
-        return Err(EnvError::Other {
-            env: name,
-            message: format!(
-                "suite.bridge.success_hold {hold} is longer than the horizon {horizon}"
-            ),
-        });
-    }
+    let first = one_shape(&name, &spec.tasks)?;
+    let (horizon, hold) = horizon_and_hold(&name, cfg, &spec.tasks)?;
     let tasks = ids
         .iter()
         .map(|id| TaskSpec {
@@ -109,6 +67,66 @@ pub(crate) fn probe_def(
         fixed_states: 0,
         options: serde_json::Map::new(),
     })
+}
+
+/// The first task, once every task is checked to have its cameras and shapes.
+fn one_shape<'a>(name: &str, tasks: &'a [WorkerTask]) -> Result<&'a WorkerTask, EnvError> {
+    let first = tasks.first().ok_or_else(|| EnvError::Other {
+        env: name.into(),
+        message: "the probe worker reported no tasks".into(),
+    })?;
+    for t in &tasks[1..] {
+        if t.cameras != first.cameras {
+            return Err(EnvError::Other {
+                env: name.into(),
+                message: format!(
+                    "{} has cameras {} but {} has {}: one suite needs one set of cameras",
+                    t.name,
+                    super::env::cameras_text(&t.cameras),
+                    first.name,
+                    super::env::cameras_text(&first.cameras)
+                ),
+            });
+        }
+        if (t.obs_dim, t.act_dim) != (first.obs_dim, first.act_dim) {
+            return Err(EnvError::Other {
+                env: name.into(),
+                message: format!(
+                    "{} has obs {} / act {} but {} has {} / {}: one suite needs one shape",
+                    t.name, t.obs_dim, t.act_dim, first.name, first.obs_dim, first.act_dim
+                ),
+            });
+        }
+    }
+    Ok(first)
+}
+
+/// The config's horizon, else the longest time limit of the envs (else
+/// [`FALLBACK_HORIZON`]), and the success hold, which must fit in it.
+fn horizon_and_hold(
+    name: &str,
+    cfg: &BridgeConfig,
+    tasks: &[WorkerTask],
+) -> Result<(usize, usize), EnvError> {
+    let horizon = if cfg.horizon > 0 {
+        cfg.horizon
+    } else {
+        tasks
+            .iter()
+            .filter_map(|t| t.max_episode_steps)
+            .max()
+            .unwrap_or(FALLBACK_HORIZON)
+    };
+    let hold = cfg.success_hold.max(1);
+    if hold > horizon {
+        return Err(EnvError::Other {
+            env: name.into(),
+            message: format!(
+                "suite.bridge.success_hold {hold} is longer than the horizon {horizon}"
+            ),
+        });
+    }
+    Ok((horizon, hold))
 }
 
 /// Starts one worker of `kind` with no slots and returns what it reports about `tasks`
