@@ -1,11 +1,16 @@
 """flowgate environment worker: hosts gymnasium / Meta-World envs for the Rust bridge.
 
-Speaks the length-prefixed binary protocol of crates/envs/src/bridge/protocol.rs (version 2)
-over stdin (requests) and stdout (replies). Every message is a u32 little-endian payload
+Speaks the length-prefixed binary protocol of crates/envs/src/bridge/protocol/mod.rs (version
+2) over stdin (requests) and stdout (replies). Every message is a u32 little-endian payload
 length, then a tag byte and little-endian fields. Needs only numpy and the suite's own packages
-(gymnasium; metaworld for Meta-World; LIBERO for libero-*, in flowgate_libero.py next to this
-file). Anything a library prints goes to stderr, which the bridge keeps a tail of for its error
-messages.
+(gymnasium; metaworld for Meta-World; LIBERO for libero-*). Anything a library prints goes to
+stderr, which the bridge keeps a tail of for its error messages.
+
+This file is the entry point: the HELLO that builds the slots, the request loop and the bench
+baseline. Next to it (written out together by the bridge, crates/envs/src/bridge/script.rs):
+flowgate_wire.py (the protocol's constants, WorkerError and frame writing), flowgate_slots.py
+(gymnasium and Meta-World slots), flowgate_robotics.py (Franka Kitchen and robosuite slots),
+flowgate_libero.py (LIBERO slots) and the scripted experts of the last two.
 
 A slot class has `reset(seed, variation) -> obs`, `step(a) -> (reward, flags, obs)`,
 `expert() -> action`, `close()`, `act.dim`, `has_expert`, `max_episode_steps`, and for camera
@@ -26,440 +31,33 @@ import time
 import traceback
 import warnings
 
-VERSION = 2
-MAGIC = b"FGBRIDGE"
-NO_VARIATION = 0xFFFFFFFF
-HELLO, RESET, STEP, EXPERT, CLOSE = 1, 2, 3, 4, 5
-SPEC, OBS, STEPPED, ACTIONS, BYE, ERROR = 101, 102, 103, 104, 105, 255
-FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED = 1, 2, 4
+from flowgate_robotics import KitchenSlot, RobosuiteSlot
+from flowgate_slots import GymSlot, MetaWorldSlot
+from flowgate_wire import (
+    ACTIONS,
+    BYE,
+    CLOSE,
+    ERROR,
+    EXPERT,
+    HELLO,
+    MAGIC,
+    NO_VARIATION,
+    OBS,
+    RESET,
+    SPEC,
+    STEP,
+    STEPPED,
+    VERSION,
+    WorkerError,
+    f32s,
+    frame_bytes,
+    np_mod,
+    read_exact,
+    send,
+    send_parts,
+)
+
 METAWORLD_VERSION = "3.1.1"
-
-
-class WorkerError(Exception):
-    """An error the worker reports to the bridge (as an ERROR reply) and keeps serving."""
-
-
-def np_mod():
-    import numpy
-
-    return numpy
-
-
-class Box:
-    """Maps actions in [-1, 1] onto a finite Box action space and back."""
-
-    def __init__(self, space, name):
-        np = np_mod()
-        import gymnasium
-
-        if not isinstance(space, gymnasium.spaces.Box):
-            raise WorkerError(
-                f"{name}: action space {space} is not a Box; flowgate policies emit "
-                "continuous actions in [-1, 1]"
-            )
-        low = np.asarray(space.low, dtype=np.float64).reshape(-1)
-        high = np.asarray(space.high, dtype=np.float64).reshape(-1)
-        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-            raise WorkerError(
-                f"{name}: action space {space} is unbounded; [-1, 1] cannot be scaled onto it"
-            )
-        self.shape = space.shape
-        self.low, self.high = low, high
-        self.dim = low.size
-        self.identity = bool(np.all(low == -1.0) and np.all(high == 1.0))
-
-    def to_env(self, a):
-        np = np_mod()
-        a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
-        if not self.identity:
-            a = self.low + (a + 1.0) * 0.5 * (self.high - self.low)
-        return a.reshape(self.shape)
-
-    def from_env(self, a):
-        np = np_mod()
-        a = np.asarray(a, dtype=np.float64).reshape(-1)
-        if not self.identity:
-            a = 2.0 * (a - self.low) / (self.high - self.low) - 1.0
-        return np.clip(a, -1.0, 1.0)
-
-
-def is_image(space):
-    """A camera: a uint8 Box of shape (H, W, 3)."""
-    import gymnasium
-
-    np = np_mod()
-    return (
-        isinstance(space, gymnasium.spaces.Box)
-        and space.dtype == np.uint8
-        and len(space.shape) == 3
-        and space.shape[2] == 3
-    )
-
-
-class Flat:
-    """Flattens an observation space into the state vector (Box as is; Dict/Tuple through
-    gymnasium.spaces.flatten). In a Dict, every uint8 (H, W, 3) Box is a camera instead: it
-    stays out of the state and travels as raw frames."""
-
-    def __init__(self, space, name):
-        import gymnasium
-
-        self.image_keys = []
-        self.cameras = []
-        if isinstance(space, gymnasium.spaces.Dict):
-            self.image_keys = [k for k, sp in space.spaces.items() if is_image(sp)]
-            self.cameras = [
-                {"name": k, "height": int(space[k].shape[0]), "width": int(space[k].shape[1])}
-                for k in self.image_keys
-            ]
-            if self.image_keys:
-                space = gymnasium.spaces.Dict(
-                    {k: sp for k, sp in space.spaces.items() if k not in self.image_keys}
-                )
-        self.space = space
-        self.box = isinstance(space, gymnasium.spaces.Box)
-        try:
-            self.dim = int(gymnasium.spaces.flatdim(space))
-        except Exception as e:  # noqa: BLE001 - report the space, not the internals
-            raise WorkerError(f"{name}: observation space {space} cannot be flattened: {e}")
-
-    def __call__(self, obs):
-        np = np_mod()
-        import gymnasium
-
-        if self.box:
-            return np.asarray(obs, dtype=np.float64).reshape(-1)
-        if self.image_keys:
-            obs = {k: v for k, v in obs.items() if k not in self.image_keys}
-        return np.asarray(gymnasium.spaces.flatten(self.space, obs), dtype=np.float64)
-
-
-class GymSlot:
-    """One gymnasium env (`gymnasium.make(id, **kwargs)`); reset(seed) seeds the env."""
-
-    def __init__(self, env_id, kwargs, horizon):
-        import gymnasium
-
-        kw = dict(kwargs)
-        # Keep the env's own time limit out of the suite's way: the bridge truncates at the
-        # suite's horizon, so the env may run up to it.
-        if horizon:
-            kw.setdefault("max_episode_steps", horizon)
-        try:
-            self.env = gymnasium.make(env_id, **kw)
-        except Exception as e:  # noqa: BLE001
-            raise WorkerError(f"gymnasium.make({env_id!r}) failed: {type(e).__name__}: {e}")
-        self.name = env_id
-        self.act = Box(self.env.action_space, env_id)
-        self.flat = Flat(self.env.observation_space, env_id)
-        self.obs_dim = self.flat.dim
-        spec = getattr(self.env, "spec", None)
-        self.max_episode_steps = getattr(spec, "max_episode_steps", None)
-        self.cameras = self.flat.cameras
-        self.obs = None
-
-    has_expert = False
-
-    def frames(self):
-        return [self.obs[k] for k in self.flat.image_keys]
-
-    def reset(self, seed, variation):
-        if variation != NO_VARIATION:
-            raise WorkerError(f"{self.name}: gymnasium envs have no goal variations")
-        obs, _ = self.env.reset(seed=seed)
-        self.obs = obs
-        return self.flat(obs)
-
-    def step(self, a):
-        obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a))
-        self.obs = obs
-        flags = 0
-        if self.succeeded(info):
-            flags |= FLAG_SUCCESS
-        if terminated:
-            flags |= FLAG_TERMINATED
-        if truncated:
-            flags |= FLAG_TRUNCATED
-        return float(reward), flags, self.flat(obs)
-
-    def succeeded(self, info):
-        return bool(info.get("success", False))
-
-    def expert(self):
-        raise WorkerError(f"{self.name}: gymnasium envs have no scripted expert")
-
-    def close(self):
-        self.env.close()
-
-
-class MetaWorldSlot:
-    """One Meta-World v3 env in the MT setting (goal observable), with its scripted expert.
-
-    The initial state of an episode is the goal variation's `rand_vec`, drawn from the env's
-    own `_random_reset_space` by its seeded generator (Meta-World's `seeded_rand_vec` path),
-    so it is a pure function of the seed: the pool seed of (task, variation), or the episode
-    seed when variations are off. `mj_resetData` before each reset clears solver warm starts,
-    so nothing of the previous episode carries over.
-    """
-
-    def __init__(self, env_name, task_index, horizon, variation_seed):
-        import metaworld  # noqa: F401 - registers the envs
-        import mujoco
-        from metaworld.env_dict import ALL_V3_ENVIRONMENTS, MT10_V3_ARGS_KWARGS
-        from metaworld.policies import ENV_POLICY_MAP
-
-        if env_name not in ALL_V3_ENVIRONMENTS:
-            raise WorkerError(f"{env_name} is not a Meta-World v3 environment")
-        self.mujoco = mujoco
-        env = ALL_V3_ENVIRONMENTS[env_name]()
-        args = MT10_V3_ARGS_KWARGS.get(env_name)
-        kwargs = dict(args["kwargs"]) if args else {}
-        kwargs.pop("task_id", None)
-        # What metaworld.MT10 does for each of its tasks, minus the frozen goal: the goal is
-        # drawn per reset from the seeded generator.
-        env._set_task_inner(**kwargs)
-        env._set_task_called = True
-        env._freeze_rand_vec = False
-        env.seeded_rand_vec = True
-        if env._partially_observable:
-            env._partially_observable = False
-            del env.sawyer_observation_space
-        # The bridge truncates at the suite's horizon; Meta-World raises past max_path_length.
-        env.max_path_length = max(int(horizon), 1) + 1
-        self.env = env
-        self.name = env_name
-        self.task_index = task_index
-        self.variation_seed = variation_seed
-        self.act = Box(env.action_space, env_name)
-        self.obs_dim = int(env.observation_space.shape[0])
-        self.policy = ENV_POLICY_MAP[env_name]()
-        self.max_episode_steps = None
-        self.cameras = []
-        self.obs = None
-
-    has_expert = True
-
-    def frames(self):
-        return []
-
-    def variation_rng_seed(self, seed, variation):
-        if variation == NO_VARIATION:
-            return seed
-        np = np_mod()
-        ss = np.random.SeedSequence(
-            [self.variation_seed & 0xFFFFFFFF, self.variation_seed >> 32, self.task_index, variation]
-        )
-        w = ss.generate_state(2, np.uint32)
-        return int(w[0]) | (int(w[1]) << 32)
-
-    def reset(self, seed, variation):
-        self.mujoco.mj_resetData(self.env.model, self.env.data)
-        self.env.seed(self.variation_rng_seed(seed, variation))
-        obs, _ = self.env.reset()
-        self.obs = obs
-        return obs
-
-    def step(self, a):
-        obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a).astype(np_mod().float32))
-        self.obs = obs
-        flags = FLAG_SUCCESS if float(info.get("success", 0.0)) > 0.0 else 0
-        if terminated:
-            flags |= FLAG_TERMINATED
-        return float(reward), flags, obs
-
-    def expert(self):
-        return self.act.from_env(self.policy.get_action(self.obs))
-
-    def close(self):
-        self.env.close()
-
-
-# D4RL's kitchen observation layout (adept_envs, `goal_concat`): robot qpos (9), object qpos
-# (21), then the goal in the same 30 coordinates, zero except at the tasks' own entries.
-KITCHEN_OBS_DIM = 60
-
-
-class KitchenSlot(GymSlot):
-    """gymnasium-robotics' FrankaKitchen-v1 as D4RL's kitchen-*-v0 (what ReinFlow fine-tunes on).
-
-    `tasks` is the comma-separated subtask list (D4RL: complete and partial are microwave,
-    kettle, light switch, slide cabinet; mixed swaps the slide cabinet for the bottom burner).
-    The reward is the env's own: the number of subtasks completed on this step; the episode
-    succeeds (and the env terminates) once every subtask has been completed. The observation is
-    D4RL's 60 floats built from the env's: its noisy robot and object joint positions, then the
-    goal vector. Resets seed the env (its observation noise) with the episode's seed; the
-    initial state itself is fixed. `expert()` is the scripted expert of the subtasks
-    (flowgate_robotics_experts.KitchenExpert), for subtask lists it covers.
-    """
-
-    def __init__(self, tasks, horizon):
-        import gymnasium
-        import gymnasium_robotics
-        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
-            OBS_ELEMENT_GOALS,
-            OBS_ELEMENT_INDICES,
-        )
-
-        np = np_mod()
-        gymnasium.register_envs(gymnasium_robotics)
-        self.tasks = tasks.split(",")
-        for t in self.tasks:
-            if t not in OBS_ELEMENT_GOALS:
-                raise WorkerError(f"kitchen: unknown subtask {t!r} (known: {sorted(OBS_ELEMENT_GOALS)})")
-        super().__init__("FrankaKitchen-v1", {"tasks_to_complete": list(self.tasks)}, horizon)
-        self.name = "FrankaKitchen-v1[" + tasks + "]"
-        self.goal = np.zeros(30)
-        for t in self.tasks:
-            self.goal[OBS_ELEMENT_INDICES[t]] = OBS_ELEMENT_GOALS[t]
-        self.flat = self.d4rl_obs
-        self.obs_dim = KITCHEN_OBS_DIM
-        self.max_episode_steps = None
-        import flowgate_robotics_experts as experts
-
-        self.no_expert = [t for t in self.tasks if t not in experts.KITCHEN_SUBTASKS]
-        self.has_expert = not self.no_expert
-        self.expert_policy = experts.KitchenExpert(self, self.tasks) if self.has_expert else None
-
-    def reset(self, seed, variation):
-        obs = super().reset(seed, variation)
-        if self.expert_policy is not None:
-            self.expert_policy.reset()
-        return obs
-
-    def expert(self):
-        if self.expert_policy is None:
-            raise WorkerError(
-                f"{self.name}: flowgate has no scripted expert for the kitchen subtasks {self.no_expert}"
-            )
-        return self.expert_policy.act()
-
-    def d4rl_obs(self, obs):
-        np = np_mod()
-        o = np.asarray(obs["observation"], dtype=np.float64)
-        return np.concatenate((o[:9], o[18:39], self.goal))
-
-    def succeeded(self, info):
-        return len(info.get("episode_task_completions", [])) == len(self.tasks)
-
-
-# robomimic's low-dimensional observation of its robosuite tasks (`low_dim_keys`), in order; its
-# `object` key is robosuite 1.4's object-state, whose order robosuite 1.5 changed: built here.
-ROBOMIMIC_ROBOT_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
-ROBOMIMIC_OBJECT_KEYS = ("{o}_pos", "{o}_quat", "{o}_to_robot0_eef_pos", "{o}_to_robot0_eef_quat")
-
-
-class RobosuiteSlot:
-    """A robosuite task with robomimic's settings (its `env_meta` for the Can dataset).
-
-    Panda, OSC_POSE deltas in [-1, 1] (robosuite 1.5's BASIC composite controller of the Panda:
-    the same OSC_POSE gains and limits as robomimic's env_meta), 20 Hz, sparse reward, object
-    state observed, no shaping. The observation is robomimic's low-dim vector: end-effector
-    position and quaternion, gripper joint positions and the object state (23 floats for Can).
-    Success is the env's `_check_success()`. Resets are soft (the model is not reloaded); the
-    env's generator (object placement) is reseeded in place with the episode's seed, so the
-    initial state is a pure function of it.
-
-    `cameras` ({"name", "height", "width"}: robosuite camera names) adds robomimic's image
-    observations: the `<camera>_image` frames, rows reversed as robomimic's
-    `EnvRobosuite.get_observation` stores them in its image datasets (robosuite renders upside
-    down). Without cameras the env has no renderer at all.
-
-    `expert()` is the env's scripted expert from privileged state (flowgate_robotics_experts),
-    for the envs that have one (PickPlaceCan).
-    """
-
-    def __init__(self, task, horizon, cameras=()):
-        import robosuite
-        from robosuite.controllers import load_composite_controller_config
-
-        env_name, _, obj = task.partition(":")
-        self.keys = ROBOMIMIC_ROBOT_KEYS + tuple(k.format(o=obj) for k in ROBOMIMIC_OBJECT_KEYS)
-        self.cameras = [dict(c) for c in cameras]
-        self.camera_keys = [f"{c['name']}_image" for c in self.cameras]
-        if self.cameras:
-            # robomimic's dataset extraction settings: RGB only, one size per camera.
-            view = dict(
-                has_offscreen_renderer=True,
-                use_camera_obs=True,
-                camera_names=[c["name"] for c in self.cameras],
-                camera_heights=[int(c["height"]) for c in self.cameras],
-                camera_widths=[int(c["width"]) for c in self.cameras],
-                camera_depths=False,
-            )
-        else:
-            view = dict(has_offscreen_renderer=False, use_camera_obs=False)
-        try:
-            self.env = robosuite.make(
-                env_name,
-                robots="Panda",
-                controller_configs=load_composite_controller_config(controller="BASIC", robot="Panda"),
-                has_renderer=False,
-                use_object_obs=True,
-                reward_shaping=False,
-                control_freq=20,
-                ignore_done=True,
-                hard_reset=False,
-                horizon=max(int(horizon), 1) + 1,
-                **view,
-            )
-        except Exception as e:  # noqa: BLE001 - e.g. an unknown camera name
-            names = [c["name"] for c in self.cameras]
-            raise WorkerError(
-                f"robosuite.make({env_name!r}, cameras {names}) failed: {type(e).__name__}: {e}"
-            )
-        self.name = env_name
-        lo, hi = self.env.action_spec
-        import gymnasium
-
-        self.act = Box(gymnasium.spaces.Box(lo, hi, dtype=np_mod().float64), env_name)
-        self.obs_dim = int(self.flat(self.fresh(self.env.reset())).size)
-        self.max_episode_steps = None
-        self.obs = None
-        import flowgate_robotics_experts as experts
-
-        self.expert_policy = experts.robosuite_expert(env_name, self)
-        self.has_expert = self.expert_policy is not None
-
-    def flat(self, obs):
-        np = np_mod()
-        missing = [k for k in self.keys if k not in obs]
-        if missing:
-            raise WorkerError(f"{self.name}: the env observes no {missing}")
-        return np.concatenate([np.asarray(obs[k], dtype=np.float64).reshape(-1) for k in self.keys])
-
-    def frames(self):
-        return [self.obs[k][::-1] for k in self.camera_keys]
-
-    def fresh(self, obs):
-        # Right after a reset the object-to-gripper poses read 0 (they use the gripper pose of
-        # the previous update); one forced update fills them in from the current state.
-        return self.env._get_observations(force_update=True)
-
-    def reset(self, seed, variation):
-        if variation != NO_VARIATION:
-            raise WorkerError(f"{self.name}: robosuite tasks have no goal variations")
-        np = np_mod()
-        # Placement samplers hold this very generator: reseed it in place.
-        self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
-        obs = self.fresh(self.env.reset())
-        self.obs = obs
-        if self.expert_policy is not None:
-            self.expert_policy.reset()
-        return self.flat(obs)
-
-    def step(self, a):
-        obs, reward, _done, _info = self.env.step(self.act.to_env(a))
-        self.obs = obs
-        flags = FLAG_SUCCESS if self.env._check_success() else 0
-        return float(reward), flags, self.flat(obs)
-
-    def expert(self):
-        if self.expert_policy is None:
-            raise WorkerError(f"{self.name}: flowgate has no scripted expert for this robosuite env")
-        return self.expert_policy.act()
-
-    def close(self):
-        self.env.close()
 
 
 def versions(kind):
@@ -586,45 +184,6 @@ class Worker:
         if i >= len(self.slots):
             raise WorkerError(f"slot {i} out of range (this worker hosts {len(self.slots)})")
         return self.slots[i]
-
-
-def read_exact(inp, n):
-    buf = b""
-    while len(buf) < n:
-        chunk = inp.read(n - len(buf))
-        if not chunk:
-            return None
-        buf += chunk
-    return buf
-
-
-def send(out, payload):
-    send_parts(out, [payload])
-
-
-def send_parts(out, parts):
-    """One frame from a list of buffers (bytes, numpy arrays), written one by one: a step's
-    camera frames are megabytes, not worth joining into one more copy first."""
-    views = [memoryview(p).cast("B") for p in parts]
-    out.write(struct.pack("<I", sum(v.nbytes for v in views)))
-    for v in views:
-        out.write(v)
-    out.flush()
-
-
-def frame_bytes(slot):
-    """The `u32 bytes, bytes` tail of an OBS/STEPPED row: the slot's frames as raw bytes."""
-    if not getattr(slot, "cameras", None):
-        return [b"\0\0\0\0"]
-    np = np_mod()
-    frames = [np.ascontiguousarray(f, dtype=np.uint8) for f in slot.frames()]
-    return [struct.pack("<I", sum(f.nbytes for f in frames))] + frames
-
-
-def f32s(values):
-    np = np_mod()
-    a = np.asarray(values, dtype="<f4").reshape(-1)
-    return struct.pack("<I", a.size) + a.tobytes()
 
 
 def serve(inp, out):

@@ -14,9 +14,23 @@ use std::path::PathBuf;
 /// The worker's source (`crates/envs/python/flowgate_worker.py`).
 pub const SOURCE: &str = include_str!("../../python/flowgate_worker.py");
 
-/// Every file of the worker: the script, then the modules it imports on demand.
-pub const FILES: [(&str, &str); 4] = [
+/// The worker's protocol module: constants, errors, frame writing
+/// (`crates/envs/python/flowgate_wire.py`).
+pub const WIRE: &str = include_str!("../../python/flowgate_wire.py");
+
+/// Every file of the worker: the script, the modules it always imports, then those it imports
+/// on demand.
+pub const FILES: [(&str, &str); 7] = [
     ("flowgate_worker.py", SOURCE),
+    ("flowgate_wire.py", WIRE),
+    (
+        "flowgate_slots.py",
+        include_str!("../../python/flowgate_slots.py"),
+    ),
+    (
+        "flowgate_robotics.py",
+        include_str!("../../python/flowgate_robotics.py"),
+    ),
     (
         "flowgate_libero.py",
         include_str!("../../python/flowgate_libero.py"),
@@ -109,13 +123,14 @@ mod tests {
 
     #[test]
     fn the_embedded_script_speaks_this_protocol_version() {
+        // The constants live in the worker's protocol module.
         let line = format!("VERSION = {}", super::super::protocol::VERSION);
-        assert!(SOURCE.lines().any(|l| l == line), "worker lacks `{line}`");
+        assert!(WIRE.lines().any(|l| l == line), "worker lacks `{line}`");
         for tags in [
             "HELLO, RESET, STEP, EXPERT, CLOSE = 1, 2, 3, 4, 5",
             "SPEC, OBS, STEPPED, ACTIONS, BYE, ERROR = 101, 102, 103, 104, 105, 255",
         ] {
-            assert!(SOURCE.contains(tags), "worker lacks `{tags}`");
+            assert!(WIRE.contains(tags), "worker lacks `{tags}`");
         }
     }
 }
