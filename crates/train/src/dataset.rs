@@ -308,72 +308,20 @@ fn assemble(
             format!("a dataset needs columns `observations` and `actions` (it has: {names})"),
         ));
     };
-    let matrix = |name: &str, c: &Column| -> Result<(usize, usize)> {
-        match c.shape.as_slice() {
-            [n, w] => Ok((*n, *w)),
-            [n] => Ok((*n, 1)),
-            s => Err(bad(
-                path,
-                format!("column `{name}` has shape {s:?}, expected [rows, width]"),
-            )),
-        }
-    };
-    let (n, od) = matrix("observations", &obs)?;
-    let (na, ad) = matrix("actions", &act)?;
+    let (n, od) = matrix(path, "observations", &obs)?;
+    let (na, ad) = matrix(path, "actions", &act)?;
     if na != n {
         return Err(bad(
             path,
             format!("`observations` has {n} rows but `actions` has {na}"),
         ));
     }
-    let vector = |name: &str, c: Option<Column>| -> Result<Option<Vec<f64>>> {
-        let Some(c) = c else { return Ok(None) };
-        if c.shape.iter().product::<usize>() != n || c.shape.iter().filter(|&&d| d != 1).count() > 1
-        {
-            return Err(bad(
-                path,
-                format!("column `{name}` has shape {:?}, expected [{n}]", c.shape),
-            ));
-        }
-        Ok(Some(c.values))
-    };
-    let flag = |name: &str, v: Option<Vec<f64>>| -> Result<Option<Vec<bool>>> {
-        v.map(|v| {
-            v.iter()
-                .enumerate()
-                .map(|(i, &x)| match x {
-                    0.0 => Ok(false),
-                    1.0 => Ok(true),
-                    _ => Err(bad(
-                        path,
-                        format!("column `{name}` row {i}: {x} is not 0 or 1"),
-                    )),
-                })
-                .collect()
-        })
-        .transpose()
-    };
-    let rewards = vector("rewards", take("rewards"))?.unwrap_or_else(|| vec![0.0; n]);
-    let terminals = flag("terminals", vector("terminals", take("terminals"))?)?;
-    let timeouts = flag("timeouts", vector("timeouts", take("timeouts"))?)?;
-    let starts = flag(
-        "episode_starts",
-        vector("episode_starts", take("episode_starts"))?,
-    )?;
-    let (terminals, timeouts) = match (terminals, timeouts, starts) {
-        (t, o, None) => (t.unwrap_or(vec![false; n]), o.unwrap_or(vec![false; n])),
-        (None, None, Some(s)) => {
-            // A row before an episode start ends its episode (a cut: no terminal state known).
-            let ends = (0..n).map(|i| i + 1 < n && s[i + 1]).collect();
-            (vec![false; n], ends)
-        }
-        _ => {
-            return Err(bad(
-                path,
-                "give either `terminals`/`timeouts` or `episode_starts`, not both",
-            ))
-        }
-    };
+    let rewards = vector(path, "rewards", take("rewards"), n)?.unwrap_or_else(|| vec![0.0; n]);
+    let mut flags = |name: &str| flag(path, name, vector(path, name, take(name), n)?);
+    let terminals = flags("terminals")?;
+    let timeouts = flags("timeouts")?;
+    let starts = flags("episode_starts")?;
+    let (terminals, timeouts) = episode_ends(path, n, terminals, timeouts, starts)?;
     Ok(Dataset {
         obs_dim: od,
         act_dim: ad,
@@ -384,6 +332,70 @@ fn assemble(
         timeouts,
         meta,
     })
+}
+
+/// `(rows, width)` of a 2-D column (a 1-D column is one wide).
+fn matrix(path: &Path, name: &str, c: &Column) -> Result<(usize, usize)> {
+    match c.shape.as_slice() {
+        [n, w] => Ok((*n, *w)),
+        [n] => Ok((*n, 1)),
+        s => Err(bad(
+            path,
+            format!("column `{name}` has shape {s:?}, expected [rows, width]"),
+        )),
+    }
+}
+
+/// The values of an optional per-row column of `n` rows (any shape with one axis of `n`).
+fn vector(path: &Path, name: &str, c: Option<Column>, n: usize) -> Result<Option<Vec<f64>>> {
+    let Some(c) = c else { return Ok(None) };
+    if c.shape.iter().product::<usize>() != n || c.shape.iter().filter(|&&d| d != 1).count() > 1 {
+        return Err(bad(
+            path,
+            format!("column `{name}` has shape {:?}, expected [{n}]", c.shape),
+        ));
+    }
+    Ok(Some(c.values))
+}
+
+/// A per-row column of 0s and 1s as flags.
+fn flag(path: &Path, name: &str, v: Option<Vec<f64>>) -> Result<Option<Vec<bool>>> {
+    v.map(|v| {
+        v.iter()
+            .enumerate()
+            .map(|(i, &x)| match x {
+                0.0 => Ok(false),
+                1.0 => Ok(true),
+                _ => Err(bad(
+                    path,
+                    format!("column `{name}` row {i}: {x} is not 0 or 1"),
+                )),
+            })
+            .collect()
+    })
+    .transpose()
+}
+
+/// `(terminals, timeouts)` of every row, from those columns or from `episode_starts`.
+fn episode_ends(
+    path: &Path,
+    n: usize,
+    terminals: Option<Vec<bool>>,
+    timeouts: Option<Vec<bool>>,
+    starts: Option<Vec<bool>>,
+) -> Result<(Vec<bool>, Vec<bool>)> {
+    match (terminals, timeouts, starts) {
+        (t, o, None) => Ok((t.unwrap_or(vec![false; n]), o.unwrap_or(vec![false; n]))),
+        (None, None, Some(s)) => {
+            // A row before an episode start ends its episode (a cut: no terminal state known).
+            let ends = (0..n).map(|i| i + 1 < n && s[i + 1]).collect();
+            Ok((vec![false; n], ends))
+        }
+        _ => Err(bad(
+            path,
+            "give either `terminals`/`timeouts` or `episode_starts`, not both",
+        )),
+    }
 }
 
 fn read_safetensors(

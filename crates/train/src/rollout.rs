@@ -28,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 use crate::agent::{self, Acting, Cond, ObsRows};
-use crate::chunk::{self, ChunkLayout};
+use crate::chunk::{self, ChunkLayout, Executed};
 use crate::error::{Result, TrainError};
 use crate::rng;
 
@@ -126,6 +126,19 @@ impl EpisodeStats {
             self.truncated += 1;
         }
     }
+}
+
+/// What every step of one [`Collector::collect`] call reads.
+struct Pass<'a> {
+    model: &'a dyn Acting,
+    /// Each slot's task conditioning.
+    slot_cond: Cond,
+    /// The suite's cameras (what the sampler is given).
+    cameras: Vec<envs::CameraSpec>,
+    layout: ChunkLayout,
+    logprob: LogProbMode,
+    gamma: f64,
+    truncation_compensation: bool,
 }
 
 pub struct Collector {
@@ -333,70 +346,104 @@ impl Collector {
             stats.per_task_successes = vec![0; spec.tasks.len()];
         }
         let geometry = model.geometry();
-        let layout = ChunkLayout::of_geometry(&geometry, spec.act_dim);
-        let cameras = if model.needs_images() {
+        let buffer_cameras = if model.needs_images() {
             spec.cameras.clone()
         } else {
             Vec::new()
         };
-        let mut buf = BufferData::with_capacity(steps, slot_cond.narrow(0, n as i64), cameras);
+        let mut buf =
+            BufferData::with_capacity(steps, slot_cond.narrow(0, n as i64), buffer_cameras);
+        let pass = Pass {
+            model,
+            slot_cond,
+            cameras: spec.cameras,
+            layout: ChunkLayout::of_geometry(&geometry, spec.act_dim),
+            logprob: geometry.logprob,
+            gamma,
+            truncation_compensation,
+        };
         let mut sigma = arm.begin_buffer(iteration, n);
-        let slots: Vec<usize> = (0..n).collect();
         for _t in 0..steps {
-            let obs = self.observe_all(model, &slot_cond)?;
-            let (sample, stoch) = sample_rows(model, &obs, &spec.cameras, &sigma, &mut self.rng)?;
-            let next_sigma = arm
-                .observe(StepView {
-                    features: &sample.features,
-                    values: &sample.value,
-                })
-                .map_err(|e| TrainError::Run {
-                    op: "arm",
-                    reason: e.to_string(),
-                })?;
-            let action = model.actions(&sample)?;
-            let tracks = &mut self.tracks;
-            let ran = chunk::execute(self.env.as_mut(), &slots, &action, layout, |s, a| {
-                tracks[s].actions.extend_from_slice(a)
-            })?;
-            // r_t: the executed steps' rewards summed in f32, step by step.
-            let mut reward: Vec<f32> = ran
-                .rewards
-                .iter()
-                .map(|r| r.iter().fold(0f32, |sum, &x| sum + x as f32))
-                .collect();
-            // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation
-            // (not when a worker died, nor at the env's own terminal state).
-            let truncated = time_limit_truncations(&ran.ended);
-            if truncation_compensation && !truncated.is_empty() {
-                let fv = self.final_values(model, &slot_cond, &sigma, &truncated)?;
-                compensate_truncations(&mut reward, &truncated, &fv, gamma);
-            }
-            let mut trunc = vec![false; n];
-            for &s in &truncated {
-                trunc[s] = true;
-            }
-            let done = self.end_episodes(&ran.ended, stats)?;
-            buf.sigma_steps
-                .push(applied_sigma(&sample.sigma, geometry.logprob, &stoch));
-            buf.obs.push(obs.state);
-            buf.images.extend(obs.images);
-            buf.chain.push(sample.chain);
-            buf.sigma.push(sigma);
-            buf.stoch_step.push(stoch);
-            buf.logprob.push(sample.logprob);
-            buf.value.push(sample.value);
-            buf.features.push(sample.features);
-            buf.rewards.push(reward);
-            buf.dones.push(done);
-            buf.truncated.push(trunc);
-            sigma = next_sigma;
+            sigma = self.collect_step(&pass, arm, sigma, stats, &mut buf)?;
         }
         // Bootstrap: V at the observation after the last step.
-        let obs = self.observe_all(model, &slot_cond)?;
-        let (last, _) = sample_rows(model, &obs, &spec.cameras, &sigma, &mut self.rng)?;
+        let obs = self.observe_all(model, &pass.slot_cond)?;
+        let (last, _) = sample_rows(model, &obs, &pass.cameras, &sigma, &mut self.rng)?;
         buf.last_values = Vec::<f32>::try_from(&last.value).expect("f32 values");
         Ok(buf)
+    }
+
+    /// One chunk step of every slot at `sigma` (steps 1–5 of the module doc), stored in `buf`;
+    /// returns the arm's σ for the next step.
+    fn collect_step(
+        &mut self,
+        pass: &Pass,
+        arm: &mut dyn Arm,
+        sigma: Sigma,
+        stats: &mut EpisodeStats,
+        buf: &mut BufferData,
+    ) -> Result<Sigma> {
+        let model = pass.model;
+        let obs = self.observe_all(model, &pass.slot_cond)?;
+        let (sample, stoch) = sample_rows(model, &obs, &pass.cameras, &sigma, &mut self.rng)?;
+        let next_sigma = arm
+            .observe(StepView {
+                features: &sample.features,
+                values: &sample.value,
+            })
+            .map_err(|e| TrainError::Run {
+                op: "arm",
+                reason: e.to_string(),
+            })?;
+        let action = model.actions(&sample)?;
+        let slots: Vec<usize> = (0..self.slot_tasks.len()).collect();
+        let tracks = &mut self.tracks;
+        let ran = chunk::execute(self.env.as_mut(), &slots, &action, pass.layout, |s, a| {
+            tracks[s].actions.extend_from_slice(a)
+        })?;
+        let (reward, trunc) = self.chunk_rewards(pass, &sigma, &ran)?;
+        let done = self.end_episodes(&ran.ended, stats)?;
+        buf.sigma_steps
+            .push(applied_sigma(&sample.sigma, pass.logprob, &stoch));
+        buf.obs.push(obs.state);
+        buf.images.extend(obs.images);
+        buf.chain.push(sample.chain);
+        buf.sigma.push(sigma);
+        buf.stoch_step.push(stoch);
+        buf.logprob.push(sample.logprob);
+        buf.value.push(sample.value);
+        buf.features.push(sample.features);
+        buf.rewards.push(reward);
+        buf.dones.push(done);
+        buf.truncated.push(trunc);
+        Ok(next_sigma)
+    }
+
+    /// r_t of each slot, and which slots were truncated at their time limit.
+    fn chunk_rewards(
+        &mut self,
+        pass: &Pass,
+        sigma: &Sigma,
+        ran: &Executed,
+    ) -> Result<(Vec<f32>, Vec<bool>)> {
+        // r_t: the executed steps' rewards summed in f32, step by step.
+        let mut reward: Vec<f32> = ran
+            .rewards
+            .iter()
+            .map(|r| r.iter().fold(0f32, |sum, &x| sum + x as f32))
+            .collect();
+        // Truncation compensation: r_t += γ·V(final observation) at a time-limit truncation
+        // (not when a worker died, nor at the env's own terminal state).
+        let truncated = time_limit_truncations(&ran.ended);
+        if pass.truncation_compensation && !truncated.is_empty() {
+            let fv = self.final_values(pass.model, &pass.slot_cond, sigma, &truncated)?;
+            compensate_truncations(&mut reward, &truncated, &fv, pass.gamma);
+        }
+        let mut trunc = vec![false; reward.len()];
+        for &s in &truncated {
+            trunc[s] = true;
+        }
+        Ok((reward, trunc))
     }
 
     /// V at the final observation of each slot of `truncated` (before their reset), sampled at

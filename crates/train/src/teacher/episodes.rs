@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use envs::{EpisodeId, StepOut, Suite};
+use envs::{EpisodeId, StepOut, Suite, VecEnv};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tch::Tensor;
@@ -38,100 +38,152 @@ pub fn run_episodes(
     seed: u64,
     record: bool,
 ) -> Result<(Vec<f64>, Option<Dataset>)> {
-    let spec = suite.spec().clone();
+    let spec = suite.spec();
     let (od, ad) = (spec.obs_dim, spec.act_dim);
     let slots = SLOTS.min(episodes);
-    let mut env = suite.make(&vec![0; slots])?;
-    let mut traces: Vec<Trace> = (0..episodes).map(|_| Trace::default()).collect();
-    // Slot → (episode, its noise stream).
-    let mut live: Vec<Option<(usize, ChaCha8Rng)>> = vec![None; slots];
-    let mut next = 0usize;
-    let start =
-        |env: &mut Box<dyn envs::VecEnv>, s: usize, e: usize| -> Result<(usize, ChaCha8Rng)> {
-            env.reset(
+    let mut run = Runner {
+        teacher,
+        env: suite.make(&vec![0; slots])?,
+        episodes,
+        seed,
+        record,
+        od,
+        ad,
+        traces: (0..episodes).map(|_| Trace::default()).collect(),
+        live: vec![None; slots],
+        next: 0,
+        obs: vec![0f32; slots * od],
+        outs: vec![StepOut::default(); slots],
+    };
+    for s in 0..slots {
+        run.start_next(s)?;
+    }
+    loop {
+        let active: Vec<usize> = (0..slots).filter(|&s| run.live[s].is_some()).collect();
+        if active.is_empty() {
+            break;
+        }
+        let act = run.act(&active)?;
+        let m = active.len();
+        run.env.step(&active, &act, &mut run.outs[..m])?;
+        run.record_step(&active, &act)?;
+    }
+    let returns = run.traces.iter().map(|t| t.ret).collect();
+    let data = record.then(|| dataset_of(&run.traces, od, ad));
+    Ok((returns, data))
+}
+
+/// The episodes of [`run_episodes`] in flight on the env's slots.
+struct Runner<'a> {
+    teacher: &'a Teacher,
+    env: Box<dyn VecEnv>,
+    episodes: usize,
+    seed: u64,
+    record: bool,
+    od: usize,
+    ad: usize,
+    traces: Vec<Trace>,
+    /// Slot → (episode, its noise stream).
+    live: Vec<Option<(usize, ChaCha8Rng)>>,
+    /// The next episode to start.
+    next: usize,
+    /// The active slots' observations, row by row.
+    obs: Vec<f32>,
+    outs: Vec<StepOut>,
+}
+
+impl Runner<'_> {
+    /// Starts the next episode on slot `s`, or leaves it idle once all have started.
+    fn start_next(&mut self, s: usize) -> Result<()> {
+        self.live[s] = None;
+        if self.next < self.episodes {
+            let e = self.next;
+            self.env.reset(
                 s,
                 EpisodeId {
                     task: 0,
                     index: e as u64,
-                    seed,
+                    seed: self.seed,
                 },
             )?;
-            Ok((e, rng::stream(seed, "teacher-episode-noise", e as u64)))
-        };
-    for (s, l) in live.iter_mut().enumerate() {
-        *l = Some(start(&mut env, s, next)?);
-        next += 1;
-    }
-    let mut obs = vec![0f32; slots * od];
-    let mut outs = vec![StepOut::default(); slots];
-    loop {
-        let active: Vec<usize> = (0..slots).filter(|&s| live[s].is_some()).collect();
-        if active.is_empty() {
-            break;
+            self.live[s] = Some((e, rng::stream(self.seed, "teacher-episode-noise", e as u64)));
+            self.next += 1;
         }
-        let m = active.len();
+        Ok(())
+    }
+
+    /// The teacher's clipped actions on the `active` slots, each noised from its episode's
+    /// stream (the observations are left in `self.obs`).
+    fn act(&mut self, active: &[usize]) -> Result<Vec<f32>> {
+        let (od, ad, m) = (self.od, self.ad, active.len());
         for (j, &s) in active.iter().enumerate() {
-            env.observe(s, &mut obs[j * od..(j + 1) * od])?;
+            self.env.observe(s, &mut self.obs[j * od..(j + 1) * od])?;
         }
         let mut z = Vec::with_capacity(m * ad);
-        for &s in &active {
-            z.extend(rng::normals(&mut live[s].as_mut().expect("active").1, ad));
+        for &s in active {
+            z.extend(rng::normals(
+                &mut self.live[s].as_mut().expect("active").1,
+                ad,
+            ));
         }
-        let raw = &obs[..m * od];
+        let raw = &self.obs[..m * od];
         let act = tch::no_grad(|| {
-            let o = teacher.normalize(raw);
-            teacher
+            let o = self.teacher.normalize(raw);
+            self.teacher
                 .net
                 .sample(&o, &Tensor::from_slice(&z).view([m as i64, ad as i64]))
         });
-        let act: Vec<f32> = Vec::<f32>::try_from(act.contiguous().view([-1]))
+        Ok(Vec::<f32>::try_from(act.contiguous().view([-1]))
             .expect("f32")
             .into_iter()
             .map(|a| a.clamp(-1.0, 1.0))
-            .collect();
-        env.step(&active, &act, &mut outs[..m])?;
-        for (j, &s) in active.iter().enumerate() {
-            let e = live[s].as_ref().expect("active").0;
-            let tr = &mut traces[e];
-            if record {
-                tr.obs.extend_from_slice(&raw[j * od..(j + 1) * od]);
-                tr.actions.extend_from_slice(&act[j * ad..(j + 1) * ad]);
-                tr.rewards.push(outs[j].reward as f32);
-            }
-            tr.ret += outs[j].reward;
-            if outs[j].done() {
-                tr.terminal = outs[j].env_terminal || (outs[j].terminated && !outs[j].failed);
-                live[s] = None;
-                if next < episodes {
-                    live[s] = Some(start(&mut env, s, next)?);
-                    next += 1;
-                }
-            }
-        }
+            .collect())
     }
-    let returns = traces.iter().map(|t| t.ret).collect();
-    let data = record.then(|| {
-        let mut d = Dataset {
-            obs_dim: od,
-            act_dim: ad,
-            observations: Vec::new(),
-            actions: Vec::new(),
-            rewards: Vec::new(),
-            terminals: Vec::new(),
-            timeouts: Vec::new(),
-            meta: BTreeMap::new(),
-        };
-        for t in &traces {
-            let n = t.rewards.len();
-            d.observations.extend_from_slice(&t.obs);
-            d.actions.extend_from_slice(&t.actions);
-            d.rewards.extend_from_slice(&t.rewards);
-            d.terminals.extend((0..n).map(|i| t.terminal && i + 1 == n));
-            d.timeouts.extend((0..n).map(|i| !t.terminal && i + 1 == n));
+
+    /// Adds the step to each active slot's trace; an ended episode makes way for the next.
+    fn record_step(&mut self, active: &[usize], act: &[f32]) -> Result<()> {
+        let (od, ad) = (self.od, self.ad);
+        for (j, &s) in active.iter().enumerate() {
+            let e = self.live[s].as_ref().expect("active").0;
+            let out = self.outs[j];
+            let tr = &mut self.traces[e];
+            if self.record {
+                tr.obs.extend_from_slice(&self.obs[j * od..(j + 1) * od]);
+                tr.actions.extend_from_slice(&act[j * ad..(j + 1) * ad]);
+                tr.rewards.push(out.reward as f32);
+            }
+            tr.ret += out.reward;
+            if out.done() {
+                tr.terminal = out.env_terminal || (out.terminated && !out.failed);
+                self.start_next(s)?;
+            }
         }
-        d
-    });
-    Ok((returns, data))
+        Ok(())
+    }
+}
+
+/// The traces' transitions in episode order; an episode's last row is its terminal or, if it
+/// did not end in a terminal state, its timeout.
+fn dataset_of(traces: &[Trace], od: usize, ad: usize) -> Dataset {
+    let mut d = Dataset {
+        obs_dim: od,
+        act_dim: ad,
+        observations: Vec::new(),
+        actions: Vec::new(),
+        rewards: Vec::new(),
+        terminals: Vec::new(),
+        timeouts: Vec::new(),
+        meta: BTreeMap::new(),
+    };
+    for t in traces {
+        let n = t.rewards.len();
+        d.observations.extend_from_slice(&t.obs);
+        d.actions.extend_from_slice(&t.actions);
+        d.rewards.extend_from_slice(&t.rewards);
+        d.terminals.extend((0..n).map(|i| t.terminal && i + 1 == n));
+        d.timeouts.extend((0..n).map(|i| !t.terminal && i + 1 == n));
+    }
+    d
 }
 
 /// What a rollout recorded.

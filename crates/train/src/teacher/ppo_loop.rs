@@ -12,7 +12,7 @@ use std::collections::VecDeque;
 use std::path::Path;
 use std::time::Instant;
 
-use envs::{EpisodeId, StepOut};
+use envs::{EpisodeId, StepOut, Suite};
 use indicatif::{ProgressBar, ProgressStyle};
 use policy::optim::{AdamW, AdamWConfig, Precision};
 use rand::seq::SliceRandom;
@@ -317,115 +317,20 @@ pub fn train(cfg: &Config, out: &Path, progress: bool) -> Result<TeacherOutcome>
         ));
     }
     let (target, source) = target_of(&t, &spec.name)?;
-    let (od, ad) = (spec.obs_dim, spec.act_dim);
-    let net = GaussianPolicy::new(od, ad, &t.hidden, cfg.seed);
-    let params = policy::weights::named_variables(&net.vs);
-    let mut opt = AdamW::new(
-        params,
-        AdamWConfig {
-            lr: t.lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-5,
-            weight_decay: 0.0,
-        },
-        Precision::Fp32,
-    )?;
-    let mut lp = Loop {
-        env: suite.make(&vec![0; t.envs])?,
-        net,
-        obs_rms: RunningMeanStd::new(od),
-        ret_rms: RunningMeanStd::new(1),
-        disc: vec![0.0; t.envs],
-        ep_ret: vec![0.0; t.envs],
-        recent: VecDeque::new(),
-        finished: 0,
-        noise: rng::stream(cfg.seed, "teacher-rollout", 0),
-        episode_seed: rng::stream(cfg.seed, "teacher-episodes", 0).next_u64(),
-        next_episode: 0,
-    };
-    for s in 0..t.envs {
-        lp.reset(s)?;
-    }
-    let mut shuffle = rng::stream(cfg.seed, "teacher-minibatch", 0);
-    let per_iter = (t.envs * t.steps) as u64;
-    let iterations = t.max_steps / per_iter;
-    let bar = if progress {
-        ProgressBar::new(iterations)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "teacher {bar:30} {pos}/{len} iterations  {msg}  [{elapsed}<{eta}]",
-        )
-        .expect("template"),
-    );
-    let eval_seed = rng::stream(cfg.seed, "teacher-eval", 0).next_u64();
-    let mut curve = Vec::new();
-    let (mut reached, mut eval) = (false, Vec::new());
-    let mut it = 0;
-    while it < iterations && !reached {
-        if t.anneal_lr {
-            opt.cfg.lr = (1.0 - it as f64 / iterations as f64) * t.lr;
-        }
-        let batch = lp.collect(&t, od, ad)?;
-        let kl = update(&lp.net, &mut opt, &batch, &t, &mut shuffle)?;
-        it += 1;
-        let train_ret =
-            (!lp.recent.is_empty()).then(|| lp.recent.iter().sum::<f64>() / lp.recent.len() as f64);
-        let mut eval_ret = None;
-        if lp.recent.len() >= RECENT.min(5) && train_ret.is_some_and(|r| r >= target) {
-            let teacher = Teacher {
-                net: clone_net(&lp.net, &t.hidden)?,
-                obs_rms: lp.obs_rms.clone(),
-                clip_obs: t.clip_obs,
-                suite: spec.name.clone(),
-            };
-            let (r, _) = run_episodes(&teacher, suite.as_ref(), t.eval_episodes, eval_seed, false)?;
-            let (m, _) = mean_sd(&r);
-            eval_ret = Some(m);
-            reached = m >= target;
-            eval = r;
-        }
-        curve.push(CurvePoint {
-            iteration: it,
-            env_steps: it * per_iter,
-            train_return: train_ret,
-            episodes_finished: lp.finished,
-            eval_return: eval_ret,
-            approx_kl: kl,
-        });
+    let mut run = Run::start(cfg, t, suite.as_ref(), target)?;
+    let bar = progress_bar(progress, run.iterations);
+    while run.it < run.iterations && !run.reached {
+        let point = run.iteration()?;
         bar.set_message(format!(
             "return {} (target {target})",
-            train_ret.map_or("—".into(), |r| format!("{r:.0}"))
+            point.train_return.map_or("—".into(), |r| format!("{r:.0}"))
         ));
         bar.inc(1);
+        run.curve.push(point);
     }
     bar.finish_and_clear();
-    let teacher = Teacher {
-        net: lp.net,
-        obs_rms: lp.obs_rms,
-        clip_obs: t.clip_obs,
-        suite: spec.name.clone(),
-    };
-    if !reached {
-        // The last evaluation says where it stopped.
-        eval = run_episodes(&teacher, suite.as_ref(), t.eval_episodes, eval_seed, false)?.0;
-    }
-    let (eval_mean, eval_sd) = mean_sd(&eval);
-    let outcome = TeacherOutcome {
-        target_return: target,
-        target_source: source,
-        reached,
-        env_steps: it * per_iter,
-        iterations: it,
-        eval_returns: eval,
-        eval_mean,
-        eval_sd,
-        curve,
-        seconds: start.elapsed().as_secs_f64(),
-    };
+    let t = run.t.clone();
+    let (teacher, outcome) = run.finish(source, start)?;
     rundir::write_json(
         &out.join(TEACHER_JSON),
         &json!({
@@ -439,6 +344,167 @@ pub fn train(cfg: &Config, out: &Path, progress: bool) -> Result<TeacherOutcome>
     )?;
     teacher.save(out, &t.hidden)?;
     Ok(outcome)
+}
+
+/// The teacher's training run: the loop's state, its optimiser, and how far it has come.
+struct Run<'a> {
+    t: TeacherConfig,
+    suite: &'a dyn Suite,
+    lp: Loop,
+    opt: AdamW,
+    shuffle: rand_chacha::ChaCha8Rng,
+    od: usize,
+    ad: usize,
+    /// Env steps per iteration.
+    per_iter: u64,
+    iterations: u64,
+    eval_seed: u64,
+    target: f64,
+    /// Iterations done.
+    it: u64,
+    reached: bool,
+    /// The latest evaluation's returns.
+    eval: Vec<f64>,
+    curve: Vec<CurvePoint>,
+}
+
+impl<'a> Run<'a> {
+    /// A fresh actor-critic and optimiser, and every slot's first episode started.
+    fn start(cfg: &Config, t: TeacherConfig, suite: &'a dyn Suite, target: f64) -> Result<Self> {
+        let spec = suite.spec();
+        let (od, ad) = (spec.obs_dim, spec.act_dim);
+        let net = GaussianPolicy::new(od, ad, &t.hidden, cfg.seed);
+        let params = policy::weights::named_variables(&net.vs);
+        let opt = AdamW::new(
+            params,
+            AdamWConfig {
+                lr: t.lr,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-5,
+                weight_decay: 0.0,
+            },
+            Precision::Fp32,
+        )?;
+        let mut lp = Loop {
+            env: suite.make(&vec![0; t.envs])?,
+            net,
+            obs_rms: RunningMeanStd::new(od),
+            ret_rms: RunningMeanStd::new(1),
+            disc: vec![0.0; t.envs],
+            ep_ret: vec![0.0; t.envs],
+            recent: VecDeque::new(),
+            finished: 0,
+            noise: rng::stream(cfg.seed, "teacher-rollout", 0),
+            episode_seed: rng::stream(cfg.seed, "teacher-episodes", 0).next_u64(),
+            next_episode: 0,
+        };
+        for s in 0..t.envs {
+            lp.reset(s)?;
+        }
+        let per_iter = (t.envs * t.steps) as u64;
+        Ok(Run {
+            suite,
+            lp,
+            opt,
+            shuffle: rng::stream(cfg.seed, "teacher-minibatch", 0),
+            od,
+            ad,
+            per_iter,
+            iterations: t.max_steps / per_iter,
+            eval_seed: rng::stream(cfg.seed, "teacher-eval", 0).next_u64(),
+            target,
+            it: 0,
+            reached: false,
+            eval: Vec::new(),
+            curve: Vec::new(),
+            t,
+        })
+    }
+
+    /// One PPO iteration; once the recent training episodes average the target, an
+    /// evaluation decides whether it is reached.
+    fn iteration(&mut self) -> Result<CurvePoint> {
+        let t = &self.t;
+        if t.anneal_lr {
+            self.opt.cfg.lr = (1.0 - self.it as f64 / self.iterations as f64) * t.lr;
+        }
+        let batch = self.lp.collect(t, self.od, self.ad)?;
+        let kl = update(&self.lp.net, &mut self.opt, &batch, t, &mut self.shuffle)?;
+        self.it += 1;
+        let recent = &self.lp.recent;
+        let train_ret =
+            (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
+        let mut eval_ret = None;
+        if recent.len() >= RECENT.min(5) && train_ret.is_some_and(|r| r >= self.target) {
+            let teacher = Teacher {
+                net: clone_net(&self.lp.net, &t.hidden)?,
+                obs_rms: self.lp.obs_rms.clone(),
+                clip_obs: t.clip_obs,
+                suite: self.suite.spec().name.clone(),
+            };
+            let (r, _) =
+                run_episodes(&teacher, self.suite, t.eval_episodes, self.eval_seed, false)?;
+            let (m, _) = mean_sd(&r);
+            eval_ret = Some(m);
+            self.reached = m >= self.target;
+            self.eval = r;
+        }
+        Ok(CurvePoint {
+            iteration: self.it,
+            env_steps: self.it * self.per_iter,
+            train_return: train_ret,
+            episodes_finished: self.lp.finished,
+            eval_return: eval_ret,
+            approx_kl: kl,
+        })
+    }
+
+    /// The trained teacher and what the run did; a run that did not reach its target is
+    /// evaluated once more, where it stopped.
+    fn finish(self, source: String, start: Instant) -> Result<(Teacher, TeacherOutcome)> {
+        let t = &self.t;
+        let teacher = Teacher {
+            net: self.lp.net,
+            obs_rms: self.lp.obs_rms,
+            clip_obs: t.clip_obs,
+            suite: self.suite.spec().name.clone(),
+        };
+        let mut eval = self.eval;
+        if !self.reached {
+            eval = run_episodes(&teacher, self.suite, t.eval_episodes, self.eval_seed, false)?.0;
+        }
+        let (eval_mean, eval_sd) = mean_sd(&eval);
+        let outcome = TeacherOutcome {
+            target_return: self.target,
+            target_source: source,
+            reached: self.reached,
+            env_steps: self.it * self.per_iter,
+            iterations: self.it,
+            eval_returns: eval,
+            eval_mean,
+            eval_sd,
+            curve: self.curve,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        Ok((teacher, outcome))
+    }
+}
+
+/// The iteration bar on stderr (hidden without `progress`).
+fn progress_bar(progress: bool, iterations: u64) -> ProgressBar {
+    let bar = if progress {
+        ProgressBar::new(iterations)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "teacher {bar:30} {pos}/{len} iterations  {msg}  [{elapsed}<{eta}]",
+        )
+        .expect("template"),
+    );
+    bar
 }
 
 /// A copy of the actor-critic (for an evaluation while training goes on).

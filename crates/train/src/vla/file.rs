@@ -211,41 +211,13 @@ impl VlaModel {
             .get("flowgate.precision")
             .and_then(|p| Precision::parse(p))
             .ok_or_else(|| bad("metadata flowgate.precision is missing or unknown".into()))?;
-        // The metadata sizes the model built here: it must not ask for more weights than the
-        // file holds values (a forged header could ask for any amount of memory).
-        let have: f64 = named.iter().map(|(_, t)| t.numel() as f64).sum();
-        let need: f64 = smolvla::spec::tensor_specs(&mcfg)
-            .iter()
-            .map(|s| s.numel() as f64)
-            .sum();
-        if need > have {
-            return Err(bad(format!(
-                "metadata flowgate.smolvla.model describes a model of {need} weights, but the \
-                 file holds {have} values"
-            )));
-        }
+        check_size(&named, &mcfg, &bad)?;
         let precision = precision.unwrap_or(file_precision);
         let vs = new_store(precision);
         let mut policy = VlaPolicy::new(&vs.root(), &mcfg, &vcfg, Init::Zeros, 0)
             .map_err(|e| bad(e.to_string()))?;
         let unused = weights::load_into(&vs, &named, file, &[""])?;
-        let mut rest: HashMap<String, Tensor> = HashMap::new();
-        let mut extra = Vec::new();
-        for (n, t) in named {
-            if !unused.contains(&n) {
-                continue;
-            }
-            if n.starts_with(ARM_PREFIX) {
-                extra.push((n, t));
-            } else if n.starts_with(NORM_PREFIX) {
-                rest.insert(n, t);
-            } else {
-                return Err(bad(format!(
-                    "tensor {n} is not a variable of this policy, its statistics nor an arm's \
-                     ({ARM_PREFIX}*) tensor: the file holds another model's tensors"
-                )));
-            }
-        }
+        let (mut rest, extra) = sort_unused(named, &unused, &bad)?;
         let norms = get("norms")?;
         if let Some(v) = norms.get("state") {
             policy.normalizer = Some(norm_in("state", v, &mut rest, &bad)?);
@@ -267,4 +239,52 @@ impl VlaModel {
         };
         Ok((model, extra))
     }
+}
+
+/// The metadata sizes the model built here: it must not ask for more weights than the file
+/// holds values (a forged header could ask for any amount of memory).
+fn check_size(
+    named: &[(String, Tensor)],
+    mcfg: &SmolVlaConfig,
+    bad: &dyn Fn(String) -> TrainError,
+) -> Result<()> {
+    let have: f64 = named.iter().map(|(_, t)| t.numel() as f64).sum();
+    let need: f64 = smolvla::spec::tensor_specs(mcfg)
+        .iter()
+        .map(|s| s.numel() as f64)
+        .sum();
+    if need > have {
+        return Err(bad(format!(
+            "metadata flowgate.smolvla.model describes a model of {need} weights, but the \
+             file holds {have} values"
+        )));
+    }
+    Ok(())
+}
+
+/// The file's tensors the policy did not take (`unused`), sorted: statistics tensors by name,
+/// and the arm's in file order; any other is an error.
+fn sort_unused(
+    named: Vec<(String, Tensor)>,
+    unused: &[String],
+    bad: &dyn Fn(String) -> TrainError,
+) -> Result<(HashMap<String, Tensor>, Vec<(String, Tensor)>)> {
+    let mut rest: HashMap<String, Tensor> = HashMap::new();
+    let mut extra = Vec::new();
+    for (n, t) in named {
+        if !unused.contains(&n) {
+            continue;
+        }
+        if n.starts_with(ARM_PREFIX) {
+            extra.push((n, t));
+        } else if n.starts_with(NORM_PREFIX) {
+            rest.insert(n, t);
+        } else {
+            return Err(bad(format!(
+                "tensor {n} is not a variable of this policy, its statistics nor an arm's \
+                 ({ARM_PREFIX}*) tensor: the file holds another model's tensors"
+            )));
+        }
+    }
+    Ok((rest, extra))
 }
