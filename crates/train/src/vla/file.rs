@@ -268,7 +268,7 @@ fn sort_unused(
     named: Vec<(String, Tensor)>,
     unused: &[String],
     bad: &dyn Fn(String) -> TrainError,
-) -> Result<(HashMap<String, Tensor>, Vec<(String, Tensor)>)> {
+) -> Result<(HashMap<String, Tensor>, weights::Named)> {
     let mut rest: HashMap<String, Tensor> = HashMap::new();
     let mut extra = Vec::new();
     for (n, t) in named {
