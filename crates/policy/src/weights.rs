@@ -103,7 +103,7 @@ pub fn serialize(
 /// Rewrites the header of a safetensors buffer with every object's keys sorted. The
 /// `safetensors` crate keeps metadata in a `HashMap`, whose order varies between processes;
 /// sorting makes the same tensors and metadata give the same bytes on disk.
-fn canonical_header(raw: Vec<u8>) -> Vec<u8> {
+pub fn canonical_header(raw: Vec<u8>) -> Vec<u8> {
     fn write(v: &serde_json::Value, out: &mut String) {
         match v {
             serde_json::Value::Object(m) => {

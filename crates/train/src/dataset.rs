@@ -205,7 +205,9 @@ impl Dataset {
         let mut meta: std::collections::HashMap<String, String> =
             self.meta.clone().into_iter().collect();
         meta.insert("flowgate.format".into(), DATASET_FORMAT.into());
+        // Sorted header keys: the same dataset gives the same bytes (and hash) in every process.
         let bytes = safetensors::serialize(views, Some(meta))
+            .map(policy::weights::canonical_header)
             .map_err(|e| bad(path, format!("serialize: {e}")))?;
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(TrainError::io(dir))?;

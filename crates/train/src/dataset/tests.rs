@@ -105,3 +105,29 @@ fn npz_with_episode_starts_and_f64_columns_reads() {
     assert_eq!(d.actions, vec![0.1, 0.2, 0.3]);
     assert_eq!(d.rewards, vec![0.0; 3]);
 }
+
+#[test]
+fn dataset_header_metadata_came_out_in_a_different_order_on_every_write() {
+    // The safetensors crate keeps metadata in a HashMap; the file must not inherit its order.
+    let dir = tempfile::tempdir().unwrap();
+    let mut d = tiny();
+    for k in [
+        "a", "env", "policy", "seed", "teacher", "z", "episodes", "version",
+    ] {
+        d.meta.insert(k.into(), format!("value of {k}"));
+    }
+    let mut files = Vec::new();
+    for i in 0..6 {
+        let p = dir.path().join(format!("d{i}.safetensors"));
+        d.write(&p).unwrap();
+        files.push(std::fs::read(&p).unwrap());
+    }
+    assert!(
+        files.iter().all(|f| f == &files[0]),
+        "bytes differ between writes"
+    );
+    let header_len = u64::from_le_bytes(files[0][..8].try_into().unwrap()) as usize;
+    let header = std::str::from_utf8(&files[0][8..8 + header_len]).unwrap();
+    let at = |k: &str| header.find(&format!("\"{k}\"")).unwrap();
+    assert!(at("a") < at("env") && at("env") < at("seed") && at("seed") < at("z"));
+}
