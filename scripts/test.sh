@@ -40,4 +40,9 @@ export FLOWGATE_METAWORLD_PYTHON="$PWD/.venv-metaworld/bin/python"
 export FLOWGATE_MUJOCO_PYTHON="$PWD/.venv-mujoco/bin/python"
 export FLOWGATE_ROBOTICS_PYTHON="$PWD/.venv-robotics/bin/python"
 export FLOWGATE_LIBERO_PYTHON="$PWD/.venv-libero/bin/python"
-cargo test --workspace --locked "$@"
+# Arguments go to cargo test; with -p/--package only those packages run (else the workspace).
+scope=--workspace
+for a in "$@"; do
+  case "$a" in -p | -p* | --package | --package=*) scope= ;; esac
+done
+cargo test $scope --locked "$@"
