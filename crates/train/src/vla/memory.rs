@@ -7,7 +7,7 @@
 
 use envs::SuiteSpec;
 use policy::optim::Precision;
-use smolvla::spec::{tensor_specs, Group};
+use smolvla::spec::tensor_specs;
 use smolvla::{SmolVlaConfig, ValueInput};
 
 use crate::config::Config;
@@ -22,18 +22,7 @@ pub fn param_counts(cfg: &Config, m: &SmolVlaConfig) -> (f64, f64) {
         .filter(|s| s.trainable)
         .map(|s| s.numel())
         .sum();
-    // LoRA: A [r, in] and B [out, r] on q/k/v/o of every kept text layer.
-    let r = cfg.policy.smolvla.lora_rank as i64;
-    let lora: i64 = specs
-        .iter()
-        .filter(|s| s.group == Group::TextLayers)
-        .filter(|s| {
-            smolvla::lora::TARGETS
-                .iter()
-                .any(|t| s.name.ends_with(&format!("self_attn.{t}.weight")))
-        })
-        .map(|s| r * (s.shape[0] + s.shape[1]))
-        .sum();
+    let lora = smolvla::lora::param_count(m, cfg.policy.smolvla.lora_rank);
     let mlp = |w: &[usize]| -> usize { w.windows(2).map(|p| p[0] * p[1] + p[1]).sum() };
     let text = m.vlm.text_config.hidden_size;
     let mut value = vec![match cfg.policy.smolvla.value_input {
