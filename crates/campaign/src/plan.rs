@@ -226,6 +226,11 @@ pub fn run_state(r: &RunPlan) -> Result<RunState> {
             ),
         });
     }
+    // A start killed between writing its configuration and its first checkpoint has no `ckpt/`
+    // yet: that is a run without a checkpoint, to be moved aside and restarted like an empty one.
+    if !r.dir.join("ckpt").is_dir() {
+        return Ok(RunState::NoCheckpoint);
+    }
     let latest = ckpt::latest_complete(&r.dir)?;
     Ok(match latest.found {
         None => RunState::NoCheckpoint,
@@ -338,6 +343,35 @@ mod tests {
             d[1].starts_with("run.iterations: campaign 20, run 10"),
             "{d:?}"
         );
+    }
+
+    #[test]
+    fn a_start_killed_before_its_first_checkpoint_is_restarted_not_an_error() {
+        // CI caught it: SIGKILL after `config.json` but before `ckpt/` existed made the rerun fail
+        // with "no checkpoint directory".
+        let d = tempfile::tempdir().unwrap();
+        let config = Config::resolve(None, &["run.iterations=4".into()]).unwrap();
+        let r = RunPlan {
+            name: "F_s1".into(),
+            arm: "F".into(),
+            seed: 1,
+            dir: d.path().join("F_s1"),
+            sets: Vec::new(),
+            config: config.clone(),
+        };
+        assert_eq!(run_state(&r).unwrap(), RunState::New);
+        std::fs::create_dir_all(&r.dir).unwrap();
+        let info = rundir::RunInfo {
+            kind: rundir::RunKind::Train,
+            code_version: String::new(),
+            config,
+            pretrained: None,
+            about: Default::default(),
+        };
+        rundir::write_info(&r.dir, &info).unwrap();
+        assert_eq!(run_state(&r).unwrap(), RunState::NoCheckpoint);
+        std::fs::create_dir_all(r.dir.join("ckpt")).unwrap();
+        assert_eq!(run_state(&r).unwrap(), RunState::NoCheckpoint);
     }
 
     #[test]
