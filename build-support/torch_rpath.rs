@@ -47,3 +47,11 @@ fn emit_torch_rpath_from_env() {
         println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
     }
 }
+
+// Exports `mkl_serv_intel_cpu_true` (defined by `policy::mkl_dispatch!()` in the target's crate
+// root) from the executables of `targets` (`bins`, `benches`, …) so that MKL inside libtorch_cpu
+// calls it instead of its own (policy/src/cpu.rs).
+#[allow(dead_code)]
+fn export_mkl_dispatch(targets: &str) {
+    println!("cargo:rustc-link-arg-{targets}=-Wl,--export-dynamic-symbol=mkl_serv_intel_cpu_true");
+}

@@ -8,6 +8,9 @@ use clap::{Parser, Subcommand};
 
 mod commands;
 
+// MKL's AVX-512 kernels on AMD processors that have AVX-512 (policy::cpu; docs/benchmarks.md).
+policy::mkl_dispatch!();
+
 #[derive(Parser)]
 #[command(
     name = "flowgate",
@@ -93,6 +96,7 @@ fn passive_openmp() {
 
 fn main() {
     passive_openmp();
+    policy::cpu::keep_freed_memory();
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
         eprintln!("error: {e:#}");

@@ -109,6 +109,56 @@ fn threads_2_update_anomaly_flowgate_runs_with_passive_openmp_waiting() {
 }
 
 #[test]
+fn the_binary_answers_mkls_vendor_check() {
+    // MKL gives non-Intel processors its AVX2 path; the binary answers its vendor check itself
+    // (policy::cpu), which only works if the symbol is exported from the executable.
+    let d = tempfile::tempdir().unwrap();
+    let args = [
+        "bench",
+        "--size",
+        "tiny",
+        "--threads",
+        "1",
+        "--reps",
+        "1",
+        "--sample-calls",
+        "1",
+        "--train-iterations",
+        "0",
+        "--precision",
+        "fp32",
+        "--python",
+        "none",
+    ];
+    let run = |stock: bool| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_flowgate"));
+        c.args(args).current_dir(d.path());
+        if stock {
+            c.env(policy::cpu::ENV, "stock");
+        } else {
+            c.env_remove(policy::cpu::ENV);
+        }
+        ok(&c.output().unwrap())
+    };
+    let ours = run(false);
+    let stock = run(true);
+    let (intel, avx512) = (policy::cpu::is_intel(), policy::cpu::has_avx512());
+    for (out, want) in [
+        (&ours, policy::cpu::rule(intel, avx512, false)),
+        (&stock, intel),
+    ] {
+        let line = out
+            .lines()
+            .find(|l| l.starts_with("MKL dispatch:"))
+            .unwrap_or_default();
+        assert!(!line.contains("does not answer"), "{line}");
+        let kernels =
+            line.contains("own kernels for this Intel") || line.contains("AVX-512 kernels");
+        assert_eq!(kernels, want, "{line}");
+    }
+}
+
+#[test]
 fn tiny_bench_against_the_pytorch_reference_agrees_on_the_numbers() {
     let Some(py) = torch_python() else {
         eprintln!(

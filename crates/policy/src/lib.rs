@@ -16,17 +16,21 @@
 //!   [`chain`]: the step masks, σ and log-densities every class shares.
 //! - [`weights`]: safetensors I/O with stable tensor names.
 //! - [`optim`]: AdamW with saveable state, in the three precision regimes.
+//! - [`cpu`]: process-wide CPU settings: the answer to MKL's vendor check that gives AMD
+//!   processors its AVX-512 kernels, and glibc's allocator thresholds.
 //!
 //! All initial values and all sampling noise come from generators the caller passes in.
 pub mod agent;
 pub mod chain;
 pub mod config;
+pub mod cpu;
 pub mod error;
 pub mod heads;
 pub mod instr;
 pub mod layers;
 pub mod net;
 pub mod optim;
+pub mod packed;
 pub mod policy;
 pub mod sde;
 pub mod shortcut;

@@ -11,6 +11,7 @@ use tch::{nn, Kind, Tensor};
 
 use crate::config::PolicyConfig;
 use crate::layers::{Activation, Linear, Mlp};
+use crate::packed::PackedLinear;
 
 /// What the K denoising steps of a batch share, computed once: a per-row part (from the
 /// prefix) and a per-step part (from the step's time), whose sum conditions each step.
@@ -50,6 +51,13 @@ pub trait VelocityNet: Send + std::fmt::Debug {
     fn forward_conditioned(&self, x: &Tensor, cond: &Tensor) -> (Tensor, Tensor);
     /// Length F of the feature vector.
     fn feature_dim(&self) -> usize;
+    /// What a no-gradient sampler call over blocks of exactly `rows` rows can prepare once for
+    /// its K steps (the MLP's packed weights, [`crate::packed`]); `None` where nothing is. Its
+    /// pass gives the numbers of [`VelocityNet::forward_conditioned`] bit for bit.
+    fn prepare_steps(&self, rows: i64) -> Option<Box<dyn PreparedSteps + '_>> {
+        let _ = rows;
+        None
+    }
     /// The velocity for a step of size `d` (`[B]`; 0 = the instantaneous velocity). A field
     /// conditioned on the step size (ShortCut) reads it; the others ignore it.
     fn forward_step(
@@ -62,6 +70,12 @@ pub trait VelocityNet: Send + std::fmt::Debug {
         let _ = d;
         self.forward(x, t, prefix)
     }
+}
+
+/// [`VelocityNet::forward_conditioned`] with per-call work done once (see
+/// [`VelocityNet::prepare_steps`]).
+pub trait PreparedSteps {
+    fn forward_conditioned(&self, x: &Tensor, cond: &Tensor) -> (Tensor, Tensor);
 }
 
 /// Sinusoidal embedding of `t ∈ [0, 1]` with periods spaced geometrically from 4e-3 to 4
@@ -210,5 +224,44 @@ impl VelocityNet for MlpVelocity {
 
     fn feature_dim(&self) -> usize {
         self.hidden
+    }
+
+    fn prepare_steps(&self, rows: i64) -> Option<Box<dyn PreparedSteps + '_>> {
+        let first = PackedLinear::new(&self.first_cols(0, self.chunk * self.pad), rows)?;
+        let layers = self.trunk.layers[1..]
+            .iter()
+            .map(|l| PackedLinear::new(&l.weight, rows))
+            .collect::<Option<Vec<_>>>()?;
+        let head = PackedLinear::new(&self.head.weight, rows)?;
+        Some(Box::new(PackedMlp {
+            net: self,
+            first,
+            layers,
+            head,
+        }))
+    }
+}
+
+/// The MLP's per-step pass with its four weight matrices packed once per sampler call: the
+/// operations of [`MlpVelocity::forward_conditioned`] and [`MlpVelocity::rest`], with each
+/// `addmm`/`linear` as a [`PackedLinear::addmm`] (the same numbers).
+struct PackedMlp<'a> {
+    net: &'a MlpVelocity,
+    first: PackedLinear,
+    layers: Vec<PackedLinear>,
+    head: PackedLinear,
+}
+
+impl PreparedSteps for PackedMlp<'_> {
+    fn forward_conditioned(&self, x: &Tensor, cond: &Tensor) -> (Tensor, Tensor) {
+        let net = self.net;
+        let n = x.size()[0];
+        let act = net.trunk.act;
+        let mut h = act.apply_owned(self.first.addmm(cond, &x.reshape([n, -1])));
+        for (p, l) in self.layers.iter().zip(&net.trunk.layers[1..]) {
+            h = act.apply_owned(p.addmm(&l.bias, &h));
+        }
+        let v = self.head.addmm(&net.head.bias, &h);
+        (v.view([n, net.chunk, net.pad]), h)
     }
 }

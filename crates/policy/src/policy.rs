@@ -16,7 +16,7 @@ use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::{NoiseHead, ValueHead};
 use crate::instr::InstructionEncoder;
 use crate::layers::{frozen_from, Activation, Mlp};
-use crate::net::{MlpVelocity, VelocityNet};
+use crate::net::{MlpVelocity, PreparedSteps, VelocityNet};
 use crate::sde::{ode_step, Grid, StepTable};
 use crate::shortcut::{self, ShortcutVelocity};
 use crate::sigma::Sigma;
@@ -269,6 +269,7 @@ impl FlowPolicy {
         sigma_rows: Option<&Tensor>,
         mask: &Mask,
         input: ChainInput,
+        prepared: Option<&dyn PreparedSteps>,
     ) -> ChainOut {
         let k = self.cfg.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
@@ -285,7 +286,11 @@ impl FlowPolicy {
         let mut x = rows.select(1, 0);
         let mut feats = None;
         for i in 0..k {
-            let (v, h) = self.net.forward_conditioned(&x, &cond.select(0, i));
+            let cond_i = cond.select(0, i);
+            let (v, h) = match prepared {
+                Some(p) => p.forward_conditioned(&x, &cond_i),
+                None => self.net.forward_conditioned(&x, &cond_i),
+            };
             // mean = α·x + β·v (the Flow-SDE step, sde::StepTable; Euler under arm R)
             let mean = (v * beta.select(0, i)).addcmul(&x, &alpha.select(0, i));
             let next = match &input {
@@ -324,6 +329,12 @@ impl FlowPolicy {
     ) -> ChainOut {
         let r = self.cfg.block_rows as i64;
         let b = obs.size()[0];
+        // The sampler's blocks share the weights' per-call preparation; a replay (which may
+        // record gradients) runs the plain pass.
+        let prepared = match input {
+            ChainInput::Draw(_) => self.net.prepare_steps(r),
+            ChainInput::Replay(_) => None,
+        };
         let mut outs = Vec::with_capacity(((b + r - 1) / r) as usize);
         let mut start = 0;
         while start < b {
@@ -335,7 +346,14 @@ impl FlowPolicy {
                 Mask::All => Mask::All,
                 Mask::Steps(m) => Mask::Steps(sl(m)),
             };
-            let o = self.run_block(&sl(obs), &sl(instr), s_rows.as_ref(), &m, input.with(&rows));
+            let o = self.run_block(
+                &sl(obs),
+                &sl(instr),
+                s_rows.as_ref(),
+                &m,
+                input.with(&rows),
+                prepared.as_deref(),
+            );
             outs.push(o.cut(len, r));
             start += len;
         }

@@ -599,3 +599,32 @@ fn the_chunk_policy_trait_is_the_mlp_policy_bit_for_bit() {
     let err = ChunkPolicy::sample(&p, &bare, &sigma, &noise, None).unwrap_err();
     assert!(err.to_string().contains("instruction"), "{err}");
 }
+
+#[test]
+fn packed_sampler_weights_replay_bit_for_bit_at_the_default_geometry() {
+    // The sampler packs the MLP's weights once per call (policy::packed) where that gives
+    // libtorch's numbers; at the run defaults (16-row blocks, width 256, depth 3) the chain it
+    // records must replay exactly through libtorch's own pass, in fp32 at 1 and 2 threads.
+    for threads in [1, 2] {
+        tch::set_num_threads(threads);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let c = PolicyConfig {
+            obs_dim: 6,
+            act_dim: 3,
+            ..PolicyConfig::default()
+        };
+        let p = FlowPolicy::new(&vs.root(), &c, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let b = 21;
+        let obs = normals(&mut rng, &[b, 6]);
+        let words: Vec<String> = (0..b).map(|i| format!("task {}", i % 4)).collect();
+        let instr = p.encode_instructions(&words);
+        let noise = normals(&mut rng, &[b, 11, 8, 4]);
+        let sigma = Sigma::PerRow(Tensor::from_slice(&vec![0.25f32; b as usize]));
+        let s = p.sample(&obs, &instr, &sigma, &noise, None).unwrap();
+        let e = p.replay_blocked(&obs, &instr, &s.chain, &sigma, None).unwrap();
+        assert_eq!(bits(&s.step_logprob), bits(&e.step_logprob), "threads {threads}");
+        assert_eq!(bits(&s.features), bits(&e.features), "threads {threads}");
+    }
+    tch::set_num_threads(1);
+}

@@ -15,6 +15,9 @@
 //!
 //! Run: `cargo bench -p smolvla --bench sample_actions`
 
+// MKL's AVX-512 kernels on AMD processors, as in the `flowgate` binary (policy::cpu).
+policy::mkl_dispatch!();
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -236,6 +239,7 @@ fn python(
 }
 
 fn main() {
+    policy::cpu::keep_freed_memory();
     let threads = env("SMOLVLA_BENCH_THREADS", 1);
     let reps = env("SMOLVLA_BENCH_REPS", 3);
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
@@ -339,6 +343,10 @@ fn main() {
         uptime()
     );
     println!("update FLOPs counted as 3× the forward (forward + backward); %pk = matmul FLOPs / time / peak");
+    println!(
+        "{} (LeRobot runs MKL's own dispatch)",
+        policy::cpu::describe()
+    );
     println!("load after: {}", uptime());
     let _ = std::fs::remove_dir_all(&tmp);
 }

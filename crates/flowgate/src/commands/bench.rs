@@ -307,7 +307,10 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
         "OpenMP wait policy: OMP_WAIT_POLICY={}",
         std::env::var("OMP_WAIT_POLICY").unwrap_or_else(|_| "(unset: libgomp spins)".into())
     );
-    let mut report = json!({ "size": a.size, "samples": b, "runs": [] });
+    // The setup's fp32 sampling has run MKL, so it has asked its vendor question by now.
+    let mkl = policy::cpu::describe();
+    println!("{mkl} (the reference runs MKL's own dispatch)");
+    let mut report = json!({ "size": a.size, "samples": b, "mkl_dispatch": mkl, "runs": [] });
     for &threads in &a.threads {
         let r = bench_threads(
             &a,
