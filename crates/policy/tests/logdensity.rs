@@ -622,8 +622,14 @@ fn packed_sampler_weights_replay_bit_for_bit_at_the_default_geometry() {
         let noise = normals(&mut rng, &[b, 11, 8, 4]);
         let sigma = Sigma::PerRow(Tensor::from_slice(&vec![0.25f32; b as usize]));
         let s = p.sample(&obs, &instr, &sigma, &noise, None).unwrap();
-        let e = p.replay_blocked(&obs, &instr, &s.chain, &sigma, None).unwrap();
-        assert_eq!(bits(&s.step_logprob), bits(&e.step_logprob), "threads {threads}");
+        let e = p
+            .replay_blocked(&obs, &instr, &s.chain, &sigma, None)
+            .unwrap();
+        assert_eq!(
+            bits(&s.step_logprob),
+            bits(&e.step_logprob),
+            "threads {threads}"
+        );
         assert_eq!(bits(&s.features), bits(&e.features), "threads {threads}");
     }
     tch::set_num_threads(1);

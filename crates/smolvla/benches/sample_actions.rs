@@ -347,7 +347,6 @@ fn main() {
         "{} (LeRobot runs MKL's own dispatch)",
         policy::cpu::describe()
     );
-    println!("load after: {}", uptime());
     let _ = std::fs::remove_dir_all(&tmp);
 }
 
