@@ -233,11 +233,18 @@ impl VelocityNet for MlpVelocity {
             .map(|l| PackedLinear::new(&l.weight, rows))
             .collect::<Option<Vec<_>>>()?;
         let head = PackedLinear::new(&self.head.weight, rows)?;
+        // Biases as the `[rows, W]` blocks `addmm` starts from (libtorch expands them per call).
+        let bias_rows = |b: &Tensor| b.expand([rows, b.size()[0]], false).contiguous();
         Some(Box::new(PackedMlp {
             net: self,
             first,
             layers,
+            biases: self.trunk.layers[1..]
+                .iter()
+                .map(|l| bias_rows(&l.bias))
+                .collect(),
             head,
+            head_bias: bias_rows(&self.head.bias),
         }))
     }
 }
@@ -249,7 +256,9 @@ struct PackedMlp<'a> {
     net: &'a MlpVelocity,
     first: PackedLinear,
     layers: Vec<PackedLinear>,
+    biases: Vec<Tensor>,
     head: PackedLinear,
+    head_bias: Tensor,
 }
 
 impl PreparedSteps for PackedMlp<'_> {
@@ -258,10 +267,10 @@ impl PreparedSteps for PackedMlp<'_> {
         let n = x.size()[0];
         let act = net.trunk.act;
         let mut h = act.apply_owned(self.first.addmm(cond, &x.reshape([n, -1])));
-        for (p, l) in self.layers.iter().zip(&net.trunk.layers[1..]) {
-            h = act.apply_owned(p.addmm(&l.bias, &h));
+        for (p, b) in self.layers.iter().zip(&self.biases) {
+            h = act.apply_owned(p.addmm(b, &h));
         }
-        let v = self.head.addmm(&net.head.bias, &h);
+        let v = self.head.addmm(&self.head_bias, &h);
         (v.view([n, net.chunk, net.pad]), h)
     }
 }

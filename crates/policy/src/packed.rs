@@ -145,9 +145,19 @@ impl PackedLinear {
     /// GEMM with β = 1.
     pub fn addmm(&self, init: &Tensor, x: &Tensor) -> Tensor {
         let f = mkl().expect("a PackedLinear exists only where MKL does");
-        let x = x.contiguous();
+        // Each libtorch call costs about a microsecond at 16 rows: skip the ones that would
+        // return their input.
+        let x = if x.is_contiguous() {
+            x.shallow_clone()
+        } else {
+            x.contiguous()
+        };
         assert_eq!(x.size(), [self.m, self.k], "PackedLinear::addmm: x");
-        let out = init.expand([self.m, self.n], false).copy();
+        let out = if init.size() == [self.m, self.n] {
+            init.copy()
+        } else {
+            init.expand([self.m, self.n], false).copy()
+        };
         // SAFETY: `x` is a contiguous f32 [m, k]; `out` a fresh contiguous f32 [m, n]; `buf` was
         // packed for (m, n, k).
         unsafe {

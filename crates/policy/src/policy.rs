@@ -274,33 +274,34 @@ impl FlowPolicy {
         let k = self.cfg.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
         let tr = self.transitions(&prefix, sigma_rows, mask);
-        // Step-major (`[K, B, 1, 1]`; the std `[K, B, C, D]` under arm R) so that step i's
-        // coefficients are one contiguous slice.
-        let steps = |c: &Tensor| c.tr().contiguous().unsqueeze(-1).unsqueeze(-1);
+        // Step i's coefficients (`[B, 1, 1]`; the std `[B, C, D]` under arm R), conditioning and
+        // stored rows, split off once: the loop then runs the net pass and the affine transition
+        // only (views, not copies; a 16-row call is bound by per-operation overhead).
+        let steps = |c: &Tensor| c.tr().contiguous().unsqueeze(-1).unsqueeze(-1).unbind(0);
         let (alpha, beta) = (steps(&tr.alpha), steps(&tr.beta));
-        let std = tr.std.transpose(0, 1).contiguous();
-        let cond = self.net.condition(&prefix).step_major();
-        let rows = input.rows();
-        let mut states = Vec::with_capacity(k as usize + 1);
-        let mut means = Vec::with_capacity(k as usize);
-        let mut x = rows.select(1, 0);
+        let std = tr.std.transpose(0, 1).contiguous().unbind(0);
+        let cond = self.net.condition(&prefix).step_major().unbind(0);
+        let stored = input.rows().unbind(1);
+        let k_us = k as usize;
+        let mut states = Vec::with_capacity(k_us + 1);
+        let mut means = Vec::with_capacity(k_us);
+        let mut x = stored[0].shallow_clone();
         let mut feats = None;
-        for i in 0..k {
-            let cond_i = cond.select(0, i);
+        for i in 0..k_us {
             let (v, h) = match prepared {
-                Some(p) => p.forward_conditioned(&x, &cond_i),
-                None => self.net.forward_conditioned(&x, &cond_i),
+                Some(p) => p.forward_conditioned(&x, &cond[i]),
+                None => self.net.forward_conditioned(&x, &cond[i]),
             };
             // mean = α·x + β·v (the Flow-SDE step, sde::StepTable; Euler under arm R)
-            let mean = (v * beta.select(0, i)).addcmul(&x, &alpha.select(0, i));
+            let mean = (v * &beta[i]).addcmul(&x, &alpha[i]);
             let next = match &input {
-                ChainInput::Draw(noise) => mean.addcmul(&std.select(0, i), &noise.select(1, i + 1)),
-                ChainInput::Replay(chain) => chain.select(1, i + 1),
+                ChainInput::Draw(_) => mean.addcmul(&std[i], &stored[i + 1]),
+                ChainInput::Replay(_) => stored[i + 1].shallow_clone(),
             };
             means.push(mean);
             states.push(x);
             x = next;
-            if i + 1 == k {
+            if i + 1 == k_us {
                 feats = Some(h);
             }
         }
