@@ -20,6 +20,27 @@ const TINY: &[&str] = &[
     "2",
 ];
 
+/// The shortest fp32-only bench at `threads` threads, flowgate's side alone.
+fn quick_fp32(threads: &str) -> [&str; 16] {
+    [
+        "bench",
+        "--size",
+        "tiny",
+        "--threads",
+        threads,
+        "--reps",
+        "1",
+        "--sample-calls",
+        "1",
+        "--train-iterations",
+        "0",
+        "--precision",
+        "fp32",
+        "--python",
+        "none",
+    ]
+}
+
 fn torch_python() -> Option<PathBuf> {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv-torch/bin/python");
     p.exists().then_some(p)
@@ -75,23 +96,7 @@ fn threads_2_update_anomaly_flowgate_runs_with_passive_openmp_waiting() {
     // 16–52 s instead of 5. The binary re-executes itself with OMP_WAIT_POLICY=PASSIVE unless
     // the caller chose a policy, which it keeps.
     let d = tempfile::tempdir().unwrap();
-    let args = [
-        "bench",
-        "--size",
-        "tiny",
-        "--threads",
-        "2",
-        "--reps",
-        "1",
-        "--sample-calls",
-        "1",
-        "--train-iterations",
-        "0",
-        "--precision",
-        "fp32",
-        "--python",
-        "none",
-    ];
+    let args = quick_fp32("2");
     let run = |policy: Option<&str>| {
         let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_flowgate"));
         c.args(args)
@@ -113,23 +118,7 @@ fn the_binary_answers_mkls_vendor_check() {
     // MKL gives non-Intel processors its AVX2 path; the binary answers its vendor check itself
     // (policy::cpu), which only works if the symbol is exported from the executable.
     let d = tempfile::tempdir().unwrap();
-    let args = [
-        "bench",
-        "--size",
-        "tiny",
-        "--threads",
-        "1",
-        "--reps",
-        "1",
-        "--sample-calls",
-        "1",
-        "--train-iterations",
-        "0",
-        "--precision",
-        "fp32",
-        "--python",
-        "none",
-    ];
+    let args = quick_fp32("1");
     let run = |stock: bool| {
         let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_flowgate"));
         c.args(args).current_dir(d.path());
