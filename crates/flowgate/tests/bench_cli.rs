@@ -21,7 +21,7 @@ const TINY: &[&str] = &[
 ];
 
 /// The shortest fp32-only bench at `threads` threads, flowgate's side alone.
-fn quick_fp32(threads: &str) -> [&str; 16] {
+fn quick_fp32(threads: &str) -> [&str; 15] {
     [
         "bench",
         "--size",
