@@ -227,24 +227,20 @@ impl VelocityNet for MlpVelocity {
     }
 
     fn prepare_steps(&self, rows: i64) -> Option<Box<dyn PreparedSteps + '_>> {
-        let first = PackedLinear::new(&self.first_cols(0, self.chunk * self.pad), rows)?;
-        let layers = self.trunk.layers[1..]
-            .iter()
-            .map(|l| PackedLinear::new(&l.weight, rows))
-            .collect::<Option<Vec<_>>>()?;
-        let head = PackedLinear::new(&self.head.weight, rows)?;
-        // Biases as the `[rows, W]` blocks `addmm` starts from (libtorch expands them per call).
-        let bias_rows = |b: &Tensor| b.expand([rows, b.size()[0]], false).contiguous();
+        // Each weight packed, with its bias as the `[rows, W]` block `addmm` starts from
+        // (libtorch expands it on every call).
+        let packed = |l: &Linear| {
+            let bias = l.bias.expand([rows, l.bias.size()[0]], false).contiguous();
+            Some((PackedLinear::new(&l.weight, rows)?, bias))
+        };
         Some(Box::new(PackedMlp {
             net: self,
-            first,
-            layers,
-            biases: self.trunk.layers[1..]
+            first: PackedLinear::new(&self.first_cols(0, self.chunk * self.pad), rows)?,
+            layers: self.trunk.layers[1..]
                 .iter()
-                .map(|l| bias_rows(&l.bias))
-                .collect(),
-            head,
-            head_bias: bias_rows(&self.head.bias),
+                .map(packed)
+                .collect::<Option<Vec<_>>>()?,
+            head: packed(&self.head)?,
         }))
     }
 }
@@ -254,11 +250,10 @@ impl VelocityNet for MlpVelocity {
 /// `addmm`/`linear` as a [`PackedLinear::addmm`] (the same numbers).
 struct PackedMlp<'a> {
     net: &'a MlpVelocity,
+    /// The first layer's `x` columns (its bias is in the conditioning).
     first: PackedLinear,
-    layers: Vec<PackedLinear>,
-    biases: Vec<Tensor>,
-    head: PackedLinear,
-    head_bias: Tensor,
+    layers: Vec<(PackedLinear, Tensor)>,
+    head: (PackedLinear, Tensor),
 }
 
 impl PreparedSteps for PackedMlp<'_> {
@@ -267,10 +262,10 @@ impl PreparedSteps for PackedMlp<'_> {
         let n = x.size()[0];
         let act = net.trunk.act;
         let mut h = act.apply_owned(self.first.addmm(cond, &x.reshape([n, -1])));
-        for (p, b) in self.layers.iter().zip(&self.biases) {
+        for (p, b) in &self.layers {
             h = act.apply_owned(p.addmm(b, &h));
         }
-        let v = self.head.addmm(&self.head_bias, &h);
+        let v = self.head.0.addmm(&self.head.1, &h);
         (v.view([n, net.chunk, net.pad]), h)
     }
 }
