@@ -148,6 +148,40 @@ set = ["arm.kind=R"]
         assert_eq!(plan.runs[0].config.suite.name, "mujoco:Walker2d-v5");
     }
 
+    /// One run of a ReinFlow re-run preset, as the re-run defines it.
+    fn check_reinflow_run(suite: &str, r: &crate::RunPlan) {
+        // The kitchen expert is too slow for the horizon at more noise than 0.1.
+        if suite.starts_with("kitchen-") {
+            assert!(r.config.bc.expert_noise <= 0.1, "{}", r.name);
+        }
+        // Kitchen and Can keep their own horizons (280, 300) in every preset.
+        if !suite.starts_with("mujoco:") {
+            assert_eq!(r.config.suite.bridge.horizon, 0, "{}", r.name);
+        }
+        // F and K: the learned warm-up, then their σ as the std around the Euler step.
+        let (warm, transition) = if r.arm == "R" {
+            (0, "FlowSde")
+        } else {
+            (8, "Euler")
+        };
+        assert_eq!(r.config.arm.learned_warmup, warm, "{}", r.name);
+        let got = format!("{:?}", r.config.arm.transition);
+        assert_eq!(got, transition, "{}", r.name);
+        // A teacher where no expert exists; the experts' demonstrations elsewhere.
+        assert_eq!(
+            r.config.bc.teacher,
+            suite.starts_with("mujoco:"),
+            "{}",
+            r.name
+        );
+        // ShortCut for Kitchen partial and mixed, as in the re-run.
+        let shortcut = matches!(suite, "kitchen-partial" | "kitchen-mixed");
+        let flow = format!("{:?}", r.config.policy.flow);
+        assert_eq!(flow == "Shortcut", shortcut, "{}: {flow}", r.name);
+        let p = &r.config.policy;
+        assert_eq!((p.chunk, p.exec_steps, p.denoise_steps), (4, 4, 4));
+    }
+
     #[test]
     fn reinflow_presets_run_every_family_with_the_warm_up_on_f_and_k_only() {
         let locomotion = [
@@ -192,29 +226,7 @@ set = ["arm.kind=R"]
                 want_grid.sort();
                 assert_eq!(grid, want_grid, "{name}: arms × seeds");
                 for r in &plan.runs {
-                    // The kitchen expert is too slow for the horizon at more noise than 0.1.
-                    if suite.starts_with("kitchen-") {
-                        assert!(r.config.bc.expert_noise <= 0.1, "{}", r.name);
-                    }
-                    // Kitchen and Can keep their own horizons (280, 300) in every preset.
-                    if !suite.starts_with("mujoco:") {
-                        assert_eq!(r.config.suite.bridge.horizon, 0, "{}", r.name);
-                    }
-                    let want = if r.arm == "R" { 0 } else { 8 };
-                    assert_eq!(r.config.arm.learned_warmup, want, "{}", r.name);
-                    // A teacher where no expert exists; the experts' demonstrations elsewhere.
-                    assert_eq!(
-                        r.config.bc.teacher,
-                        suite.starts_with("mujoco:"),
-                        "{}",
-                        r.name
-                    );
-                    // ShortCut for Kitchen partial and mixed, as in the re-run.
-                    let shortcut = matches!(suite.as_str(), "kitchen-partial" | "kitchen-mixed");
-                    let flow = format!("{:?}", r.config.policy.flow);
-                    assert_eq!(flow == "Shortcut", shortcut, "{}: {flow}", r.name);
-                    let p = &r.config.policy;
-                    assert_eq!((p.chunk, p.exec_steps, p.denoise_steps), (4, 4, 4));
+                    check_reinflow_run(&suite, r);
                 }
             }
         }

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::arm::{Arm, ArmError, Fixed, Learned};
 use crate::config::ControllerConfig;
 use crate::controller::Controller;
+use crate::transition::{OnEuler, Transition};
 use crate::warmup::WarmUp;
 
 /// The exploration-noise arms of the paper (§3.3).
@@ -76,6 +77,12 @@ pub struct ArmConfig {
     /// iterations, then take their constant (F's σ, K's σ0) from the mean σ it applied
     /// (ReinFlow re-run, [`crate::warmup`]); 0 = off (the LIBERO campaign), 8 in `reinflow-gym`.
     pub learned_warmup: u64,
+    /// Arms F and K only: which transition their σ drives, `flow-sde` (the level the Flow-SDE
+    /// factor scales, paper §3.1; default) or `euler` (the std around the Euler step, as
+    /// ReinFlow's noise; the ReinFlow re-run, [`crate::transition`]). Arm R always runs the
+    /// Euler transition. Left out of config.json at its default, so older runs read alike.
+    #[serde(skip_serializing_if = "Transition::is_flow_sde")]
+    pub transition: Transition,
 }
 
 impl Default for ArmConfig {
@@ -85,23 +92,31 @@ impl Default for ArmConfig {
             fixed_sigma: 0.25,
             controller: ControllerConfig::default(),
             learned_warmup: 0,
+            transition: Transition::FlowSde,
         }
     }
 }
 
 impl ArmConfig {
-    /// Builds the configured arm (see [`ArmKind::build`]), behind the learned-noise warm-up
-    /// ([`WarmUp`]) when `learned_warmup` is set and the arm has a constant σ (F, K). The arm
-    /// it builds decides, step by step, whether σ is learned: nothing downstream reads this
-    /// setting.
+    /// Builds the configured arm (see [`ArmKind::build`]); for an arm with a constant σ (F, K),
+    /// on the Euler transition ([`OnEuler`]) when `transition` says so, and behind the
+    /// learned-noise warm-up ([`WarmUp`]) when `learned_warmup` is set. The arm it builds
+    /// decides, step by step, whether σ is learned and which transition it drives: nothing
+    /// downstream reads these settings.
     pub fn build(
         &self,
         feature_dim: usize,
         value_hidden: &[usize],
         seed: u64,
     ) -> Result<Box<dyn Arm>, ArmError> {
-        let arm = self.kind.build(self, feature_dim, value_hidden, seed)?;
-        if self.learned_warmup == 0 || self.kind == ArmKind::R {
+        let mut arm = self.kind.build(self, feature_dim, value_hidden, seed)?;
+        if self.kind == ArmKind::R {
+            return Ok(arm);
+        }
+        if self.transition == Transition::Euler {
+            arm = Box::new(OnEuler::new(arm));
+        }
+        if self.learned_warmup == 0 {
             return Ok(arm);
         }
         Ok(Box::new(WarmUp::new(arm, self.learned_warmup)?))
@@ -111,6 +126,7 @@ impl ArmConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use policy::Sigma;
 
     #[test]
     fn arm_kinds_read_and_write_as_their_letters() {
@@ -154,5 +170,65 @@ mod tests {
             // Then F and K explore with their own σ again (its constant taken from 0.2, 0.4).
             assert_eq!(arm.begin_buffer(2, 3).is_learned(), k == ArmKind::R, "{k}");
         }
+    }
+
+    #[test]
+    fn the_euler_transition_carries_f_and_ks_constant_after_the_warm_up() {
+        for k in [ArmKind::F, ArmKind::K] {
+            for (transition, warm) in [(Transition::Euler, 2), (Transition::Euler, 0)] {
+                let cfg = ArmConfig {
+                    kind: k,
+                    learned_warmup: warm,
+                    transition,
+                    ..ArmConfig::default()
+                };
+                let mut arm = cfg.build(8, &[16], 1).unwrap();
+                if warm > 0 {
+                    assert!(arm.begin_buffer(0, 3).is_learned());
+                    arm.applied_sigma(0, 0.2).unwrap();
+                    arm.applied_sigma(1, 0.4).unwrap();
+                }
+                let s = arm.begin_buffer(warm, 3);
+                let Sigma::EulerPerRow(rows) = &s else {
+                    panic!("{k}: {s:?}");
+                };
+                let rows = Vec::<f32>::try_from(rows).unwrap();
+                // F's σ is the warm-up's mean (0.3) or its own 0.25; K's σ0 is scaled per
+                // row by its table, so only F's is pinned here.
+                if k == ArmKind::F {
+                    let want = if warm > 0 { 0.3 } else { 0.25 };
+                    assert!(rows.iter().all(|&r| (r - want).abs() < 1e-6), "{rows:?}");
+                }
+            }
+        }
+        // R ignores the setting (its transition is always the Euler one); the default is
+        // Flow-SDE.
+        let r = ArmConfig {
+            kind: ArmKind::R,
+            transition: Transition::Euler,
+            ..ArmConfig::default()
+        };
+        assert!(r
+            .build(8, &[16], 1)
+            .unwrap()
+            .begin_buffer(0, 3)
+            .is_learned());
+        let f = ArmConfig::default()
+            .build(8, &[16], 1)
+            .unwrap()
+            .begin_buffer(0, 3);
+        assert!(matches!(f, Sigma::PerRow(_)));
+    }
+
+    #[test]
+    fn the_transition_reads_as_kebab_case_and_is_left_out_of_json_at_its_default() {
+        let cfg: ArmConfig = serde_json::from_str(r#"{"transition": "euler"}"#).unwrap();
+        assert_eq!(cfg.transition, Transition::Euler);
+        let json = serde_json::to_string(&ArmConfig::default()).unwrap();
+        assert!(!json.contains("transition"), "{json}");
+        let e = serde_json::from_str::<ArmConfig>(r#"{"transition": "sde"}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("flow-sde") && e.contains("euler"), "{e}");
     }
 }

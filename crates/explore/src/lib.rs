@@ -12,7 +12,9 @@
 //! - the uncertainty-gated controller (K), [`Controller`] in [`controller`]. Its rule is alone in
 //!   [`rule`] (Eq. 1–3); its readings come from [`novelty`] (random network distillation),
 //!   [`ensemble`] (the controller's own value heads) and [`stats`] (pooled EMA statistics);
-//! - [`WarmUp`] in [`warmup`]: F or K behind a learned-noise warm-up that sets their constant.
+//! - [`WarmUp`] in [`warmup`]: F or K behind a learned-noise warm-up that sets their constant;
+//! - [`OnEuler`] in [`transition`]: F or K with σ as the std of ReinFlow's Euler transition
+//!   instead of a Flow-SDE level (the ReinFlow re-run).
 pub mod arm;
 pub mod config;
 pub mod controller;
@@ -22,10 +24,12 @@ pub mod novelty;
 pub mod rule;
 mod saved;
 pub mod stats;
+pub mod transition;
 pub mod warmup;
 
 pub use arm::{Arm, ArmError, Fixed, Learned, StepView, UpdateView};
 pub use config::{ControllerConfig, RuleTable};
 pub use controller::{Controller, StepRecord};
 pub use kind::{ArmConfig, ArmKind};
+pub use transition::{OnEuler, Transition};
 pub use warmup::WarmUp;

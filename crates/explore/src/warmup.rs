@@ -195,10 +195,7 @@ mod tests {
 
     /// σ per row, or `None` for the learned head.
     fn rows(s: &Sigma) -> Option<Vec<f32>> {
-        match s {
-            Sigma::PerRow(t) => Some(Vec::<f32>::try_from(t).unwrap()),
-            Sigma::Learned => None,
-        }
+        s.levels().map(|t| Vec::<f32>::try_from(t).unwrap())
     }
 
     fn feed(w: &mut WarmUp, sigmas: &[f64]) {

@@ -30,6 +30,7 @@ fn normals(rng: &mut ChaCha8Rng, shape: &[i64]) -> Tensor {
 fn per_slot(p: Sigma) -> Vec<f32> {
     match p {
         Sigma::PerRow(v) => Vec::<f32>::try_from(&v).expect("f32 σ"),
+        Sigma::EulerPerRow(_) => panic!("arm K runs Flow-SDE unless configured otherwise"),
         Sigma::Learned => panic!("arm K never routes to the learned head"),
     }
 }

@@ -1,6 +1,6 @@
 //! The parts of a chain that do not depend on the velocity network: which steps are stochastic
 //! (`joint`/`single`), the K Gaussian transitions (Flow-SDE under a [`crate::Sigma`]'s per-row
-//! levels, ReinFlow's Euler mean with the noise head's per-element std under arm R), the
+//! levels, ReinFlow's Euler mean with a per-row std or the noise head's per-element std), the
 //! per-step log-densities over the executed slice, and the row padding of the sampler's blocks.
 //! Every policy class (the MLP [`crate::FlowPolicy`], SmolVLA) samples and replays through
 //! these, over the step arithmetic of [`crate::sde`].
@@ -12,6 +12,7 @@ use crate::error::{expect_shape, PolicyError, Result};
 use crate::heads::NoiseHead;
 use crate::policy::Evaluation;
 use crate::sde::{gaussian_logp, StepTable};
+use crate::sigma::Sigma;
 
 /// Which denoising steps are stochastic.
 pub enum Mask {
@@ -69,33 +70,48 @@ pub struct Transitions {
     /// `[B, K, 1, 1]` (one std per row and step, broadcast over the chunk: arms F/K) or
     /// `[B, K, C, D]` (one per element: arm R). Zero at deterministic steps.
     pub std: Tensor,
-    /// σ as applied, for the sample's record: the rows' Flow-SDE level `[B, K]` (arms F/K), or
+    /// σ as applied, for the sample's record: the rows' level `[B, K]` (arms F/K), or
     /// the noise head's per-element std `[B, K, C, D]` (arm R). Zero at deterministic steps.
     pub sigma: Tensor,
 }
 
-/// The transitions of `k` steps (zero std at deterministic steps, `mask`):
-/// - the rows' own level σ (`sigma_rows` `[B]`, arms F/K): the Flow-SDE step of
-///   [`StepTable::coefficients`] (paper §3.1), its std `σ·sqrt(t/(1−t))·sqrt(Δ)` per row;
-/// - none (arm R): ReinFlow's transition, the deterministic Euler step `x − Δ·v` as mean
-///   (α = 1, β = −Δ) and the learned noise head's σ on the pooled `prefix` `[B, P]`, one per
-///   step and chunk element, as the std itself (with gradient).
+/// The transitions of `k` steps (zero std at deterministic steps, `mask`), by `sigma`'s variant:
+/// - [`Sigma::PerRow`] (`[B]`, arms F/K): the Flow-SDE step of [`StepTable::coefficients`]
+///   (paper §3.1), its std `σ·sqrt(t/(1−t))·sqrt(Δ)` per row;
+/// - [`Sigma::EulerPerRow`] (`[B]`, arms F/K in the ReinFlow re-run): ReinFlow's transition with
+///   a constant std, the deterministic Euler step `x − Δ·v` as mean (α = 1, β = −Δ) and the
+///   row's σ as the std itself;
+/// - [`Sigma::Learned`] (arm R): ReinFlow's transition, the Euler mean and the learned noise
+///   head's σ on the pooled `prefix` `[B, P]`, one per step and chunk element, as the std
+///   itself (with gradient).
 pub fn transitions(
     steps: &StepTable,
     noise: &NoiseHead,
     k: i64,
     prefix: &Tensor,
-    sigma_rows: Option<&Tensor>,
+    sigma: &Sigma,
     mask: &Mask,
 ) -> Transitions {
     let b = prefix.size()[0];
-    match sigma_rows {
-        Some(s) => {
-            let s = s.to_kind(Kind::Float).unsqueeze(1).expand([b, k], false);
-            let sigma = match mask {
-                Mask::All => s.contiguous(),
-                Mask::Steps(m) => s * m,
-            };
+    let opts = (Kind::Float, prefix.device());
+    // The Euler step's coefficients, shared by ReinFlow's two transitions.
+    let euler = |std: Tensor, sigma: Tensor| Transitions {
+        alpha: Tensor::ones([b, k], opts),
+        beta: Tensor::full([b, k], -steps.delta(), opts),
+        std,
+        sigma,
+    };
+    // One level per row, repeated over the steps and zeroed at the deterministic ones.
+    let per_step = |s: &Tensor| {
+        let s = s.to_kind(Kind::Float).unsqueeze(1).expand([b, k], false);
+        match mask {
+            Mask::All => s.contiguous(),
+            Mask::Steps(m) => s * m,
+        }
+    };
+    match sigma {
+        Sigma::PerRow(s) => {
+            let sigma = per_step(s);
             let co = steps.coefficients(&sigma);
             Transitions {
                 alpha: co.alpha,
@@ -104,19 +120,17 @@ pub fn transitions(
                 sigma,
             }
         }
-        None => {
+        Sigma::EulerPerRow(s) => {
+            let sigma = per_step(s);
+            euler(sigma.unsqueeze(-1).unsqueeze(-1), sigma)
+        }
+        Sigma::Learned => {
             let s = noise.forward(prefix);
             let sigma = match mask {
                 Mask::All => s,
                 Mask::Steps(m) => s * m.unsqueeze(-1).unsqueeze(-1),
             };
-            let opts = (Kind::Float, prefix.device());
-            Transitions {
-                alpha: Tensor::ones([b, k], opts),
-                beta: Tensor::full([b, k], -steps.delta(), opts),
-                std: sigma.shallow_clone(),
-                sigma,
-            }
+            euler(sigma.shallow_clone(), sigma)
         }
     }
 }

@@ -243,14 +243,9 @@ impl FlowPolicy {
 
     /// The K transitions of these rows (`chain::transitions`: Flow-SDE under per-row levels,
     /// the noise head's per-element std around the Euler mean under arm R).
-    fn transitions(
-        &self,
-        prefix: &Tensor,
-        sigma_rows: Option<&Tensor>,
-        mask: &Mask,
-    ) -> Transitions {
+    fn transitions(&self, prefix: &Tensor, sigma: &Sigma, mask: &Mask) -> Transitions {
         let k = self.cfg.denoise_steps as i64;
-        transitions(&self.steps, &self.noise, k, prefix, sigma_rows, mask)
+        transitions(&self.steps, &self.noise, k, prefix, sigma, mask)
     }
 
     fn step_logprob(&self, next: &Tensor, mean: &Tensor, std: &Tensor, mask: &Mask) -> Tensor {
@@ -266,14 +261,14 @@ impl FlowPolicy {
         &self,
         obs: &Tensor,
         instr: &Tensor,
-        sigma_rows: Option<&Tensor>,
+        sigma: &Sigma,
         mask: &Mask,
         input: ChainInput,
         prepared: Option<&dyn PreparedSteps>,
     ) -> ChainOut {
         let k = self.cfg.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
-        let tr = self.transitions(&prefix, sigma_rows, mask);
+        let tr = self.transitions(&prefix, sigma, mask);
         // Step i's coefficients (`[B, 1, 1]`; the std `[B, C, D]` under arm R), conditioning and
         // stored rows, split off once: the loop then runs the net pass and the affine transition
         // only (views, not copies; a 16-row call is bound by per-operation overhead).
@@ -341,7 +336,7 @@ impl FlowPolicy {
         while start < b {
             let len = r.min(b - start);
             let sl = |t: &Tensor| pad_rows(&t.narrow(0, start, len), r);
-            let s_rows = sigma.levels().map(sl);
+            let s_rows = sigma.map_rows(sl);
             let rows = sl(input.rows());
             let m = match mask {
                 Mask::All => Mask::All,
@@ -350,7 +345,7 @@ impl FlowPolicy {
             let o = self.run_block(
                 &sl(obs),
                 &sl(instr),
-                s_rows.as_ref(),
+                &s_rows,
                 &m,
                 input.with(&rows),
                 prepared.as_deref(),
@@ -375,7 +370,7 @@ impl FlowPolicy {
         let [op, chain_op, sigma_op] = ops;
         let b = self.check_inputs(op, obs, instr)?;
         expect_shape(chain_op, chain, &self.chunk_shape(b))?;
-        if let Sigma::PerRow(s) = sigma {
+        if let Some(s) = sigma.levels() {
             expect_shape(sigma_op, s, &[b])?;
         }
         Ok((b, self.step_mask(op, b, stoch_step)?))
@@ -437,7 +432,7 @@ impl FlowPolicy {
         let c = &self.cfg;
         let k = c.denoise_steps as i64;
         let prefix = self.prefix(obs, instr);
-        let tr = self.transitions(&prefix, sigma.levels(), &mask);
+        let tr = self.transitions(&prefix, sigma, &mask);
         let cond = self.net.condition(&prefix).row_major();
         let x = chain.narrow(1, 0, k);
         let (v, h) = self

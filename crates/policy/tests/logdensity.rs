@@ -443,19 +443,24 @@ fn normal_logp(x: f64, m: f64, s: f64) -> f64 {
     -0.5 * z * z - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln()
 }
 
-/// Arm R's transition by hand from the velocity net and the noise head, one step and element at
-/// a time in f64: mean = x − Δ·v (the Euler step, no Flow-SDE factor), std = the head's σ of
-/// that step and element; the step's log-density sums the H×d executed elements.
-fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
+/// ReinFlow's transition by hand from the velocity net, one step and element at a time in f64:
+/// mean = x − Δ·v (the Euler step, no Flow-SDE factor), std = the noise head's σ of that step and
+/// element (arm R, `Sigma::Learned`) or the row's σ (`Sigma::EulerPerRow`, F and K in the ReinFlow
+/// re-run); the step's log-density sums the H×d executed elements.
+fn check_euler_chain(sigma: &Sigma, mode: LogProbMode, stoch: Option<&[i64]>) {
     let (_vs, p, obs, instr, noise) = setup(mode, 3);
     let step = stoch.map(Tensor::from_slice);
     let s = tch::no_grad(|| {
-        p.sample(&obs, &instr, &Sigma::Learned, &noise, step.as_ref())
+        p.sample(&obs, &instr, sigma, &noise, step.as_ref())
             .unwrap()
     });
     let g = Grid::new(10);
     let prefix = p.prefix(&obs, &instr);
-    let sig = tch::no_grad(|| p.noise.forward(&prefix));
+    let head = tch::no_grad(|| p.noise.forward(&prefix));
+    let std_of = |row: i64, i: i64, c: i64, j: i64| match sigma.levels() {
+        Some(rows) => rows.double_value(&[row]),
+        None => head.double_value(&[row, i, c, j]),
+    };
     let (h, d) = (5, 3);
     for i in 0..10i64 {
         let x = s.chain.select(1, i);
@@ -469,7 +474,7 @@ fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
                     let at = [row, c, j];
                     let mean = x.double_value(&at) - 0.1 * v.double_value(&at);
                     let std = if stochastic {
-                        sig.double_value(&[row, i, c, j])
+                        std_of(row, i, c, j)
                     } else {
                         0.0
                     };
@@ -479,7 +484,13 @@ fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
                         (got - next).abs() < 1e-4,
                         "step {i} {at:?}: {got} vs {next}"
                     );
-                    assert!((s.sigma.double_value(&[row, i, c, j]) - std).abs() < 1e-7);
+                    // The record: per element under the head, the row's level per step else.
+                    let rec = if sigma.is_learned() {
+                        s.sigma.double_value(&[row, i, c, j])
+                    } else {
+                        s.sigma.double_value(&[row, i])
+                    };
+                    assert!((rec - std).abs() < 1e-7);
                     if stochastic && c < h && j < d {
                         lp += normal_logp(got, mean, std);
                     }
@@ -492,16 +503,60 @@ fn check_learned_chain(mode: LogProbMode, stoch: Option<&[i64]>) {
             );
         }
     }
+    // Both replays read the stored chain under the same transition.
+    let r = p
+        .replay_blocked(&obs, &instr, &s.chain, sigma, step.as_ref())
+        .unwrap();
+    assert_eq!(bits(&s.logprob), bits(&r.logprob));
+    let e = p
+        .evaluate(&obs, &instr, &s.chain, sigma, step.as_ref())
+        .unwrap();
+    assert!(max_rel_dev(&s.logprob, &e.logprob) < 1e-5);
 }
 
 #[test]
 fn the_learned_transition_is_the_euler_step_with_the_heads_std_per_element() {
-    check_learned_chain(LogProbMode::Joint, None);
+    check_euler_chain(&Sigma::Learned, LogProbMode::Joint, None);
 }
 
 #[test]
 fn single_mode_under_the_learned_head_has_one_stochastic_step_and_euler_steps_elsewhere() {
-    check_learned_chain(LogProbMode::Single, Some(&[0, 4, 9]));
+    check_euler_chain(&Sigma::Learned, LogProbMode::Single, Some(&[0, 4, 9]));
+}
+
+#[test]
+fn a_constant_sigma_on_the_euler_transition_is_the_euler_step_with_that_std() {
+    let rows = Sigma::EulerPerRow(Tensor::from_slice(&[0.15f32, 0.1, 0.24]));
+    check_euler_chain(&rows, LogProbMode::Joint, None);
+    check_euler_chain(&rows, LogProbMode::Single, Some(&[9, 0, 3]));
+}
+
+#[test]
+fn the_same_sigma_on_the_two_transitions_gives_different_chains() {
+    // The Flow-SDE level is scaled per step and shifts the mean; the Euler std is not.
+    let (_vs, p, obs, instr, noise) = setup(LogProbMode::Joint, 3);
+    let levels = Tensor::from_slice(&[0.2f32; 3]);
+    let sde = p
+        .sample(
+            &obs,
+            &instr,
+            &Sigma::PerRow(levels.shallow_clone()),
+            &noise,
+            None,
+        )
+        .unwrap();
+    let euler = p
+        .sample(&obs, &instr, &Sigma::EulerPerRow(levels), &noise, None)
+        .unwrap();
+    assert!(max_rel_dev(&sde.chain, &euler.chain) > 1e-3);
+    assert_eq!(
+        sde.chain.select(1, 0).size(),
+        euler.chain.select(1, 0).size()
+    );
+    assert_eq!(
+        bits(&sde.chain.select(1, 0)),
+        bits(&euler.chain.select(1, 0))
+    );
 }
 
 #[test]

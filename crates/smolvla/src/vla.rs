@@ -228,13 +228,13 @@ impl VlaPolicy {
     fn run_block(
         &self,
         inp: &PrefixInputs,
-        sigma_rows: Option<&Tensor>,
+        sigma: &Sigma,
         mask: &Mask,
         input: ChainInput,
     ) -> Result<ChainOut> {
         let k = self.k();
         let cache = self.model.encode_prefix(inp)?;
-        let tr = transitions(&self.steps, &self.noise, k, &cache.pooled, sigma_rows, mask);
+        let tr = transitions(&self.steps, &self.noise, k, &cache.pooled, sigma, mask);
         let steps = |c: &Tensor| c.tr().contiguous().unsqueeze(-1).unsqueeze(-1);
         let (alpha, beta) = (steps(&tr.alpha), steps(&tr.beta));
         let std = tr.std.transpose(0, 1).contiguous();
@@ -304,14 +304,14 @@ impl VlaPolicy {
                     .map(|(t, m)| (pad_rows(t, r), pad_rows(m, r))),
             };
             let inp = self.prepare(&padded)?;
-            let s_rows = sigma.levels().map(&sl);
+            let s_rows = sigma.map_rows(sl);
             let rows = sl(chain);
             let input = if draw {
                 ChainInput::Draw(&rows)
             } else {
                 ChainInput::Replay(&rows)
             };
-            let o = self.run_block(&inp, s_rows.as_ref(), &mask.block(start, len, r), input)?;
+            let o = self.run_block(&inp, &s_rows, &mask.block(start, len, r), input)?;
             outs.push(o.cut(len, r));
         }
         Ok(ChainOut::cat(outs))
@@ -368,14 +368,7 @@ impl VlaPolicy {
         let mask = self.check("evaluate", obs, chain, sigma, stoch_step)?;
         let (b, k) = (obs.rows(), self.k());
         let cache = self.model.encode_prefix(&self.prepare(obs)?)?;
-        let tr = transitions(
-            &self.steps,
-            &self.noise,
-            k,
-            &cache.pooled,
-            sigma.levels(),
-            &mask,
-        );
+        let tr = transitions(&self.steps, &self.noise, k, &cache.pooled, sigma, &mask);
         let times: Vec<f32> = (0..k as usize)
             .map(|i| step_time(i, k as usize) as f32)
             .collect();

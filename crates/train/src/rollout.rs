@@ -172,7 +172,7 @@ pub fn sample_rows(
         LogProbMode::Joint => vec![0; n as usize],
     };
     let steps = Tensor::from_slice(&steps);
-    if let Sigma::PerRow(rows) = sigma {
+    if let Some(rows) = sigma.levels() {
         if rows.size() != [n] {
             return Err(TrainError::Run {
                 op: "rollout",

@@ -248,7 +248,8 @@ fn print_rows(rows: &[Row]) {
     }
 }
 
-pub fn run(a: BenchArgs) -> anyhow::Result<()> {
+/// The arguments' checks, before anything is built; returns the precision regimes.
+fn check_args(a: &BenchArgs) -> anyhow::Result<Vec<Precision>> {
     let precisions: Vec<Precision> = a
         .precision
         .iter()
@@ -278,6 +279,11 @@ pub fn run(a: BenchArgs) -> anyhow::Result<()> {
     if a.reps == 0 || a.sample_calls == 0 {
         bail!("--reps and --sample-calls must be at least 1");
     }
+    Ok(precisions)
+}
+
+pub fn run(a: BenchArgs) -> anyhow::Result<()> {
+    let precisions = check_args(&a)?;
     let python = reference_python(&a.python);
     if let Err(why) = &python {
         eprintln!("flowgate bench: NO PYTORCH REFERENCE ({why}); timing flowgate's side only");
