@@ -206,6 +206,22 @@ fn export_is_the_merged_model(run: &Path, cfg: &Config, out: &Path) {
         "PPO left every LoRA B at zero: the check would prove nothing"
     );
     let suite = train::suites::build_suite(&cfg.suite).unwrap();
+    // An export that fails part-way (a folder where a file must go) leaves no weights and no
+    // staging folder behind; the next export then replaces what the failed one moved.
+    std::fs::create_dir_all(out.join("vlm_config.json")).unwrap();
+    let e = train::vla::export::export_lerobot(&m, suite.spec(), out).unwrap_err();
+    assert!(e.to_string().contains("vlm_config.json"), "{e:#}");
+    let left: Vec<String> = std::fs::read_dir(out)
+        .unwrap()
+        .map(|f| f.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        !left
+            .iter()
+            .any(|n| n == "model.safetensors" || n.starts_with(".export")),
+        "{left:?}"
+    );
+    std::fs::remove_dir(out.join("vlm_config.json")).unwrap();
     let files = train::vla::export::export_lerobot(&m, suite.spec(), out).unwrap();
     assert!(
         files.contains(&"model.safetensors".to_string()),

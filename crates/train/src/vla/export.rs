@@ -112,8 +112,14 @@ fn preset_io(model: &VlaModel, spec: &envs::SuiteSpec) -> Io {
 
 /// Writes `model` as a LeRobot directory `dir` (created; must not hold a `model.safetensors`).
 /// Returns the files written.
+///
+/// Every file is written into a staging folder inside `dir` first and then moved into place,
+/// the weights last: a killed or failed export leaves no half-written file under a LeRobot name
+/// (at most a hidden `.export.tmp-PID` folder after a kill), and a directory that holds
+/// `model.safetensors` holds the whole export. Files of an earlier, unfinished export are
+/// replaced.
 pub fn export_lerobot(model: &VlaModel, spec: &envs::SuiteSpec, dir: &Path) -> Result<Vec<String>> {
-    let weights_file = dir.join("model.safetensors");
+    let weights_file = dir.join(WEIGHTS);
     if weights_file.exists() {
         return Err(TrainError::File {
             path: weights_file,
@@ -121,11 +127,42 @@ pub fn export_lerobot(model: &VlaModel, spec: &envs::SuiteSpec, dir: &Path) -> R
         });
     }
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let stage = dir.join(format!(".export.tmp-{}", std::process::id()));
+    if stage.exists() {
+        std::fs::remove_dir_all(&stage).map_err(io_err(&stage))?;
+    }
+    std::fs::create_dir(&stage).map_err(io_err(&stage))?;
+    let result = write_export(model, spec, &stage).and_then(|written| {
+        let (weights, rest): (Vec<&String>, Vec<&String>) =
+            written.iter().partition(|n| n.as_str() == WEIGHTS);
+        for name in rest.into_iter().chain(weights) {
+            let (from, to) = (stage.join(name), dir.join(name));
+            std::fs::rename(&from, &to).map_err(|e| TrainError::File {
+                path: to.clone(),
+                reason: format!("moving the exported file into place: {e}"),
+            })?;
+        }
+        ckpt::atomic::sync_dir(dir).map_err(|e| TrainError::Run {
+            op: "export",
+            reason: e.to_string(),
+        })?;
+        Ok(written)
+    });
+    // The staging folder holds nothing a reader needs once the files moved (or failed to).
+    let _ = std::fs::remove_dir_all(&stage);
+    result
+}
+
+const WEIGHTS: &str = "model.safetensors";
+
+/// Every file of the export into `dir` (the staging folder).
+fn write_export(model: &VlaModel, spec: &envs::SuiteSpec, dir: &Path) -> Result<Vec<String>> {
+    let weights_file = dir.join(WEIGHTS);
     let named = merged_weights(model)?;
     let meta = BTreeMap::from([("format".to_string(), "pt".to_string())]);
     let bytes = policy::weights::serialize(&named, &meta)?;
     std::fs::write(&weights_file, bytes).map_err(io_err(&weights_file))?;
-    let mut written = vec!["model.safetensors".to_string()];
+    let mut written = vec![WEIGHTS.to_string()];
     let io = match &model.origin {
         Origin::Checkpoint { dir: src } => {
             let src = Path::new(src);
