@@ -16,7 +16,9 @@ A slot class has `reset(seed, variation) -> obs`, `step(a) -> (reward, flags, ob
 `expert() -> action`, `close()`, `act.dim`, `has_expert`, `max_episode_steps`, and for camera
 frames `cameras` (a list of {"name", "height", "width"}) with `frames()`, which returns the
 current frames as buffers of uint8 HWC bytes in that order (numpy arrays are fine: they are
-written to the pipe as raw bytes, never pickled).
+written to the pipe as raw bytes, never pickled). A step that returns FLAG_FAILED (the episode
+cannot go on, e.g. MuJoCo reset a diverged simulator) sets the slot's `failure` to the reason,
+which goes to stderr as one FAILED_LINE before the reply, for the bridge's message.
 
 Usage: python flowgate_worker.py            (a worker; the bridge starts it)
        python flowgate_worker.py bench ...  (in-process baseline of the bridge benchmark)
@@ -39,6 +41,8 @@ from flowgate_wire import (
     CLOSE,
     ERROR,
     EXPERT,
+    FAILED_LINE,
+    FLAG_FAILED,
     HELLO,
     MAGIC,
     NO_VARIATION,
@@ -235,6 +239,10 @@ def serve(inp, out):
                     if d != s.act.dim:
                         raise WorkerError(f"slot {slot}: {d} action values, the env takes {s.act.dim}")
                     reward, flags, obs = s.step(a)
+                    if flags & FLAG_FAILED:
+                        why = " ".join(str(getattr(s, "failure", None) or "no reason given").split())
+                        sys.stderr.write(FAILED_LINE.format(slot=slot, reason=why) + "\n")
+                        sys.stderr.flush()
                     parts.append(struct.pack("<IfB", slot, reward, flags) + f32s(obs))
                     parts.extend(frame_bytes(s))
                 send_parts(out, parts)

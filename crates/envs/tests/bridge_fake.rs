@@ -1,7 +1,7 @@
 //! The bridge client against a worker written in Rust (in-process, over channels): the
 //! protocol round trip, one frame per worker per call, the suite's reward/hold/horizon rule,
-//! what a garbled stream or a wrong reply does, and when a worker that keeps dying is given up
-//! on. No Python needed.
+//! what a garbled stream or a wrong reply does, when a worker that keeps dying is given up on,
+//! and a step the worker reports failed. No Python needed.
 
 use std::io::{Read, Write};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -10,7 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use envs::bridge::protocol::{
-    frame, Observed, Reply, Request, Stepped, WorkerSpec, WorkerTask, FLAG_SUCCESS, VERSION,
+    frame, Observed, Reply, Request, Stepped, WorkerSpec, WorkerTask, FLAG_FAILED, FLAG_SUCCESS,
+    VERSION,
 };
 use envs::bridge::{BridgeConfig, BridgeSuite, Control, Launched, Launcher, RewardMode, SuiteDef};
 use envs::{CameraSpec, EnvError, EpisodeId, StepOut, SuiteSpec, TaskSpec, VecEnv};
@@ -86,6 +87,9 @@ enum Mode {
     DieAfter(u32),
     /// Sends one byte too few of camera frames on its first STEP.
     ShortFrames,
+    /// On STEP number `n` (from 0) reports its slot 0 failed (FLAG_FAILED with the success bit),
+    /// writing the reason to its stderr first.
+    FailOnStep(u32),
 }
 
 /// The fake's camera frames for a point at `x`: byte `i` is `(i + 100 x) mod 256`.
@@ -120,6 +124,7 @@ impl Launcher for FakeLauncher {
             .unwrap_or(Mode::Good);
         let (to_worker, mut worker_in) = pipe();
         let (mut worker_out, from_worker) = pipe();
+        let (mut worker_err, from_worker_err) = pipe();
         let fake = Arc::clone(&self.0);
         std::thread::spawn(move || {
             // One point per slot: obs (x, task), x0 from the seed, x += a, success at x ≥ 1.
@@ -185,6 +190,15 @@ impl Launcher for FakeLauncher {
                         if mode == Mode::DieAfter(steps) {
                             return;
                         }
+                        let fail = mode == Mode::FailOnStep(steps);
+                        if fail {
+                            worker_err.write_all(b"some library's chatter\n").unwrap();
+                            worker_err
+                                .write_all(
+                                    b"flowgate worker: slot 0 failed: the fake's sim diverged\n",
+                                )
+                                .unwrap();
+                        }
                         steps += 1;
                         let mut rows: Vec<Stepped> = ss
                             .iter()
@@ -196,10 +210,11 @@ impl Launcher for FakeLauncher {
                                 if mode == Mode::ShortFrames {
                                     frames.pop();
                                 }
+                                let failed = if fail && s == 0 { FLAG_FAILED } else { 0 };
                                 Stepped {
                                     slot: s,
                                     reward: p.1,
-                                    flags: if p.1 >= 1.0 { FLAG_SUCCESS } else { 0 },
+                                    flags: failed | if p.1 >= 1.0 { FLAG_SUCCESS } else { 0 },
                                     obs: vec![p.1, p.0 as f32],
                                     frames: frames.into(),
                                 }
@@ -228,7 +243,9 @@ impl Launcher for FakeLauncher {
         Ok(Launched {
             stdin: Box::new(to_worker),
             stdout: Box::new(from_worker),
-            stderr: None,
+            // Only the failing fake writes to stderr (an open stderr makes a kill wait for it).
+            stderr: matches!(mode, Mode::FailOnStep(_))
+                .then(|| Box::new(from_worker_err) as Box<dyn Read + Send>),
             control: Box::new(FakeControl),
         })
     }
@@ -519,6 +536,48 @@ fn a_worker_dying_after_healthy_steps_is_restarted_for_as_long_as_the_run_lasts(
     )
     .unwrap_err();
     assert!(e.to_string().contains("suite.bridge.healthy_steps"), "{e}");
+}
+
+#[test]
+fn a_step_the_worker_reports_failed_ends_that_episode_as_failed_with_its_reason() {
+    let fake = Arc::new(Fake::default());
+    *fake.modes.lock().unwrap() = vec![Mode::FailOnStep(1)];
+    let s = suite(&fake, RewardMode::Env, 1, 100, 1);
+    let mut env = s.make_env(&[0, 1]).unwrap();
+    env.reset(0, ep(0, 4)).unwrap();
+    env.reset(1, ep(1, 2)).unwrap();
+    let mut out = [StepOut::default(); 2];
+    env.step(&[0, 1], &[0.1, 0.1], &mut out).unwrap();
+    assert!(!out[0].done() && !out[1].done());
+    // Slot 0's success bit comes with the failed one: a failure, never a success.
+    env.step(&[0, 1], &[2.0, 0.1], &mut out).unwrap();
+    assert_eq!(
+        out[0],
+        StepOut {
+            reward: 0.0,
+            terminated: false,
+            truncated: true,
+            failed: true,
+            env_terminal: false,
+        }
+    );
+    assert!(!out[1].done() && !out[1].failed, "the other slot goes on");
+    assert_eq!(
+        env.failures(),
+        [envs::bridge::Failure {
+            slot: 0,
+            worker: 0,
+            episode: ep(0, 4),
+            reason: Some("the fake's sim diverged".into()),
+        }]
+    );
+    assert!(env.incidents().is_empty(), "the worker did not die");
+    // The ended episode takes no step; a new one runs on the same worker.
+    assert!(env.step(&[0], &[0.1], &mut out[..1]).is_err());
+    env.reset(0, ep(0, 5)).unwrap();
+    env.step(&[0, 1], &[0.1, 0.1], &mut out).unwrap();
+    assert!(!out[0].failed && !out[1].failed);
+    assert_eq!(fake.launches.load(Ordering::SeqCst), 1);
 }
 
 #[test]

@@ -1,9 +1,10 @@
 //! LIBERO-10 through the real worker (`.venv-libero`, `scripts/setup-libero.sh`): the spec
 //! without a process, fixed initial states by episode identity (twice the same, wrapping past
 //! 50) with one 64×64 camera, scripted experts satisfying the goal so the success predicate
-//! fires and holds (one episode each of the basket, book-caddy and mug-microwave experts), and
-//! a worker killed mid-episode recovered as for any bridge suite. Kept to a few envs (each
-//! takes seconds to build) so the file runs in about a minute and a half.
+//! fires and holds (one episode each of the basket, book-caddy and mug-microwave experts), a
+//! worker killed mid-episode recovered as for any bridge suite, and the book-caddy state whose
+//! solver divergence MuJoCo papers over ending as failed. Kept to a few envs (each takes seconds
+//! to build) so the file runs in about a minute and a half.
 
 mod common;
 
@@ -190,4 +191,47 @@ fn a_worker_killed_mid_episode_is_restarted_and_its_episode_fails() {
     env.reset(0, ep(1)).unwrap();
     assert_eq!(obs(&env, 0), start);
     assert!(!step(&mut env, &[0], &a)[0].done());
+}
+
+#[test]
+fn a_solver_divergence_ends_the_episode_as_failed_not_silently_reset() {
+    let s = suite(vec![BOOK_CADDY], &[], 1);
+    let mut env = s.make_env(&[0]).unwrap();
+    let zero = [0.0f32; 7];
+    // An ordinary initial state: its first steps go on.
+    env.reset(0, ep(0)).unwrap();
+    let start = obs(&env, 0);
+    for _ in 0..3 {
+        let out = step(&mut env, &[0], &zero)[0];
+        assert!(!out.done() && !out.failed, "{out:?}");
+    }
+    // Initial state 18 (episode 18): MuJoCo's solver diverges on the first step after settling
+    // (mjWARN_BADQACC, whatever the action) and MuJoCo resets its own data; that step fails.
+    env.reset(0, ep(18)).unwrap();
+    let (steps, out) = (1..=5)
+        .map(|k| (k, step(&mut env, &[0], &zero)[0]))
+        .find(|(_, o)| o.done())
+        .expect("the episode ends within 5 steps");
+    assert_eq!(steps, 1, "{out:?}");
+    assert!(
+        out.failed && out.truncated && !out.terminated && !out.success() && out.reward == 0.0,
+        "{out:?}"
+    );
+    let f = env.failures();
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_eq!((f[0].slot, f[0].episode), (0, ep(18)));
+    let why = f[0].reason.as_deref().expect("the worker gives its reason");
+    for part in [
+        "libero_10 task STUDY_SCENE1_pick_up_the_book",
+        "initial state 18",
+        "mjWARN_BADQACC",
+        "mj_resetData",
+    ] {
+        assert!(why.contains(part), "{part:?} not in {why}");
+    }
+    assert!(env.incidents().is_empty(), "the worker did not die");
+    // The same worker serves the next episode as before.
+    env.reset(0, ep(0)).unwrap();
+    assert_eq!(obs(&env, 0), start);
+    assert!(!step(&mut env, &[0], &zero)[0].failed);
 }

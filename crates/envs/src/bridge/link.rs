@@ -2,7 +2,8 @@
 //!
 //! A reader thread turns the worker's stdout into frames on a channel, so a read can time out
 //! (a hung worker) and an end of stream is seen as a death. Another thread keeps the last lines
-//! of stderr for error messages. [`Launcher`] is how a worker comes to exist: a process
+//! of stderr for error messages, and the reasons of the worker's failed-episode lines
+//! ([`protocol::FAILED_LINE_PREFIX`](super::protocol::FAILED_LINE_PREFIX)) until they are asked for. [`Launcher`] is how a worker comes to exist: a process
 //! ([`ProcessLauncher`]) or anything else that speaks the protocol over a pair of streams.
 
 use std::collections::VecDeque;
@@ -15,7 +16,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::protocol::{Reply, Request, MAX_FRAME};
+use super::protocol::{parse_failed_line, Reply, Request, MAX_FRAME};
 
 /// The streams and control of a started worker.
 pub struct Launched {
@@ -130,15 +131,33 @@ impl std::fmt::Display for LinkError {
     }
 }
 
-/// The last lines a worker wrote to stderr.
+/// The last lines a worker wrote to stderr, and the failed-episode reports not yet taken.
 #[derive(Debug, Default)]
 struct Tail {
     lines: VecDeque<String>,
+    /// (worker slot, reason) of each failed-episode line, oldest first.
+    failures: VecDeque<(u32, String)>,
     done: bool,
 }
 
 const TAIL_LINES: usize = 25;
 const TAIL_LINE_CHARS: usize = 400;
+/// Failed-episode reports kept until taken (one per failed step; the bridge takes each at once).
+const FAILURES_KEPT: usize = 64;
+const FAILURE_CHARS: usize = 2000;
+
+/// `s` cut to at most `max` bytes at a char boundary, with `…` when cut.
+fn clip(mut s: String, max: usize) -> String {
+    if s.len() > max {
+        let mut cut = max;
+        while !s.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        s.truncate(cut);
+        s.push('…');
+    }
+    s
+}
 
 pub(crate) struct Link {
     stdin: Box<dyn Write + Send>,
@@ -185,20 +204,20 @@ impl Link {
                     match r.read_until(b'\n', &mut line) {
                         Ok(0) | Err(_) => break,
                         Ok(_) => {
-                            let mut s = String::from_utf8_lossy(&line).trim_end().to_string();
-                            if s.len() > TAIL_LINE_CHARS {
-                                let mut cut = TAIL_LINE_CHARS;
-                                while !s.is_char_boundary(cut) {
-                                    cut -= 1;
-                                }
-                                s.truncate(cut);
-                                s.push('…');
-                            }
+                            let s = String::from_utf8_lossy(&line).trim_end().to_string();
+                            let failure = parse_failed_line(&s)
+                                .map(|(slot, why)| (slot, clip(why.to_string(), FAILURE_CHARS)));
                             let mut t = tail.lock().expect("tail lock");
                             if t.lines.len() == TAIL_LINES {
                                 t.lines.pop_front();
                             }
-                            t.lines.push_back(s);
+                            t.lines.push_back(clip(s, TAIL_LINE_CHARS));
+                            if let Some(f) = failure {
+                                if t.failures.len() == FAILURES_KEPT {
+                                    t.failures.pop_front();
+                                }
+                                t.failures.push_back(f);
+                            }
                         }
                     }
                 }
@@ -266,6 +285,25 @@ impl Link {
                 }
             }
             std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// The reason of the oldest failed-episode line for worker slot `slot` not yet taken,
+    /// waiting up to `wait` for it (the worker writes it to stderr before its reply to stdout,
+    /// but the two streams are read by different threads); `None` if none comes.
+    pub fn take_failure(&self, slot: u32, wait: Duration) -> Option<String> {
+        let until = Instant::now() + wait;
+        loop {
+            {
+                let mut t = self.tail.lock().expect("tail lock");
+                if let Some(k) = t.failures.iter().position(|f| f.0 == slot) {
+                    return t.failures.remove(k).map(|f| f.1);
+                }
+                if t.done || Instant::now() >= until {
+                    return None;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(2));
         }
     }
 

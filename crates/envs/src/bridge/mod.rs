@@ -16,8 +16,11 @@
 //! completed `healthy_steps` step requests since its last restart; a worker that needs more
 //! than `max_restarts` restarts without that (it dies at start-up, or every few steps) fails
 //! the env with [`EnvError::WorkerGaveUp`], naming the worker, its slots and tasks and the last
-//! error. Bad actions are refused before they are sent; bad observations are errors naming the
-//! env and slot.
+//! error. A step the worker reports failed ([`protocol::FLAG_FAILED`]: its simulator failed
+//! under the episode, e.g. MuJoCo's solver diverged and MuJoCo reset its own data) ends that
+//! episode as `truncated + failed` too, with one stderr line naming the env, slot, task, episode
+//! and the worker's reason, kept in [`BridgeEnv::failures`]; the worker goes on. Bad actions
+//! are refused before they are sent; bad observations are errors naming the env and slot.
 
 pub mod libero;
 pub mod link;
@@ -37,7 +40,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::{episode_seed, CameraSpec, EnvError, EpisodeId, Suite, SuiteSpec, VecEnv};
-pub use env::{BridgeEnv, Incident};
+pub use env::{BridgeEnv, Failure, Incident};
 pub use link::{Control, Launched, Launcher, ProcessLauncher};
 use protocol::NO_VARIATION;
 

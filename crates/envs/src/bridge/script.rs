@@ -129,8 +129,15 @@ mod tests {
         for tags in [
             "HELLO, RESET, STEP, EXPERT, CLOSE = 1, 2, 3, 4, 5",
             "SPEC, OBS, STEPPED, ACTIONS, BYE, ERROR = 101, 102, 103, 104, 105, 255",
+            "FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED, FLAG_FAILED = 1, 2, 4, 8",
         ] {
             assert!(WIRE.contains(tags), "worker lacks `{tags}`");
         }
+        // The failed-episode stderr line is the one the bridge parses.
+        let line = format!(
+            "FAILED_LINE = \"{}{{slot}} failed: {{reason}}\"",
+            super::super::protocol::FAILED_LINE_PREFIX
+        );
+        assert!(WIRE.lines().any(|l| l == line), "worker lacks `{line}`");
     }
 }

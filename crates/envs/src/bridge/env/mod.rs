@@ -4,7 +4,8 @@
 //! This file holds the env's state and its small accessors; `start.rs` spreads the slots and
 //! starts the workers, `exchange.rs` sends one round of requests and sorts the answers,
 //! `step.rs` is the [`VecEnv`](crate::VecEnv) face (reset, step, expert and the episode rule),
-//! and `recover.rs` restarts a worker that died or hung and records the [`Incident`].
+//! `recover.rs` restarts a worker that died or hung and records the [`Incident`], and
+//! `failed.rs` records an episode the worker reported failed ([`Failure`]).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -15,10 +16,12 @@ use super::{BridgeConfig, SuiteDef};
 use crate::{EnvError, EpisodeId, StepCheck};
 
 mod exchange;
+mod failed;
 mod recover;
 mod start;
 mod step;
 
+pub use failed::Failure;
 pub use recover::Incident;
 
 struct Worker {
@@ -55,6 +58,7 @@ pub struct BridgeEnv {
     workers: Vec<Worker>,
     slots: Vec<Slot>,
     incidents: Vec<Incident>,
+    failures: Vec<Failure>,
     check: StepCheck,
 }
 
@@ -72,6 +76,11 @@ impl BridgeEnv {
     /// Every worker death or hang so far, oldest first.
     pub fn incidents(&self) -> &[Incident] {
         &self.incidents
+    }
+
+    /// Every episode a worker reported failed (its simulator failed under it), oldest first.
+    pub fn failures(&self) -> &[Failure] {
+        &self.failures
     }
 
     /// OS process id of each worker (`None` for a worker that is not a process or not running).

@@ -32,6 +32,7 @@ impl BridgeEnv {
             workers,
             slots,
             incidents: Vec::new(),
+            failures: Vec::new(),
         };
         if n > 0 {
             env.start_workers()?;

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use super::exchange::Fault;
-use super::BridgeEnv;
+use super::{BridgeEnv, Slot};
 use crate::bridge::link::LinkError;
 use crate::bridge::protocol::{self, Reply, Request, Stepped, NO_VARIATION};
 use crate::bridge::{variation_of, RewardMode};
@@ -138,6 +138,9 @@ impl VecEnv for BridgeEnv {
         for (j, row) in sorted.rows {
             let slot = slots[j];
             out[j] = self.finish(slot, row.reward, row.flags);
+            if out[j].failed {
+                self.record_failure(slot);
+            }
             self.slots[slot].obs = row.obs;
             self.slots[slot].frames = row.frames;
         }
@@ -315,23 +318,47 @@ impl BridgeEnv {
 
     /// The rule of the suite over one step's raw result.
     fn finish(&mut self, slot: usize, env_reward: f32, flags: u8) -> StepOut {
-        let hold = self.def.spec.success_hold as u32;
-        let horizon = self.def.spec.horizon as u32;
-        let mode = self.def.reward;
-        let s = &mut self.slots[slot];
+        let rule = Rule {
+            hold: self.def.spec.success_hold as u32,
+            horizon: self.def.spec.horizon as u32,
+            mode: self.def.reward,
+        };
+        rule.apply(&mut self.slots[slot], env_reward, flags)
+    }
+}
+
+/// A suite's episode rule: success once the predicate held `hold` consecutive steps, else
+/// truncation at `horizon` or at the env's own end; a step the worker reports failed ends the
+/// episode as failed.
+#[derive(Debug, Clone, Copy)]
+struct Rule {
+    hold: u32,
+    horizon: u32,
+    mode: RewardMode,
+}
+
+impl Rule {
+    fn apply(self, s: &mut Slot, env_reward: f32, flags: u8) -> StepOut {
         s.steps += 1;
+        if flags & protocol::FLAG_FAILED != 0 {
+            // The worker's simulator failed under the episode (e.g. MuJoCo reset its data): what
+            // the other bits say describes a simulator that is no longer the episode's.
+            s.streak = 0;
+            s.done = true;
+            return FAILED;
+        }
         s.streak = if flags & protocol::FLAG_SUCCESS != 0 {
             s.streak + 1
         } else {
             0
         };
-        let terminated = s.streak >= hold;
+        let terminated = s.streak >= self.hold;
         let env_terminal = !terminated && flags & protocol::FLAG_TERMINATED != 0;
         let truncated = !terminated
-            && (env_terminal || flags & protocol::FLAG_TRUNCATED != 0 || s.steps >= horizon);
+            && (env_terminal || flags & protocol::FLAG_TRUNCATED != 0 || s.steps >= self.horizon);
         s.done = terminated || truncated;
         StepOut {
-            reward: match mode {
+            reward: match self.mode {
                 RewardMode::Sparse => f64::from(u8::from(terminated)),
                 // The protocol carries rewards as f32.
                 RewardMode::Env => f64::from(env_reward),
@@ -359,4 +386,83 @@ fn step_requests(per_worker: &mut BTreeMap<usize, StepBatch>, ad: usize) -> Vec<
             )
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bridge::protocol::{FLAG_FAILED, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED};
+
+    fn slot() -> Slot {
+        Slot {
+            task: 0,
+            worker: 0,
+            local: 0,
+            obs: Vec::new(),
+            frames: Default::default(),
+            episode: None,
+            steps: 0,
+            streak: 0,
+            done: false,
+            lost: false,
+        }
+    }
+
+    const RULE: Rule = Rule {
+        hold: 3,
+        horizon: 10,
+        mode: RewardMode::Env,
+    };
+
+    #[test]
+    fn a_failed_step_ends_the_episode_truncated_and_failed_whatever_else_it_says() {
+        for other in [
+            0,
+            FLAG_SUCCESS,
+            FLAG_TERMINATED,
+            FLAG_TRUNCATED,
+            FLAG_SUCCESS | FLAG_TERMINATED | FLAG_TRUNCATED,
+        ] {
+            for mode in [RewardMode::Sparse, RewardMode::Env] {
+                let rule = Rule { mode, ..RULE };
+                let mut s = slot();
+                // Two successful steps: one more would complete the hold of 3.
+                for _ in 0..2 {
+                    assert!(!rule.apply(&mut s, 1.0, FLAG_SUCCESS).done());
+                }
+                let out = rule.apply(&mut s, 7.5, FLAG_FAILED | other);
+                assert_eq!(
+                    out,
+                    StepOut {
+                        reward: 0.0,
+                        terminated: false,
+                        truncated: true,
+                        failed: true,
+                        env_terminal: false,
+                    },
+                    "flags {:#b}",
+                    FLAG_FAILED | other
+                );
+                assert!(!out.success());
+                assert!(s.done && s.streak == 0 && s.steps == 3);
+            }
+        }
+    }
+
+    #[test]
+    fn without_the_failed_bit_the_rule_is_hold_then_horizon() {
+        let mut s = slot();
+        let outs: Vec<StepOut> = (0..3)
+            .map(|_| RULE.apply(&mut s, 0.5, FLAG_SUCCESS))
+            .collect();
+        assert!(outs[..2].iter().all(|o| !o.done()));
+        assert!(outs[2].terminated && outs[2].success() && !outs[2].failed);
+        assert_eq!(outs[2].reward, 0.5);
+        let mut s = slot();
+        let outs: Vec<StepOut> = (0..10).map(|_| RULE.apply(&mut s, 0.0, 0)).collect();
+        assert!(outs[..9].iter().all(|o| !o.done()));
+        assert!(outs[9].truncated && !outs[9].failed && !outs[9].env_terminal);
+        let out = RULE.apply(&mut slot(), 0.0, FLAG_TERMINATED);
+        assert!(out.truncated && out.env_terminal && !out.failed);
+    }
 }

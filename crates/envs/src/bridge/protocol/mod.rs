@@ -13,6 +13,13 @@
 //! | `CLOSE` 5 | — | `BYE` 105 | — |
 //!
 //! Any request may instead get `ERROR` 255 (u32 len + UTF-8 text: the worker's exception).
+//!
+//! A `STEPPED` row's `flags` are bits: [`FLAG_SUCCESS`] 1 (the env's success predicate holds),
+//! [`FLAG_TERMINATED`] 2 and [`FLAG_TRUNCATED`] 4 (the env's own), [`FLAG_FAILED`] 8 (the
+//! episode cannot go on, e.g. MuJoCo reset a diverged simulator: the bridge ends it as
+//! truncated and failed, never a success, whatever the other bits say). Before such a reply
+//! the worker writes one line to its stderr, [`FAILED_LINE_PREFIX`]`<slot> failed: <reason>`,
+//! from which the bridge takes the reason for its own message (see [`parse_failed_line`]).
 //! Slots are the worker's own (0-based, in the order of `Hello::slots`); all of a worker's
 //! slots in one step travel in one `STEP` frame. Lengths are explicit so that a wrong shape on
 //! either side is an error naming the slot, never a misread stream.
@@ -110,6 +117,20 @@ pub const FLAG_SUCCESS: u8 = 1;
 pub const FLAG_TERMINATED: u8 = 2;
 /// `STEPPED` flag: the env's own `truncated`.
 pub const FLAG_TRUNCATED: u8 = 4;
+/// `STEPPED` flag: the episode cannot go on (the worker's simulator failed under it, e.g.
+/// MuJoCo's solver diverged and MuJoCo reset its data); it ends as failed, never a success.
+pub const FLAG_FAILED: u8 = 8;
+
+/// How the stderr line a worker writes before a `FLAG_FAILED` reply starts; then the worker's
+/// slot, ` failed: ` and the reason (`flowgate_wire.FAILED_LINE`).
+pub const FAILED_LINE_PREFIX: &str = "flowgate worker: slot ";
+
+/// The worker slot and reason of a [`FAILED_LINE_PREFIX`] stderr line; `None` for any other.
+pub fn parse_failed_line(line: &str) -> Option<(u32, &str)> {
+    let rest = line.strip_prefix(FAILED_LINE_PREFIX)?;
+    let (slot, reason) = rest.split_once(" failed: ")?;
+    Some((slot.parse().ok()?, reason.trim_end()))
+}
 
 /// What a worker hosts: sent once in `HELLO`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -68,13 +68,22 @@ fn every_reply_round_trips() {
                 frames: FrameBytes::default(),
             },
         ]),
-        Reply::Stepped(vec![Stepped {
-            slot: 4,
-            reward: -0.5,
-            flags: FLAG_SUCCESS | FLAG_TRUNCATED,
-            obs: vec![3.0; 5],
-            frames: (0..=255).collect::<Vec<u8>>().into(),
-        }]),
+        Reply::Stepped(vec![
+            Stepped {
+                slot: 4,
+                reward: -0.5,
+                flags: FLAG_SUCCESS | FLAG_TRUNCATED,
+                obs: vec![3.0; 5],
+                frames: (0..=255).collect::<Vec<u8>>().into(),
+            },
+            Stepped {
+                slot: 1,
+                reward: 0.0,
+                flags: FLAG_FAILED,
+                obs: vec![0.0],
+                frames: FrameBytes::default(),
+            },
+        ]),
         Reply::Actions(vec![(2, vec![0.1, 0.2, 0.3, 0.4])]),
         Reply::Bye,
         Reply::Error("Traceback: ValueError".into()),
@@ -171,4 +180,27 @@ fn truncated_and_oversized_payloads_are_named_errors() {
         .unwrap_err()
         .reason
         .contains("protocol version 1, this side speaks 2"));
+}
+
+#[test]
+fn the_flags_are_distinct_bits_and_a_failed_line_names_its_slot_and_reason() {
+    let flags = [FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED, FLAG_FAILED];
+    assert_eq!(flags, [1, 2, 4, 8]);
+    assert_eq!(flags.iter().fold(0, |a, f| a | f), 15);
+    assert_eq!(
+        parse_failed_line("flowgate worker: slot 3 failed: MuJoCo raised mjWARN_BADQACC \n"),
+        Some((3, "MuJoCo raised mjWARN_BADQACC"))
+    );
+    // A reason may itself say "failed: ".
+    assert_eq!(
+        parse_failed_line("flowgate worker: slot 0 failed: reset failed: why"),
+        Some((0, "reset failed: why"))
+    );
+    for other in [
+        "WARNING: Nan, Inf or huge value in QACC at DOF 9.",
+        "flowgate worker: slot x failed: y",
+        "flowgate worker: slot 2 is fine",
+    ] {
+        assert_eq!(parse_failed_line(other), None, "{other}");
+    }
 }
