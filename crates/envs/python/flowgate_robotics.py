@@ -1,10 +1,12 @@
 """Slots of the robotics kinds: gymnasium-robotics' Franka Kitchen as D4RL's kitchen (kind
 "kitchen") and robosuite's tasks with robomimic's settings (kind "robosuite"). Their scripted
-experts are in flowgate_robotics_experts.py. Imported by flowgate_worker.py.
+experts are in flowgate_robotics_experts.py. Imported by flowgate_worker.py. Both are watched
+for MuJoCo's bad-value warnings (flowgate_wire.SolverWatch; the kitchen through GymSlot): a
+step after which MuJoCo reset its own data reports FLAG_FAILED.
 """
 
 from flowgate_slots import Box, GymSlot
-from flowgate_wire import FLAG_SUCCESS, NO_VARIATION, WorkerError, np_mod
+from flowgate_wire import FLAG_FAILED, FLAG_SUCCESS, NO_VARIATION, SolverWatch, WorkerError, np_mod
 
 
 # D4RL's kitchen observation layout (adept_envs, `goal_concat`): robot qpos (9), object qpos
@@ -148,6 +150,7 @@ class RobosuiteSlot:
         self.obs_dim = int(self.flat(self.fresh(self.env.reset())).size)
         self.max_episode_steps = None
         self.obs = None
+        self.watch = SolverWatch(lambda: self.env.sim.data)
         import flowgate_robotics_experts as experts
 
         self.expert_policy = experts.robosuite_expert(env_name, self)
@@ -174,15 +177,25 @@ class RobosuiteSlot:
         np = np_mod()
         # Placement samplers hold this very generator: reseed it in place.
         self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+        self.watch.reset_begins(f"{self.name} seed {seed}")
         obs = self.fresh(self.env.reset())
         self.obs = obs
+        self.watch.reset_ends()
         if self.expert_policy is not None:
             self.expert_policy.reset()
         return self.flat(obs)
 
+    @property
+    def failure(self):
+        return self.watch.failure
+
     def step(self, a):
+        if self.watch.failure is not None:
+            return 0.0, FLAG_FAILED, self.flat(self.obs)  # it failed in the reset
         obs, reward, _done, _info = self.env.step(self.act.to_env(a))
         self.obs = obs
+        if self.watch.stepped():
+            return 0.0, FLAG_FAILED, self.flat(obs)
         flags = FLAG_SUCCESS if self.env._check_success() else 0
         return float(reward), flags, self.flat(obs)
 

@@ -6,15 +6,22 @@ A slot class has `reset(seed, variation) -> obs`, `step(a) -> (reward, flags, ob
 `expert() -> action`, `close()`, `act.dim`, `has_expert`, `max_episode_steps`, and for camera
 frames `cameras` with `frames()` (see flowgate_worker.py). Imported by flowgate_worker.py; the
 robotics slots (flowgate_robotics.py) build on GymSlot and Box.
+
+A MuJoCo env (one whose unwrapped env has an MjData `data`; Meta-World's always) is watched for
+the bad-value warnings after which MuJoCo resets its own data (flowgate_wire.SolverWatch): the
+step that sets one off reports FLAG_FAILED, with `failure` saying why.
 """
 
 from flowgate_wire import (
+    FLAG_FAILED,
     FLAG_SUCCESS,
     FLAG_TERMINATED,
     FLAG_TRUNCATED,
     NO_VARIATION,
+    SolverWatch,
     WorkerError,
     np_mod,
+    solver_watch,
 )
 
 
@@ -130,8 +137,14 @@ class GymSlot:
         self.max_episode_steps = getattr(spec, "max_episode_steps", None)
         self.cameras = self.flat.cameras
         self.obs = None
+        raw = self.env.unwrapped
+        self.watch = solver_watch(lambda: raw.data)
 
     has_expert = False
+
+    @property
+    def failure(self):
+        return self.watch.failure if self.watch is not None else None
 
     def frames(self):
         return [self.obs[k] for k in self.flat.image_keys]
@@ -139,13 +152,21 @@ class GymSlot:
     def reset(self, seed, variation):
         if variation != NO_VARIATION:
             raise WorkerError(f"{self.name}: gymnasium envs have no goal variations")
+        if self.watch is not None:
+            self.watch.reset_begins(f"{self.name} seed {seed}")
         obs, _ = self.env.reset(seed=seed)
         self.obs = obs
+        if self.watch is not None:
+            self.watch.reset_ends()
         return self.flat(obs)
 
     def step(self, a):
+        if self.failure is not None:
+            return 0.0, FLAG_FAILED, self.flat(self.obs)  # it failed in the reset
         obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a))
         self.obs = obs
+        if self.watch is not None and self.watch.stepped():
+            return 0.0, FLAG_FAILED, self.flat(obs)
         flags = 0
         if self.succeeded(info):
             flags |= FLAG_SUCCESS
@@ -209,8 +230,13 @@ class MetaWorldSlot:
         self.max_episode_steps = None
         self.cameras = []
         self.obs = None
+        self.watch = SolverWatch(lambda: self.env.data)
 
     has_expert = True
+
+    @property
+    def failure(self):
+        return self.watch.failure
 
     def frames(self):
         return []
@@ -227,14 +253,21 @@ class MetaWorldSlot:
 
     def reset(self, seed, variation):
         self.mujoco.mj_resetData(self.env.model, self.env.data)
+        varied = "" if variation == NO_VARIATION else f" variation {variation}"
+        self.watch.reset_begins(f"{self.name} seed {seed}{varied}")
         self.env.seed(self.variation_rng_seed(seed, variation))
         obs, _ = self.env.reset()
         self.obs = obs
+        self.watch.reset_ends()
         return obs
 
     def step(self, a):
+        if self.watch.failure is not None:
+            return 0.0, FLAG_FAILED, self.obs  # it failed in the reset
         obs, reward, terminated, truncated, info = self.env.step(self.act.to_env(a).astype(np_mod().float32))
         self.obs = obs
+        if self.watch.stepped():
+            return 0.0, FLAG_FAILED, obs
         flags = FLAG_SUCCESS if float(info.get("success", 0.0)) > 0.0 else 0
         if terminated:
             flags |= FLAG_TERMINATED

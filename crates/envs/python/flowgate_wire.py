@@ -74,7 +74,7 @@ def f32s(values):
 class SolverWatch:
     """MuJoCo's bad-value warnings on one slot's simulator. On a NaN, Inf or huge qpos, qvel or
     qacc MuJoCo warns (mjWARN_BADQPOS / BADQVEL / BADQACC), resets its own data (mj_resetData:
-    the model's default pose) and steps on; on bad controls (mjWARN_BADCTRL) it zeroes them.
+    the model's default pose) and steps on; on bad controls (mjWARN_BADCTRL) it ignores them.
     Either way the episode did not happen as asked and must not be scored: the slot's step
     reports FLAG_FAILED and `failure` says why.
 
@@ -126,7 +126,7 @@ class SolverWatch:
         fired = [(n, int(w.lastinfo[i])) for n, i in zip(self.names, self.index) if w.number[i] > 0]
         what = ", ".join(f"{n} (NaN, Inf or huge value in {self.WATCHED[n]} {at})" for n, at in fired)
         done = (
-            "zeroed the controls"
+            "ignored the controls"
             if all(n == "mjWARN_BADCTRL" for n, _ in fired)
             else "reset its own data (mj_resetData) to the model's default pose"
         )
