@@ -115,7 +115,8 @@ pub struct StepOut {
     /// success. Set together with `truncated`.
     pub failed: bool,
     /// The env itself ended the episode in a terminal state that is not a success (a
-    /// gymnasium env's own `terminated`, e.g. a fallen Hopper). Set together with `truncated`;
+    /// gymnasium env's own `terminated`, e.g. a fallen Hopper, or a bridge worker's simulator
+    /// that failed under the episode, deterministically). Set together with `truncated`;
     /// unlike a time limit the final state is terminal, so a trainer must not bootstrap a
     /// value from it.
     pub env_terminal: bool,

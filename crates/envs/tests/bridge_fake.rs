@@ -539,7 +539,7 @@ fn a_worker_dying_after_healthy_steps_is_restarted_for_as_long_as_the_run_lasts(
 }
 
 #[test]
-fn a_step_the_worker_reports_failed_ends_that_episode_as_failed_with_its_reason() {
+fn a_step_the_worker_reports_failed_ends_that_episode_unsuccessfully_with_its_reason() {
     let fake = Arc::new(Fake::default());
     *fake.modes.lock().unwrap() = vec![Mode::FailOnStep(1)];
     let s = suite(&fake, RewardMode::Env, 1, 100, 1);
@@ -549,7 +549,8 @@ fn a_step_the_worker_reports_failed_ends_that_episode_as_failed_with_its_reason(
     let mut out = [StepOut::default(); 2];
     env.step(&[0, 1], &[0.1, 0.1], &mut out).unwrap();
     assert!(!out[0].done() && !out[1].done());
-    // Slot 0's success bit comes with the failed one: a failure, never a success.
+    // Slot 0's success bit comes with the failed one: a terminal non-success, never a success,
+    // and not a fault of the run (`failed` is for dead workers).
     env.step(&[0, 1], &[2.0, 0.1], &mut out).unwrap();
     assert_eq!(
         out[0],
@@ -557,8 +558,8 @@ fn a_step_the_worker_reports_failed_ends_that_episode_as_failed_with_its_reason(
             reward: 0.0,
             terminated: false,
             truncated: true,
-            failed: true,
-            env_terminal: false,
+            failed: false,
+            env_terminal: true,
         }
     );
     assert!(!out[1].done() && !out[1].failed, "the other slot goes on");

@@ -3,7 +3,7 @@
 //! 50) with one 64×64 camera, scripted experts satisfying the goal so the success predicate
 //! fires and holds (one episode each of the basket, book-caddy and mug-microwave experts), a
 //! worker killed mid-episode recovered as for any bridge suite, and the book-caddy state whose
-//! solver divergence MuJoCo papers over ending as failed. Kept to a few envs (each takes seconds
+//! solver divergence MuJoCo papers over ending as a terminal non-success. Kept to a few envs (each takes seconds
 //! to build) so the file runs in about a minute and a half.
 
 mod common;
@@ -194,7 +194,7 @@ fn a_worker_killed_mid_episode_is_restarted_and_its_episode_fails() {
 }
 
 #[test]
-fn a_solver_divergence_ends_the_episode_as_failed_not_silently_reset() {
+fn a_solver_divergence_ends_the_episode_unsuccessfully_not_silently_reset() {
     let s = suite(vec![BOOK_CADDY], &[], 1);
     let mut env = s.make_env(&[0]).unwrap();
     let zero = [0.0f32; 7];
@@ -206,7 +206,9 @@ fn a_solver_divergence_ends_the_episode_as_failed_not_silently_reset() {
         assert!(!out.done() && !out.failed, "{out:?}");
     }
     // Initial state 18 (episode 18): MuJoCo's solver diverges on the first step after settling
-    // (mjWARN_BADQACC, whatever the action) and MuJoCo resets its own data; that step fails.
+    // (mjWARN_BADQACC, whatever the action) and MuJoCo resets its own data; that step ends the
+    // episode as a terminal non-success — not `failed`, which would make every scan holding
+    // this deterministic episode incomplete.
     env.reset(0, ep(18)).unwrap();
     let (steps, out) = (1..=5)
         .map(|k| (k, step(&mut env, &[0], &zero)[0]))
@@ -214,7 +216,12 @@ fn a_solver_divergence_ends_the_episode_as_failed_not_silently_reset() {
         .expect("the episode ends within 5 steps");
     assert_eq!(steps, 1, "{out:?}");
     assert!(
-        out.failed && out.truncated && !out.terminated && !out.success() && out.reward == 0.0,
+        out.env_terminal
+            && out.truncated
+            && !out.failed
+            && !out.terminated
+            && !out.success()
+            && out.reward == 0.0,
         "{out:?}"
     );
     let f = env.failures();
@@ -233,5 +240,6 @@ fn a_solver_divergence_ends_the_episode_as_failed_not_silently_reset() {
     // The same worker serves the next episode as before.
     env.reset(0, ep(0)).unwrap();
     assert_eq!(obs(&env, 0), start);
-    assert!(!step(&mut env, &[0], &zero)[0].failed);
+    let out = step(&mut env, &[0], &zero)[0];
+    assert!(!out.done() && !out.failed, "{out:?}");
 }

@@ -1,7 +1,8 @@
 //! An episode the worker reported failed ([`FLAG_FAILED`](crate::bridge::protocol::FLAG_FAILED):
 //! its simulator failed under it, e.g. MuJoCo's solver diverged and MuJoCo reset its own data):
-//! the step already ended it as failed; here it is told on stderr and recorded, with the reason
-//! the worker wrote to its stderr before the reply.
+//! the step already ended it as a terminal non-success (deterministic, so an outcome and not a
+//! fault of the run: scans holding it stay complete); here it is told on stderr and recorded,
+//! with the reason the worker wrote to its stderr before the reply.
 
 use std::time::Duration;
 
@@ -33,8 +34,9 @@ impl BridgeEnv {
             .as_ref()
             .and_then(|l| l.take_failure(local, REASON_WAIT));
         eprintln!(
-            "flowgate bridge: {} slot {slot}: episode (task {}, index {}, seed {}) ends as \
-             failed (truncated, never a success), its worker reports: {}",
+            "flowgate bridge: {} slot {slot}: episode (task {}, index {}, seed {}) ends \
+             unsuccessfully in a terminal state (its simulator failed; the same episode fails \
+             alike on every run), its worker reports: {}",
             self.env_name(slot),
             episode.task,
             episode.index,

@@ -22,6 +22,19 @@ const FAILED: StepOut = StepOut {
     env_terminal: false,
 };
 
+/// A step whose simulator failed under the episode (`FLAG_FAILED`: e.g. MuJoCo's solver
+/// diverged and MuJoCo reset its data). Unlike a dead worker ([`FAILED`]) this is deterministic
+/// — the same initial state and actions fail at the same step on every run — so it is the
+/// episode's outcome, a non-success, and a scan holding it stays complete; its final state is
+/// not the episode's, so it is terminal (nothing is bootstrapped from it), as a fall is.
+const SIM_FAILED: StepOut = StepOut {
+    reward: 0.0,
+    terminated: false,
+    truncated: true,
+    failed: false,
+    env_terminal: true,
+};
+
 /// A step call's replies, sorted: the rows by position in the call, and the workers whose
 /// link died or hung.
 struct StepReplies {
@@ -138,7 +151,7 @@ impl VecEnv for BridgeEnv {
         for (j, row) in sorted.rows {
             let slot = slots[j];
             out[j] = self.finish(slot, row.reward, row.flags);
-            if out[j].failed {
+            if row.flags & protocol::FLAG_FAILED != 0 {
                 self.record_failure(slot);
             }
             self.slots[slot].obs = row.obs;
@@ -328,8 +341,8 @@ impl BridgeEnv {
 }
 
 /// A suite's episode rule: success once the predicate held `hold` consecutive steps, else
-/// truncation at `horizon` or at the env's own end; a step the worker reports failed ends the
-/// episode as failed.
+/// truncation at `horizon` or at the env's own end; a step the worker reports failed (its
+/// simulator failed under the episode) ends it as [`SIM_FAILED`].
 #[derive(Debug, Clone, Copy)]
 struct Rule {
     hold: u32,
@@ -345,7 +358,7 @@ impl Rule {
             // the other bits say describes a simulator that is no longer the episode's.
             s.streak = 0;
             s.done = true;
-            return FAILED;
+            return SIM_FAILED;
         }
         s.streak = if flags & protocol::FLAG_SUCCESS != 0 {
             s.streak + 1
@@ -415,7 +428,7 @@ mod tests {
     };
 
     #[test]
-    fn a_failed_step_ends_the_episode_truncated_and_failed_whatever_else_it_says() {
+    fn a_failed_simulator_ends_the_episode_as_a_terminal_non_success_whatever_else_it_says() {
         for other in [
             0,
             FLAG_SUCCESS,
@@ -437,8 +450,8 @@ mod tests {
                         reward: 0.0,
                         terminated: false,
                         truncated: true,
-                        failed: true,
-                        env_terminal: false,
+                        failed: false,
+                        env_terminal: true,
                     },
                     "flags {:#b}",
                     FLAG_FAILED | other

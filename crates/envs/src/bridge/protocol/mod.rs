@@ -17,7 +17,7 @@
 //! A `STEPPED` row's `flags` are bits: [`FLAG_SUCCESS`] 1 (the env's success predicate holds),
 //! [`FLAG_TERMINATED`] 2 and [`FLAG_TRUNCATED`] 4 (the env's own), [`FLAG_FAILED`] 8 (the
 //! episode cannot go on, e.g. MuJoCo reset a diverged simulator: the bridge ends it as
-//! truncated and failed, never a success, whatever the other bits say). Before such a reply
+//! truncated in a terminal state, never a success, whatever the other bits say). Before such a reply
 //! the worker writes one line to its stderr, [`FAILED_LINE_PREFIX`]`<slot> failed: <reason>`,
 //! from which the bridge takes the reason for its own message (see [`parse_failed_line`]).
 //! Slots are the worker's own (0-based, in the order of `Hello::slots`); all of a worker's
@@ -118,7 +118,7 @@ pub const FLAG_TERMINATED: u8 = 2;
 /// `STEPPED` flag: the env's own `truncated`.
 pub const FLAG_TRUNCATED: u8 = 4;
 /// `STEPPED` flag: the episode cannot go on (the worker's simulator failed under it, e.g.
-/// MuJoCo's solver diverged and MuJoCo reset its data); it ends as failed, never a success.
+/// MuJoCo's solver diverged and MuJoCo reset its data); it ends as a terminal non-success.
 pub const FLAG_FAILED: u8 = 8;
 
 /// How the stderr line a worker writes before a `FLAG_FAILED` reply starts; then the worker's
