@@ -165,6 +165,9 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
     ] {
         let arm_set = format!("arm.kind={arm}");
         let warm = format!("arm.learned_warmup={}", u8::from(arm != "R"));
+        // As in the re-run's presets: after the warm-up F's and K's σ is the Euler step's std.
+        let transition = if arm == "R" { "flow-sde" } else { "euler" };
+        let transition = format!("arm.transition={transition}");
         let seed_set = format!("seed={seed}");
         let out = format!("runs/{name}");
         ok(&flowgate(
@@ -183,6 +186,8 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
                     &seed_set,
                     "--set",
                     &warm,
+                    "--set",
+                    &transition,
                     "--set",
                     "run.iterations=2",
                     "--set",
@@ -221,6 +226,12 @@ fn teacher_dataset_pretrain_train_and_screen_on_hopper() {
         (c0 - 0.25).abs() > 1e-3,
         "the constant is measured, not arm.fixed_sigma"
     );
+    // The update replays the Euler chains under the same transition: the first ratio is 1.
+    for l in &lines {
+        assert_eq!(l["ratio_first"].as_f64(), Some(1.0), "{log}");
+    }
+    let cfg = std::fs::read_to_string(dir.join("runs/F_s1/config.json")).unwrap();
+    assert!(cfg.contains(r#""transition": "euler""#), "{cfg}");
 
     // The return instruments on our own run directories.
     let c = ok(&flowgate(dir, &["collapse", "--by", "return", "runs"]));

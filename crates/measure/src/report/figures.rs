@@ -308,12 +308,8 @@ pub(super) fn allocation_section(
     let mut runs: Vec<_> = a.runs.iter().collect();
     runs.sort_by_key(|r| run_key(&opts.arm_order, &r.arm, r.seed, &r.run));
     allocation_tables(&mut s, &runs);
-    sigma_figure(ds, &runs, opts, &out.join("sigma.png"))?;
-    s.figure(
-        "sigma.png",
-        "Left: the logged mean applied σ of every outer iteration, per run. Right: each task's \
-         mean σ against its tare, per run (points joined in tare order).",
-    );
+    let caption = sigma_figure(ds, &runs, opts, &out.join("sigma.png"))?;
+    s.figure("sigma.png", caption);
     if !a.without_log.is_empty() {
         s.list(
             a.without_log
@@ -399,7 +395,16 @@ fn sigma_figure(
     runs: &[&RunAllocation],
     opts: &ReportOptions,
     file: &Path,
-) -> Result<()> {
+) -> Result<&'static str> {
+    let groups = task_groups(runs);
+    if groups.len() > 1 {
+        family_sigma_figure(ds, &groups, opts, file)?;
+        return Ok(
+            "The logged mean applied σ of every outer iteration, per run, one panel per \
+                   family (the runs scanned on the same tasks); the per-task σ against the tare \
+                   is in the tables above.",
+        );
+    }
     let arms = arms_in_order(runs.iter().map(|r| r.arm.as_str()), &opts.arm_order);
     let color = arm_colors(&arms);
     let mut over_time = Panel {
@@ -423,13 +428,9 @@ fn sigma_figure(
         *k += 1;
         let label = format!("{} s{}", r.arm, r.seed);
         if let Some(p) = ds.run(&r.run).and_then(|x| x.log_path()) {
-            // One point per logged iteration: the line style tells seeds apart, markers would
-            // only crowd it.
-            over_time.series.push(Series {
-                color: Some(color(&r.arm)),
-                markers: false,
-                ..Series::line(label.clone(), sigma_series(&p)?).seed_styled(seed)
-            });
+            over_time
+                .series
+                .push(sigma_line(color(&r.arm), label.clone(), &p, seed)?);
         }
         let mut pts: Vec<(f64, f64)> = r
             .per_task
@@ -449,5 +450,159 @@ fn sigma_figure(
         panels: vec![over_time, by_tare],
     }
     .save_png(file)?;
+    Ok(
+        "Left: the logged mean applied σ of every outer iteration, per run. Right: each task's \
+        mean σ against its tare, per run (points joined in tare order).",
+    )
+}
+
+/// One run's logged σ per iteration. One point per logged iteration: the line style tells
+/// seeds apart, markers would only crowd it.
+fn sigma_line(color: Rgb, label: String, log: &Path, seed: usize) -> Result<Series> {
+    Ok(Series {
+        color: Some(color),
+        markers: false,
+        ..Series::line(label, sigma_series(log)?).seed_styled(seed)
+    })
+}
+
+/// The runs grouped by the tasks they were scanned on, in first-seen order: one group in a
+/// multi-task campaign, one per family in a family campaign (each family's runs share its
+/// task). A group's name is its task, or the number of its tasks.
+fn task_groups<'a>(runs: &[&'a RunAllocation]) -> Vec<(String, Vec<&'a RunAllocation>)> {
+    let mut groups: Vec<(Vec<&str>, Vec<&'a RunAllocation>)> = Vec::new();
+    for &r in runs {
+        let tasks: Vec<&str> = r.per_task.iter().map(|t| t.name.as_str()).collect();
+        match groups.iter_mut().find(|(t, _)| *t == tasks) {
+            Some((_, g)) => g.push(r),
+            None => groups.push((tasks, vec![r])),
+        }
+    }
+    groups
+        .into_iter()
+        .map(|(tasks, g)| {
+            let name = match tasks.as_slice() {
+                [one] => one.to_string(),
+                many => format!("{} tasks", many.len()),
+            };
+            (name, g)
+        })
+        .collect()
+}
+
+/// One σ-over-time panel per family, each seed of an arm in its own line style.
+fn family_sigma_figure(
+    ds: &Dataset,
+    groups: &[(String, Vec<&RunAllocation>)],
+    opts: &ReportOptions,
+    file: &Path,
+) -> Result<()> {
+    let all = groups
+        .iter()
+        .flat_map(|(_, g)| g.iter().map(|r| r.arm.as_str()));
+    let arms = arms_in_order(all, &opts.arm_order);
+    let color = arm_colors(&arms);
+    let mut panels = Vec::new();
+    for (name, runs) in groups {
+        let mut panel = Panel {
+            title: format!("{name}: mean applied σ per outer iteration"),
+            x_label: "outer iteration".into(),
+            y_label: "σ".into(),
+            legend: true,
+            ..Panel::default()
+        };
+        let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
+        for r in runs {
+            let k = seen.entry(r.arm.as_str()).or_insert(0);
+            let seed = *k;
+            *k += 1;
+            if let Some(p) = ds.run(&r.run).and_then(|x| x.log_path()) {
+                let label = format!("{} s{}", r.arm, r.seed);
+                panel
+                    .series
+                    .push(sigma_line(color(&r.arm), label, &p, seed)?);
+            }
+        }
+        panels.push(panel);
+    }
+    let rows = panels.len().div_ceil(2) as u32;
+    Figure {
+        width: 1400,
+        height: 460 * rows,
+        cols: 2,
+        panels,
+    }
+    .save_png(file)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::allocation::{Group, TaskAllocation};
+
+    fn run(name: &str, arm: &str, tasks: &[&str]) -> RunAllocation {
+        let group = Group {
+            tasks: Vec::new(),
+            mean_sigma: 0.0,
+        };
+        RunAllocation {
+            run: name.into(),
+            arm: arm.into(),
+            seed: 1,
+            log: String::new(),
+            instrument: String::new(),
+            expected: 1,
+            present: 1,
+            coverage: 1.0,
+            missing: Vec::new(),
+            beyond_expected: Vec::new(),
+            superseded_lines: 0,
+            mean_sigma: 0.2,
+            per_task: tasks
+                .iter()
+                .enumerate()
+                .map(|(index, t)| TaskAllocation {
+                    index,
+                    name: t.to_string(),
+                    tare_rate: 0.5,
+                    mean_sigma: 0.2,
+                })
+                .collect(),
+            max_iteration_gap: 0.0,
+            run_mean_gap: 0.0,
+            lower: group.clone(),
+            higher: group,
+            middle: Vec::new(),
+            spearman: None,
+            spearman_note: None,
+        }
+    }
+
+    #[test]
+    fn runs_group_by_the_tasks_they_were_scanned_on_in_first_seen_order() {
+        // A multi-task campaign is one group (the σ figure keeps its two panels); a family
+        // campaign is one group per family (one σ panel each).
+        let multi = [run("F_s1", "F", &["a", "b"]), run("K_s1", "K", &["a", "b"])];
+        let g = task_groups(&multi.iter().collect::<Vec<_>>());
+        assert_eq!(g.len(), 1);
+        assert_eq!((g[0].0.as_str(), g[0].1.len()), ("2 tasks", 2));
+        let fam = [
+            run("walker-F_s1", "F", &["Walker2d-v5"]),
+            run("hopper-F_s1", "F", &["Hopper-v5"]),
+            run("walker-K_s1", "K", &["Walker2d-v5"]),
+        ];
+        let g = task_groups(&fam.iter().collect::<Vec<_>>());
+        let names: Vec<(&str, Vec<&str>)> = g
+            .iter()
+            .map(|(n, rs)| (n.as_str(), rs.iter().map(|r| r.run.as_str()).collect()))
+            .collect();
+        assert_eq!(
+            names,
+            [
+                ("Walker2d-v5", vec!["walker-F_s1", "walker-K_s1"]),
+                ("Hopper-v5", vec!["hopper-F_s1"]),
+            ]
+        );
+    }
 }
