@@ -50,6 +50,24 @@ struct Slot {
     lost: bool,
 }
 
+impl Slot {
+    /// A slot of `task` on worker `worker` (its `local` slot there), before its first reset.
+    fn new(task: usize, worker: usize, local: u32, obs_dim: usize) -> Slot {
+        Slot {
+            task,
+            worker,
+            local,
+            obs: vec![0.0; obs_dim],
+            frames: Default::default(),
+            episode: None,
+            steps: 0,
+            streak: 0,
+            done: false,
+            lost: false,
+        }
+    }
+}
+
 /// A vectorized env whose slots live in bridge workers.
 pub struct BridgeEnv {
     def: SuiteDef,

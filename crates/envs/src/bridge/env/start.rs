@@ -174,18 +174,7 @@ fn spread(spec: &SuiteSpec, slot_tasks: &[usize], w: usize) -> (Vec<Worker>, Vec
             let wk = i % w;
             let local = workers[wk].slots.len() as u32;
             workers[wk].slots.push(i);
-            Slot {
-                task,
-                worker: wk,
-                local,
-                obs: vec![0.0; spec.obs_dim],
-                frames: Default::default(),
-                episode: None,
-                steps: 0,
-                streak: 0,
-                done: false,
-                lost: false,
-            }
+            Slot::new(task, wk, local, spec.obs_dim)
         })
         .collect();
     (workers, slots)

@@ -407,18 +407,7 @@ mod tests {
     use crate::bridge::protocol::{FLAG_FAILED, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED};
 
     fn slot() -> Slot {
-        Slot {
-            task: 0,
-            worker: 0,
-            local: 0,
-            obs: Vec::new(),
-            frames: Default::default(),
-            episode: None,
-            steps: 0,
-            streak: 0,
-            done: false,
-            lost: false,
-        }
+        Slot::new(0, 0, 0, 0)
     }
 
     const RULE: Rule = Rule {
