@@ -242,7 +242,7 @@ impl FlowPolicy {
     }
 
     /// The K transitions of these rows (`chain::transitions`: Flow-SDE under per-row levels,
-    /// the noise head's per-element std around the Euler mean under arm R).
+    /// a per-row std or the noise head's per-element std around the Euler mean otherwise).
     fn transitions(&self, prefix: &Tensor, sigma: &Sigma, mask: &Mask) -> Transitions {
         let k = self.cfg.denoise_steps as i64;
         transitions(&self.steps, &self.noise, k, prefix, sigma, mask)
@@ -287,7 +287,8 @@ impl FlowPolicy {
                 Some(p) => p.forward_conditioned(&x, &cond[i]),
                 None => self.net.forward_conditioned(&x, &cond[i]),
             };
-            // mean = α·x + β·v (the Flow-SDE step, sde::StepTable; Euler under arm R)
+            // mean = α·x + β·v (the Flow-SDE step, sde::StepTable; the Euler step under arm R and
+            // `Sigma::EulerPerRow`)
             let mean = (v * &beta[i]).addcmul(&x, &alpha[i]);
             let next = match &input {
                 ChainInput::Draw(_) => mean.addcmul(&std[i], &stored[i + 1]),
@@ -439,7 +440,8 @@ impl FlowPolicy {
             .net
             .forward_conditioned(&x.reshape([b * k, c.chunk as i64, -1]), &cond);
         let col = |t: &Tensor| t.unsqueeze(-1).unsqueeze(-1);
-        // mean = α·x + β·v for all K steps at once (sde::StepTable; Euler under arm R)
+        // mean = α·x + β·v for all K steps at once (sde::StepTable; the Euler step under arm R
+        // and `Sigma::EulerPerRow`)
         let mean = v.view([b, k, c.chunk as i64, -1]) * col(&tr.beta) + x * col(&tr.alpha);
         let step_logprob = self.step_logprob(&chain.narrow(1, 1, k), &mean, &tr.std, &mask);
         let features = h.view([b, k, -1]).select(1, k - 1).to_kind(Kind::Float);
