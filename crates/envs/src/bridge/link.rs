@@ -3,8 +3,9 @@
 //! A reader thread turns the worker's stdout into frames on a channel, so a read can time out
 //! (a hung worker) and an end of stream is seen as a death. Another thread keeps the last lines
 //! of stderr for error messages, and the reasons of the worker's failed-episode lines
-//! ([`protocol::FAILED_LINE_PREFIX`](super::protocol::FAILED_LINE_PREFIX)) until they are asked for. [`Launcher`] is how a worker comes to exist: a process
-//! ([`ProcessLauncher`]) or anything else that speaks the protocol over a pair of streams.
+//! ([`protocol::FAILED_LINE_PREFIX`](super::protocol::FAILED_LINE_PREFIX)) until they are
+//! asked for. [`Launcher`] is how a worker comes to exist: a process ([`ProcessLauncher`]) or
+//! anything else that speaks the protocol over a pair of streams.
 
 use std::collections::VecDeque;
 use std::ffi::OsString;
