@@ -75,8 +75,9 @@ class SolverWatch:
     """MuJoCo's bad-value warnings on one slot's simulator. On a NaN, Inf or huge qpos, qvel or
     qacc MuJoCo warns (mjWARN_BADQPOS / BADQVEL / BADQACC), resets its own data (mj_resetData:
     the model's default pose) and steps on; on bad controls (mjWARN_BADCTRL) it ignores them.
-    Either way the episode did not happen as asked and must not be scored: the slot's step
-    reports FLAG_FAILED and `failure` says why.
+    Either way the episode did not happen as asked and must not go on as if it had: the slot's
+    step reports FLAG_FAILED (the bridge ends the episode as a terminal non-success) and
+    `failure` says why.
 
     `data_of()` returns the MjData now (robosuite's wrapper forwards `warning`; asked each time,
     as a hard reset may rebuild the sim). `reset_begins` clears the watched counters (they are

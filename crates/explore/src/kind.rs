@@ -175,11 +175,11 @@ mod tests {
     #[test]
     fn the_euler_transition_carries_f_and_ks_constant_after_the_warm_up() {
         for k in [ArmKind::F, ArmKind::K] {
-            for (transition, warm) in [(Transition::Euler, 2), (Transition::Euler, 0)] {
+            for warm in [2, 0] {
                 let cfg = ArmConfig {
                     kind: k,
                     learned_warmup: warm,
-                    transition,
+                    transition: Transition::Euler,
                     ..ArmConfig::default()
                 };
                 let mut arm = cfg.build(8, &[16], 1).unwrap();

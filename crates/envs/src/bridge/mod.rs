@@ -18,8 +18,10 @@
 //! the env with [`EnvError::WorkerGaveUp`], naming the worker, its slots and tasks and the last
 //! error. A step the worker reports failed ([`protocol::FLAG_FAILED`]: its simulator failed
 //! under the episode, e.g. MuJoCo's solver diverged and MuJoCo reset its own data) ends that
-//! episode as `truncated + failed` too, with one stderr line naming the env, slot, task, episode
-//! and the worker's reason, kept in [`BridgeEnv::failures`]; the worker goes on. Bad actions
+//! episode as `truncated + env_terminal`, a non-success — not `failed`: it repeats exactly, so
+//! it is the episode's outcome and a scan holding it stays complete — with one stderr line
+//! naming the env, slot, task, episode and the worker's reason, kept in
+//! [`BridgeEnv::failures`]; the worker goes on. Bad actions
 //! are refused before they are sent; bad observations are errors naming the env and slot.
 
 pub mod libero;
